@@ -1,0 +1,160 @@
+"""The ``bench`` command line.
+
+Errors a user can cause (an unknown name, invalid settings, a bad file) print one line on
+stderr and exit with code 2; anything else is our bug and stays a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+from bench.errors import BenchError, ConfigError
+
+EXIT_USER_ERROR = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line (no usage dump) with exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        raise SystemExit(EXIT_USER_ERROR)
+
+
+def parse_settings(pairs: Sequence[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs; a VALUE is read as JSON where it parses, else as a string."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set expects KEY=VALUE, got '{pair}'")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out
+
+
+def _cmd_list(args: argparse.Namespace) -> int:
+    from bench import registry
+
+    kinds = [args.kind] if args.kind else list(registry.GROUPS)
+    infos = {kind: registry.describe_all(kind) for kind in kinds}
+    if args.json:
+        print(json.dumps({k: [vars(i) for i in v] for k, v in infos.items()}, indent=2))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    for kind, rows in infos.items():
+        table = Table(title=f"{kind}s ({registry.GROUPS[kind]})", title_justify="left")
+        for column in ("name", "status", "distribution", "description"):
+            table.add_column(column)
+        for info in rows:
+            style = {"ok": "green", "broken": "red"}.get(info.status, "yellow")
+            text = info.description if info.status == "ok" else info.reason
+            table.add_row(info.name, f"[{style}]{info.status}[/]",
+                          f"{info.distribution} {info.version}", text)
+        if not rows:
+            table.add_row("-", "-", "-", "none registered")
+        console.print(table)
+    return 0
+
+
+def _cmd_describe(args: argparse.Namespace) -> int:
+    from bench.registry import create_problem
+
+    problem = create_problem(args.problem, parse_settings(args.set))
+    info = problem.describe()
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    _print_description(info)
+    return 0
+
+
+def _print_description(info: dict[str, Any]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    console.print(f"[bold]{info['name']}[/]: {info['description']}")
+    console.print(f"n = {info['n']} decision variables, k = {info['k']} parameters, "
+                  f"horizon N = {info['horizon']}")
+    console.print(f"integrator: {info['integrator']}")
+    layout = Table(title="layout of x", title_justify="left")
+    for column in ("block", "indices", "shape", "components", "lower", "upper", "meaning"):
+        layout.add_column(column)
+    for b in info["x_layout"]:
+        layout.add_row(b["name"], f"{b['start']}..{b['start'] + b['size'] - 1}",
+                       "x".join(map(str, b["shape"])), ", ".join(b["components"]),
+                       ", ".join(f"{v:g}" for v in b["lower"]),
+                       ", ".join(f"{v:g}" for v in b["upper"]), b["description"])
+    console.print(layout)
+    params = Table(title="parameters y (sampler ranges)", title_justify="left")
+    for column in ("index", "name", "low", "high", "meaning"):
+        params.add_column(column)
+    for j, p in enumerate(info["params"]):
+        params.add_row(str(j), p["name"], f"{p['low']:g}", f"{p['high']:g}", p["description"])
+    console.print(params)
+    cons = info["constraints"]
+    table = Table(title=f"constraints: {cons['n_ineq']} inequalities g <= 0, "
+                        f"{cons['n_eq']} equalities h = 0", title_justify="left")
+    for column in ("name", "kind", "count", "where", "formula"):
+        table.add_column(column)
+    for g in cons["groups"]:
+        table.add_row(g["name"], g["kind"], str(g["count"]), g["where"], g["formula"])
+    console.print(table)
+    formulas = Table(title="formulation in words", title_justify="left", show_header=False)
+    formulas.add_column("what")
+    formulas.add_column("formula")
+    for what, text in info["formulas"].items():
+        formulas.add_row(what, text)
+    console.print(formulas)
+    console.print("settings: " + ", ".join(f"{k}={v}" for k, v in info["settings"].items()))
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="bench", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+
+    p_list = sub.add_parser("list", help="registered problems, generators and refiners")
+    p_list.add_argument("--kind", choices=["problem", "generator", "refiner"])
+    p_list.add_argument("--json", action="store_true", help="machine-readable output")
+    p_list.set_defaults(func=_cmd_list)
+
+    p_desc = sub.add_parser("describe", help="a problem's formulation")
+    p_desc.add_argument("problem", help="registered problem name (see 'bench list')")
+    p_desc.add_argument("--json", action="store_true", help="machine-readable output")
+    p_desc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a problem setting, e.g. --set horizon=20")
+    p_desc.set_defaults(func=_cmd_describe)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.version:
+        from bench import __version__
+
+        print(f"trajbench {__version__}")
+        return 0
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    try:
+        return args.func(args)
+    except BenchError as err:
+        sys.stderr.write(f"bench: error: {err}\n")
+        return EXIT_USER_ERROR
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

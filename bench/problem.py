@@ -1,0 +1,412 @@
+"""The Problem base class: a parameterised NLP P_y (eq. 1 of Li et al.).
+
+    min_x J(x; y)   s.t.   g_i(x; y) <= 0,  h_j(x; y) = 0
+
+A problem writes J, g and h once, in :meth:`Problem.expressions`, against an
+:class:`~bench.backend.Ops` namespace. The base class derives from that single definition
+
+* a symbolic CasADi NLP with x and y as symbols (:meth:`Problem.symbolic`), so a refiner
+  builds one parametric solver per problem and reuses it for every y;
+* batched torch evaluations ``(B, n), (B, k) -> (B, ...)`` that are differentiable in float32
+  and float64 (:meth:`Problem.objective`, :meth:`Problem.inequalities`,
+  :meth:`Problem.equalities`, :meth:`Problem.violation`);
+* the constraint violation V of Sec. 3.3, in the authors' units (see :meth:`Problem.violation`).
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from bench.backend import Ops, casadi_ops, torch_ops
+from bench.errors import ConfigError, ShapeError
+
+if TYPE_CHECKING:
+    import casadi as ca
+    import torch
+
+
+class ProblemSettings(BaseModel):
+    """Settings every problem has; a problem subclasses this with its own."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    violation_relax: float = Field(
+        1e-3,
+        ge=0.0,
+        description="V sums max(0, g_i - violation_relax): the authors' relaxation of each "
+        "inequality (Sec. 3.3 as run in their code).",
+    )
+    feasibility_tol: float = Field(
+        1e-3, gt=0.0, description="A candidate is feasible when V(x, y) < feasibility_tol."
+    )
+
+
+class ParamSpec(BaseModel):
+    """One entry of the parameter vector y, with the range the sampler draws it from."""
+
+    name: str
+    low: float
+    high: float
+    description: str = ""
+
+
+class XBlock(BaseModel):
+    """A contiguous block of the decision vector x.
+
+    ``shape`` is the block's shape before flattening in C order: ``(1,)`` for a scalar,
+    ``(N, nu)`` for step-major controls whose last axis runs over ``components``.
+    ``lower`` and ``upper`` hold one bound per component, repeated over the block.
+    """
+
+    name: str
+    start: int
+    size: int
+    shape: tuple[int, ...]
+    components: list[str]
+    lower: list[float]
+    upper: list[float]
+    description: str = ""
+
+
+class ConstraintGroup(BaseModel):
+    """A named family of constraints, as ``bench describe`` prints it."""
+
+    name: str
+    kind: Literal["ineq", "eq"]
+    count: int
+    where: str
+    formula: str
+
+
+@dataclass(frozen=True)
+class SymbolicNLP:
+    """An NLP as CasADi SX expressions of the decision vector ``w`` and the parameters ``y``.
+
+    For the paper's formulation ``w`` is x itself; a lifted transcription
+    (:meth:`bench.ocp.OptimalControlProblem.multiple_shooting`) has more entries, with
+    ``lift`` and ``project`` mapping between its w and the problem's x.
+    """
+
+    w: ca.SX
+    y: ca.SX
+    objective: ca.SX
+    ineq: ca.SX
+    eq: ca.SX
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @cached_property
+    def functions(self) -> dict[str, ca.Function]:
+        """CasADi functions ``f(w, y)`` for the objective, g, h and their derivatives."""
+        import casadi as ca
+
+        w, y = self.w, self.y
+        return {
+            "objective": ca.Function("J", [w, y], [self.objective]),
+            "ineq": ca.Function("g", [w, y], [self.ineq]),
+            "eq": ca.Function("h", [w, y], [self.eq]),
+            "grad_objective": ca.Function("dJ", [w, y], [ca.gradient(self.objective, w)]),
+            "jac_ineq": ca.Function("dg", [w, y], [ca.jacobian(self.ineq, w)]),
+            "jac_eq": ca.Function("dh", [w, y], [ca.jacobian(self.eq, w)]),
+        }
+
+
+def _flatten_casadi(items: Sequence[Any]) -> ca.SX:
+    import casadi as ca
+
+    if not items:
+        return ca.SX(0, 1)
+    return ca.vertcat(*[ca.vec(ca.SX(item)) for item in items])
+
+
+def _flatten_torch(items: Sequence[Any], batch: int, like: torch.Tensor) -> torch.Tensor:
+    import torch
+
+    if not items:
+        return like.new_zeros((batch, 0))
+    columns = [
+        item.reshape(batch, -1) if torch.is_tensor(item) else like.new_full((batch, 1), item)
+        for item in items
+    ]
+    return torch.cat(columns, dim=1)
+
+
+class Problem(abc.ABC):
+    """A parameterised NLP P_y. Subclasses set the class attributes and the abstract methods.
+
+    Attributes:
+        name: the registry name (also the entry-point name).
+        description: one line for ``bench list``.
+        Settings: the pydantic model of this problem's settings.
+    """
+
+    name: ClassVar[str]
+    description: ClassVar[str]
+    Settings: ClassVar[type[ProblemSettings]] = ProblemSettings
+
+    def __init__(self, settings: ProblemSettings | Mapping[str, Any] | None = None) -> None:
+        if settings is None:
+            settings = self.Settings()
+        elif isinstance(settings, Mapping):
+            try:
+                settings = self.Settings(**settings)
+            except ValidationError as err:
+                first = err.errors()[0]
+                where = ".".join(str(p) for p in first["loc"]) or "settings"
+                raise ConfigError(
+                    f"invalid settings for problem '{self.name}': {where}: {first['msg']}"
+                ) from None
+        elif not isinstance(settings, self.Settings):
+            raise ConfigError(
+                f"settings for problem '{self.name}' must be {self.Settings.__name__}, "
+                f"got {type(settings).__name__}"
+            )
+        self.settings = settings
+
+    # ---- what a subclass provides -------------------------------------------------------
+    @abc.abstractmethod
+    def x_layout(self) -> list[XBlock]:
+        """The blocks of x, in order; their sizes add up to n."""
+
+    @abc.abstractmethod
+    def param_space(self) -> list[ParamSpec]:
+        """The entries of y, in order, with the ranges the sampler draws from."""
+
+    @abc.abstractmethod
+    def sample_params(self, rng: np.random.Generator, m: int) -> np.ndarray:
+        """Draw m parameter vectors, shape (m, k), honouring the problem's rejection rules."""
+
+    @abc.abstractmethod
+    def expressions(
+        self, x: Sequence[Any], y: Sequence[Any], ops: Ops
+    ) -> tuple[Any, list[Any], list[Any]]:
+        """J, the inequality items and the equality items of P_y, written once.
+
+        ``x`` and ``y`` are sequences of components (CasADi scalars, or torch tensors of shape
+        ``(B,)``). Each returned constraint item is a scalar or a vector (CasADi column, or a
+        torch tensor ``(B, r)``); the base class concatenates them in order, so both backends
+        produce the same constraint ordering by construction.
+        """
+
+    @abc.abstractmethod
+    def constraint_groups(self) -> list[ConstraintGroup]:
+        """The constraint families in the order :meth:`expressions` returns them."""
+
+    @abc.abstractmethod
+    def rollout(self, x: Any, y: Any) -> Any:
+        """The state trajectory of each candidate, for plotting and checking."""
+
+    def formulas(self) -> dict[str, str]:
+        """The formulation in words, for ``bench describe``."""
+        return {}
+
+    # ---- derived dimensions ---------------------------------------------------------------
+    @property
+    def n(self) -> int:
+        """Dimension of the decision vector x."""
+        return sum(block.size for block in self.x_layout())
+
+    @property
+    def k(self) -> int:
+        """Dimension of the parameter vector y."""
+        return len(self.param_space())
+
+    @property
+    def n_ineq(self) -> int:
+        """Number l of inequalities g_i <= 0."""
+        return sum(g.count for g in self.constraint_groups() if g.kind == "ineq")
+
+    @property
+    def n_eq(self) -> int:
+        """Number m of equalities h_j = 0."""
+        return sum(g.count for g in self.constraint_groups() if g.kind == "eq")
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Box bounds (lower, upper) of x, each shape (n,): uniform sampling and clipping."""
+        layout = self.x_layout()
+        lower = np.concatenate([np.resize(np.asarray(b.lower, float), b.size) for b in layout])
+        upper = np.concatenate([np.resize(np.asarray(b.upper, float), b.size) for b in layout])
+        return lower, upper
+
+    def clip(self, x: np.ndarray) -> np.ndarray:
+        """x clipped into the box bounds."""
+        lower, upper = self.bounds()
+        return np.clip(x, lower, upper)
+
+    # ---- the CasADi side --------------------------------------------------------------------
+    def symbolic(self) -> SymbolicNLP:
+        """P_y with x and y symbolic (CasADi SX), built once per problem instance."""
+        return self._symbolic
+
+    @cached_property
+    def _symbolic(self) -> SymbolicNLP:
+        import casadi as ca
+
+        x = ca.SX.sym("x", self.n)
+        y = ca.SX.sym("y", self.k)
+        ops = casadi_ops()
+        objective, ineq, eq = self.expressions(
+            [x[i] for i in range(self.n)], [y[j] for j in range(self.k)], ops
+        )
+        lower, upper = self.bounds()
+        return SymbolicNLP(
+            w=x,
+            y=y,
+            objective=ca.SX(objective),
+            ineq=_flatten_casadi(ineq),
+            eq=_flatten_casadi(eq),
+            lower=lower,
+            upper=upper,
+        )
+
+    @cached_property
+    def _casadi_violation(self) -> ca.Function:
+        import casadi as ca
+
+        nlp = self.symbolic()
+        relax = self.settings.violation_relax
+        value = ca.sum1(ca.fmax(nlp.ineq - relax, 0)) + ca.sum1(ca.fabs(nlp.eq))
+        return ca.Function("V", [nlp.w, nlp.y], [value])
+
+    def violation_casadi(self, x: np.ndarray, y: np.ndarray) -> float:
+        """V(x, y) of one candidate through the CasADi graph (NaN input gives +inf)."""
+        x, y = self._check_single(x, y)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+            return math.inf
+        value = float(self._casadi_violation(x, y))
+        return value if math.isfinite(value) else math.inf
+
+    def violation_expression(self) -> ca.SX:
+        """V as a CasADi expression of ``symbolic().w`` and ``symbolic().y``."""
+        nlp = self.symbolic()
+        return self._casadi_violation(nlp.w, nlp.y)
+
+    # ---- the torch side -------------------------------------------------------------------
+    def evaluate(self, x: Any, y: Any) -> tuple[Any, Any, Any]:
+        """Batched (J (B,), g (B, l), h (B, m)); numpy in gives numpy out."""
+        as_numpy = isinstance(x, np.ndarray)
+        xt, yt = self._check_batch(x, y)
+        objective, ineq, eq = self._evaluate_torch(xt, yt)
+        if as_numpy:
+            return objective.numpy(), ineq.numpy(), eq.numpy()
+        return objective, ineq, eq
+
+    def objective(self, x: Any, y: Any) -> Any:
+        """J(x; y), shape (B,)."""
+        return self.evaluate(x, y)[0]
+
+    def inequalities(self, x: Any, y: Any) -> Any:
+        """g(x; y), shape (B, l); feasible means every entry <= 0."""
+        return self.evaluate(x, y)[1]
+
+    def equalities(self, x: Any, y: Any) -> Any:
+        """h(x; y), shape (B, m)."""
+        return self.evaluate(x, y)[2]
+
+    def violation(self, x: Any, y: Any) -> Any:
+        """V(x, y) = sum_i max(0, g_i - relax) + sum_j |h_j| (Sec. 3.3), shape (B,).
+
+        The relaxation (``settings.violation_relax``, 1e-3) is the authors'; with it a
+        solution of the NLP (g <= 0, h = 0) has V = 0 exactly, and V is in the units of their
+        figures. A candidate with a non-finite entry has V = +inf (counted infeasible).
+        """
+        import torch
+
+        as_numpy = isinstance(x, np.ndarray)
+        xt, yt = self._check_batch(x, y)
+        _, ineq, eq = self._evaluate_torch(xt, yt)
+        value = torch.relu(ineq - self.settings.violation_relax).sum(dim=1) + eq.abs().sum(dim=1)
+        finite = torch.isfinite(xt).all(dim=1) & torch.isfinite(yt).all(dim=1)
+        value = torch.where(finite & ~torch.isnan(value), value, torch.full_like(value, math.inf))
+        return value.detach().numpy() if as_numpy else value
+
+    def is_feasible(self, x: Any, y: Any) -> Any:
+        """V(x, y) < feasibility_tol, shape (B,)."""
+        return self.violation(x, y) < self.settings.feasibility_tol
+
+    def _evaluate_torch(self, x: torch.Tensor, y: torch.Tensor) -> tuple[Any, Any, Any]:
+        batch = x.shape[0]
+        xs = list(x.unbind(dim=1))
+        ys = list(y.unbind(dim=1))
+        objective, ineq, eq = self.expressions(xs, ys, torch_ops())
+        objective = torch_expand(objective, batch, x)
+        return objective, _flatten_torch(ineq, batch, x), _flatten_torch(eq, batch, x)
+
+    # ---- input checks -------------------------------------------------------------------
+    def _check_batch(self, x: Any, y: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        import torch
+
+        if isinstance(x, np.ndarray):
+            x = torch.from_numpy(np.asarray(x, dtype=np.float64))
+        if isinstance(y, np.ndarray):
+            y = torch.from_numpy(np.asarray(y, dtype=np.float64))
+        if not torch.is_tensor(x) or not torch.is_tensor(y):
+            raise ShapeError(f"{self.name}: x and y must be arrays or tensors")
+        if not x.is_floating_point():
+            x = x.double()
+        if x.ndim != 2 or x.shape[1] != self.n:
+            raise ShapeError(
+                f"{self.name}: x must have shape (B, {self.n}), got {tuple(x.shape)}"
+            )
+        y = y.to(dtype=x.dtype, device=x.device)
+        if y.ndim == 1:
+            y = y.unsqueeze(0)
+        if y.ndim != 2 or y.shape[1] != self.k or y.shape[0] not in (1, x.shape[0]):
+            raise ShapeError(
+                f"{self.name}: y must have shape ({x.shape[0]}, {self.k}) or ({self.k},), "
+                f"got {tuple(y.shape)}"
+            )
+        return x, y.expand(x.shape[0], self.k)
+
+    def _check_single(self, x: Any, y: Any) -> tuple[np.ndarray, np.ndarray]:
+        x = np.asarray(x, dtype=float).reshape(-1) if np.ndim(x) <= 1 else np.asarray(x)
+        y = np.asarray(y, dtype=float).reshape(-1) if np.ndim(y) <= 1 else np.asarray(y)
+        if x.shape != (self.n,):
+            raise ShapeError(f"{self.name}: x must have shape ({self.n},), got {x.shape}")
+        if y.shape != (self.k,):
+            raise ShapeError(f"{self.name}: y must have shape ({self.k},), got {y.shape}")
+        return x, y
+
+    # ---- description ----------------------------------------------------------------------
+    def describe(self) -> dict[str, Any]:
+        """The formulation as plain data (``bench describe --json``)."""
+        layout = self.x_layout()
+        return {
+            "name": self.name,
+            "description": self.description,
+            "n": self.n,
+            "k": self.k,
+            "x_layout": [b.model_dump() for b in layout],
+            "params": [p.model_dump() for p in self.param_space()],
+            "constraints": {
+                "n_ineq": self.n_ineq,
+                "n_eq": self.n_eq,
+                "groups": [g.model_dump() for g in self.constraint_groups()],
+            },
+            "bounds": {
+                component: [lo, hi]
+                for b in layout
+                for component, lo, hi in zip(b.components, b.lower, b.upper, strict=False)
+            },
+            "integrator": None,
+            "horizon": None,
+            "formulas": self.formulas(),
+            "settings": self.settings.model_dump(),
+        }
+
+
+def torch_expand(value: Any, batch: int, like: torch.Tensor) -> torch.Tensor:
+    """A scalar or (B,) expression as a (B,) tensor of ``like``'s dtype and device."""
+    import torch
+
+    if torch.is_tensor(value):
+        return value.expand(batch) if value.ndim == 0 else value.reshape(batch)
+    return like.new_full((batch,), float(value))

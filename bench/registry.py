@@ -1,0 +1,126 @@
+"""Plugin discovery through Python entry points.
+
+Three groups: ``bench.problems``, ``bench.generators``, ``bench.refiners``. The built-in
+plugins register in this project's pyproject exactly as a third-party package would; nothing
+here imports a plugin by name. A plugin is imported only when it is used or listed, and one
+whose import fails is reported (``broken`` / ``not installed``) without affecting the others.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib.metadata import EntryPoint, entry_points
+from typing import TYPE_CHECKING, Any, Literal
+
+from bench.errors import PluginLoadError, UnknownPluginError
+
+if TYPE_CHECKING:
+    from bench.problem import Problem
+
+Kind = Literal["problem", "generator", "refiner"]
+GROUPS: dict[str, str] = {
+    "problem": "bench.problems",
+    "generator": "bench.generators",
+    "refiner": "bench.refiners",
+}
+
+
+@dataclass(frozen=True)
+class PluginInfo:
+    """What ``bench list`` shows of one registered plugin."""
+
+    kind: str
+    name: str
+    target: str
+    distribution: str
+    version: str
+    status: Literal["ok", "broken", "not installed"]
+    description: str
+    reason: str = ""
+
+
+def _registered(kind: str) -> dict[str, EntryPoint]:
+    if kind not in GROUPS:
+        raise UnknownPluginError(_unknown_message("plugin kind", kind, list(GROUPS)))
+    found: dict[str, EntryPoint] = {}
+    for ep in entry_points(group=GROUPS[kind]):
+        # The same distribution can be visible twice (a venv over system site-packages);
+        # the first on sys.path wins, as for imports.
+        found.setdefault(ep.name, ep)
+    return dict(sorted(found.items()))
+
+
+def names(kind: str) -> list[str]:
+    """Registered names of one kind, sorted, without importing anything."""
+    return list(_registered(kind))
+
+
+def _unknown_message(what: str, name: str, known: list[str]) -> str:
+    close = difflib.get_close_matches(name, known, n=1)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    listing = ", ".join(known) if known else "none registered"
+    return f"unknown {what} '{name}'{hint} known: {listing}"
+
+
+def _describe_failure(err: BaseException) -> tuple[Literal["broken", "not installed"], str]:
+    if isinstance(err, ModuleNotFoundError):
+        return "not installed", f"needs module '{err.name}' ({err})"
+    return "broken", f"{type(err).__name__}: {err}"
+
+
+def load(kind: str, name: str) -> Any:
+    """The plugin object (usually a class) registered as ``name``; errors are user-facing."""
+    registered = _registered(kind)
+    if name not in registered:
+        raise UnknownPluginError(_unknown_message(kind, name, list(registered)))
+    ep = registered[name]
+    try:
+        obj = ep.load()
+    except Exception as err:  # a plugin's import can fail in any way; report, do not crash
+        status, reason = _describe_failure(err)
+        raise PluginLoadError(f"{kind} '{name}' is {status}: {reason}", status=status) from None
+    _check_kind(kind, name, obj)
+    return obj
+
+
+def _check_kind(kind: str, name: str, obj: Any) -> None:
+    base = _base_class(kind)
+    if base is not None and not (isinstance(obj, type) and issubclass(obj, base)):
+        raise PluginLoadError(
+            f"{kind} '{name}' is broken: {obj!r} is not a subclass of {base.__name__}"
+        )
+
+
+def _base_class(kind: str) -> type | None:
+    if kind == "problem":
+        from bench.problem import Problem
+
+        return Problem
+    return None
+
+
+def describe_all(kind: str) -> list[PluginInfo]:
+    """Every registered plugin of ``kind``, importing each to read its description."""
+    out = []
+    for name, ep in _registered(kind).items():
+        dist = ep.dist
+        dist_name = dist.metadata["Name"] if dist is not None else "?"
+        dist_version = dist.version if dist is not None else "?"
+        common = dict(kind=kind, name=name, target=ep.value, distribution=dist_name,
+                      version=dist_version)
+        try:
+            obj = load(kind, name)
+        except PluginLoadError as err:
+            out.append(PluginInfo(**common, status=err.status, description="", reason=str(err)))
+            continue
+        description = getattr(obj, "description", None) or (obj.__doc__ or "").strip()
+        out.append(PluginInfo(**common, status="ok",
+                              description=description.splitlines()[0] if description else ""))
+    return out
+
+
+def create_problem(name: str, settings: Mapping[str, Any] | None = None) -> Problem:
+    """An instance of the registered problem ``name`` with validated settings."""
+    return load("problem", name)(settings)

@@ -1,0 +1,1 @@
+"""Built-in generators. Registered through the ``bench.generators`` entry-point group."""

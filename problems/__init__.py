@@ -1,0 +1,1 @@
+"""Built-in problems. Registered through the ``bench.problems`` entry-point group."""

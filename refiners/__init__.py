@@ -1,0 +1,1 @@
+"""Built-in refiners. Registered through the ``bench.refiners`` entry-point group."""
