@@ -1,0 +1,36 @@
+"""Shared fixtures. Every registered problem gets the generic conformance tests for free."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from bench import registry
+
+# Results must not depend on how many BLAS threads a machine has (see issue 3 notes).
+torch.set_num_threads(1)
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
+    if "problem_name" in metafunc.fixturenames:
+        metafunc.parametrize("problem_name", registry.names("problem"))
+
+
+@pytest.fixture
+def problem(problem_name: str):
+    return registry.create_problem(problem_name)
+
+
+def run_bench(*args: str, env: dict[str, str] | None = None, python: str = sys.executable,
+              timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    """The real CLI in a subprocess, as a user would call it."""
+    full_env = {**os.environ, **(env or {})}
+    return subprocess.run([python, "-m", "bench", *args], capture_output=True, text=True,
+                          env=full_env, timeout=timeout, check=False)

@@ -1,0 +1,100 @@
+"""The real `bench` CLI in a subprocess: listing, describing, and one-line user errors."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+
+from tests.conftest import run_bench
+
+
+def _one_line_error(result) -> str:
+    assert result.returncode == 2, result.stdout + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    return lines[0]
+
+
+def test_list_shows_the_builtin_problems():
+    result = run_bench("list", "--json")
+    assert result.returncode == 0, result.stderr
+    listing = json.loads(result.stdout)
+    problems = {p["name"]: p for p in listing["problem"]}
+    for name in ("tabletop", "twocar"):
+        assert problems[name]["status"] == "ok"
+        assert problems[name]["distribution"] == "trajbench"
+        assert problems[name]["description"]
+    assert set(listing) == {"problem", "generator", "refiner"}
+    table = run_bench("list")
+    assert table.returncode == 0 and "tabletop" in table.stdout and "twocar" in table.stdout
+
+
+def test_describe_twocar_json():
+    result = run_bench("describe", "twocar", "--json")
+    assert result.returncode == 0, result.stderr
+    info = json.loads(result.stdout)
+    assert info["name"] == "twocar" and info["n"] == 161 and info["k"] == 6
+    assert info["horizon"] == 40 and "RK4" in info["integrator"]
+    assert info["bounds"]["t"] == [1.0, 20.0] and info["bounds"]["omega2"] == [-1.0, 1.0]
+    assert [b["name"] for b in info["x_layout"]] == ["t", "u"]
+    assert info["x_layout"][1]["components"] == ["a1", "omega1", "a2", "omega2"]
+    assert info["constraints"]["n_ineq"] == 9 * 41 + 2 and info["constraints"]["n_eq"] == 0
+    assert info["settings"]["horizon"] == 40
+
+
+def test_describe_human_readable_and_settings_override():
+    result = run_bench("describe", "tabletop", "--set", "horizon=20")
+    assert result.returncode == 0, result.stderr
+    assert "n = 41" in result.stdout and "obstacle 4" in result.stdout
+
+
+def test_unknown_problem_is_one_line_with_suggestion():
+    line = _one_line_error(run_bench("describe", "twocr"))
+    assert "unknown problem 'twocr'" in line and "did you mean 'twocar'" in line
+    assert "tabletop" in line
+
+
+def test_invalid_setting_is_one_line():
+    line = _one_line_error(run_bench("describe", "twocar", "--set", "horizon=-3"))
+    assert "horizon" in line
+    line = _one_line_error(run_bench("describe", "twocar", "--set", "no_such_setting=1"))
+    assert "no_such_setting" in line
+    line = _one_line_error(run_bench("describe", "twocar", "--set", "t_min=30"))
+    assert "t_min" in line
+
+
+def test_usage_error_is_one_line():
+    line = _one_line_error(run_bench("list", "--kind", "solver"))
+    assert "invalid choice" in line
+    _one_line_error(run_bench("no-such-command"))
+
+
+def test_broken_plugins_are_listed_without_breaking_others(tmp_path):
+    """A distribution whose plugins fail to import shows them as broken / not installed."""
+    dist = tmp_path / "fake_plugins-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: fake-plugins\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text(textwrap.dedent("""\
+        [bench.problems]
+        exploding = fake_exploding:Problem
+        needs_missing = fake_missing_dep:Problem
+        not_a_problem = fake_not_a_problem:Thing
+        """))
+    (tmp_path / "fake_exploding.py").write_text("raise RuntimeError('boom at import')\n")
+    (tmp_path / "fake_missing_dep.py").write_text("import no_such_module_anywhere\n")
+    (tmp_path / "fake_not_a_problem.py").write_text("class Thing:\n    pass\n")
+    env = {"PYTHONPATH": str(tmp_path)}
+    result = run_bench("list", "--json", env=env)
+    assert result.returncode == 0, result.stderr
+    problems = {p["name"]: p for p in json.loads(result.stdout)["problem"]}
+    assert problems["exploding"]["status"] == "broken"
+    assert "boom at import" in problems["exploding"]["reason"]
+    assert problems["needs_missing"]["status"] == "not installed"
+    assert "no_such_module_anywhere" in problems["needs_missing"]["reason"]
+    assert problems["not_a_problem"]["status"] == "broken"
+    assert problems["exploding"]["distribution"] == "fake-plugins"
+    assert problems["tabletop"]["status"] == "ok" and problems["twocar"]["status"] == "ok"
+    # using a broken plugin is a one-line error, not a traceback
+    line = _one_line_error(run_bench("describe", "exploding", env=env))
+    assert "broken" in line and "boom at import" in line
