@@ -5,6 +5,12 @@ sequences whose items support ``+ - * / **`` and whose elementary functions come
 ``Ops`` namespace passed in. With :func:`casadi_ops` the items are CasADi ``SX`` scalars
 (symbolic, for solvers with exact derivatives); with :func:`torch_ops` they are torch tensors
 of shape ``(B,)`` or ``(B, nodes)`` (batched, differentiable, for training and scoring).
+
+Shapes a plugin author sees with torch: in ``OptimalControlProblem.path_inequalities`` each state
+component is ``(B, N+1)`` (all nodes at once) and each parameter ``(B, 1)``, so ordinary
+broadcasting evaluates every node in one call; everywhere else components are ``(B,)``.
+Write ``max``/``min`` as ``ops.fmax``/``ops.fmin`` (CasADi's names); both accept a number on
+either side.
 """
 
 from __future__ import annotations
@@ -32,6 +38,8 @@ class Ops:
     tanh: Fn
     atan2: Fn
     fabs: Fn
+    fmax: Fn
+    fmin: Fn
 
 
 @cache
@@ -50,6 +58,8 @@ def casadi_ops() -> Ops:
         tanh=ca.tanh,
         atan2=ca.atan2,
         fabs=ca.fabs,
+        fmax=ca.fmax,
+        fmin=ca.fmin,
     )
 
 
@@ -69,4 +79,14 @@ def torch_ops() -> Ops:
         tanh=torch.tanh,
         atan2=torch.atan2,
         fabs=torch.abs,
+        fmax=lambda a, b: torch.maximum(*torch.broadcast_tensors(*_tensors(a, b))),
+        fmin=lambda a, b: torch.minimum(*torch.broadcast_tensors(*_tensors(a, b))),
     )
+
+
+def _tensors(a: Any, b: Any) -> tuple[Any, Any]:
+    """Both operands as tensors (one may be a Python number), for torch's binary maximum."""
+    import torch
+
+    like = a if torch.is_tensor(a) else b
+    return torch.as_tensor(a, dtype=like.dtype), torch.as_tensor(b, dtype=like.dtype)

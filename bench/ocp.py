@@ -47,6 +47,12 @@ class OCPSettings(ProblemSettings):
 
     @model_validator(mode="after")
     def _time_bounds_ordered(self) -> OCPSettings:
+        # Checked here as well as in Field(...) so a subclass that re-declares a field with a
+        # new default keeps the rule.
+        if self.horizon < 1:
+            raise ValueError(f"horizon must be at least 1, got {self.horizon}")
+        if self.t_min <= 0:
+            raise ValueError(f"t_min must be positive, got {self.t_min}")
         if self.t_min >= self.t_max:
             raise ValueError(f"t_min ({self.t_min}) must be below t_max ({self.t_max})")
         return self

@@ -159,10 +159,8 @@ class Problem(abc.ABC):
             try:
                 settings = self.Settings(**settings)
             except ValidationError as err:
-                first = err.errors()[0]
-                where = ".".join(str(p) for p in first["loc"]) or "settings"
                 raise ConfigError(
-                    f"invalid settings for problem '{self.name}': {where}: {first['msg']}"
+                    f"invalid settings for problem '{self.name}': {validation_message(err)}"
                 ) from None
         elif not isinstance(settings, self.Settings):
             raise ConfigError(
@@ -401,6 +399,16 @@ class Problem(abc.ABC):
             "formulas": self.formulas(),
             "settings": self.settings.model_dump(),
         }
+
+
+def validation_message(err: ValidationError) -> str:
+    """pydantic's errors as one line: ``field: message; field: message``."""
+    parts = []
+    for item in err.errors():
+        where = ".".join(str(p) for p in item["loc"])
+        message = item["msg"].removeprefix("Value error, ")
+        parts.append(f"{where}: {message}" if where else message)
+    return "; ".join(parts)
 
 
 def torch_expand(value: Any, batch: int, like: torch.Tensor) -> torch.Tensor:

@@ -41,15 +41,27 @@ class PluginInfo:
     reason: str = ""
 
 
-def _registered(kind: str) -> dict[str, EntryPoint]:
+def _scan(kind: str) -> tuple[dict[str, EntryPoint], list[EntryPoint]]:
+    """Entry points of ``kind`` by name, and those shadowed by an earlier one of that name."""
     if kind not in GROUPS:
         raise UnknownPluginError(_unknown_message("plugin kind", kind, list(GROUPS)))
     found: dict[str, EntryPoint] = {}
+    shadowed: list[EntryPoint] = []
     for ep in entry_points(group=GROUPS[kind]):
-        # The same distribution can be visible twice (a venv over system site-packages);
-        # the first on sys.path wins, as for imports.
-        found.setdefault(ep.name, ep)
-    return dict(sorted(found.items()))
+        # The first on sys.path wins, as for imports. The same distribution seen twice (a venv
+        # over system site-packages) is no conflict; another one claiming the name is.
+        first = found.setdefault(ep.name, ep)
+        if first is not ep and (first.value, _dist_name(first)) != (ep.value, _dist_name(ep)):
+            shadowed.append(ep)
+    return dict(sorted(found.items())), shadowed
+
+
+def _registered(kind: str) -> dict[str, EntryPoint]:
+    return _scan(kind)[0]
+
+
+def _dist_name(ep: EntryPoint) -> str:
+    return ep.dist.metadata["Name"] if ep.dist is not None else "?"
 
 
 def names(kind: str) -> list[str]:
@@ -104,12 +116,9 @@ def _base_class(kind: str) -> type | None:
 def describe_all(kind: str) -> list[PluginInfo]:
     """Every registered plugin of ``kind``, importing each to read its description."""
     out = []
-    for name, ep in _registered(kind).items():
-        dist = ep.dist
-        dist_name = dist.metadata["Name"] if dist is not None else "?"
-        dist_version = dist.version if dist is not None else "?"
-        common = dict(kind=kind, name=name, target=ep.value, distribution=dist_name,
-                      version=dist_version)
+    registered, shadowed = _scan(kind)
+    for name, ep in registered.items():
+        common = _common(kind, ep)
         try:
             obj = load(kind, name)
         except PluginLoadError as err:
@@ -118,7 +127,19 @@ def describe_all(kind: str) -> list[PluginInfo]:
         description = getattr(obj, "description", None) or (obj.__doc__ or "").strip()
         out.append(PluginInfo(**common, status="ok",
                               description=description.splitlines()[0] if description else ""))
+    for ep in shadowed:
+        winner = registered[ep.name]
+        out.append(PluginInfo(**_common(kind, ep), status="broken", description="",
+                              reason=f"name '{ep.name}' is already registered by "
+                                     f"{_dist_name(winner)} ({winner.value}); this one is "
+                                     "ignored"))
     return out
+
+
+def _common(kind: str, ep: EntryPoint) -> dict[str, str]:
+    version = ep.dist.version if ep.dist is not None else "?"
+    return dict(kind=kind, name=ep.name, target=ep.value, distribution=_dist_name(ep),
+                version=version)
 
 
 def create_problem(name: str, settings: Mapping[str, Any] | None = None) -> Problem:

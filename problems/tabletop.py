@@ -17,7 +17,7 @@ from pydantic import Field
 from bench.backend import Ops
 from bench.ocp import OCPSettings, OptimalControlProblem
 from bench.problem import ParamSpec
-from problems.sampling import draw_until_admissible
+from bench.sampling import draw_until_admissible
 
 CORNERS = np.array([[1.0, 1.0], [1.0, 9.0], [9.0, 1.0], [9.0, 9.0]])
 N_OBSTACLES = 4
@@ -93,9 +93,9 @@ class Tabletop(OptimalControlProblem):
                 radii = rng.uniform(*s.obstacle_radius, size=N_OBSTACLES)
                 free = rng.uniform(low, high, size=(N_OBSTACLES - 1, 2))
                 on_segment = start + rng.uniform(*s.segment_fraction) * (goal - start)
-                return np.vstack([free, on_segment]), radii, None
+                return np.vstack([free, on_segment]), radii
 
-            centres, radii, _ = draw_until_admissible(
+            centres, radii = draw_until_admissible(
                 draw, np.vstack([start, goal]), s.clearance, self.name
             )
             out[row] = np.concatenate([centres.reshape(-1), radii, goal])

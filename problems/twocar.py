@@ -18,7 +18,7 @@ from pydantic import Field
 from bench.backend import Ops
 from bench.ocp import OCPSettings, OptimalControlProblem
 from bench.problem import ParamSpec
-from problems.sampling import draw_until_admissible
+from bench.sampling import draw_until_admissible
 
 N_OBSTACLES = 2
 N_CARS = 2
@@ -71,11 +71,11 @@ class TwoCar(OptimalControlProblem):
 
         def draw():
             centres = rng.uniform(*s.obstacle_centre, size=(N_OBSTACLES, 2))
-            return centres, rng.uniform(*s.obstacle_radius, size=N_OBSTACLES), None
+            return centres, rng.uniform(*s.obstacle_radius, size=N_OBSTACLES)
 
         out = np.empty((m, self.k))
         for row in range(m):
-            centres, radii, _ = draw_until_admissible(draw, protected, s.clearance, self.name)
+            centres, radii = draw_until_admissible(draw, protected, s.clearance, self.name)
             out[row] = np.concatenate([centres.reshape(-1), radii])
         return out
 

@@ -80,6 +80,7 @@ def test_broken_plugins_are_listed_without_breaking_others(tmp_path):
         exploding = fake_exploding:Problem
         needs_missing = fake_missing_dep:Problem
         not_a_problem = fake_not_a_problem:Thing
+        twocar = fake_not_a_problem:Thing
         """))
     (tmp_path / "fake_exploding.py").write_text("raise RuntimeError('boom at import')\n")
     (tmp_path / "fake_missing_dep.py").write_text("import no_such_module_anywhere\n")
@@ -87,14 +88,20 @@ def test_broken_plugins_are_listed_without_breaking_others(tmp_path):
     env = {"PYTHONPATH": str(tmp_path)}
     result = run_bench("list", "--json", env=env)
     assert result.returncode == 0, result.stderr
-    problems = {p["name"]: p for p in json.loads(result.stdout)["problem"]}
+    problems = {p["name"]: p for p in json.loads(result.stdout)["problem"] if p["status"] != "ok"
+                or p["distribution"] == "trajbench"}
     assert problems["exploding"]["status"] == "broken"
     assert "boom at import" in problems["exploding"]["reason"]
     assert problems["needs_missing"]["status"] == "not installed"
     assert "no_such_module_anywhere" in problems["needs_missing"]["reason"]
     assert problems["not_a_problem"]["status"] == "broken"
     assert problems["exploding"]["distribution"] == "fake-plugins"
-    assert problems["tabletop"]["status"] == "ok" and problems["twocar"]["status"] == "ok"
+    assert problems["tabletop"]["status"] == "ok"
+    # a second distribution claiming a taken name is listed as broken (which one is first
+    # depends on sys.path order, as for imports)
+    twocars = [p for p in json.loads(result.stdout)["problem"] if p["name"] == "twocar"]
+    assert len(twocars) == 2 and "broken" in {p["status"] for p in twocars}
+    assert any("is already registered by" in p["reason"] for p in twocars)
     # using a broken plugin is a one-line error, not a traceback
     line = _one_line_error(run_bench("describe", "exploding", env=env))
     assert "broken" in line and "boom at import" in line

@@ -156,3 +156,11 @@ def test_describe_has_the_documented_keys(problem):
         assert key in info
     assert info["n"] == problem.n and info["k"] == problem.k
     assert sum(b["size"] for b in info["x_layout"]) == problem.n
+
+
+def test_registered_under_its_own_name(problem_name, problem):
+    assert problem.name == problem_name
+    assert problem.description
+    if isinstance(problem, OptimalControlProblem):
+        assert problem.nx == len(problem.state_names) > 0
+        assert problem.nu == len(problem.control_names) > 0

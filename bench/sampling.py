@@ -1,4 +1,4 @@
-"""Rejection sampling of circular obstacles, shared by the built-in problems.
+"""Rejection sampling of circular obstacles, for any problem plugin (built-in or not).
 
 The rule is the authors' (REFERENCE-FACTS.md): every protected point (a start or a goal) is at
 least ``clearance + r_i`` from obstacle i's centre, and obstacles are at least ``r_i + r_j``
@@ -6,6 +6,8 @@ apart (they may touch but not overlap).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import numpy as np
 
@@ -25,10 +27,15 @@ def obstacles_admissible(
     return bool(np.all(gaps[upper] >= sums[upper]))
 
 
-def draw_until_admissible(draw, protected: np.ndarray, clearance: float, what: str):
-    """Call ``draw()`` -> (centres, radii, extra) until the obstacles are admissible."""
+def draw_until_admissible(
+    draw: Callable[[], tuple[np.ndarray, np.ndarray]],
+    protected: np.ndarray,
+    clearance: float,
+    what: str,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Call ``draw() -> (centres (q, 2), radii (q,))`` until the obstacles are admissible."""
     for _ in range(MAX_TRIES):
-        centres, radii, extra = draw()
+        centres, radii = draw()
         if obstacles_admissible(centres, radii, protected, clearance):
-            return centres, radii, extra
+            return centres, radii
     raise RuntimeError(f"{what}: no admissible obstacle layout in {MAX_TRIES} draws")

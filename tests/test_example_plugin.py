@@ -1,0 +1,122 @@
+"""The example third-party plugin (examples/double_integrator) comes in through the same door
+as the built-in problems.
+
+A fresh virtual environment over the system site-packages (so it sees the installed trajbench
+and its dependencies; nothing is downloaded) gets a real, non-editable install of the example
+distribution; ``bench list`` and ``bench describe`` then run in it as subprocesses.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLE = REPO / "examples" / "double_integrator"
+DISTRIBUTION = "trajbench-double-integrator"
+PROBLEM = "double_integrator"
+TIMEOUT_S = 300
+
+
+def _run(cmd: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    """Run ``cmd``; on a non-zero exit fail with the command, its stdout and its stderr."""
+    __tracebackhide__ = True
+    env = dict(os.environ, PIP_NO_INDEX="1", PIP_DISABLE_PIP_VERSION_CHECK="1")
+    env.pop("PYTHONPATH", None)
+    try:
+        done = subprocess.run(
+            cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=TIMEOUT_S
+        )
+    except subprocess.TimeoutExpired as err:
+        pytest.fail(f"timed out after {TIMEOUT_S} s: {' '.join(cmd)}\n"
+                    f"--- stdout ---\n{err.stdout}\n--- stderr ---\n{err.stderr}")
+    if done.returncode != 0:
+        pytest.fail(f"exit code {done.returncode}: {' '.join(cmd)}\n"
+                    f"--- stdout ---\n{done.stdout}\n--- stderr ---\n{done.stderr}")
+    return done
+
+
+def _json(done: subprocess.CompletedProcess[str]) -> Any:
+    __tracebackhide__ = True
+    try:
+        return json.loads(done.stdout)
+    except json.JSONDecodeError as err:
+        pytest.fail(f"not JSON ({err}): {' '.join(done.args)}\n"
+                    f"--- stdout ---\n{done.stdout}\n--- stderr ---\n{done.stderr}")
+
+
+def _can_build_wheels() -> bool:
+    """Whether this interpreter's setuptools can build a wheel with no build isolation."""
+    if importlib.util.find_spec("wheel") is not None:
+        return True
+    spec = importlib.util.find_spec("setuptools")  # found, not imported
+    locations = (spec.submodule_search_locations or []) if spec is not None else []
+    return any((Path(loc) / "command" / "bdist_wheel.py").is_file() for loc in locations)
+
+
+@pytest.fixture(scope="module")
+def venv_python(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The interpreter of a fresh venv with the example plugin installed into it."""
+    for module in ("venv", "pip", "setuptools"):
+        if importlib.util.find_spec(module) is None:
+            pytest.skip(f"needs the '{module}' module to build a venv and install into it")
+    if not _can_build_wheels():
+        pytest.skip("needs setuptools >= 70.1 or the 'wheel' package to build without isolation")
+    root = tmp_path_factory.mktemp("example_plugin")
+    # Install from a copy: an in-tree build writes build/ and *.egg-info into the source
+    # folder, and a stale build/ left there by an earlier install could end up in the wheel.
+    source = root / "src"
+    shutil.copytree(EXAMPLE, source,
+                    ignore=shutil.ignore_patterns("build", "dist", "*.egg-info", "__pycache__"))
+    venv = root / "venv"
+    # --without-pip: the venv uses the pip and setuptools it sees through
+    # --system-site-packages. With pip seeded by ensurepip the venv would also get ensurepip's
+    # old setuptools, which shadows the system one and (without 'wheel') cannot build a wheel.
+    _run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(venv)],
+         cwd=root)
+    python = venv / ("Scripts" if os.name == "nt" else "bin") / "python"
+    _run([str(python), "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
+          str(source)], cwd=root)
+    return python
+
+
+def test_example_plugin_is_listed_next_to_the_builtins(venv_python: Path) -> None:
+    done = _run([str(venv_python), "-m", "bench", "list", "--json"], cwd=venv_python.parent)
+    problems = {info["name"]: info for info in _json(done)["problem"]}
+    assert PROBLEM in problems, f"'{PROBLEM}' not listed; listed: {sorted(problems)}"
+    info = problems[PROBLEM]
+    assert info["status"] == "ok", f"'{PROBLEM}' is {info['status']}: {info['reason']}"
+    assert info["distribution"] == DISTRIBUTION, info
+    for builtin in ("tabletop", "twocar"):
+        assert builtin in problems, f"built-in '{builtin}' missing; listed: {sorted(problems)}"
+        assert problems[builtin]["status"] == "ok", problems[builtin]
+
+
+def test_example_plugin_is_described(venv_python: Path) -> None:
+    done = _run([str(venv_python), "-m", "bench", "describe", PROBLEM, "--json"],
+                cwd=venv_python.parent)
+    info = _json(done)
+    missing = {"name", "n", "k", "x_layout", "integrator", "horizon", "bounds",
+               "settings"} - set(info)
+    assert not missing, f"describe --json lacks {sorted(missing)}; has {sorted(info)}"
+    assert info["name"] == PROBLEM
+    assert info["horizon"] == 30 == info["settings"]["horizon"]
+    assert info["n"] == 1 + 30 * 2, info["x_layout"]
+    assert info["k"] == 9, info.get("params")
+    assert info["bounds"]["a_x"] == [-1.0, 1.0] and info["bounds"]["a_y"] == [-1.0, 1.0]
+
+
+def test_example_plugin_passes_the_conformance_tests(venv_python: Path) -> None:
+    """The generic checks every problem must pass run on the plugin inside its venv."""
+    done = _run([str(venv_python), "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                 str(REPO / "tests" / "test_problem_conformance.py"), "-k", PROBLEM],
+                cwd=REPO)
+    assert " passed" in done.stdout and "failed" not in done.stdout, done.stdout
