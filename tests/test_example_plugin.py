@@ -1,9 +1,10 @@
 """The example third-party plugin (examples/double_integrator) comes in through the same door
 as the built-in problems.
 
-A fresh virtual environment over the system site-packages (so it sees the installed trajbench
-and its dependencies; nothing is downloaded) gets a real, non-editable install of the example
-distribution; ``bench list`` and ``bench describe`` then run in it as subprocesses.
+A fresh virtual environment that sees the running interpreter's site-packages (so it has the
+installed trajbench and its dependencies; nothing is downloaded) gets a real, non-editable
+install of the example distribution; ``bench list`` and ``bench describe`` then run in it as
+subprocesses.
 """
 
 from __future__ import annotations
@@ -77,12 +78,19 @@ def venv_python(tmp_path_factory: pytest.TempPathFactory) -> Path:
     shutil.copytree(EXAMPLE, source,
                     ignore=shutil.ignore_patterns("build", "dist", "*.egg-info", "__pycache__"))
     venv = root / "venv"
-    # --without-pip: the venv uses the pip and setuptools it sees through
-    # --system-site-packages. With pip seeded by ensurepip the venv would also get ensurepip's
-    # old setuptools, which shadows the system one and (without 'wheel') cannot build a wheel.
-    _run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip", str(venv)],
-         cwd=root)
+    # The new venv sees the running interpreter's site-packages (so trajbench and its
+    # dependencies are there, nothing is downloaded), whether that interpreter is the system
+    # Python or itself a venv: --system-site-packages alone would only reach the base Python.
+    # --without-pip: ensurepip's old setuptools would shadow the parent's and cannot build a
+    # wheel without 'wheel'; the parent's pip and setuptools are used instead.
+    _run([sys.executable, "-m", "venv", "--without-pip", str(venv)], cwd=root)
     python = venv / ("Scripts" if os.name == "nt" else "bin") / "python"
+    site_dir = _run([str(python), "-c", "import sysconfig; print(sysconfig.get_path('purelib'))"],
+                    cwd=root).stdout.strip()
+    parents = [p for p in sys.path if p.endswith("site-packages") and Path(p).is_dir()]
+    (Path(site_dir) / "_parent_site.pth").write_text(
+        "import site; " + "; ".join(f"site.addsitedir({p!r})" for p in parents) + "\n"
+    )
     _run([str(python), "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
           str(source)], cwd=root)
     return python
