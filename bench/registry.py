@@ -110,6 +110,10 @@ def _base_class(kind: str) -> type | None:
         from bench.problem import Problem
 
         return Problem
+    if kind == "refiner":
+        from bench.refiner import Refiner
+
+        return Refiner
     return None
 
 

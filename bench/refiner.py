@@ -1,0 +1,181 @@
+"""The Refiner base class: a candidate x0 for P_y in, a locally optimal x or an honest failure out.
+
+Success follows qpbenchmark's rule: the solver says it converged AND an independent check
+agrees, here the problem's own violation V(x, y) (computed by the problem, not the solver)
+below the problem's feasibility tolerance.
+
+A refiner builds its solver once per problem (parametric in y, through
+:meth:`bench.problem.Problem.symbolic` or the lifted NLP) and reuses it for every (y, x0);
+that set-up is timed separately and never counted in a solve.
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from typing import Any, ClassVar, Literal, get_args
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from bench.errors import ConfigError
+from bench.problem import Problem, validation_message
+
+Status = Literal["converged", "infeasible", "max_iter", "time_limit", "diverged", "error"]
+STATUSES: tuple[str, ...] = get_args(Status)
+
+
+class RefinerSettings(BaseModel):
+    """Settings every refiner has; a refiner subclasses this with its own."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    max_iter: int = Field(1000, ge=1, description="Iteration limit of one solve.")
+    time_limit_s: float = Field(10.0, gt=0.0, description="Wall-time limit of one solve.")
+
+
+@dataclass
+class SolverOutcome:
+    """What a refiner's solver reports, before the independent check."""
+
+    x: np.ndarray
+    status: Status
+    message: str
+    iterations: int
+    solve_time_s: float
+
+
+@dataclass
+class RefineResult:
+    """One refinement: the solver's account and the problem's independent check."""
+
+    x: np.ndarray
+    status: Status
+    success: bool
+    message: str
+    solve_time_s: float
+    setup_time_s: float
+    iterations: int
+    objective: float
+    violation: float
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["x"] = [float(v) for v in self.x]
+        return out
+
+
+class Refiner(abc.ABC):
+    """Turns a candidate into a locally optimal solution of P_y (or a classified failure)."""
+
+    name: ClassVar[str]
+    description: ClassVar[str]
+    Settings: ClassVar[type[RefinerSettings]] = RefinerSettings
+
+    def __init__(self, settings: RefinerSettings | Mapping[str, Any] | None = None) -> None:
+        if settings is None:
+            settings = self.Settings()
+        elif isinstance(settings, Mapping):
+            try:
+                settings = self.Settings(**settings)
+            except ValidationError as err:
+                raise ConfigError(
+                    f"invalid settings for refiner '{self.name}': {validation_message(err)}"
+                ) from None
+        self.settings = settings
+        self._prepared: dict[int, tuple[Problem, Any, float]] = {}
+
+    @classmethod
+    def skip(cls) -> str | None:
+        """Why this refiner cannot run here (e.g. an optional dependency is missing), or None."""
+        return None
+
+    # ---- what a subclass provides -------------------------------------------------------
+    @abc.abstractmethod
+    def build(self, problem: Problem) -> Any:
+        """The solver for ``problem``, parametric in y; called once per problem."""
+
+    @abc.abstractmethod
+    def solve(self, problem: Problem, built: Any, y: np.ndarray, x0: np.ndarray) -> SolverOutcome:
+        """One solve from x0 for parameters y, with its own wall time measured inside."""
+
+    # ---- the public entry point -----------------------------------------------------------
+    def prepare(self, problem: Problem) -> float:
+        """Build (once) the solver for ``problem``; returns the build time in seconds."""
+        key = id(problem)
+        if key not in self._prepared:
+            start = time.perf_counter()
+            built = self.build(problem)
+            # keep the problem alive so its id is not reused while the entry exists
+            self._prepared[key] = (problem, built, time.perf_counter() - start)
+        return self._prepared[key][2]
+
+    def refine(self, problem: Problem, y: Any, x0: Any) -> RefineResult:
+        """Refine x0 for P_y. Bad input (wrong length, NaN) gives status ``error``, not a crash."""
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        y = np.asarray(y, dtype=float).reshape(-1)
+        problem_error = _input_error(problem, y, x0)
+        if problem_error:
+            return self._failed(x0, problem_error)
+        setup = self.prepare(problem)
+        outcome = self.solve(problem, self._prepared[id(problem)][1], y, x0)
+        x = np.asarray(outcome.x, dtype=float).reshape(-1)
+        if x.shape != (problem.n,):
+            return self._failed(x0, f"solver returned x of shape {x.shape}, not ({problem.n},)",
+                                outcome)
+        objective, violation = _check(problem, x, y)
+        success = outcome.status == "converged" and violation < problem.settings.feasibility_tol
+        return RefineResult(
+            x=x, status=outcome.status, success=bool(success), message=outcome.message,
+            solve_time_s=outcome.solve_time_s, setup_time_s=setup,
+            iterations=outcome.iterations, objective=objective, violation=violation,
+        )
+
+    def _failed(self, x0: np.ndarray, message: str,
+                outcome: SolverOutcome | None = None) -> RefineResult:
+        return RefineResult(
+            x=x0, status="error", success=False, message=message,
+            solve_time_s=outcome.solve_time_s if outcome else 0.0, setup_time_s=0.0,
+            iterations=outcome.iterations if outcome else 0, objective=math.nan,
+            violation=math.inf,
+        )
+
+    def describe(self) -> dict[str, Any]:
+        """Name, description and settings with their defaults (``bench describe-refiner``)."""
+        fields = {}
+        for key, info in self.Settings.model_fields.items():
+            fields[key] = {"value": getattr(self.settings, key), "default": info.default,
+                           "description": info.description or ""}
+        return {"name": self.name, "description": self.description, "settings": fields,
+                "skip": self.skip()}
+
+
+def _input_error(problem: Problem, y: np.ndarray, x0: np.ndarray) -> str:
+    if x0.shape != (problem.n,):
+        return f"x0 has {x0.size} values; {problem.name} needs {problem.n}"
+    if y.shape != (problem.k,):
+        return f"y has {y.size} values; {problem.name} needs {problem.k}"
+    if not np.all(np.isfinite(x0)):
+        return "x0 has non-finite entries (NaN or inf)"
+    if not np.all(np.isfinite(y)):
+        return "y has non-finite entries (NaN or inf)"
+    return ""
+
+
+def _check(problem: Problem, x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """J and V at x by the problem itself, independently of the solver."""
+    if not np.all(np.isfinite(x)):
+        return math.nan, math.inf
+    objective = float(problem.symbolic().functions["objective"](x, y))
+    return objective, problem.violation_casadi(x, y)
+
+
+def timed(fn: Any, *args: Any, **kwargs: Any) -> tuple[Any, float]:
+    """(fn(*args, **kwargs), wall seconds)."""
+    start = time.perf_counter()
+    out = fn(*args, **kwargs)
+    return out, time.perf_counter() - start
