@@ -10,6 +10,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, NoReturn
 
 from bench.errors import BenchError, ConfigError
@@ -78,6 +79,79 @@ def _cmd_describe(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_describe_refiner(args: argparse.Namespace) -> int:
+    from bench.registry import load
+
+    refiner = load("refiner", args.refiner)(parse_settings(args.set) or None)
+    info = refiner.describe()
+    if args.json:
+        print(json.dumps(info, indent=2, default=str))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    console.print(f"[bold]{info['name']}[/]: {info['description']}")
+    if info["skip"]:
+        console.print(f"[yellow]not installed[/]: {info['skip']}")
+    table = Table(title="settings", title_justify="left")
+    for column in ("setting", "value", "default", "meaning"):
+        table.add_column(column)
+    for key, field in info["settings"].items():
+        table.add_row(key, str(field["value"]), str(field["default"]), field["description"])
+    console.print(table)
+    return 0
+
+
+def _cmd_solve(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from bench.errors import BenchError
+    from bench.registry import create_problem, load
+
+    problem = create_problem(args.problem, parse_settings(args.set))
+    refiner = load("refiner", args.refiner)(parse_settings(args.refiner_set) or None)
+    reason = refiner.skip()
+    if reason:
+        raise BenchError(f"refiner '{args.refiner}' is not installed: {reason}")
+    generator = load("generator", args.init)()
+    if args.plot and not Path(args.plot).resolve().parent.is_dir():
+        raise BenchError(f"--plot: folder {Path(args.plot).parent} does not exist")
+    y = problem.sample_params(np.random.default_rng(args.seed), 1)
+    x0 = generator.sample(problem, y, 1, seed=args.seed)[0, 0]
+    result = refiner.refine(problem, y[0], x0)
+    report = {
+        "problem": problem.name, "seed": args.seed, "init": args.init, "refiner": refiner.name,
+        "y": y[0].tolist(), "x0": x0.tolist(), "x": result.x.tolist(),
+        "status": result.status, "success": result.success, "message": result.message,
+        "objective": result.objective, "violation": result.violation,
+        "violation_x0": float(problem.violation(x0[None], y[0])[0]),
+        "solve_time_s": result.solve_time_s, "setup_time_s": result.setup_time_s,
+        "iterations": result.iterations,
+    }
+    if args.plot:
+        from bench.plot import plot_trajectories
+
+        plot_trajectories(problem, y[0], [(f"{args.init} start", x0),
+                                          (f"{refiner.name}: {result.status}", result.x)],
+                          args.plot, title=f"{problem.name}, seed {args.seed}")
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    from rich.console import Console
+
+    colour = "green" if result.success else "red"
+    Console().print(
+        f"{problem.name} seed {args.seed}: {args.init} start (V = {report['violation_x0']:.4g})"
+        f" -> {refiner.name} [{colour}]{result.status}[/] ({result.message}); "
+        f"success {result.success}; J = {result.objective:.6g}, V = {result.violation:.3g}; "
+        f"{result.iterations} iterations in {1e3 * result.solve_time_s:.1f} ms "
+        f"(setup {1e3 * result.setup_time_s:.0f} ms)"
+        + (f"; plot: {args.plot}" if args.plot else "")
+    )
+    return 0
+
+
 def _print_description(info: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -135,6 +209,26 @@ def build_parser() -> argparse.ArgumentParser:
     p_desc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a problem setting, e.g. --set horizon=20")
     p_desc.set_defaults(func=_cmd_describe)
+
+    p_dref = sub.add_parser("describe-refiner", help="a refiner's settings and defaults")
+    p_dref.add_argument("refiner", help="registered refiner name (see 'bench list')")
+    p_dref.add_argument("--json", action="store_true", help="machine-readable output")
+    p_dref.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a refiner setting")
+    p_dref.set_defaults(func=_cmd_describe_refiner)
+
+    p_solve = sub.add_parser("solve", help="refine one start on one seeded problem instance")
+    p_solve.add_argument("--problem", required=True)
+    p_solve.add_argument("--seed", type=int, default=0, help="draws the instance and the start")
+    p_solve.add_argument("--refiner", default="ipopt")
+    p_solve.add_argument("--init", default="uniform", help="generator giving the start")
+    p_solve.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p_solve.add_argument("--plot", metavar="PNG", help="draw start and result")
+    p_solve.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                         help="override a problem setting")
+    p_solve.add_argument("--refiner-set", action="append", default=[], metavar="KEY=VALUE",
+                         help="override a refiner setting, e.g. hessian=limited-memory")
+    p_solve.set_defaults(func=_cmd_solve)
     return parser
 
 

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
@@ -56,6 +56,20 @@ class OCPSettings(ProblemSettings):
         if self.t_min >= self.t_max:
             raise ValueError(f"t_min ({self.t_min}) must be below t_max ({self.t_max})")
         return self
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What a plot of one instance draws: obstacles and goals as discs, the moving bodies.
+
+    ``bodies`` gives, for each body, the state indices of its (x, y) position.
+    """
+
+    bodies: list[tuple[int, int]]
+    body_radius: float = 0.0
+    obstacles: list[tuple[float, float, float]] = field(default_factory=list)
+    goals: list[tuple[float, float, float]] = field(default_factory=list)
+    limits: tuple[float, float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -119,6 +133,10 @@ class OptimalControlProblem(Problem):
     def cost(self, t: Any, s_final: Sequence[Any], y: Sequence[Any], ops: Ops) -> Any:
         """J; minimum final time unless a subclass says otherwise."""
         return t
+
+    def scene(self, y: np.ndarray) -> Scene:
+        """The instance as a picture; by default one body at state indices (0, 1)."""
+        return Scene(bodies=[(0, 1)])
 
     def cost_formula(self) -> str:
         return "J = t (minimum final time)"

@@ -148,7 +148,8 @@ class Refiner(abc.ABC):
         """Name, description and settings with their defaults (``bench describe-refiner``)."""
         fields = {}
         for key, info in self.Settings.model_fields.items():
-            fields[key] = {"value": getattr(self.settings, key), "default": info.default,
+            fields[key] = {"value": getattr(self.settings, key),
+                           "default": info.get_default(call_default_factory=True),
                            "description": info.description or ""}
         return {"name": self.name, "description": self.description, "settings": fields,
                 "skip": self.skip()}

@@ -114,7 +114,9 @@ def _base_class(kind: str) -> type | None:
         from bench.refiner import Refiner
 
         return Refiner
-    return None
+    from bench.generator import Generator
+
+    return Generator
 
 
 def describe_all(kind: str) -> list[PluginInfo]:
@@ -129,8 +131,14 @@ def describe_all(kind: str) -> list[PluginInfo]:
             out.append(PluginInfo(**common, status=err.status, description="", reason=str(err)))
             continue
         description = getattr(obj, "description", None) or (obj.__doc__ or "").strip()
-        out.append(PluginInfo(**common, status="ok",
-                              description=description.splitlines()[0] if description else ""))
+        description = description.splitlines()[0] if description else ""
+        skip = getattr(obj, "skip", None)
+        reason = skip() if callable(skip) else None
+        if reason:  # importable, but an optional dependency is missing
+            out.append(PluginInfo(**common, status="not installed", description=description,
+                                  reason=f"{kind} '{name}' is not installed: {reason}"))
+            continue
+        out.append(PluginInfo(**common, status="ok", description=description))
     for ep in shadowed:
         winner = registered[ep.name]
         out.append(PluginInfo(**_common(kind, ep), status="broken", description="",

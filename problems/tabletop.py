@@ -15,7 +15,7 @@ import numpy as np
 from pydantic import Field
 
 from bench.backend import Ops
-from bench.ocp import OCPSettings, OptimalControlProblem
+from bench.ocp import OCPSettings, OptimalControlProblem, Scene
 from bench.problem import ParamSpec
 from bench.sampling import draw_until_admissible
 
@@ -100,6 +100,13 @@ class Tabletop(OptimalControlProblem):
             )
             out[row] = np.concatenate([centres.reshape(-1), radii, goal])
         return out
+
+    def scene(self, y: np.ndarray) -> Scene:
+        y = np.asarray(y, float)
+        obstacles = [(*self._centre(y, i), self._radius(y, i)) for i in range(N_OBSTACLES)]
+        return Scene(bodies=[(0, 1)], body_radius=self.settings.effector_radius,
+                     obstacles=obstacles, goals=[(*self._goal(y), self.settings.goal_radius)],
+                     limits=(0.0, 10.0, 0.0, 10.0))
 
     def initial_state(self, y: Sequence[Any], ops: Ops) -> list[Any]:
         return list(self.settings.start)

@@ -16,7 +16,7 @@ import numpy as np
 from pydantic import Field
 
 from bench.backend import Ops
-from bench.ocp import OCPSettings, OptimalControlProblem
+from bench.ocp import OCPSettings, OptimalControlProblem, Scene
 from bench.problem import ParamSpec
 from bench.sampling import draw_until_admissible
 
@@ -78,6 +78,14 @@ class TwoCar(OptimalControlProblem):
             centres, radii = draw_until_admissible(draw, protected, s.clearance, self.name)
             out[row] = np.concatenate([centres.reshape(-1), radii])
         return out
+
+    def scene(self, y: np.ndarray) -> Scene:
+        y = np.asarray(y, float)
+        st = self.settings
+        obstacles = [(y[2 * j], y[2 * j + 1], y[2 * N_OBSTACLES + j]) for j in range(N_OBSTACLES)]
+        return Scene(bodies=[(0, 1), (4, 5)], body_radius=st.car_radius, obstacles=obstacles,
+                     goals=[(gx, gy, st.goal_radius) for gx, gy in st.goals],
+                     limits=(-1.0, 11.0, -1.0, 11.0))
 
     def initial_state(self, y: Sequence[Any], ops: Ops) -> list[Any]:
         (x1, y1), (x2, y2) = self.settings.starts

@@ -1,0 +1,151 @@
+"""IPOPT through CasADi's ``nlpsol``: one parametric solver per problem (y is CasADi's ``p``).
+
+Two transcriptions of the same NLP: ``multiple_shooting`` lifts the states into the decision
+vector (sparse Jacobian and Hessian; initialised by rolling the candidate's controls out) and
+``single_shooting`` solves over the paper's x directly (dense). The result is always the
+problem's own x.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from bench.ocp import LiftedNLP
+from bench.problem import Problem, SymbolicNLP
+from bench.refiner import Refiner, RefinerSettings, SolverOutcome, Status
+
+# IPOPT's return_status (CasADi's stats()["return_status"]) -> the fixed taxonomy.
+STATUS_MAP: dict[str, Status] = {
+    "Solve_Succeeded": "converged",
+    "Solved_To_Acceptable_Level": "converged",
+    "Infeasible_Problem_Detected": "infeasible",
+    "Restoration_Failed": "infeasible",
+    "Maximum_Iterations_Exceeded": "max_iter",
+    "Maximum_WallTime_Exceeded": "time_limit",
+    "Maximum_CpuTime_Exceeded": "time_limit",
+    "Diverging_Iterates": "diverged",
+    "Search_Direction_Becomes_Too_Small": "diverged",
+}
+
+# Options that let a good start stay good when no duals come with it: a small initial barrier
+# parameter, so the first iterates are not pulled towards the analytic centre, and a small push
+# off the bounds. Measured on 2 cores (benchmarks/refiners.py has the comparison): from solutions
+# perturbed by N(0, 0.05) on the controls, tabletop 16 ms / 14 iterations against 23 ms / 19
+# with IPOPT's defaults; from the exact solution 9 ms / 6 against 24 ms / 18. Uniform starts
+# are not hurt (tabletop 11/20 vs 12/20 converged, two-car 20/20 both), so it is the default.
+WARM_PROFILE: dict[str, Any] = {
+    "mu_init": 1e-4,
+    "bound_push": 1e-6,
+    "bound_frac": 1e-6,
+    "mu_strategy": "monotone",
+}
+
+
+class IpoptSettings(RefinerSettings):
+    """IPOPT's settings as trajbench exposes them; ``options`` passes any other IPOPT option."""
+
+    transcription: Literal["multiple_shooting", "single_shooting"] = Field(
+        "multiple_shooting", description="States lifted into the NLP, or the paper's x only."
+    )
+    hessian: Literal["exact", "limited-memory"] = Field(
+        "exact", description="Exact Lagrangian Hessian or L-BFGS (hessian_approximation)."
+    )
+    start_profile: Literal["default", "warm"] = Field(
+        "warm",
+        description="'warm': options that exploit a good primal start without duals "
+        "(small mu_init, small bound push); 'default': IPOPT's own.",
+    )
+    tol: float = Field(1e-6, gt=0.0, description="IPOPT's overall (scaled KKT) tolerance.")
+    constr_viol_tol: float = Field(1e-6, gt=0.0, description="Absolute constraint violation.")
+    linear_solver: str = Field("mumps", description="IPOPT's sparse linear solver.")
+    options: dict[str, Any] = Field(
+        default_factory=dict, description="Further IPOPT options, e.g. {'mu_init': 1e-2}."
+    )
+
+
+@dataclass
+class _Built:
+    solver: Any
+    nlp: SymbolicNLP
+    lbg: np.ndarray
+    ubg: np.ndarray
+
+
+class IpoptRefiner(Refiner):
+    """IPOPT (interior point) via CasADi, exact Hessian, multiple shooting by default."""
+
+    name = "ipopt"
+    description = "IPOPT through CasADi nlpsol; multiple or single shooting, exact or L-BFGS"
+    Settings = IpoptSettings
+    settings: IpoptSettings
+
+    def ipopt_options(self) -> dict[str, Any]:
+        s = self.settings
+        options: dict[str, Any] = {
+            "print_level": 0,
+            "sb": "yes",
+            "tol": s.tol,
+            "constr_viol_tol": s.constr_viol_tol,
+            "max_iter": s.max_iter,
+            "max_wall_time": s.time_limit_s,
+            "linear_solver": s.linear_solver,
+            "hessian_approximation": s.hessian,
+        }
+        if s.start_profile == "warm":
+            options.update(WARM_PROFILE)
+        options.update(s.options)
+        return options
+
+    def build(self, problem: Problem) -> _Built:
+        import casadi as ca
+
+        nlp: SymbolicNLP
+        if self.settings.transcription == "multiple_shooting":
+            lift = getattr(problem, "multiple_shooting", None)
+            nlp = lift() if lift is not None else problem.symbolic()
+        else:
+            nlp = problem.symbolic()
+        n_ineq, n_eq = nlp.ineq.shape[0], nlp.eq.shape[0]
+        solver = ca.nlpsol(
+            f"ipopt_{problem.name}", "ipopt",
+            {"x": nlp.w, "p": nlp.y, "f": nlp.objective, "g": ca.vertcat(nlp.ineq, nlp.eq)},
+            {"ipopt": self.ipopt_options(), "print_time": False, "error_on_fail": False},
+        )
+        lbg = np.concatenate([np.full(n_ineq, -np.inf), np.zeros(n_eq)])
+        ubg = np.zeros(n_ineq + n_eq)
+        return _Built(solver=solver, nlp=nlp, lbg=lbg, ubg=ubg)
+
+    def solve(self, problem: Problem, built: _Built, y: np.ndarray,
+              x0: np.ndarray) -> SolverOutcome:
+        nlp = built.nlp
+        w0 = nlp.lift(x0, y) if isinstance(nlp, LiftedNLP) else x0
+        start = time.perf_counter()
+        try:
+            solution = built.solver(x0=w0, p=y, lbx=nlp.lower, ubx=nlp.upper,
+                                    lbg=built.lbg, ubg=built.ubg)
+        except RuntimeError as err:  # CasADi raises on evaluation errors it cannot recover
+            return SolverOutcome(x=x0, status="error", message=str(err).splitlines()[0],
+                                 iterations=0, solve_time_s=time.perf_counter() - start)
+        elapsed = time.perf_counter() - start
+        stats = built.solver.stats()
+        message = str(stats.get("return_status", "unknown"))
+        w = np.asarray(solution["x"]).reshape(-1)
+        x = nlp.project(w) if isinstance(nlp, LiftedNLP) else w
+        status = STATUS_MAP.get(message, "error")
+        if status == "converged" and not np.all(np.isfinite(x)):
+            status = "error"
+        return SolverOutcome(x=x, status=status, message=message,
+                             iterations=int(stats.get("iter_count", 0)),
+                             solve_time_s=_solver_time(stats, elapsed))
+
+
+def _solver_time(stats: dict[str, Any], elapsed: float) -> float:
+    """Wall time of the solve itself: CasADi's own total when it reports one."""
+    total = stats.get("t_wall_total")
+    return float(total) if total is not None and math.isfinite(total) else elapsed
