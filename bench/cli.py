@@ -152,6 +152,121 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     return 0
 
 
+def _execution(args: argparse.Namespace):
+    from pydantic import ValidationError
+
+    from bench.execution import ExecutionSettings
+    from bench.problem import validation_message
+
+    values = {"scheduler": args.scheduler, "dask_local": args.dask_local}
+    if args.workers is not None:
+        values["workers"] = args.workers
+    try:
+        return ExecutionSettings(**values)
+    except ValidationError as err:
+        raise ConfigError(f"invalid execution settings: {validation_message(err)}") from None
+
+
+def _add_execution_args(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("where the solves run")
+    group.add_argument("--workers", type=int, help="local processes (default: CPU count)")
+    group.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler")
+    group.add_argument("--dask-local", type=int, metavar="N", help="start a Dask LocalCluster")
+
+
+def _cmd_data(args: argparse.Namespace) -> int:
+    if args.action == "info":
+        return _cmd_data_info(args)
+    if args.action is not None or args.path is not None:
+        raise ConfigError("usage: bench data --problem NAME ... or bench data info PATH")
+    if not args.problem:
+        raise ConfigError("bench data needs --problem (see 'bench list')")
+    from bench import data
+    from bench.registry import create_problem, load
+
+    problem = create_problem(args.problem, parse_settings(args.set))
+    refiner = load("refiner", args.refiner)(parse_settings(args.refiner_set) or None)
+    sizes = {"problems": 100, "starts": 10, "max_final_time": None}
+    if args.preset:
+        if args.preset not in data.PRESETS or problem.name not in data.PRESETS[args.preset]:
+            raise ConfigError(f"no preset '{args.preset}' for problem '{problem.name}'")
+        sizes.update(data.PRESETS[args.preset][problem.name])
+    for key in sizes:
+        if getattr(args, key) is not None:
+            sizes[key] = getattr(args, key)
+    try:
+        spec = data.GenerationSpec(
+            problem=problem.name, problem_settings=problem.settings.model_dump(mode="json"),
+            refiner=refiner.name, refiner_settings=refiner.settings.model_dump(mode="json"),
+            seed=args.seed, problems_per_shard=args.problems_per_shard, **sizes)
+    except Exception as err:  # pydantic's ValidationError
+        raise ConfigError(f"invalid dataset settings: {err}") from None
+    out = Path(args.out or f"data/{problem.name}-seed{args.seed}")
+    execution = _execution(args)
+    meta = data.prepare(spec, out, resume=args.resume)
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    console = Console(stderr=True)
+    console.print(f"{problem.name}: {spec.problems} problems x {spec.starts} starts with "
+                  f"{refiner.name} on a {execution.label} -> {out}")
+    columns = (TextColumn("solving"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"),
+               TimeRemainingColumn())
+    import time as _time
+
+    started = _time.perf_counter()
+    with Progress(*columns, console=console, transient=False) as bar:
+        task = bar.add_task("solve", total=spec.problems * spec.starts, rate="")
+
+        def on_progress(done: int, total: int, progress: data.Progress) -> None:
+            elapsed = max(_time.perf_counter() - started, 1e-9)
+            share = progress.successes / progress.solves if progress.solves else 0.0
+            bar.update(task, completed=done,
+                       rate=f"{progress.solves / elapsed:.1f} solves/s, {share:.0%} succeeded")
+
+        meta = data.generate(spec, out, execution, resume=args.resume,
+                             on_progress=on_progress, meta=meta)
+    console.print(f"{out}: {meta.rows} solves, {meta.kept} kept, statuses {meta.status_counts}")
+    return 0
+
+
+def _cmd_data_info(args: argparse.Namespace) -> int:
+    from bench import data
+
+    if not args.path:
+        raise ConfigError("usage: bench data info PATH")
+    info = data.summary(Path(args.path))
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    console.print(f"[bold]{info['path']}[/]: {info['problem']} solved by {info['refiner']}, "
+                  f"seed {info['seed']}, {'complete' if info['complete'] else 'INCOMPLETE'}")
+    console.print(f"{info['problems']}/{info['problems_planned']} problems, "
+                  f"{info['rows']}/{info['rows_planned']} solves, {info['kept']} kept")
+    console.print("statuses: " + ", ".join(f"{k} {v}" for k, v in info["status_counts"].items()))
+    table = Table(title="statistics", title_justify="left")
+    for column in ("quantity", "mean", "std", "min", "p25", "median", "p75", "max"):
+        table.add_column(column)
+    for label, key in (("objective (kept)", "objective"), ("solve time s", "solve_time_s")):
+        stats = info[key]
+        table.add_row(label, *(f"{stats[c]:.4g}" for c in
+                               ("mean", "std", "min", "p25", "median", "p75", "max")))
+    console.print(table)
+    return 0
+
+
 def _print_description(info: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -229,6 +344,28 @@ def build_parser() -> argparse.ArgumentParser:
     p_solve.add_argument("--refiner-set", action="append", default=[], metavar="KEY=VALUE",
                          help="override a refiner setting, e.g. hessian=limited-memory")
     p_solve.set_defaults(func=_cmd_solve)
+
+    p_data = sub.add_parser("data", help="make a training dataset, or 'data info PATH'")
+    p_data.add_argument("action", nargs="?", help="'info' to summarise a dataset")
+    p_data.add_argument("path", nargs="?", help="dataset directory (with 'info')")
+    p_data.add_argument("--problem")
+    p_data.add_argument("--problems", type=int, help="problem instances (default 100)")
+    p_data.add_argument("--starts", type=int, help="uniform starts per instance (default 10)")
+    p_data.add_argument("--seed", type=int, default=0, help="seed of the training stream")
+    p_data.add_argument("--refiner", default="ipopt")
+    p_data.add_argument("--out", help="dataset directory (default data/PROBLEM-seedS)")
+    p_data.add_argument("--resume", action="store_true", help="finish an interrupted dataset")
+    p_data.add_argument("--preset", choices=["paper"], help="the paper's scale")
+    p_data.add_argument("--max-final-time", type=float,
+                        help="drop solutions with t above this (authors: 12 for two-car)")
+    p_data.add_argument("--problems-per-shard", type=int, default=4)
+    p_data.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a problem setting")
+    p_data.add_argument("--refiner-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a refiner setting")
+    p_data.add_argument("--json", action="store_true", help="with 'info': JSON output")
+    _add_execution_args(p_data)
+    p_data.set_defaults(func=_cmd_data)
     return parser
 
 

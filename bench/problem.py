@@ -343,9 +343,9 @@ class Problem(abc.ABC):
         import torch
 
         if isinstance(x, np.ndarray):
-            x = torch.from_numpy(np.asarray(x, dtype=np.float64))
+            x = torch.from_numpy(_writable(x))
         if isinstance(y, np.ndarray):
-            y = torch.from_numpy(np.asarray(y, dtype=np.float64))
+            y = torch.from_numpy(_writable(y))
         if not torch.is_tensor(x) or not torch.is_tensor(y):
             raise ShapeError(f"{self.name}: x and y must be arrays or tensors")
         if not x.is_floating_point():
@@ -399,6 +399,12 @@ class Problem(abc.ABC):
             "formulas": self.formulas(),
             "settings": self.settings.model_dump(),
         }
+
+
+def _writable(a: np.ndarray) -> np.ndarray:
+    """float64 and writable (torch refuses to wrap read-only buffers, e.g. from Arrow)."""
+    a = np.asarray(a, dtype=np.float64)
+    return a if a.flags.writeable else a.copy()
 
 
 def validation_message(err: ValidationError) -> str:

@@ -1,0 +1,107 @@
+"""One execution layer for everything that solves many NLPs (datasets, benchmark runs).
+
+Tasks go to a ``concurrent.futures.Executor``: a local process pool by default, or a Dask
+distributed cluster (``--scheduler ADDRESS``, or ``--dask-local N`` for a LocalCluster). Each
+worker process builds a problem's solver once and reuses it for every task it gets, and runs
+with one BLAS thread: processes already use the cores, and with two OpenBLAS threads the same
+seeds were seen to reach different local minima.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from bench.errors import BenchError
+
+SINGLE_THREAD_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+                     "MKL_NUM_THREADS": "1"}
+
+
+class ExecutionSettings(BaseModel):
+    """Where tasks run. At most one of ``scheduler`` and ``dask_local`` is set."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    workers: int = Field(default_factory=lambda: os.cpu_count() or 1, ge=1,
+                         description="Processes of the local pool.")
+    scheduler: str | None = Field(None, description="Address of a running Dask scheduler.")
+    dask_local: int | None = Field(None, ge=1, description="Start a Dask LocalCluster of N.")
+
+    @model_validator(mode="after")
+    def _one_backend(self) -> ExecutionSettings:
+        if self.scheduler and self.dask_local:
+            raise ValueError("give either scheduler or dask_local, not both")
+        return self
+
+    @property
+    def label(self) -> str:
+        if self.scheduler:
+            return f"dask scheduler {self.scheduler}"
+        if self.dask_local:
+            return f"dask LocalCluster of {self.dask_local}"
+        return f"process pool of {self.workers}"
+
+
+def _init_worker() -> None:
+    os.environ.update(SINGLE_THREAD_ENV)
+    import torch
+
+    torch.set_num_threads(1)
+
+
+@contextlib.contextmanager
+def executor(settings: ExecutionSettings) -> Iterator[Executor]:
+    """An executor for ``settings``; shut down (and any cluster closed) on exit."""
+    if settings.scheduler or settings.dask_local:
+        with _dask_executor(settings) as ex:
+            yield ex
+        return
+    # Children inherit the environment, so BLAS reads one thread before numpy is imported.
+    saved = {key: os.environ.get(key) for key in SINGLE_THREAD_ENV}
+    os.environ.update(SINGLE_THREAD_ENV)
+    try:
+        import multiprocessing
+
+        pool = ProcessPoolExecutor(max_workers=settings.workers, initializer=_init_worker,
+                                   mp_context=multiprocessing.get_context("spawn"))
+    finally:
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+    try:
+        yield pool
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+@contextlib.contextmanager
+def _dask_executor(settings: ExecutionSettings) -> Iterator[Executor]:
+    try:
+        from distributed import Client, LocalCluster
+    except ModuleNotFoundError:
+        raise BenchError("Dask is not installed: pip install 'dask[distributed]'") from None
+    cluster: Any = None
+    try:
+        if settings.dask_local:
+            cluster = LocalCluster(n_workers=settings.dask_local, threads_per_worker=1,
+                                   processes=True, dashboard_address=None)
+            client = Client(cluster)
+        else:
+            client = Client(settings.scheduler, timeout=10)
+    except OSError as err:
+        raise BenchError(f"cannot reach the Dask scheduler {settings.scheduler}: {err}") from None
+    try:
+        client.run(_init_worker)
+        yield client.get_executor(pure=False)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()

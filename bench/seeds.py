@@ -1,0 +1,42 @@
+"""Seed streams: training and test problem parameters never overlap.
+
+Problem instance i of a stream is drawn from its own generator,
+``numpy.random.default_rng(SeedSequence([STREAM, seed, i]))``, so it does not depend on how
+many instances are drawn or on which worker draws them. Training data (``bench data``) use the
+``TRAIN`` stream and held-out problems (``bench solve``, ``bench run``) the ``TEST`` stream; two
+different SeedSequence entropies give independent streams, so a test y cannot repeat a
+training y (the authors instead started test seeds at 5000; tests/test_data.py checks ours).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from bench.problem import Problem
+
+TRAIN = 0x747261696E  # "train"
+TEST = 0x74657374  # "test"
+
+
+def instance_rng(stream: int, seed: int, index: int) -> np.random.Generator:
+    """The generator of problem instance ``index`` in ``stream`` for ``seed``."""
+    return np.random.default_rng(np.random.SeedSequence([stream, seed, index]))
+
+
+def params(problem: Problem, stream: int, seed: int, indices: range | list[int]) -> np.ndarray:
+    """Parameters y of the given instances, shape (len(indices), k)."""
+    rows = [problem.sample_params(instance_rng(stream, seed, i), 1)[0] for i in indices]
+    return np.asarray(rows, dtype=float).reshape(len(rows), problem.k)
+
+
+def training_params(problem: Problem, seed: int, m: int) -> np.ndarray:
+    return params(problem, TRAIN, seed, range(m))
+
+
+def held_out_params(problem: Problem, seed: int, m: int) -> np.ndarray:
+    return params(problem, TEST, seed, range(m))
+
+
+def start_seed(stream: int, seed: int, index: int, start: int) -> np.random.SeedSequence:
+    """The seed of start ``start`` for instance ``index``: independent of chunking."""
+    return np.random.SeedSequence([stream, seed, index, start, 1])

@@ -1,0 +1,151 @@
+"""`bench data`: the same rows whatever runs them, resumable after a kill, honest metadata."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench import data, seeds
+from bench.errors import BenchError
+from bench.execution import ExecutionSettings
+from bench.registry import create_problem
+from tests.conftest import run_bench
+
+SMALL = {"horizon": 20}
+
+
+def _spec(problems: int = 6, starts: int = 2, per_shard: int = 2, **extra) -> data.GenerationSpec:
+    problem = create_problem("tabletop", SMALL)
+    from bench.registry import load
+
+    refiner = load("refiner", "ipopt")()
+    return data.GenerationSpec(
+        problem="tabletop", problem_settings=problem.settings.model_dump(mode="json"),
+        refiner="ipopt", refiner_settings=refiner.settings.model_dump(mode="json"), seed=0,
+        problems=problems, starts=starts, problems_per_shard=per_shard, **extra)
+
+
+def _rows(path: Path) -> dict[str, list]:
+    table = data.read_rows(path)
+    columns = ("problem_index", "start", "status", "kept", "objective", "x", "y")
+    return {c: table[c].to_pylist() for c in columns}
+
+
+@pytest.fixture(scope="module")
+def one_worker(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("one") / "ds"
+    data.generate(_spec(), out, ExecutionSettings(workers=1))
+    return out
+
+
+def test_two_workers_make_the_same_dataset(one_worker, tmp_path):
+    out = tmp_path / "ds"
+    meta = data.generate(_spec(), out, ExecutionSettings(workers=2))
+    assert meta.complete and meta.rows == 12
+    assert _rows(out) == _rows(one_worker)
+
+
+def test_dask_local_cluster_makes_the_same_dataset(one_worker, tmp_path):
+    pytest.importorskip("distributed")
+    out = tmp_path / "ds"
+    data.generate(_spec(), out, ExecutionSettings(dask_local=2))
+    assert _rows(out) == _rows(one_worker)
+
+
+def test_killed_run_resumes_to_the_same_dataset(one_worker, tmp_path):
+    out = tmp_path / "ds"
+    args = ["data", "--problem", "tabletop", "--set", "horizon=20", "--problems", "6",
+            "--starts", "2", "--problems-per-shard", "2", "--workers", "1", "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "bench", *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not list(out.glob("shard-*.parquet")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    finished = len(list(out.glob("shard-*.parquet")))
+    assert 1 <= finished < 3, "the kill should land part-way"
+    assert not data.read_meta(out).complete
+    again = run_bench(*args)
+    assert again.returncode == 2 and "--resume" in again.stderr
+    resumed = run_bench(*args, "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert data.read_meta(out).complete
+    assert _rows(out) == _rows(one_worker)
+    assert not [p for p in out.iterdir() if p.name.startswith(".")], "temporary files left"
+
+
+def test_resume_with_other_settings_is_refused(one_worker):
+    with pytest.raises(BenchError, match="starts differ"):
+        data.generate(_spec(starts=3), one_worker, ExecutionSettings(workers=1), resume=True)
+    result = run_bench("data", "--problem", "twocar", "--problems", "2", "--out",
+                       str(one_worker), "--resume")
+    assert result.returncode == 2 and "problem" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+
+
+def test_info_reports_what_is_in_the_files(one_worker):
+    result = run_bench("data", "info", str(one_worker), "--json")
+    assert result.returncode == 0, result.stderr
+    info = json.loads(result.stdout)
+    rows = _rows(one_worker)
+    assert info["rows"] == len(rows["status"]) == 12 and info["problems"] == 6
+    assert info["kept"] == sum(rows["kept"])
+    assert info["status_counts"] == {s: rows["status"].count(s) for s in set(rows["status"])}
+    assert info["complete"] is True
+    kept = [o for o, k in zip(rows["objective"], rows["kept"], strict=True) if k]
+    assert info["objective"]["mean"] == pytest.approx(np.mean(kept))
+
+
+def test_loaded_dataset_holds_the_kept_solutions(one_worker):
+    problem = create_problem("tabletop", SMALL)
+    dataset = data.load_dataset(one_worker, problem)
+    assert dataset.x.shape == (dataset.meta.kept, problem.n)
+    assert dataset.y.shape == (dataset.meta.kept, problem.k)
+    assert np.all(problem.violation(dataset.x, dataset.y) < 1e-3)
+    with pytest.raises(BenchError, match="other 'tabletop' settings"):
+        data.load_dataset(one_worker, create_problem("tabletop"))
+    with pytest.raises(BenchError, match="of 'tabletop', not 'twocar'"):
+        data.load_dataset(one_worker, create_problem("twocar"))
+
+
+def test_final_time_cut_off_drops_slow_solutions(tmp_path):
+    out = tmp_path / "ds"
+    meta = data.generate(_spec(problems=2, per_shard=2, max_final_time=5.2), out,
+                         ExecutionSettings(workers=1))
+    table = data.read_rows(out)
+    for t, success, kept in zip([x[0] for x in table["x"].to_pylist()],
+                                table["success"].to_pylist(), table["kept"].to_pylist(),
+                                strict=True):
+        assert kept == (success and t <= 5.2)
+    assert meta.kept == sum(table["kept"].to_pylist())
+
+
+def test_corrupt_or_foreign_directories_are_one_line_errors(tmp_path):
+    (tmp_path / "metadata.json").write_text("{not json")
+    result = run_bench("data", "info", str(tmp_path))
+    assert result.returncode == 2 and "corrupt" in result.stderr
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "notes.txt").write_text("mine")
+    result = run_bench("data", "--problem", "tabletop", "--out", str(other))
+    assert result.returncode == 2 and "not a trajbench dataset" in result.stderr
+
+
+def test_training_and_test_streams_are_disjoint():
+    for name in ("tabletop", "twocar"):
+        problem = create_problem(name)
+        train = seeds.training_params(problem, 0, 300)
+        test = seeds.held_out_params(problem, 0, 300)
+        rows = {tuple(np.round(r, 12)) for r in train}
+        assert not any(tuple(np.round(r, 12)) in rows for r in test)
+        # an instance does not depend on how many are drawn
+        np.testing.assert_array_equal(seeds.training_params(problem, 0, 5), train[:5])
