@@ -104,8 +104,8 @@ def _cmd_describe_refiner(args: argparse.Namespace) -> int:
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:
-    import numpy as np
 
+    from bench import seeds
     from bench.errors import BenchError
     from bench.registry import create_problem, load
 
@@ -117,7 +117,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     generator = load("generator", args.init)()
     if args.plot and not Path(args.plot).resolve().parent.is_dir():
         raise BenchError(f"--plot: folder {Path(args.plot).parent} does not exist")
-    y = problem.sample_params(np.random.default_rng(args.seed), 1)
+    y = seeds.held_out_params(problem, args.seed, 1)
     x0 = generator.sample(problem, y, 1, seed=args.seed)[0, 0]
     result = refiner.refine(problem, y[0], x0)
     report = {
