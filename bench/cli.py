@@ -267,6 +267,116 @@ def _cmd_data_info(args: argparse.Namespace) -> int:
     return 0
 
 
+def _named_settings(pairs: Sequence[str], flag: str) -> dict[str, dict[str, Any]]:
+    """``NAME.KEY=VALUE`` pairs as {NAME: {KEY: VALUE}}."""
+    out: dict[str, dict[str, Any]] = {}
+    for pair in pairs:
+        name, dot, rest = pair.partition(".")
+        if not dot or "=" not in rest:
+            raise ConfigError(f"{flag} expects NAME.KEY=VALUE, got '{pair}'")
+        out.setdefault(name, {}).update(parse_settings([rest]))
+    return out
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from bench import runner
+
+    values: dict[str, Any] = runner.load_config_file(args.config) if args.config else {}
+    if args.resume:
+        run_dir = Path(args.resume)
+        if not (run_dir / runner.MANIFEST).is_file():
+            raise ConfigError(f"--resume: {run_dir} is not a benchmark run (no manifest.json)")
+        stored = runner.Manifest.model_validate_json((run_dir / runner.MANIFEST).read_text())
+        config = stored.config
+    else:
+        cli = {"problem": args.problem, "generators": args.generator, "refiners": args.refiner,
+               "problems": args.problems, "per_problem": args.per_problem, "seed": args.seed,
+               "seeds": args.seeds, "out": args.out, "run_id": args.run_id}
+        values.update({k: v for k, v in cli.items() if v is not None})
+        if args.set:
+            values["problem_settings"] = {**values.get("problem_settings", {}),
+                                          **parse_settings(args.set)}
+        for key, flag, pairs in (("generator_settings", "--generator-set", args.generator_set),
+                                 ("refiner_settings", "--refiner-set", args.refiner_set)):
+            for name, settings in _named_settings(pairs, flag).items():
+                values.setdefault(key, {}).setdefault(name, {}).update(settings)
+        if "problem" not in values:
+            raise ConfigError("bench run needs --problem (or 'problem' in --config)")
+        config = runner.make_config(values)
+        run_dir = None
+    execution = _execution(args)
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    console = Console(stderr=True)
+    command = "bench " + " ".join(sys.argv[1:]) if sys.argv[1:] else "bench run"
+
+    def on_start(manifest: Any, folder: Path) -> None:
+        skipped = "".join(f"\n  skipped {k}: {v}" for k, v in manifest.skipped_generators.items())
+        console.print(f"run {manifest.run_id}: {config.problem}, {config.problems} problems x "
+                      f"{config.per_problem} samples, generators {', '.join(manifest.generators)}"
+                      f", refiners {', '.join(config.refiners)} on a {execution.label} -> "
+                      f"{folder}{skipped}")
+
+    with Progress(TextColumn("refining"), BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                  console=console) as bar:
+        task = bar.add_task("refine", total=None)
+
+        def on_progress(done: int, total: int) -> None:
+            bar.update(task, completed=done, total=total)
+
+        run_dir = runner.run(config, execution, command=command, resume_dir=run_dir,
+                             on_progress=on_progress, on_start=on_start)
+    _report(run_dir, plots=not args.no_plots)
+    return 0
+
+
+def _report(run_dir: Path, plots: bool = True) -> None:
+    """Print the run's tables, write tables.md (and plots) beside its rows."""
+    from bench import tables
+    from bench.data import write_atomic
+    from bench.registry import create_problem
+    from bench.runner import read_results
+
+    manifest, rows = read_results(run_dir)
+    problem = create_problem(manifest.config.problem, manifest.config.problem_settings)
+    built = tables.all_tables(tables.Rows.from_table(rows), manifest.generators,
+                              manifest.config.refiners, problem.settings.feasibility_tol)
+    tables.print_rich(built)
+    text = tables.render_markdown(built)
+    if plots:
+        from bench.plot import plot_run
+
+        files = plot_run(run_dir)
+        text += "\n" + "\n".join(f"![{f.stem}](plots/{f.name})" for f in files) + "\n"
+    write_atomic(run_dir / "tables.md", text.encode())
+    print(f"rows: {run_dir / 'results.parquet'}; tables: {run_dir / 'tables.md'}")
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from bench.plot import plot_run
+
+    for file in plot_run(Path(args.run)):
+        print(file)
+    return 0
+
+
+def _cmd_leaderboard(args: argparse.Namespace) -> int:
+    from bench.leaderboard import write_leaderboards
+
+    for file in write_leaderboards(Path(args.results), Path(args.out), runs=args.run):
+        print(file)
+    return 0
+
+
 def _print_description(info: dict[str, Any]) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -366,6 +476,40 @@ def build_parser() -> argparse.ArgumentParser:
     p_data.add_argument("--json", action="store_true", help="with 'info': JSON output")
     _add_execution_args(p_data)
     p_data.set_defaults(func=_cmd_data)
+
+    p_run = sub.add_parser("run", help="the benchmark: generators x refiners, Tables 1 and 2")
+    p_run.add_argument("--problem")
+    p_run.add_argument("--generator", nargs="+", action="extend",
+                       help="generators (default: every ready one)")
+    p_run.add_argument("--refiner", nargs="+", action="extend",
+                       help="refiners (default: none ipopt; none is always run)")
+    p_run.add_argument("--problems", type=int, help="held-out problems M (default 10)")
+    p_run.add_argument("--per-problem", type=int, help="candidates K per problem (default 10)")
+    p_run.add_argument("--seed", type=int, help="held-out stream and sampling seed (default 0)")
+    p_run.add_argument("--seeds", type=int, nargs="+", help="model seeds (one model each)")
+    p_run.add_argument("--config", help="TOML or YAML file with any of these options")
+    p_run.add_argument("--resume", metavar="RUN", help="finish the run in folder RUN")
+    p_run.add_argument("--out", help="folder of runs (default results)")
+    p_run.add_argument("--run-id", help="name of the run folder (default: time and problem)")
+    p_run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a problem setting")
+    p_run.add_argument("--generator-set", action="append", default=[],
+                       metavar="NAME.KEY=VALUE", help="e.g. ddpm.steps=50")
+    p_run.add_argument("--refiner-set", action="append", default=[],
+                       metavar="NAME.KEY=VALUE", help="e.g. ipopt.hessian=limited-memory")
+    p_run.add_argument("--no-plots", action="store_true", help="skip the plots")
+    _add_execution_args(p_run)
+    p_run.set_defaults(func=_cmd_run)
+
+    p_plot = sub.add_parser("plot", help="plots of a finished run")
+    p_plot.add_argument("run", help="run folder, e.g. results/20261213-101500-twocar")
+    p_plot.set_defaults(func=_cmd_plot)
+
+    p_lead = sub.add_parser("leaderboard", help="regenerate leaderboards/*.md from runs")
+    p_lead.add_argument("--results", default="results", help="folder of runs")
+    p_lead.add_argument("--run", nargs="+", help="these runs (default: newest per problem)")
+    p_lead.add_argument("--out", default="leaderboards")
+    p_lead.set_defaults(func=_cmd_leaderboard)
     return parser
 
 

@@ -26,7 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from bench import __version__, seeds
 from bench.errors import BenchError
-from bench.execution import ExecutionSettings, executor
+from bench.execution import ExecutionSettings, executor, worker_objects
 
 FORMAT_VERSION = 1
 METADATA = "metadata.json"
@@ -109,27 +109,11 @@ def write_table_atomic(path: Path, table: Any) -> None:
 
 
 # ---- the worker side ----------------------------------------------------------------------
-_WORKER_CACHE: dict[str, tuple[Any, Any]] = {}
-
-
-def _objects(spec: GenerationSpec) -> tuple[Any, Any]:
-    """(problem, refiner) for this worker process, built once per spec and reused."""
-    key = spec.model_dump_json(include={"problem", "problem_settings", "refiner",
-                                        "refiner_settings"})
-    if key not in _WORKER_CACHE:
-        from bench.registry import create_problem, load
-
-        problem = create_problem(spec.problem, spec.problem_settings)
-        refiner = load("refiner", spec.refiner)(spec.refiner_settings or None)
-        refiner.prepare(problem)
-        _WORKER_CACHE[key] = (problem, refiner)
-    return _WORKER_CACHE[key]
-
-
 def solve_shard(spec_json: str, first: int, last: int) -> dict[str, np.ndarray]:
     """Solve every start of instances first..last-1 of the training stream (a worker task)."""
     spec = GenerationSpec.model_validate_json(spec_json)
-    problem, refiner = _objects(spec)
+    problem, refiner = worker_objects(spec.problem, spec.problem_settings, spec.refiner,
+                                      spec.refiner_settings)
     lower, upper = problem.bounds()
     indices = list(range(first, last))
     ys = seeds.params(problem, seeds.TRAIN, spec.seed, indices)

@@ -105,3 +105,22 @@ def _dask_executor(settings: ExecutionSettings) -> Iterator[Executor]:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+_WORKER_CACHE: dict[str, tuple[Any, Any]] = {}
+
+
+def worker_objects(problem: str, problem_settings: dict[str, Any], refiner: str,
+                   refiner_settings: dict[str, Any]) -> tuple[Any, Any]:
+    """(problem, refiner) for this worker process, built once and reused by every task."""
+    import json
+
+    key = json.dumps([problem, problem_settings, refiner, refiner_settings], sort_keys=True)
+    if key not in _WORKER_CACHE:
+        from bench.registry import create_problem, load
+
+        instance = create_problem(problem, problem_settings)
+        solver = load("refiner", refiner)(refiner_settings or None)
+        solver.prepare(instance)
+        _WORKER_CACHE[key] = (instance, solver)
+    return _WORKER_CACHE[key]

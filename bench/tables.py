@@ -1,0 +1,281 @@
+"""Tables derived from a run's rows: the paper's Tables 1 and 2, and what the paper lacks.
+
+Every number here is computed from ``results.parquet``; nothing is stored twice.
+
+* Table 1 (before refinement, per generator): V mean +- std, 25% quantile, feasible ratio in
+  per mille (V < feasibility tolerance), with a 95% bootstrap interval over test problems.
+* Table 2 (per generator x refiner): solve success ratio, solve time mean +- std, 25% quantile
+  and median over all attempts, with a 95% bootstrap interval of the success ratio.
+* Beyond the paper: best-of-K success (at least one of the K candidates of an instance
+  refines successfully), objective gap to the best solution found for the same instance by any
+  generator and refiner of the run, distinct local optima per instance, and, with several model
+  seeds, a 95% t-interval across models.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+BOOTSTRAP_RESAMPLES = 1000
+OPTIMUM_RTOL = 1e-4  # two solutions with objectives this close count as one local optimum
+
+# Student t quantiles (two-sided 95%) for small numbers of models.
+_T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306,
+        9: 2.262, 10: 2.228}
+
+
+@dataclass
+class Rows:
+    """The columns of a run's rows that the tables need, as numpy arrays."""
+
+    model_seed: np.ndarray
+    instance: np.ndarray
+    generator: np.ndarray
+    refiner: np.ndarray
+    sample: np.ndarray
+    v_before: np.ndarray
+    success: np.ndarray
+    solve_time_s: np.ndarray
+    iterations: np.ndarray
+    objective: np.ndarray
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def from_table(cls, table: Any) -> Rows:
+        def col(name: str) -> np.ndarray:
+            return np.asarray(table[name].to_numpy(zero_copy_only=False))
+
+        return cls(**{name: col(name) for name in (
+            "model_seed", "instance", "generator", "refiner", "sample", "v_before", "success",
+            "solve_time_s", "iterations", "objective")})
+
+    def where(self, mask: np.ndarray) -> Rows:
+        return Rows(**{k: getattr(self, k)[mask] for k in (
+            "model_seed", "instance", "generator", "refiner", "sample", "v_before", "success",
+            "solve_time_s", "iterations", "objective")})
+
+    def __len__(self) -> int:
+        return len(self.instance)
+
+
+def bootstrap_ci(rows: Rows, metric: Callable[[Rows], float],
+                 seed: int = 0) -> tuple[float, float]:
+    """95% percentile interval of ``metric`` under resampling of test problems (instances)."""
+    instances = np.unique(rows.instance)
+    if len(instances) < 2:
+        return math.nan, math.nan
+    groups = {i: np.flatnonzero(rows.instance == i) for i in instances}
+    rng = np.random.default_rng(seed)
+    values = []
+    for _ in range(BOOTSTRAP_RESAMPLES):
+        chosen = rng.choice(instances, size=len(instances), replace=True)
+        values.append(metric(rows.where(np.concatenate([groups[i] for i in chosen]))))
+    low, high = np.quantile(values, [0.025, 0.975])
+    return float(low), float(high)
+
+
+def across_models(rows: Rows, metric: Callable[[Rows], float]) -> tuple[float, float] | None:
+    """Mean +- 95% t half-width of ``metric`` across model seeds (None for one model)."""
+    models = np.unique(rows.model_seed)
+    if len(models) < 2:
+        return None
+    values = np.array([metric(rows.where(rows.model_seed == m)) for m in models])
+    half = _T95.get(len(values) - 1, 1.96) * values.std(ddof=1) / math.sqrt(len(values))
+    return float(values.mean()), float(half)
+
+
+def feasible_permille(tol: float) -> Callable[[Rows], float]:
+    return lambda r: 1000.0 * float(np.mean(r.v_before < tol))
+
+
+def success_ratio(r: Rows) -> float:
+    return float(np.mean(r.success))
+
+
+def _finite_stats(values: np.ndarray) -> dict[str, float]:
+    finite = values[np.isfinite(values)]
+    if finite.size == 0:
+        return {"mean": math.nan, "std": math.nan, "q25": math.nan, "median": math.nan}
+    return {"mean": float(finite.mean()), "std": float(finite.std()),
+            "q25": float(np.quantile(finite, 0.25)), "median": float(np.median(finite))}
+
+
+def table1(rows: Rows, generators: list[str], tol: float) -> list[dict[str, Any]]:
+    """Violation before refinement, per generator (the rows of refiner ``none``)."""
+    out = []
+    raw = rows.where(rows.refiner == "none")
+    for name in generators:
+        r = raw.where(raw.generator == name)
+        if not len(r):
+            continue
+        v = r.v_before
+        nonfinite = int(np.sum(~np.isfinite(v)))
+        stats = _finite_stats(v)
+        out.append({
+            "generator": name, "samples": len(r), "nonfinite": nonfinite,
+            "v_mean": stats["mean"] if nonfinite == 0 else math.inf,
+            "v_std": stats["std"] if nonfinite == 0 else math.nan,
+            "v_q25": float(np.quantile(np.where(np.isfinite(v), v, np.inf), 0.25)),
+            "feasible_permille": feasible_permille(tol)(r),
+            "feasible_ci": bootstrap_ci(r, feasible_permille(tol)),
+            "feasible_models": across_models(r, feasible_permille(tol)),
+        })
+    out.sort(key=lambda d: (-d["feasible_permille"], d["v_q25"]))
+    for rank, row in enumerate(out, 1):
+        row["rank"] = rank
+    return out
+
+
+def _optima_count(objectives: np.ndarray) -> int:
+    values = np.sort(objectives[np.isfinite(objectives)])
+    if values.size == 0:
+        return 0
+    gaps = np.diff(values) > OPTIMUM_RTOL * np.maximum(1.0, np.abs(values[1:]))
+    return int(1 + gaps.sum())
+
+
+def table2(rows: Rows, generators: list[str], refiners: list[str]) -> list[dict[str, Any]]:
+    """Refinement per generator x refiner, with the columns beyond the paper."""
+    solved = rows.where(rows.refiner != "none")
+    best: dict[tuple[int, int], float] = {}
+    for ms, i, j, ok in zip(solved.model_seed, solved.instance, solved.objective,
+                            solved.success, strict=True):
+        if ok and np.isfinite(j):
+            best[ms, i] = min(best.get((ms, i), math.inf), float(j))
+    out = []
+    for name in generators:
+        for refiner in refiners:
+            if refiner == "none":
+                continue
+            r = solved.where((solved.generator == name) & (solved.refiner == refiner))
+            if not len(r):
+                continue
+            times = _finite_stats(r.solve_time_s)
+            ok = r.where(r.success)
+            gaps = [(j - best[ms, i]) / abs(best[ms, i])
+                    for ms, i, j in zip(ok.model_seed, ok.instance, ok.objective, strict=True)]
+            per_instance = [(ms, i) for ms in np.unique(r.model_seed)
+                            for i in np.unique(r.instance[r.model_seed == ms])]
+            best_of_k = np.mean([r.success[(r.model_seed == ms) & (r.instance == i)].any()
+                                 for ms, i in per_instance])
+            optima = np.mean([_optima_count(ok.objective[(ok.model_seed == ms)
+                                                        & (ok.instance == i)])
+                              for ms, i in per_instance])
+            out.append({
+                "generator": name, "refiner": refiner, "samples": len(r),
+                "success": success_ratio(r), "success_ci": bootstrap_ci(r, success_ratio),
+                "success_models": across_models(r, success_ratio),
+                "time_mean": times["mean"], "time_std": times["std"],
+                "time_q25": times["q25"], "time_median": times["median"],
+                "iterations_median": float(np.median(r.iterations)),
+                "best_of_k": float(best_of_k),
+                "gap_mean": float(np.mean(gaps)) if gaps else math.nan,
+                "at_best": float(np.mean(np.asarray(gaps) <= OPTIMUM_RTOL)) if gaps else math.nan,
+                "optima_per_instance": float(optima),
+            })
+    out.sort(key=lambda d: (-d["success"], d["time_median"]))
+    for rank, row in enumerate(out, 1):
+        row["rank"] = rank
+    return out
+
+
+# ---- formatting ---------------------------------------------------------------------------
+def _f(value: float, digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if math.isinf(value):
+        return "inf"
+    return f"{value:.{digits}f}"
+
+
+def _ci(interval: tuple[float, float], digits: int = 1) -> str:
+    low, high = interval
+    return "-" if math.isnan(low) else f"[{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def _models(value: tuple[float, float] | None, digits: int = 1) -> str:
+    return "-" if value is None else f"{value[0]:.{digits}f} +- {value[1]:.{digits}f}"
+
+
+TABLE1_TITLE = ("Table 1: constraint violation V before refinement "
+                "(feasible when V < {tol:g}; per mille)")
+TABLE1_HEADER = ["rank", "generator", "samples", "V mean +- std", "V 25% quantile",
+                 "feasible (per mille)", "feasible 95% CI (problems)",
+                 "feasible across models", "non-finite"]
+TABLE2_TITLE = ("Table 2: refinement success and solve time in seconds "
+                "(all attempts; success = solver converged and V < {tol:g})")
+TABLE2_HEADER = ["rank", "generator", "refiner", "samples", "success %",
+                 "success 95% CI (problems)", "success across models", "time mean +- std",
+                 "time 25% quantile", "time median", "median iterations"]
+TABLE3_TITLE = ("Table 3: beyond the paper: best-of-K success, objective gap to the best "
+                "solution found per problem, distinct local optima per problem")
+TABLE3_HEADER = ["generator", "refiner", "best-of-K success %", "mean objective gap %",
+                 "at best found %", "local optima per problem"]
+
+
+def table1_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
+    return [[str(r["rank"]), r["generator"], str(r["samples"]),
+             f"{_f(r['v_mean'])} +- {_f(r['v_std'])}", _f(r["v_q25"]),
+             _f(r["feasible_permille"], 1), _ci(r["feasible_ci"]),
+             _models(r["feasible_models"]), str(r["nonfinite"])] for r in rows]
+
+
+def table2_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
+    def pct(interval: tuple[float, float]) -> tuple[float, float]:
+        return (100 * interval[0], 100 * interval[1])
+
+    return [[str(r["rank"]), r["generator"], r["refiner"], str(r["samples"]),
+             _f(100 * r["success"], 1), _ci(pct(r["success_ci"])),
+             _models(None if r["success_models"] is None else
+                     (100 * r["success_models"][0], 100 * r["success_models"][1])),
+             f"{_f(r['time_mean'], 3)} +- {_f(r['time_std'], 3)}", _f(r["time_q25"], 3),
+             _f(r["time_median"], 3), _f(r["iterations_median"], 0)] for r in rows]
+
+
+def table3_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
+    return [[r["generator"], r["refiner"], _f(100 * r["best_of_k"], 1),
+             _f(100 * r["gap_mean"], 3), _f(100 * r["at_best"], 1),
+             _f(r["optima_per_instance"], 2)] for r in rows]
+
+
+def markdown_table(title: str, header: list[str], cells: list[list[str]]) -> str:
+    lines = [f"### {title}", "", "| " + " | ".join(header) + " |",
+             "|" + "|".join(" --- " for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in cells]
+    return "\n".join(lines) + "\n"
+
+
+def all_tables(rows: Rows, generators: list[str], refiners: list[str],
+               tol: float) -> list[tuple[str, list[str], list[list[str]]]]:
+    """(title, header, cells) of every table of a run."""
+    t1 = table1(rows, generators, tol)
+    t2 = table2(rows, generators, refiners)
+    out = [(TABLE1_TITLE.format(tol=tol), TABLE1_HEADER, table1_cells(t1))]
+    if t2:
+        out.append((TABLE2_TITLE.format(tol=tol), TABLE2_HEADER, table2_cells(t2)))
+        out.append((TABLE3_TITLE, TABLE3_HEADER, table3_cells(t2)))
+    return out
+
+
+def render_markdown(tables: list[tuple[str, list[str], list[list[str]]]]) -> str:
+    return "\n".join(markdown_table(*t) for t in tables)
+
+
+def print_rich(tables: list[tuple[str, list[str], list[list[str]]]]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    # Wide tables read better unwrapped; a narrow terminal scrolls instead of folding cells.
+    console = Console(width=max(Console().width, 170))
+    for title, header, cells in tables:
+        table = Table(title=title, title_justify="left")
+        for column in header:
+            table.add_column(column)
+        for row in cells:
+            table.add_row(*row)
+        console.print(table)
