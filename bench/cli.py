@@ -318,23 +318,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
     console = Console(stderr=True)
     command = "bench " + " ".join(sys.argv[1:]) if sys.argv[1:] else "bench run"
 
+    bar = Progress(TextColumn("refining"), BarColumn(), MofNCompleteColumn(),
+                   TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+                   console=console)
+    task = bar.add_task("refine", total=None)
+
     def on_start(manifest: Any, folder: Path) -> None:
+        # called once names, settings and the run folder are checked: only then the bar shows
         skipped = "".join(f"\n  skipped {k}: {v}" for k, v in manifest.skipped_generators.items())
         console.print(f"run {manifest.run_id}: {config.problem}, {config.problems} problems x "
                       f"{config.per_problem} samples, generators {', '.join(manifest.generators)}"
                       f", refiners {', '.join(config.refiners)} on a {execution.label} -> "
                       f"{folder}{skipped}")
+        bar.start()
 
-    with Progress(TextColumn("refining"), BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-                  console=console) as bar:
-        task = bar.add_task("refine", total=None)
+    def on_progress(done: int, total: int) -> None:
+        bar.update(task, completed=done, total=total)
 
-        def on_progress(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
-
+    try:
         run_dir = runner.run(config, execution, command=command, resume_dir=run_dir,
                              on_progress=on_progress, on_start=on_start)
+    finally:
+        bar.stop()
     _report(run_dir, plots=not args.no_plots)
     return 0
 

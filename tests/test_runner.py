@@ -1,0 +1,216 @@
+"""`bench run`: rows, resumability, honest failure rows, tables derived from the rows."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from bench import tables
+from bench.runner import read_results
+from tests.conftest import run_bench
+
+COLUMNS = {"run_id", "problem", "model_seed", "instance", "generator", "refiner", "sample",
+           "row_seed", "y", "x0", "v_before", "status", "success", "message", "solve_time_s",
+           "setup_time_s", "iterations", "objective", "v_after", "x"}
+TINY = ["--problem", "tabletop", "--set", "horizon=20", "--generator", "uniform",
+        "--problems", "3", "--per-problem", "3", "--workers", "1", "--no-plots"]
+
+
+def _rows(run_dir: Path) -> list[tuple]:
+    table = pq.read_table(run_dir / "results.parquet").drop_columns(
+        ["run_id", "solve_time_s", "setup_time_s"])
+    return sorted(zip(*[table[c].to_pylist() for c in table.column_names], strict=True),
+                  key=lambda r: json.dumps(r[:6], default=str))
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("runs")
+    result = run_bench("run", *TINY, "--out", str(out), "--run-id", "whole")
+    assert result.returncode == 0, result.stderr
+    return out / "whole"
+
+
+def test_rows_hold_every_column(uninterrupted):
+    table = pq.read_table(uninterrupted / "results.parquet")
+    assert COLUMNS <= set(table.column_names)
+    assert table.num_rows == 3 * 3 * 2  # problems x samples x (none, ipopt)
+    rows = {c: table[c].to_pylist() for c in ("refiner", "v_before", "v_after", "success")}
+    for refiner, before, after, success in zip(*rows.values(), strict=True):
+        if refiner == "none":
+            assert before == pytest.approx(after) and success == (before < 1e-3)
+    manifest = json.loads((uninterrupted / "manifest.json").read_text())
+    for key in ("config", "versions", "machine", "git_commit", "started", "finished"):
+        assert manifest[key]
+    assert (uninterrupted / "tables.md").read_text().startswith("### Table 1:")
+
+
+def test_each_row_can_be_reproduced_alone(uninterrupted):
+    from bench.registry import create_problem, load
+
+    table = pq.read_table(uninterrupted / "results.parquet")
+    problem = create_problem("tabletop", {"horizon": 20})
+    ipopt = load("refiner", "ipopt")()
+    row = next(r for r in table.to_pylist() if r["refiner"] == "ipopt" and r["success"])
+    again = ipopt.refine(problem, np.array(row["y"]), np.array(row["x0"]))
+    assert again.status == row["status"]
+    assert again.objective == pytest.approx(row["objective"], rel=1e-9)
+
+
+def test_killed_run_resumes_to_the_same_rows(uninterrupted, tmp_path):
+    args = ["-m", "bench", "run", *TINY, "--out", str(tmp_path), "--run-id", "killed"]
+    proc = subprocess.Popen([sys.executable, *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, start_new_session=True)
+    parts = tmp_path / "killed" / "parts"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list(parts.glob("*ipopt*.parquet"))) < 1:
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (tmp_path / "killed" / "results.parquet").exists(), "killed too late"
+    done_before = {p.name: p.stat().st_mtime_ns for p in parts.glob("*.parquet")}
+    again = run_bench("run", "--resume", str(tmp_path / "killed"), "--workers", "1",
+                      "--no-plots")
+    assert again.returncode == 0, again.stderr
+    for name, mtime in done_before.items():
+        assert (parts / name).stat().st_mtime_ns == mtime, f"{name} was redone"
+    assert _rows(tmp_path / "killed") == _rows(uninterrupted)
+
+
+FLAKY = '''
+import time
+import numpy as np
+from bench.refiner import Refiner, SolverOutcome
+
+class Flaky(Refiner):
+    """Raises on sample 1, hangs on sample 2, returns garbage on sample 3."""
+    name = "flaky"
+    description = "test refiner that misbehaves"
+    calls = 0
+
+    def build(self, problem):
+        return None
+
+    def solve(self, problem, built, y, x0):
+        Flaky.calls += 1
+        which = (Flaky.calls - 1) % 4
+        if which == 1:
+            raise RuntimeError("flaky refiner exploded")
+        if which == 2:
+            time.sleep(60)
+        if which == 3:
+            return SolverOutcome(x=np.full(problem.n + 3, np.nan), status="converged",
+                                 message="garbage", iterations=1, solve_time_s=0.0)
+        return SolverOutcome(x=x0, status="converged", message="ok", iterations=1,
+                             solve_time_s=0.001)
+'''
+
+
+def test_misbehaving_refiner_becomes_rows(tmp_path):
+    plugin = tmp_path / "plugin"
+    plugin.mkdir()
+    dist = plugin / "flaky_refiner-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: flaky-refiner\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[bench.refiners]\nflaky = flaky_refiner:Flaky\n")
+    (plugin / "flaky_refiner.py").write_text(textwrap.dedent(FLAKY))
+    result = run_bench("run", "--problem", "tabletop", "--set", "horizon=20", "--generator",
+                       "uniform", "--refiner", "flaky", "--problems", "1", "--per-problem", "4",
+                       "--workers", "1", "--no-plots", "--refiner-set", "flaky.time_limit_s=0.5",
+                       "--out", str(tmp_path / "runs"), "--run-id", "r",
+                       env={"PYTHONPATH": str(plugin)}, timeout=120)
+    assert result.returncode == 0, result.stderr
+    _, table = read_results(tmp_path / "runs" / "r")
+    rows = [r for r in table.to_pylist() if r["refiner"] == "flaky"]
+    statuses = [r["status"] for r in sorted(rows, key=lambda r: r["sample"])]
+    assert statuses == ["converged", "error", "time_limit", "error"]
+    by_sample = {r["sample"]: r for r in rows}
+    assert "exploded" in by_sample[1]["message"]
+    assert "shape" in by_sample[3]["message"]
+    # the "none" rows are intact
+    assert len([r for r in table.to_pylist() if r["refiner"] == "none"]) == 4
+
+
+def test_bad_run_input_is_one_line(tmp_path):
+    cases = [
+        (["run", "--problem", "tabletop", "--generator", "unifrom"], "did you mean 'uniform'"),
+        (["run", "--problem", "tabletop", "--refiner", "ipop"], "did you mean 'ipopt'"),
+        (["run", "--problem", "tabletop", "--problems", "0"], "problems"),
+        (["run", "--resume", str(tmp_path)], "not a benchmark run"),
+        (["run", "--problem", "tabletop", "--config", str(tmp_path / "none.toml")],
+         "does not exist"),
+        (["plot", str(tmp_path)], "not a benchmark run"),
+    ]
+    for args, words in cases:
+        result = run_bench(*args)
+        assert result.returncode == 2, (args, result.stderr)
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and words in lines[0], (args, result.stderr)
+
+
+def test_config_file_with_cli_override(tmp_path):
+    config = tmp_path / "run.toml"
+    config.write_text(textwrap.dedent("""\
+        problem = "tabletop"
+        problem_settings = { horizon = 20 }
+        generators = ["uniform"]
+        refiners = ["none"]
+        problems = 2
+        per_problem = 5
+        """))
+    result = run_bench("run", "--config", str(config), "--per-problem", "2", "--workers", "1",
+                       "--no-plots", "--out", str(tmp_path / "runs"), "--run-id", "c")
+    assert result.returncode == 0, result.stderr
+    _, table = read_results(tmp_path / "runs" / "c")
+    assert table.num_rows == 2 * 2
+    bad = tmp_path / "bad.toml"
+    bad.write_text('problem = "tabletop"\nno_such_option = 1\n')
+    result = run_bench("run", "--config", str(bad))
+    assert result.returncode == 2 and "no_such_option" in result.stderr
+
+
+GOLDEN_TABLE1 = """\
+### Table 1: constraint violation V before refinement (feasible when V < 0.001; per mille)
+
+| rank | generator | samples | V mean +- std | V 25% quantile | feasible (per mille) | feasible 95% CI (problems) | feasible across models | non-finite |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| 1 | good | 4 | 0.50 +- 0.50 | 0.00 | 500.0 | [500.0, 500.0] | - | 0 |
+| 2 | bad | 4 | inf +- - | 2.00 | 0.0 | [0.0, 0.0] | - | 1 |
+"""
+
+
+def test_markdown_layout_is_stable():
+    rows = tables.Rows(
+        model_seed=np.zeros(8, int), instance=np.array([0, 0, 1, 1] * 2),
+        generator=np.array(["good"] * 4 + ["bad"] * 4), refiner=np.array(["none"] * 8),
+        sample=np.array([0, 1] * 4), v_before=np.array([0, 1, 0, 1, 2, 2, 3, np.inf]),
+        success=np.array([1, 0, 1, 0, 0, 0, 0, 0], bool), solve_time_s=np.zeros(8),
+        iterations=np.zeros(8, int), objective=np.full(8, np.nan))
+    built = tables.all_tables(rows, ["bad", "good"], ["none"], 1e-3)
+    assert tables.render_markdown(built) == GOLDEN_TABLE1
+
+
+def test_leaderboard_and_plots_from_a_run(uninterrupted, tmp_path):
+    result = run_bench("plot", str(uninterrupted))
+    assert result.returncode == 0, result.stderr
+    for name in ("trajectories.png", "violation_ecdf.png", "mu_gt.png"):
+        assert (uninterrupted / "plots" / name).read_bytes()[:4] == b"\x89PNG"
+    out = tmp_path / "boards"
+    result = run_bench("leaderboard", "--results", str(uninterrupted.parent), "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    page = (out / "tabletop.md").read_text()
+    assert page.startswith("# Leaderboard: tabletop")
+    for words in ("trajbench", "libraries:", "command:", "### Table 1:", "### Table 2:",
+                  "img/tabletop-mu_gt.png"):
+        assert words in page
+    assert (out / "img" / "tabletop-trajectories.png").exists()
