@@ -1,0 +1,149 @@
+"""The SQP refiner: its two QP backends agree, it converges to KKT points, its QP is set up once
+per problem and updated in place, and bad starts do not crash it (real solves, small sizes)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench import registry
+from refiners.sqp import CvxpyQp, OsqpQp, SqpRefiner, evaluate
+from tests.kkt import kkt_report
+
+
+def _instance(problem, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    y = problem.sample_params(rng, 1)[0]
+    return y, rng.uniform(*problem.bounds())
+
+
+@pytest.fixture(scope="module")
+def problems():
+    return {name: registry.create_problem(name) for name in ("tabletop", "twocar")}
+
+
+@pytest.fixture(scope="module")
+def solutions(problems):
+    """An SQP solution of tabletop and twocar, seed 0, from a uniform start."""
+    refiner = SqpRefiner()
+    out = {}
+    for name, problem in problems.items():
+        y, x0 = _instance(problem, 0)
+        out[name] = (y, x0, refiner.refine(problem, y, x0))
+    return out
+
+
+def test_registered_under_its_name():
+    assert registry.load("refiner", "sqp") is SqpRefiner
+    assert SqpRefiner.name == "sqp" and SqpRefiner.description
+
+
+@pytest.mark.parametrize("name", ["tabletop", "twocar"])
+def test_uniform_start_converges_to_a_kkt_point(problems, solutions, name):
+    problem = problems[name]
+    y, _, result = solutions[name]
+    assert result.status == "converged", result.message
+    assert result.success and result.violation < problem.settings.feasibility_tol
+    assert result.objective == pytest.approx(result.x[0])
+    report = kkt_report(problem, result.x, y)
+    assert report.ok(), report
+
+
+def test_osqp_and_cvxpy_backends_give_the_same_step(problems, solutions):
+    """One QP at a fixed iterate near a tabletop solution, solved both ways."""
+    problem = problems["tabletop"]
+    y, _, result = solutions["tabletop"]
+    x = result.x.copy()
+    x[1:] += np.random.default_rng(1).normal(0.0, 0.05, x.size - 1)
+    refiner = SqpRefiner()
+    built = refiner.build(problem)
+    state = refiner.start(problem, built, y, problem.clip(x))
+    point = evaluate(built.model, state.w, y)
+    qp = refiner.subproblem(built, point, y, state, eps=1e-9, time_limit=10.0)
+    m = built.model
+    direct = OsqpQp(m.P, m.A).solve(qp)
+    through_cvxpy = CvxpyQp(m.P, m.A).solve(qp)
+    assert direct.status == through_cvxpy.status == "solved"
+    assert np.abs(direct.d).max() > 1e-3  # a real step, not the trivial one
+    np.testing.assert_allclose(direct.d, through_cvxpy.d, atol=1e-4)
+    np.testing.assert_allclose(direct.y, through_cvxpy.y, atol=1e-3)
+
+
+def test_cvxpy_backend_solves_too(problems, solutions):
+    problem = problems["tabletop"]
+    y, _, anchor = solutions["tabletop"]
+    result = SqpRefiner({"qp_backend": "cvxpy"}).refine(problem, y, anchor.x)
+    assert result.success, result.message
+    assert result.objective == pytest.approx(anchor.objective, rel=1e-6)
+
+
+def test_qp_is_set_up_once_per_problem_and_updated_in_place(problems, solutions, monkeypatch):
+    import osqp
+
+    calls = {"setup": 0, "update": 0}
+    setup, update = osqp.OSQP.setup, osqp.OSQP.update
+
+    def counting_setup(self, *args, **kwargs):
+        calls["setup"] += 1
+        return setup(self, *args, **kwargs)
+
+    def counting_update(self, *args, **kwargs):
+        calls["update"] += 1
+        return update(self, *args, **kwargs)
+
+    monkeypatch.setattr(osqp.OSQP, "setup", counting_setup)
+    monkeypatch.setattr(osqp.OSQP, "update", counting_update)
+    problem = problems["tabletop"]
+    y, _, anchor = solutions["tabletop"]
+    refiner = SqpRefiner()
+    first = refiner.refine(problem, y, anchor.x)
+    after_first = dict(calls)
+    x = problem.clip(anchor.x + np.random.default_rng(2).normal(0.0, 0.05, anchor.x.size))
+    second = refiner.refine(problem, y, x)
+    assert first.success and second.success
+    assert 1 <= after_first["setup"] <= 2  # the QP and its elastic form, in build
+    assert calls["setup"] == after_first["setup"]  # no new set-up for the second solve
+    assert calls["update"] - after_first["update"] >= second.iterations  # values in place
+    refiner.refine(problems["twocar"], *solutions["twocar"][:2])
+    assert calls["setup"] == 2 * after_first["setup"]  # a new problem gets its own
+
+
+def test_started_at_its_solution_it_stays(problems, solutions):
+    problem = problems["twocar"]
+    y, _, anchor = solutions["twocar"]
+    result = SqpRefiner().refine(problem, y, anchor.x)
+    assert result.success and result.iterations <= 5
+    assert result.objective == pytest.approx(anchor.objective, rel=1e-6)
+
+
+@pytest.mark.parametrize("settings", [{"hessian": "bfgs"}, {"transcription": "single_shooting"}])
+def test_other_settings_converge_from_a_perturbed_solution(problems, solutions, settings):
+    problem = problems["tabletop"]
+    y, _, anchor = solutions["tabletop"]
+    x = problem.clip(anchor.x + np.random.default_rng(3).normal(0.0, 0.02, anchor.x.size))
+    result = SqpRefiner({**settings, "time_limit_s": 20.0}).refine(problem, y, x)
+    assert result.success, result.message
+    assert kkt_report(problem, result.x, y).ok()
+
+
+def test_bad_starts_are_errors_or_honest_failures(problems):
+    problem = problems["tabletop"]
+    y, x0 = _instance(problem, 0)
+    refiner = SqpRefiner({"max_iter": 20})
+    bad = x0.copy()
+    bad[3] = np.nan
+    assert refiner.refine(problem, y, bad).status == "error"
+    far = refiner.refine(problem, y, np.full(problem.n, 1e3))  # far outside the box: clipped
+    assert far.status in ("converged", "infeasible", "max_iter", "time_limit", "diverged",
+                          "error")
+    lower, upper = problem.bounds()
+    assert np.all(far.x >= lower) and np.all(far.x <= upper)
+
+
+def test_settings_are_validated():
+    from bench.errors import ConfigError
+
+    with pytest.raises(ConfigError):
+        SqpRefiner({"qp_backend": "gurobi"})
+    with pytest.raises(ConfigError):
+        SqpRefiner({"no_such_setting": 1})
