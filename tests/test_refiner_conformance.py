@@ -43,8 +43,10 @@ def problems():
 
 @pytest.fixture(scope="module")
 def reference(problems):
-    """IPOPT's solutions from the seeded uniform starts (the cross-check's anchor)."""
-    ipopt = _refiner("ipopt")
+    """IPOPT's solutions from the seeded uniform starts (the cross-check's anchor), solved
+    tighter than the default so that its interior-point offset from active bounds stays well
+    below the 1e-6 comparison."""
+    ipopt = _refiner("ipopt", tol=1e-9, constr_viol_tol=1e-9)
     out = {}
     for name, problem in problems.items():
         for seed in SEEDS:
