@@ -506,6 +506,10 @@ def build_parser() -> argparse.ArgumentParser:
     _add_execution_args(p_run)
     p_run.set_defaults(func=_cmd_run)
 
+    from bench.cli_train import register as register_training
+
+    register_training(sub)
+
     p_plot = sub.add_parser("plot", help="plots of a finished run")
     p_plot.add_argument("run", help="run folder, e.g. results/20261213-101500-twocar")
     p_plot.set_defaults(func=_cmd_plot)

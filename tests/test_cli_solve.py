@@ -35,7 +35,7 @@ def test_solve_bad_input_is_one_line():
     for args, words in ((("--problem", "twocar", "--refiner", "ipopx"), "did you mean 'ipopt'"),
                         (("--problem", "twocar", "--init", "unifrom"), "did you mean 'uniform'"),
                         (("--problem", "twocar", "--refiner-set", "tol=-1"), "tol"),
-                        (("--problem", "twocar", "--plot", "/no/such/dir/p.png"), "does not exist")):
+                        (("--problem", "twocar", "--plot", "/no/such/p.png"), "does not exist")):
         result = run_bench("solve", *args)
         assert result.returncode == 2, (args, result.stderr)
         assert len(result.stderr.strip().splitlines()) == 1 and words in result.stderr, args

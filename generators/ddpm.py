@@ -1,0 +1,146 @@
+"""``ddpm``: the unconstrained conditional diffusion model with classifier-free guidance (Sec. 3.2).
+
+Trained with L_diff (eq. 4) by ``bench train --generator ddpm``; samples with the guided reverse
+process (eq. 6) from a checkpoint. Without a ``checkpoint`` setting it uses the one shipped in
+``generators/checkpoints/{problem}-{generator}.safetensors`` when that one was made for the
+same problem settings. torch and diffusers are imported only when a model is used.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, ClassVar
+
+import numpy as np
+
+from bench.generator import TrainableGenerator
+from bench.problem import Problem
+from generators.diffusion.settings import DiffusionSettings, TrainSettings
+
+if TYPE_CHECKING:
+    from generators.diffusion.model import DiffusionModel
+
+
+def shipped_checkpoint(problem: Problem, generator: str) -> Path:
+    """Where the package keeps the default checkpoint of ``generator`` for ``problem``."""
+    import generators
+
+    folder = Path(generators.__file__).parent / "checkpoints"
+    return folder / f"{problem.name}-{generator}.safetensors"
+
+
+def _problem_key(problem: Problem) -> str:
+    return f"{problem.name}:{problem.settings.model_dump_json()}"
+
+
+class DDPMGenerator(TrainableGenerator):
+    """Conditional DDPM, epsilon prediction, cosine schedule, classifier-free guidance."""
+
+    name = "ddpm"
+    description = "Conditional DDPM with classifier-free guidance (Li et al. Sec. 3.2)"
+    Settings = DiffusionSettings
+    TrainSettings: ClassVar[type[TrainSettings]] = TrainSettings
+    settings: DiffusionSettings
+
+    def __init__(self, settings: DiffusionSettings | dict[str, Any] | None = None) -> None:
+        super().__init__(settings)
+        self._models: dict[str, DiffusionModel] = {}
+
+    # ---- which checkpoint ------------------------------------------------------------------
+    def _train_hint(self, problem: Problem) -> str:
+        return (f"run bench train --problem {problem.name} --generator {self.name} --data PATH "
+                f"and pass checkpoint=RUN/best.safetensors")
+
+    def _checkpoint_for(self, problem: Problem) -> Path:
+        from generators.diffusion import checkpoint
+
+        if self.settings.checkpoint is not None:
+            return checkpoint.resolve(self.settings.checkpoint)
+        path = shipped_checkpoint(problem, self.name)
+        if not path.is_file():
+            raise checkpoint.CheckpointError(
+                f"no checkpoint for {problem.name}: {self._train_hint(problem)}")
+        reason = checkpoint.mismatch(checkpoint.read_meta(path), problem, self.name)
+        if reason:
+            raise checkpoint.CheckpointError(
+                f"no checkpoint for {problem.name} with these settings (the shipped one does "
+                f"not fit: {reason}): {self._train_hint(problem)}")
+        return path
+
+    def model(self, problem: Problem) -> DiffusionModel:
+        """The model for ``problem``, loaded once; CheckpointError if there is none that fits."""
+        key = _problem_key(problem)
+        if key not in self._models:
+            from generators.diffusion import checkpoint
+
+            path = self._checkpoint_for(problem)
+            reason = checkpoint.mismatch(checkpoint.read_meta(path), problem, self.name)
+            if reason:
+                raise checkpoint.CheckpointError(f"checkpoint {path} does not fit: {reason}")
+            from generators.diffusion.model import DiffusionModel, resolve_device  # torch
+
+            device = resolve_device(self.settings.device)
+            self._models[key] = DiffusionModel.from_checkpoint(path, device)
+        return self._models[key]
+
+    def ready(self, problem: Problem) -> str | None:
+        from bench.errors import BenchError
+
+        try:
+            self.model(problem)
+        except BenchError as err:
+            return str(err)
+        return None
+
+    # ---- sampling ----------------------------------------------------------------------
+    def _sample(self, problem: Problem, y: np.ndarray, per_problem: int,
+                rng: np.random.Generator) -> np.ndarray:
+        model = self.model(problem)
+        seed = int(rng.integers(0, 2**63 - 1))
+        return problem.clip(model.sample(y, per_problem, self.settings, seed))
+
+    # ---- training and checkpoints ----------------------------------------------------------
+    def train(self, problem: Problem, dataset: Any, settings: Any, out: Path,
+              resume: bool = False, on_progress: Callable[[Any], None] | None = None,
+              command: str = "") -> Path:
+        """Train with this generator's loss into ``out``; then hold the best model."""
+        from generators.diffusion import training
+
+        if not isinstance(settings, self.TrainSettings):
+            settings = self.train_settings(settings if isinstance(settings, dict) else None)
+        model = training.train(problem, dataset, settings, Path(out), self.name, resume=resume,
+                               on_progress=on_progress, command=command)
+        self._models[_problem_key(problem)] = model
+        return Path(out) / training.BEST
+
+    def save(self, problem: Problem, path: Path) -> None:
+        """Write the model held for ``problem`` (its EMA weights) to ``path``."""
+        from generators.diffusion import checkpoint
+
+        model = self.model(problem)
+        if model.meta is None:
+            raise RuntimeError("a model without metadata cannot be saved")
+        import torch
+
+        meta = model.meta.model_copy(update={"role": "saved"})
+        half = meta.training.get("weights_dtype") == "float16"
+        tensors = model.ema_tensors(torch.float16 if half else torch.float32)
+        checkpoint.save(checkpoint.resolve(path), tensors, meta)
+
+    def load(self, path: Path, problem: Problem | None = None) -> None:
+        """Use the checkpoint ``path`` from now on; refuse it if it does not fit ``problem``."""
+        from generators.diffusion import checkpoint
+        from generators.diffusion.model import DiffusionModel, resolve_device
+
+        path = checkpoint.resolve(path)
+        meta = checkpoint.read_meta(path)
+        if problem is not None:
+            reason = checkpoint.mismatch(meta, problem, self.name)
+            if reason:
+                raise checkpoint.CheckpointError(f"checkpoint {path} does not fit: {reason}")
+        self.settings = self.settings.model_copy(update={"checkpoint": str(path)})
+        self._models.clear()
+        if problem is not None:
+            model = DiffusionModel.from_checkpoint(path, resolve_device(self.settings.device))
+            self._models[_problem_key(problem)] = model

@@ -1,0 +1,16 @@
+"""Conditional diffusion models of p(x* | y) (Li et al., Sec. 3.2-3.3), in pieces with one job each.
+
+* :mod:`.settings`: the pydantic settings of a network, a schedule, a training run, the hybrid
+  loss and sampling;
+* :mod:`.normaliser`: min-max scaling of x and y from dataset statistics;
+* :mod:`.networks`: the noise predictors eps_theta(x_k, k, y) (MLP U-Net and 1-D conv U-Net);
+* :mod:`.schedule`: the noise schedule and reverse steps (diffusers' schedulers), eqs. (3), (6);
+* :mod:`.guidance`: classifier-free guidance and its rescale;
+* :mod:`.sampling`: the batched reverse process;
+* :mod:`.losses`: L_diff (eq. 4), the one-step reverse sample, L_vio, mu_GT and the hybrid
+  loss (eqs. 7-9);
+* :mod:`.training`: the training loop (Adam, EMA, clipping, validation, resume);
+* :mod:`.checkpoint`: safetensors weights plus a JSON metadata file; nothing is unpickled.
+
+Nothing here is imported by ``bench list``: torch and diffusers load when a model is used.
+"""

@@ -1,0 +1,165 @@
+"""Checkpoint files: ``NAME.safetensors`` (tensors) and ``NAME.json`` (a :class:`CheckpointMeta`).
+
+Loading never unpickles: tensors come from safetensors, everything else from JSON validated
+by pydantic. The JSON records a SHA-256 of the tensors, so a damaged weights file is reported
+as corrupt rather than sampled from. A checkpoint made for another problem, horizon or
+dimension, or by another generator, is refused with one line naming the difference.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from bench.errors import BenchError
+from generators.diffusion.normaliser import MinMaxNormaliser
+from generators.diffusion.settings import NetworkSettings, ScheduleSettings
+
+if TYPE_CHECKING:
+    import torch
+
+    from bench.problem import Problem
+
+FORMAT_VERSION = 1
+SUFFIX = ".safetensors"
+
+
+class CheckpointError(BenchError):
+    """A checkpoint that is missing, corrupt, or made for something else."""
+
+
+class CheckpointMeta(BaseModel):
+    """Everything a checkpoint's tensors need to be used, and how they were made."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    format_version: int = FORMAT_VERSION
+    role: Literal["best", "last", "saved", "mu_gt"]
+    generator: str
+    problem: str
+    problem_settings: dict[str, Any]
+    n: int
+    k: int
+    normaliser: MinMaxNormaliser
+    network: NetworkSettings
+    schedule: ScheduleSettings
+    training: dict[str, Any]
+    parameters: int
+    dataset_fingerprint: str
+    dataset_rows: int
+    versions: dict[str, str]
+    epochs_done: int
+    steps_done: int
+    best_val_loss: float | None = None
+    best_epoch: int | None = None
+    val_history: list[float] = []
+    command: str = ""
+    created: str
+    weights_sha256: str = ""
+    state: dict[str, float] = {}
+
+
+def resolve(path: str | Path) -> Path:
+    """The weights file meant by ``path``: itself, its .json twin, or a run's best checkpoint."""
+    path = Path(path)
+    if path.is_dir():
+        return path / f"best{SUFFIX}"
+    return path.with_suffix(SUFFIX) if path.suffix == ".json" else path
+
+
+def meta_path(path: Path) -> Path:
+    return path.with_suffix(".json")
+
+
+def tensor_digest(tensors: dict[str, torch.Tensor]) -> str:
+    """SHA-256 over the names, dtypes, shapes and bytes of the tensors, in name order."""
+    digest = hashlib.sha256()
+    for name in sorted(tensors):
+        tensor = tensors[name].detach().cpu().contiguous()
+        digest.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+        digest.update(tensor.view(-1).view(dtype=_byte_dtype()).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def _byte_dtype() -> Any:
+    import torch
+
+    return torch.uint8
+
+
+def save(path: Path, tensors: dict[str, torch.Tensor], meta: CheckpointMeta) -> None:
+    """Write both files through temporary files and renames (a kill leaves the old pair)."""
+    from safetensors.torch import save as to_bytes
+
+    tensors = {name: t.detach().cpu().contiguous() for name, t in tensors.items()}
+    meta = meta.model_copy(update={"weights_sha256": tensor_digest(tensors)})
+    path.parent.mkdir(parents=True, exist_ok=True)
+    weights_tmp = _write_tmp(path, to_bytes(tensors))
+    json_tmp = _write_tmp(meta_path(path), meta.model_dump_json(indent=2).encode())
+    os.replace(weights_tmp, path)
+    os.replace(json_tmp, meta_path(path))
+
+
+def _write_tmp(path: Path, data: bytes) -> Path:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    with open(tmp, "wb") as fh:
+        fh.write(data)
+        fh.flush()
+        os.fsync(fh.fileno())
+    return tmp
+
+
+def read_meta(path: Path) -> CheckpointMeta:
+    """The metadata of the checkpoint ``path``, without reading its tensors."""
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}")
+    file = meta_path(path)
+    if not file.is_file():
+        raise CheckpointError(f"checkpoint {path} has no metadata file {file.name}")
+    try:
+        return CheckpointMeta.model_validate_json(file.read_text())
+    except (ValidationError, ValueError, UnicodeDecodeError) as err:
+        first = str(err).splitlines()[0]
+        raise CheckpointError(f"checkpoint metadata {file} is corrupt: {first}") from None
+
+
+def load(path: Path) -> tuple[dict[str, torch.Tensor], CheckpointMeta]:
+    """Tensors and metadata of the checkpoint ``path``; CheckpointError if either is damaged."""
+    from safetensors import SafetensorError
+    from safetensors.torch import load as from_bytes
+
+    meta = read_meta(path)
+    try:
+        tensors = from_bytes(path.read_bytes())
+    except (SafetensorError, ValueError, OSError) as err:
+        raise CheckpointError(f"checkpoint {path} is corrupt: {err}") from None
+    if tensor_digest(tensors) != meta.weights_sha256:
+        raise CheckpointError(f"checkpoint {path} is corrupt: its tensors do not match the "
+                              f"checksum in {meta_path(path).name}")
+    return tensors, meta
+
+
+def mismatch(meta: CheckpointMeta, problem: Problem, generator: str | None = None) -> str | None:
+    """Why the checkpoint cannot serve ``problem`` (and ``generator``), or None."""
+    if meta.problem != problem.name:
+        return f"it was trained for '{meta.problem}', not '{problem.name}'"
+    if generator is not None and meta.generator != generator:
+        return f"it was trained by generator '{meta.generator}', not '{generator}'"
+    ours = json.loads(problem.settings.model_dump_json())
+    try:
+        theirs = json.loads(type(problem.settings)(**meta.problem_settings).model_dump_json())
+    except ValidationError:
+        theirs = meta.problem_settings
+    differ = [key for key in sorted(set(ours) | set(theirs)) if ours.get(key) != theirs.get(key)]
+    if differ:
+        pairs = ", ".join(f"{key}={theirs.get(key)} (here {ours.get(key)})" for key in differ)
+        return f"it was trained with other '{problem.name}' settings: {pairs}"
+    if (meta.n, meta.k) != (problem.n, problem.k):
+        return (f"it was trained for x in R^{meta.n}, y in R^{meta.k}; this problem has "
+                f"R^{problem.n}, R^{problem.k}")
+    return None

@@ -1,0 +1,160 @@
+"""Settings of a diffusion run: network, noise schedule, training, hybrid loss and sampling.
+
+Defaults follow the authors' runs (REFERENCE-FACTS.md) except the network: the default is a
+small MLP U-Net (widths 256/256, 1.49M parameters for n = 161; a 3 MB checkpoint with float16
+weights) so a trained model ships with the package and samples 10 x 10 candidates with DDPM-500
+in seconds on a CPU; :func:`paper_network` is the authors' 1-D U-Net.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from bench.generator import GeneratorSettings
+
+Device = Literal["auto", "cpu", "cuda"]
+
+
+class _Frozen(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class NetworkSettings(_Frozen):
+    """The noise predictor eps_theta(x_k, k, y); ``kind`` picks one, the sizes shape it.
+
+    The authors' net is ``kind="unet1d"`` with the defaults below (channels 512/512/1024). The
+    MLP U-Net with ``mlp_dims=(512, 512, 1024)`` is the same widths without convolutions.
+    """
+
+    kind: Literal["mlp", "unet1d"] = Field(
+        "mlp", description="mlp: residual MLP U-Net over x as a vector; unet1d: the authors' "
+        "1-D convolutional U-Net over x as a 1-channel sequence.")
+    mlp_dims: tuple[int, ...] = Field(
+        (256, 256), min_length=1,
+        description="Widths of the MLP U-Net's down path (the up path mirrors it). Keep the "
+        "first at least n: a narrower input layer is a bottleneck the model cannot fit past.")
+    unet_dim: int = Field(128, ge=8, description="Base channels of the 1-D U-Net.")
+    unet_mults: tuple[int, ...] = Field(
+        (4, 4, 8), min_length=1, description="Channel multipliers per 1-D U-Net level.")
+    groups: int = Field(8, ge=1, description="GroupNorm groups in every ResNet block.")
+    time_dim: int = Field(64, ge=2, description="Size of the sinusoidal embedding of k "
+                          "(authors: 128).")
+    time_emb_dim: int = Field(64, ge=1, description="Time embedding after its two-layer MLP "
+                              "(authors: 512).")
+    cond_hidden: int = Field(128, ge=1, description="Hidden layer of the condition encoder "
+                             "(authors: 256).")
+    cond_emb_dim: int = Field(64, ge=1, description="Condition embedding (authors: 512).")
+
+    @model_validator(mode="after")
+    def _divisible_by_groups(self) -> NetworkSettings:
+        widths = (self.mlp_dims if self.kind == "mlp"
+                  else (self.unet_dim, *(self.unet_dim * m for m in self.unet_mults)))
+        bad = [w for w in widths if w % self.groups]
+        if bad:
+            raise ValueError(f"widths {bad} are not divisible by groups={self.groups}")
+        if self.time_dim % 2:
+            raise ValueError(f"time_dim must be even, got {self.time_dim}")
+        return self
+
+
+def paper_network() -> NetworkSettings:
+    """The authors' network (REFERENCE-FACTS.md), without its attention layers."""
+    return NetworkSettings(kind="unet1d", unet_dim=128, unet_mults=(4, 4, 8), time_dim=128,
+                           time_emb_dim=512, cond_hidden=256, cond_emb_dim=512)
+
+
+class ScheduleSettings(_Frozen):
+    """The forward process q(x_k | x_0) and the reverse-step variance (Sec. 3.2)."""
+
+    num_train_timesteps: int = Field(500, ge=2, description="K, the number of diffusion steps.")
+    beta_schedule: Literal["squaredcos_cap_v2", "linear", "scaled_linear", "sigmoid"] = Field(
+        "squaredcos_cap_v2", description="diffusers' name; squaredcos_cap_v2 is the cosine "
+        "schedule (s = 0.008, betas clipped at 0.999) the authors ran.")
+    variance_type: Literal["fixed_small", "fixed_large"] = Field(
+        "fixed_small", description="sigma_k^2 of the reverse step: the posterior variance "
+        "(what the authors' code samples with) or beta_k (what the paper writes).")
+    clip_sample: bool = Field(True, description="Clamp the predicted x_0 to [-1, 1] at every "
+                              "sampling step (authors).")
+
+
+class TrainSettings(_Frozen):
+    """One training run of the vanilla model: L_diff of eq. (4) with condition dropout."""
+
+    network: NetworkSettings = NetworkSettings()
+    schedule: ScheduleSettings = ScheduleSettings()
+    p_uncond: float = Field(0.1, ge=0.0, lt=1.0, description="Probability that a training "
+                            "condition is replaced by the null condition (zeros).")
+    epochs: int = Field(200, ge=1)
+    batch_size: int = Field(512, ge=1)
+    lr: float = Field(8e-5, gt=0.0, description="Adam learning rate.")
+    betas: tuple[float, float] = Field((0.9, 0.99), description="Adam betas.")
+    ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the weights; the EMA "
+                             "weights are the ones saved for sampling.")
+    grad_clip: float = Field(1.0, gt=0.0, description="Gradient norm clipping.")
+    val_fraction: float = Field(0.1, gt=0.0, lt=1.0, description="Rows held out for "
+                                "validation; the best-validation checkpoint is kept.")
+    seed: int = Field(0, ge=0, description="Seeds the split, the network's initial weights, the "
+                      "batch order and the noise.")
+    checkpoint_every: int = Field(1, ge=1, description="Validate and checkpoint every this "
+                                  "many epochs (and after the last).")
+    weights_dtype: Literal["float32", "float16"] = Field(
+        "float16", description="How the best checkpoint stores the EMA weights; float16 "
+        "halves the file (for shipping); sampling always computes in float32.")
+    device: Device = "auto"
+    precision: Literal["fp32", "bf16", "fp16"] = Field(
+        "fp32", description="Autocast of the network on CUDA; ignored on CPU (always fp32).")
+
+
+class ConstrainedTrainSettings(TrainSettings):
+    """A run of the constraint-aware model: L = L_diff + lambda * L_vio / mu_GT (eq. 9)."""
+
+    lambda_vio: float = Field(0.1, ge=0.0, description="lambda of eq. (9) (authors: 0.1 with "
+                              "K_max = 500, or 1 with K_max = 100).")
+    k_max: int = Field(500, ge=1, description="L_vio counts only steps k <= K_max.")
+    mu_gt_draws: int = Field(
+        32, ge=1, description="N, draws of q(x_{k-1} | x_0) per mu_GT estimate (eq. 8). The "
+        "authors drew 100 at every step; here each row is estimated once per grid k, and 32 "
+        "keeps that one-time table at a fraction of the run on a CPU.")
+    mu_gt_grid: int = Field(16, ge=2, description="mu_GT is precomputed for every training "
+                            "row at this many k in [1, K_max] (denser at small k) and "
+                            "interpolated linearly in k.")
+    mu_gt_floor: float = Field(
+        1e-3, gt=0.0, description="mu_GT is floored here before dividing (the authors have "
+        "none; at k = 1 mu_GT is V(x_0), about 0). Default: the feasibility tolerance.")
+    violation_rows: int | None = Field(
+        None, ge=1, description="Score V on at most this many (random) rows of a batch, "
+        "reweighted so the term stays an unbiased estimate; None scores every eligible row.")
+
+    @model_validator(mode="after")
+    def _k_max_in_range(self) -> ConstrainedTrainSettings:
+        if self.k_max > self.schedule.num_train_timesteps:
+            raise ValueError(f"k_max ({self.k_max}) exceeds the number of diffusion steps "
+                             f"({self.schedule.num_train_timesteps})")
+        return self
+
+
+class DiffusionSettings(GeneratorSettings):
+    """How a trained diffusion generator samples, and from which checkpoint."""
+
+    checkpoint: str | None = Field(
+        None, description="A .safetensors checkpoint (or a training directory: its best "
+        "checkpoint); None uses the one shipped for the problem, if any.")
+    sampler: Literal["ddpm", "ddim", "dpm"] = Field(
+        "ddpm", description="Reverse process: ancestral DDPM (the paper), DDIM, or "
+        "DPM-Solver++ (2M), all on the model's own noise schedule.")
+    steps: int | None = Field(None, ge=1, description="Reverse steps; None = K (500).")
+    guidance_weight: float = Field(
+        4.0, description="w in the paper's (w + 1) eps(y) - w eps(null); w = 0 is the "
+        "conditional model. The authors' scale 5 (null + 5 (cond - null)) is w = 4.")
+    guidance_rescale: float = Field(0.7, ge=0.0, le=1.0, description="phi of guidance "
+                                    "rescale (Lin et al. 2023); authors 0.7.")
+    eta: float = Field(0.0, ge=0.0, description="DDIM's eta (0: deterministic, 1: DDPM's "
+                       "posterior variance).")
+    timestep_spacing: Literal["trailing", "leading", "linspace"] = Field(
+        "trailing", description="Which of the K steps a shorter sampler visits; trailing "
+        "starts at k = K (identical to the full chain when steps = K).")
+    batch_size: int = Field(1024, ge=1, description="Candidates per network call (guidance "
+                            "evaluates 2x this many rows in one forward pass).")
+    device: Device = "auto"

@@ -1,0 +1,359 @@
+"""The training loop: Adam, an EMA of the weights, gradient clipping, a validation split,
+the best-validation checkpoint kept, and resume from the last checkpoint (Sec. 4 as the
+authors ran it: lr 8e-5, betas (0.9, 0.99), EMA 0.995, clip 1.0, 90/10 split).
+
+A run directory holds ``best.safetensors`` (EMA weights: what sampling uses), ``last.safetensors``
+(network, EMA and optimiser state: what ``--resume`` continues from), each with its ``.json``,
+and for the constraint-aware loss ``mu_gt.safetensors``, the precomputed mu_GT table. Every
+random draw of epoch e comes from a generator seeded by (seed, e), so a resumed run takes the
+same steps as one that was never interrupted.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch import nn
+
+from bench.errors import BenchError
+from bench.problem import Problem
+from generators.diffusion import checkpoint, losses
+from generators.diffusion.model import DiffusionModel, chunk_seed, resolve_device
+from generators.diffusion.mu_gt import MuGTTable
+from generators.diffusion.networks import build_network, parameter_count
+from generators.diffusion.normaliser import MinMaxNormaliser
+from generators.diffusion.schedule import NoiseSchedule
+from generators.diffusion.settings import ConstrainedTrainSettings, TrainSettings
+
+BEST, LAST, MU_GT = "best.safetensors", "last.safetensors", "mu_gt.safetensors"
+_INIT, _EPOCH, _VALIDATION, _MU_GT, _SPLIT = range(5)
+
+
+@dataclass
+class TrainProgress:
+    """What the progress bar shows; ``phase`` is "mu_gt", "step" or "epoch"."""
+
+    phase: Literal["mu_gt", "step", "epoch"]
+    epoch: int = 0
+    epochs: int = 0
+    step: int = 0
+    steps: int = 0
+    l_diff: float = math.nan
+    l_vio: float = math.nan
+    ratio: float = math.nan
+    val_loss: float = math.nan
+    best_val_loss: float = math.nan
+
+
+def seed_of(seed: int, *words: int) -> int:
+    return chunk_seed(seed, int(np.random.SeedSequence(list(words)).generate_state(1)[0]))
+
+
+def split(rows: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(train, validation) row indices: a seeded random split by rows, as the authors did."""
+    if rows < 2:
+        raise BenchError(f"the dataset has {rows} kept row(s); training needs at least 2")
+    order = np.random.default_rng(seed_of(seed, _SPLIT)).permutation(rows)
+    n_val = min(max(1, round(val_fraction * rows)), rows - 1)
+    return np.sort(order[n_val:]), np.sort(order[:n_val])
+
+
+class _Autocast(nn.Module):
+    """The network under CUDA autocast, returning float32."""
+
+    def __init__(self, network: nn.Module, dtype: torch.dtype) -> None:
+        super().__init__()
+        self.network, self.dtype = network, dtype
+
+    def forward(self, *args: torch.Tensor) -> torch.Tensor:
+        with torch.autocast("cuda", dtype=self.dtype):
+            return self.network(*args).float()
+
+
+@torch.no_grad()
+def ema_update(ema: nn.Module, network: nn.Module, decay: float) -> None:
+    """theta_ema <- decay theta_ema + (1 - decay) theta."""
+    for averaged, current in zip(ema.parameters(), network.parameters(), strict=True):
+        averaged.lerp_(current, 1.0 - decay)
+
+
+def ema_decay_at(step: int, decay: float) -> float:
+    """The EMA decay after ``step`` updates, warmed up as (1 + step) / (10 + step)."""
+    return min(decay, (1.0 + step) / (10.0 + step))
+
+
+class Trainer:
+    """One training run of a diffusion generator into the directory ``out``."""
+
+    def __init__(self, problem: Problem, dataset: Any, settings: TrainSettings, out: Path,
+                 generator: str, on_progress: Callable[[TrainProgress], None] | None = None,
+                 command: str = "") -> None:
+        self.problem, self.dataset, self.settings = problem, dataset, settings
+        self.out, self.generator, self.command = Path(out), generator, command
+        self.on_progress = on_progress or (lambda progress: None)
+        self.hybrid = isinstance(settings, ConstrainedTrainSettings)
+        self.device = resolve_device(settings.device)
+        self.fingerprint = dataset.fingerprint
+
+    # ---- set-up ------------------------------------------------------------------------
+    def _prepare(self, resume: bool) -> checkpoint.CheckpointMeta | None:
+        last = self.out / LAST
+        if resume:
+            if not last.is_file():
+                raise BenchError(f"nothing to resume in {self.out} (no {LAST})")
+            meta = checkpoint.read_meta(last)
+            self._check_resumable(meta)
+            return meta
+        if last.exists() or (self.out / BEST).exists():
+            raise BenchError(f"{self.out} already holds a training run; pass --resume to "
+                             "continue it or choose another --out")
+        self.out.mkdir(parents=True, exist_ok=True)
+        return None
+
+    def _check_resumable(self, meta: checkpoint.CheckpointMeta) -> None:
+        reason = checkpoint.mismatch(meta, self.problem, self.generator)
+        if reason:
+            raise BenchError(f"cannot resume {self.out}: {reason}")
+        if meta.dataset_fingerprint != self.fingerprint:
+            raise BenchError(f"cannot resume {self.out}: it was trained on other data "
+                             f"(fingerprint {meta.dataset_fingerprint}, this data "
+                             f"{self.fingerprint})")
+        free = {"epochs", "device", "checkpoint_every", "weights_dtype"}  # may change on resume
+        ours = self.settings.model_dump(mode="json", exclude=free)
+        theirs = {k: v for k, v in meta.training.items() if k not in free}
+        differ = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+        if differ:
+            raise BenchError(f"cannot resume {self.out}: training settings differ "
+                             f"({', '.join(differ)}); only {', '.join(sorted(free))} may")
+
+    def _tensors(self, normaliser: MinMaxNormaliser) -> None:
+        def as_tensor(values: np.ndarray) -> torch.Tensor:
+            return torch.tensor(np.asarray(values, dtype=np.float32), device=self.device)
+
+        self.x0 = as_tensor(normaliser.normalise_x(np.asarray(self.dataset.x, np.float64)))
+        self.y = as_tensor(normaliser.normalise_y(np.asarray(self.dataset.y, np.float64)))
+        self.y_raw = as_tensor(self.dataset.y)
+
+    def violation(self, x: torch.Tensor, y_raw: torch.Tensor) -> torch.Tensor:
+        """V(unnormalise(x), y) in float32 for x in [-1, 1]."""
+        return self.problem.violation(self.normaliser.unnormalise_x(x.float()), y_raw.float())
+
+    def _mu_gt_table(self, resume: bool) -> MuGTTable:
+        settings: ConstrainedTrainSettings = self.settings  # type: ignore[assignment]
+        path = self.out / MU_GT
+        if resume and path.is_file():
+            tensors, meta = checkpoint.load(path)
+            if meta.dataset_fingerprint == self.fingerprint:
+                return MuGTTable(tensors["grid"].to(self.device),
+                                 tensors["values"].to(self.device), settings.mu_gt_floor)
+        generator = torch.Generator(self.device).manual_seed(seed_of(settings.seed, _MU_GT))
+        table = MuGTTable.compute(
+            self.schedule, self.violation, self.x0, self.y_raw, settings.k_max,
+            settings.mu_gt_grid, settings.mu_gt_draws, settings.mu_gt_floor, generator,
+            on_progress=lambda done, total: self.on_progress(
+                TrainProgress("mu_gt", step=done, steps=total)))
+        checkpoint.save(path, {"grid": table.grid, "values": table.values},
+                        self._meta("mu_gt", 0, 0, None, None, []))
+        return table
+
+    def _build(self, meta: checkpoint.CheckpointMeta | None) -> None:
+        s = self.settings
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed_of(s.seed, _INIT))
+            self.network = build_network(s.network, self.problem.n, self.problem.k)
+        self.network.to(self.device)
+        self.ema = copy.deepcopy(self.network).requires_grad_(False)
+        self.optimiser = torch.optim.Adam(self.network.parameters(), lr=s.lr, betas=s.betas)
+        use_amp = self.device.type == "cuda" and s.precision != "fp32"
+        dtype = torch.bfloat16 if s.precision == "bf16" else torch.float16
+        self.forward = _Autocast(self.network, dtype) if use_amp else self.network
+        self.scaler = (torch.amp.GradScaler("cuda") if use_amp and s.precision == "fp16"
+                       else None)
+        if meta is not None:
+            tensors, _ = checkpoint.load(self.out / LAST)
+            self._restore(tensors, meta)
+
+    # ---- checkpoints -------------------------------------------------------------------
+    def _meta(self, role: str, epochs: int, steps: int, best: float | None,
+              best_epoch: int | None, history: list[float]) -> checkpoint.CheckpointMeta:
+        from importlib.metadata import PackageNotFoundError, version
+
+        from bench.data import library_versions
+
+        versions = library_versions()
+        for name in ("diffusers", "safetensors"):
+            try:
+                versions[name] = version(name)
+            except PackageNotFoundError:
+                continue
+        return checkpoint.CheckpointMeta(
+            role=role, generator=self.generator, problem=self.problem.name,
+            problem_settings=self.problem.settings.model_dump(mode="json"),
+            n=self.problem.n, k=self.problem.k, normaliser=self.normaliser,
+            network=self.settings.network, schedule=self.settings.schedule,
+            training=self.settings.model_dump(mode="json"),
+            parameters=parameter_count(self.network),
+            dataset_fingerprint=self.fingerprint, dataset_rows=len(self.dataset.x),
+            versions=versions, epochs_done=epochs, steps_done=steps, best_val_loss=best,
+            best_epoch=best_epoch, val_history=history, command=self.command,
+            created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            state={"scaler_scale": float(self.scaler.get_scale())} if self.scaler else {})
+
+    def _ema_tensors(self, dtype: torch.dtype = torch.float32) -> dict[str, torch.Tensor]:
+        return {f"ema.{k}": v.to(dtype) for k, v in self.ema.state_dict().items()}
+
+    def _best_tensors(self) -> dict[str, torch.Tensor]:
+        dtype = torch.float16 if self.settings.weights_dtype == "float16" else torch.float32
+        return self._ema_tensors(dtype)
+
+    def _last_tensors(self) -> dict[str, torch.Tensor]:
+        tensors = self._ema_tensors()
+        tensors.update({f"model.{k}": v for k, v in self.network.state_dict().items()})
+        for i, state in self.optimiser.state_dict()["state"].items():
+            for key, value in state.items():
+                tensors[f"optim.{i}.{key}"] = torch.as_tensor(value)
+        return tensors
+
+    def _restore(self, tensors: dict[str, torch.Tensor], meta: checkpoint.CheckpointMeta) -> None:
+        def part(prefix: str) -> dict[str, torch.Tensor]:
+            return {k.removeprefix(prefix): v for k, v in tensors.items() if k.startswith(prefix)}
+
+        self.network.load_state_dict(part("model."))
+        self.ema.load_state_dict(part("ema."))
+        state: dict[int, dict[str, torch.Tensor]] = {}
+        for key, value in part("optim.").items():
+            index, name = key.split(".", 1)
+            state.setdefault(int(index), {})[name] = value.to(self.device)
+        for entry in state.values():  # Adam keeps its step count on the CPU
+            if "step" in entry:
+                entry["step"] = entry["step"].cpu()
+        groups = self.optimiser.state_dict()["param_groups"]
+        self.optimiser.load_state_dict({"state": state, "param_groups": groups})
+        if self.scaler is not None and "scaler_scale" in meta.state:
+            self.scaler.update(meta.state["scaler_scale"])
+
+    # ---- the loop ----------------------------------------------------------------------
+    def _loss(self, network: nn.Module, rows: torch.Tensor,
+              generator: torch.Generator) -> losses.LossTerms:
+        s = self.settings
+        x0, y = self.x0[rows], self.y[rows]
+        if not self.hybrid:
+            noise = losses.draw_noise(len(rows), self.problem.n, self.schedule.num_steps,
+                                      s.p_uncond, generator, self.device)
+            return losses.vanilla_loss(network, self.schedule, x0, y, noise)
+        c: ConstrainedTrainSettings = s  # type: ignore[assignment]
+        noise = losses.draw_noise(len(rows), self.problem.n, self.schedule.num_steps,
+                                  c.p_uncond, generator, self.device, k_max=c.k_max,
+                                  violation_rows=c.violation_rows)
+        y_raw = self.y_raw[rows]
+        return losses.hybrid_loss(
+            network, self.schedule, x0, y, noise,
+            violation=lambda x, scored: self.violation(x, y_raw[scored]),
+            mu_gt=lambda scored, t: self.mu_gt(rows[scored], t), lambda_vio=c.lambda_vio)
+
+    def train_step(self, rows: torch.Tensor, generator: torch.Generator,
+              step: int) -> losses.LossTerms:
+        """One optimiser step on the training rows ``rows``; ``step`` counts earlier steps."""
+        terms = self._loss(self.forward, rows, generator)
+        self.optimiser.zero_grad(set_to_none=True)
+        if self.scaler is not None:
+            self.scaler.scale(terms.total).backward()
+            self.scaler.unscale_(self.optimiser)
+            nn.utils.clip_grad_norm_(self.network.parameters(), self.settings.grad_clip)
+            self.scaler.step(self.optimiser)
+            self.scaler.update()
+        else:
+            terms.total.backward()
+            nn.utils.clip_grad_norm_(self.network.parameters(), self.settings.grad_clip)
+            self.optimiser.step()
+        ema_update(self.ema, self.network, ema_decay_at(step, self.settings.ema_decay))
+        return terms
+
+    @torch.no_grad()
+    def validation_loss(self) -> float:
+        """The loss of the EMA weights on the validation rows, with the same noise every time."""
+        generator = torch.Generator(self.device).manual_seed(
+            seed_of(self.settings.seed, _VALIDATION))
+        total, count = 0.0, 0
+        for start in range(0, len(self.val_rows), self.settings.batch_size):
+            rows = self.val_rows[start:start + self.settings.batch_size]
+            total += float(self._loss(self.ema, rows, generator).total) * len(rows)
+            count += len(rows)
+        return total / count
+
+    def setup(self, resume: bool = False) -> checkpoint.CheckpointMeta | None:
+        """Everything before the first step: data on the device, split, network, mu_GT."""
+        s = self.settings
+        meta = self._prepare(resume)
+        self.schedule = NoiseSchedule(s.schedule, self.device)
+        self.normaliser = (meta.normaliser if meta is not None else
+                           MinMaxNormaliser.fit(self.dataset.x, self.dataset.y))
+        self._tensors(self.normaliser)
+        train_rows, val_rows = split(len(self.dataset.x), s.val_fraction, s.seed)
+        self.train_rows = torch.as_tensor(train_rows, device=self.device)
+        self.val_rows = torch.as_tensor(val_rows, device=self.device)
+        self._build(meta)
+        if self.hybrid:
+            self.mu_gt = self._mu_gt_table(resume)
+        return meta
+
+    def run(self, resume: bool = False) -> Path:
+        """Train to ``settings.epochs`` and return the best checkpoint's path."""
+        s = self.settings
+        meta = self.setup(resume)
+        epoch = meta.epochs_done if meta else 0
+        step = meta.steps_done if meta else 0
+        best = meta.best_val_loss if meta else None
+        best_epoch = meta.best_epoch if meta else None
+        history = list(meta.val_history) if meta else []
+        steps = -(-len(self.train_rows) // s.batch_size)
+        while epoch < s.epochs:
+            generator = torch.Generator(self.device).manual_seed(seed_of(s.seed, _EPOCH, epoch))
+            order = torch.randperm(len(self.train_rows), generator=generator,
+                                   device=self.device)
+            sums = np.zeros(3)
+            self.network.train()
+            for i, start in enumerate(range(0, len(order), s.batch_size)):
+                rows = self.train_rows[order[start:start + s.batch_size]]
+                terms = self.train_step(rows, generator, step)
+                step += 1
+                sums += [float(terms.diffusion), float(terms.violation), float(terms.ratio)]
+                mean = sums / (i + 1)
+                self.on_progress(TrainProgress("step", epoch + 1, s.epochs, i + 1, steps,
+                                               *mean, best_val_loss=_nan(best)))
+            epoch += 1
+            if epoch % s.checkpoint_every and epoch < s.epochs:
+                continue
+            val = self.validation_loss()
+            history.append(val)
+            if best is None or val < best:
+                best, best_epoch = val, epoch
+                checkpoint.save(self.out / BEST, self._best_tensors(),
+                                self._meta("best", epoch, step, best, best_epoch, history))
+            checkpoint.save(self.out / LAST, self._last_tensors(),
+                            self._meta("last", epoch, step, best, best_epoch, history))
+            self.on_progress(TrainProgress("epoch", epoch, s.epochs, steps, steps,
+                                           *(sums / max(steps, 1)), val_loss=val,
+                                           best_val_loss=_nan(best)))
+        return self.out / BEST
+
+
+def _nan(value: float | None) -> float:
+    return math.nan if value is None else value
+
+
+def train(problem: Problem, dataset: Any, settings: TrainSettings, out: Path, generator: str,
+          resume: bool = False, on_progress: Callable[[TrainProgress], None] | None = None,
+          command: str = "") -> DiffusionModel:
+    """Run :class:`Trainer` and return the best model (EMA weights), loaded from its file."""
+    trainer = Trainer(problem, dataset, settings, out, generator, on_progress, command)
+    best = trainer.run(resume)
+    return DiffusionModel.from_checkpoint(best, trainer.device)

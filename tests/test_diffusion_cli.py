@@ -1,0 +1,99 @@
+"""`bench train` and `bench sample` through the real CLI (`python -m bench`) in a subprocess."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.conftest import run_bench
+from tests.test_generators import tiny_dataset_dir
+
+
+def bench(*args: str) -> subprocess.CompletedProcess[str]:
+    # One thread, as in-process tests (conftest): the same numbers on any machine, and no
+    # oversubscription when the machine is shared.
+    return run_bench(*args, env={"COLUMNS": "200", "OMP_NUM_THREADS": "1"}, timeout=180)
+
+
+def one_line_error(result: subprocess.CompletedProcess[str]) -> str:
+    assert result.returncode == 2, result.stdout + result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stderr, result.stderr
+    return lines[0]
+
+
+TRAIN = ("--epochs", "2", "--device", "cpu", "--seed", "1", "--train-set", "batch_size=16",
+         "--train-set", "mu_gt_draws=4", "--train-set", "mu_gt_grid=3",
+         "--train-set", "network.mlp_dims=[32,32,64]", "--train-set", "network.groups=4")
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    dataset = tiny_dataset_dir(tmp_path_factory)
+    out = tmp_path_factory.mktemp("cli") / "run"
+    result = bench("train", "--problem", "tabletop", "--generator", "constrained",
+                   "--data", str(dataset), "--out", str(out), *TRAIN)
+    assert result.returncode == 0, result.stderr
+    assert "best checkpoint:" in result.stderr and "L_diff" in result.stderr
+    assert "L_vio" in result.stderr
+    return out
+
+
+def test_train_then_sample_writes_samples_and_a_summary(run_dir, tmp_path):
+    meta = json.loads((run_dir / "best.json").read_text())
+    assert meta["generator"] == "constrained" and meta["epochs_done"] >= 1
+    assert meta["command"].startswith("bench train --problem tabletop")
+    assert meta["training"]["seed"] == 1 and meta["training"]["network"]["mlp_dims"] == [32, 32,
+                                                                                        64]
+    out = tmp_path / "samples.npz"
+    result = bench("sample", "--problem", "tabletop", "--generator", "constrained",
+                   "--checkpoint", str(run_dir / "best.safetensors"), "--problems", "3",
+                   "--per-problem", "4", "--sampler", "ddim", "--steps", "10", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert "12 samples" in result.stdout and "feasible" in result.stdout
+    assert "25% quantile" in result.stdout
+    with np.load(out) as samples:
+        assert samples["x"].shape == (3, 4, 21) and samples["y"].shape == (3, 14)
+        assert samples["violation"].shape == (3, 4)
+        info = json.loads(str(samples["info"]))
+    assert info["settings"]["sampler"] == "ddim" and info["settings"]["steps"] == 10
+    assert info["feasible_per_mille"] == pytest.approx(
+        1e3 * float(np.mean(samples_violation(out) < 1e-3)))
+
+
+def samples_violation(path: Path) -> np.ndarray:
+    with np.load(path) as samples:
+        return samples["violation"]
+
+
+def test_training_into_an_existing_run_needs_resume(run_dir, tmp_path_factory):
+    dataset = tiny_dataset_dir(tmp_path_factory)
+    line = one_line_error(bench("train", "--problem", "tabletop", "--generator", "constrained",
+                                "--data", str(dataset), "--out", str(run_dir), *TRAIN))
+    assert "--resume" in line
+
+
+def test_bad_inputs_are_one_line_and_exit_2(run_dir, tmp_path):
+    missing = one_line_error(bench("train", "--problem", "tabletop", "--generator", "ddpm",
+                                   "--data", str(tmp_path / "nowhere")))
+    assert "not a trajbench dataset" in missing
+    untrainable = one_line_error(bench("train", "--problem", "tabletop", "--generator",
+                                       "uniform", "--data", str(tmp_path)))
+    assert "not trainable" in untrainable
+    best = str(run_dir / "best.safetensors")
+    horizon = one_line_error(bench("sample", "--problem", "tabletop", "--generator",
+                                   "constrained", "--checkpoint", best, "--set", "horizon=12"))
+    assert "horizon=10 (here 12)" in horizon
+    other = one_line_error(bench("sample", "--problem", "twocar", "--generator", "constrained",
+                                 "--checkpoint", best))
+    assert "trained for 'tabletop'" in other
+    corrupt = tmp_path / "corrupt.safetensors"
+    corrupt.write_bytes(b"\x00" * 64)
+    corrupt.with_suffix(".json").write_text((run_dir / "best.json").read_text())
+    damaged = one_line_error(bench("sample", "--problem", "tabletop", "--generator",
+                                   "constrained", "--checkpoint", str(corrupt)))
+    assert "corrupt" in damaged

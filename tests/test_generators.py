@@ -1,0 +1,250 @@
+"""Generators as the runner uses them: the sample contract, a real training run of the diffusion
+generators on a tiny IPOPT dataset, checkpoints (save/load, refusals, corruption), resume."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench import data, seeds
+from bench.errors import BenchError
+from bench.execution import ExecutionSettings
+from bench.registry import create_problem, load
+
+SMALL = {"horizon": 10}
+# The default (shipped) network on a short run: 300 real optimiser steps in a few seconds.
+RUN = {"epochs": 300, "batch_size": 16, "lr": 1e-3, "checkpoint_every": 100, "device": "cpu"}
+TINY_NET = {"mlp_dims": [32, 32, 64], "groups": 4, "time_dim": 16, "time_emb_dim": 16,
+            "cond_hidden": 16, "cond_emb_dim": 16}
+FAST = {"sampler": "ddim", "steps": 25, "device": "cpu"}
+
+
+def tiny_dataset_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real dataset: 6 tabletop problems (horizon 10) x 4 uniform starts solved by IPOPT,
+    made once per test session and shared by the diffusion test files."""
+    out = tmp_path_factory.getbasetemp() / "tiny-tabletop-dataset"
+    if not (out / data.METADATA).exists() or not data.read_meta(out).complete:
+        shutil.rmtree(out, ignore_errors=True)
+        problem = create_problem("tabletop", SMALL)
+        refiner = load("refiner", "ipopt")()
+        spec = data.GenerationSpec(
+            problem="tabletop", problem_settings=problem.settings.model_dump(mode="json"),
+            refiner="ipopt", refiner_settings=refiner.settings.model_dump(mode="json"), seed=0,
+            problems=6, starts=4, problems_per_shard=6)
+        data.generate(spec, out, ExecutionSettings(workers=1))
+    return out
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return create_problem("tabletop", SMALL)
+
+
+@pytest.fixture(scope="module")
+def dataset(problem, tmp_path_factory):
+    ds = data.load_dataset(tiny_dataset_dir(tmp_path_factory), problem)
+    assert len(ds.x) >= 8, "IPOPT should solve most tiny tabletop starts"
+    return ds
+
+
+@pytest.fixture(scope="module")
+def trained(problem, dataset, tmp_path_factory):
+    """A ddpm generator after a real training run, with what its progress bar saw."""
+    generator = load("generator", "ddpm")(FAST)
+    events = []
+    out = tmp_path_factory.mktemp("ddpm-run")
+    best = generator.train(problem, dataset, generator.train_settings(RUN), out,
+                           on_progress=events.append)
+    return generator, best, events
+
+
+# ---- the contract every generator keeps -----------------------------------------------------
+@pytest.mark.parametrize("name", ["uniform", "ddpm", "constrained"])
+def test_generators_are_registered_with_settings(name):
+    cls = load("generator", name)
+    generator = cls()
+    assert generator.name == name and cls.description
+    if name != "uniform":
+        assert generator.settings.checkpoint is None
+        assert set(type(generator.settings).model_fields) >= {
+            "checkpoint", "sampler", "steps", "guidance_weight", "guidance_rescale",
+            "batch_size"}
+
+
+def test_importing_the_diffusion_generators_loads_neither_torch_nor_diffusers():
+    code = ("import sys, generators.ddpm, generators.constrained; "
+            "print('diffusers' in sys.modules, 'generators.diffusion.model' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.split() == ["False", "False"]
+
+
+def test_unknown_setting_is_one_clear_error():
+    with pytest.raises(BenchError, match="sampler"):
+        load("generator", "ddpm")({"sampler": "euler"})
+    with pytest.raises(BenchError, match="k_max"):
+        load("generator", "constrained").train_settings({"k_max": 501})
+
+
+def test_without_a_checkpoint_ready_names_the_training_command(problem, monkeypatch, tmp_path):
+    import generators.ddpm
+
+    monkeypatch.setattr(generators.ddpm, "shipped_checkpoint",
+                        lambda problem, name: tmp_path / f"{problem.name}-{name}.safetensors")
+    reason = load("generator", "constrained")().ready(problem)
+    assert reason.startswith("no checkpoint for tabletop")
+    assert "bench train --problem tabletop --generator constrained --data" in reason
+    assert "\n" not in reason
+    with pytest.raises(BenchError, match="no checkpoint for tabletop"):
+        load("generator", "constrained")().sample(problem, np.zeros((1, problem.k)), 1, 0)
+
+
+# ---- training ---------------------------------------------------------------------------
+def test_training_loss_decreases(trained):
+    _, best, events = trained
+    steps = [e for e in events if e.phase == "step"]
+    first = [e.l_diff for e in steps if e.epoch == 1][-1]
+    last = [e.l_diff for e in steps if e.epoch == steps[-1].epoch][-1]
+    assert len(steps) >= 200
+    assert last < 0.6 * first
+    validation = [e.val_loss for e in events if e.phase == "epoch"]
+    assert len(validation) == 3 and validation[-1] < first
+    assert best.name == "best.safetensors" and best.is_file()
+
+
+def test_trained_ddpm_beats_uniform_on_its_training_problems(problem, dataset, trained):
+    generator, _, _ = trained
+    y = np.unique(dataset.y, axis=0)
+    x = generator.sample(problem, y, 8, seed=0)
+    assert x.shape == (len(y), 8, problem.n) and x.dtype == np.float64
+    lower, upper = problem.bounds()
+    assert np.all(x >= lower) and np.all(x <= upper)
+    flat_y = np.repeat(y, 8, axis=0)
+    v_model = problem.violation(x.reshape(-1, problem.n), flat_y)
+    uniform = load("generator", "uniform")().sample(problem, y, 8, seed=0)
+    v_uniform = problem.violation(uniform.reshape(-1, problem.n), flat_y)
+    assert v_model.mean() < 0.75 * v_uniform.mean()
+
+
+def test_sampling_is_seeded_and_batched(problem, dataset, trained):
+    generator, _, _ = trained
+    y = dataset.y[:3]
+    first = generator.sample(problem, y, 4, seed=5)
+    np.testing.assert_array_equal(first, generator.sample(problem, y, 4, seed=5))
+    assert not np.allclose(first, generator.sample(problem, y, 4, seed=6))
+    small_batches = load("generator", "ddpm")({**FAST, "batch_size": 5})
+    small_batches.load(generator.settings.checkpoint or trained[1], problem)
+    assert small_batches.sample(problem, y, 4, seed=5).shape == first.shape
+
+
+# ---- checkpoints ------------------------------------------------------------------------
+def test_save_then_load_gives_identical_samples(problem, dataset, trained, tmp_path):
+    generator, _, _ = trained
+    path = tmp_path / "saved.safetensors"
+    generator.save(problem, path)
+    meta = json.loads(path.with_suffix(".json").read_text())
+    assert meta["problem"] == "tabletop" and meta["problem_settings"]["horizon"] == 10
+    assert meta["normaliser"]["x_low"] and meta["dataset_fingerprint"] == dataset.fingerprint
+    assert {"torch", "trajbench", "diffusers"} <= set(meta["versions"])
+    reloaded = load("generator", "ddpm")({**FAST, "checkpoint": str(path)})
+    assert reloaded.ready(problem) is None
+    y = dataset.y[:2]
+    np.testing.assert_array_equal(reloaded.sample(problem, y, 3, seed=1),
+                                  generator.sample(problem, y, 3, seed=1))
+
+
+def test_checkpoint_for_another_problem_or_horizon_is_refused(trained):
+    _, best, _ = trained
+    cases = [(create_problem("tabletop", {"horizon": 12}), "ddpm", "horizon=10 (here 12)"),
+             (create_problem("twocar", {"horizon": 10}), "ddpm", "trained for 'tabletop'"),
+             (create_problem("tabletop", SMALL), "constrained", "by generator 'ddpm'")]
+    for problem, name, message in cases:
+        generator = load("generator", name)({"checkpoint": str(best)})
+        reason = generator.ready(problem)
+        assert reason is not None and message in reason and "\n" not in reason
+        with pytest.raises(BenchError, match="does not fit"):
+            generator.sample(problem, np.zeros((1, problem.k)), 1, seed=0)
+
+
+def test_corrupt_checkpoint_is_one_clear_error(problem, trained, tmp_path):
+    _, best, _ = trained
+    weights = tmp_path / "c.safetensors"
+    for damage in ("flip", "truncate", "json"):
+        shutil.copy(best, weights)
+        shutil.copy(best.with_suffix(".json"), weights.with_suffix(".json"))
+        if damage == "flip":
+            raw = bytearray(weights.read_bytes())
+            raw[-10] ^= 0xFF
+            weights.write_bytes(bytes(raw))
+        elif damage == "truncate":
+            weights.write_bytes(weights.read_bytes()[:1000])
+        else:
+            weights.with_suffix(".json").write_text("{not json")
+        reason = load("generator", "ddpm")({"checkpoint": str(weights)}).ready(problem)
+        assert reason is not None and "corrupt" in reason and "\n" not in reason, damage
+
+
+def test_shipped_checkpoint_is_used_when_it_fits(problem, trained, monkeypatch, tmp_path):
+    import generators.ddpm
+
+    _, best, _ = trained
+    shutil.copy(best, tmp_path / "tabletop-ddpm.safetensors")
+    shutil.copy(best.with_suffix(".json"), tmp_path / "tabletop-ddpm.json")
+    monkeypatch.setattr(generators.ddpm, "shipped_checkpoint",
+                        lambda problem, name: tmp_path / f"{problem.name}-{name}.safetensors")
+    assert load("generator", "ddpm")(FAST).ready(problem) is None
+    other = load("generator", "ddpm")(FAST).ready(create_problem("tabletop", {"horizon": 12}))
+    assert "the shipped one does not fit" in other and "bench train" in other
+
+
+def test_resumed_run_equals_an_uninterrupted_one(problem, dataset, tmp_path):
+    from safetensors.numpy import load_file
+
+    settings = {**RUN, "network": TINY_NET, "epochs": 4, "checkpoint_every": 1, "mu_gt_draws": 4,
+                "mu_gt_grid": 3, "k_max": 100}
+    cls = load("generator", "constrained")
+    straight = cls(FAST)
+    straight.train(problem, dataset, cls.train_settings(settings), tmp_path / "a")
+    cut = cls(FAST)
+    cut.train(problem, dataset, cls.train_settings({**settings, "epochs": 2}), tmp_path / "b")
+    with pytest.raises(BenchError, match="already holds a training run"):
+        cut.train(problem, dataset, cls.train_settings(settings), tmp_path / "b")
+    with pytest.raises(BenchError, match="training settings differ"):
+        cut.train(problem, dataset, cls.train_settings({**settings, "lr": 1e-4}),
+                  tmp_path / "b", resume=True)
+    cut.train(problem, dataset, cls.train_settings(settings), tmp_path / "b", resume=True)
+    a, b = (load_file(tmp_path / d / "last.safetensors") for d in ("a", "b"))
+    assert a.keys() == b.keys()
+    for key in a:
+        np.testing.assert_array_equal(a[key], b[key], err_msg=key)
+    meta = json.loads((tmp_path / "b" / "last.json").read_text())
+    assert meta["epochs_done"] == 4 and len(meta["val_history"]) == 4
+
+
+def test_held_out_problems_differ_from_training_ones(problem):
+    held_out = seeds.held_out_params(problem, 0, 5)
+    assert not np.isin(held_out, seeds.training_params(problem, 0, 5)).all(axis=1).any()
+
+
+def test_float16_weights_halve_the_checkpoint_and_still_sample(problem, dataset, tmp_path):
+    from safetensors.numpy import load_file
+
+    cls = load("generator", "ddpm")
+    runs = {}
+    for dtype in ("float32", "float16"):
+        generator = cls(FAST)
+        settings = {**RUN, "network": TINY_NET, "epochs": 2, "weights_dtype": dtype}
+        best = generator.train(problem, dataset, cls.train_settings(settings), tmp_path / dtype)
+        runs[dtype] = (best, generator.sample(problem, dataset.y[:2], 3, seed=0))
+    half, full = runs["float16"][0], runs["float32"][0]
+    assert {a.dtype for a in load_file(half).values()} == {np.dtype("float16")}
+    assert half.stat().st_size < 0.6 * full.stat().st_size
+    # The same run stored at half precision samples nearly the same candidates.
+    difference = np.abs(runs["float16"][1] - runs["float32"][1])
+    assert difference.mean() < 0.02, difference.mean()
