@@ -1,7 +1,7 @@
 """Refiners from uniform and from perturbed optimal starts, with ratios to IPOPT (exact Hessian)
 measured in the same run, one process, one BLAS thread.
 
-    python benchmarks/refiners.py [--starts 50] [--problem tabletop twocar] [--noise 0.05]
+    python benchmarks/refiner_speed.py [--starts 50] [--problem tabletop twocar] [--noise 0.05]
 
 For each problem: instance s and uniform start s come from seed s (held-out stream); the
 perturbed optimal starts are IPOPT's solutions from those uniform starts with N(0, noise)
