@@ -61,7 +61,9 @@ class IpoptSettings(RefinerSettings):
         description="'warm': options that exploit a good primal start without duals "
         "(small mu_init, small bound push); 'default': IPOPT's own.",
     )
-    tol: float = Field(1e-6, gt=0.0, description="IPOPT's overall (scaled KKT) tolerance.")
+    tol: float = Field(
+        1e-8, gt=0.0, description="IPOPT's overall (scaled KKT) tolerance; tight enough that a "
+        "restart at a solution stays within 1e-6 (relative) of its objective.")
     constr_viol_tol: float = Field(1e-6, gt=0.0, description="Absolute constraint violation.")
     linear_solver: str = Field("mumps", description="IPOPT's sparse linear solver.")
     options: dict[str, Any] = Field(
