@@ -7,10 +7,12 @@
 * :mod:`.schedule`: the noise schedule and reverse steps (diffusers' schedulers), eqs. (3), (6);
 * :mod:`.guidance`: classifier-free guidance and its rescale;
 * :mod:`.sampling`: the batched reverse process;
-* :mod:`.losses`: L_diff (eq. 4), the one-step reverse sample, L_vio, mu_GT and the hybrid
-  loss (eqs. 7-9);
+* :mod:`.losses`: L_diff (eq. 4), the one-step reverse sample, L_vio and the hybrid loss
+  (eqs. 7 and 9);
+* :mod:`.mu_gt`: mu_GT (eq. 8), precomputed per training row over a grid of k;
 * :mod:`.training`: the training loop (Adam, EMA, clipping, validation, resume);
-* :mod:`.checkpoint`: safetensors weights plus a JSON metadata file; nothing is unpickled.
+* :mod:`.checkpoint`: safetensors weights plus a JSON metadata file; nothing is unpickled;
+* :mod:`.model`: a trained network with its normaliser and schedule, ready to sample.
 
 Nothing here is imported by ``bench list``: torch and diffusers load when a model is used.
 """

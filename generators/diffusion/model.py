@@ -78,11 +78,17 @@ class DiffusionModel:
         y_norm = self.normaliser.normalise_y(np.asarray(y, dtype=np.float64))
         rows = torch.as_tensor(np.repeat(y_norm, per_problem, axis=0), dtype=torch.float32,
                                device=self.device)
-        out = []
-        for chunk, start in enumerate(range(0, len(rows), sampling.batch_size)):
-            generator = torch.Generator(device=self.device).manual_seed(chunk_seed(seed, chunk))
-            part = rows[start:start + sampling.batch_size]
-            out.append(reverse_process(self.network, part, n, self.schedule, sampling,
-                                       generator))
+        threads = torch.get_num_threads()
+        if sampling.threads is not None:
+            torch.set_num_threads(sampling.threads)
+        try:
+            out = []
+            for chunk, start in enumerate(range(0, len(rows), sampling.batch_size)):
+                generator = torch.Generator(self.device).manual_seed(chunk_seed(seed, chunk))
+                part = rows[start:start + sampling.batch_size]
+                out.append(reverse_process(self.network, part, n, self.schedule, sampling,
+                                           generator))
+        finally:
+            torch.set_num_threads(threads)
         x = self.normaliser.unnormalise_x(torch.cat(out).double().cpu().numpy())
         return x.reshape(len(y), per_problem, n)

@@ -158,3 +158,7 @@ class DiffusionSettings(GeneratorSettings):
     batch_size: int = Field(1024, ge=1, description="Candidates per network call (guidance "
                             "evaluates 2x this many rows in one forward pass).")
     device: Device = "auto"
+    threads: int | None = Field(
+        None, ge=1, description="torch CPU threads while sampling (None: torch's own setting). "
+        "On a machine shared with other work, 1 avoids the large slow-down of "
+        "oversubscribed OpenMP threads.")
