@@ -16,7 +16,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from bench.errors import ConfigError, ShapeError
-from bench.problem import Problem, validation_message
+from bench.problem import Problem, coerce_settings, validation_message
 
 
 class GeneratorSettings(BaseModel):
@@ -33,16 +33,7 @@ class Generator(abc.ABC):
     Settings: ClassVar[type[GeneratorSettings]] = GeneratorSettings
 
     def __init__(self, settings: GeneratorSettings | Mapping[str, Any] | None = None) -> None:
-        if settings is None:
-            settings = self.Settings()
-        elif isinstance(settings, Mapping):
-            try:
-                settings = self.Settings(**settings)
-            except ValidationError as err:
-                raise ConfigError(
-                    f"invalid settings for generator '{self.name}': {validation_message(err)}"
-                ) from None
-        self.settings = settings
+        self.settings = coerce_settings(self.Settings, settings, "generator", self.name)
 
     def ready(self, problem: Problem) -> str | None:
         """Why this generator cannot sample for ``problem`` now (e.g. no checkpoint), or None."""

@@ -153,21 +153,7 @@ class Problem(abc.ABC):
     Settings: ClassVar[type[ProblemSettings]] = ProblemSettings
 
     def __init__(self, settings: ProblemSettings | Mapping[str, Any] | None = None) -> None:
-        if settings is None:
-            settings = self.Settings()
-        elif isinstance(settings, Mapping):
-            try:
-                settings = self.Settings(**settings)
-            except ValidationError as err:
-                raise ConfigError(
-                    f"invalid settings for problem '{self.name}': {validation_message(err)}"
-                ) from None
-        elif not isinstance(settings, self.Settings):
-            raise ConfigError(
-                f"settings for problem '{self.name}' must be {self.Settings.__name__}, "
-                f"got {type(settings).__name__}"
-            )
-        self.settings = settings
+        self.settings = coerce_settings(self.Settings, settings, "problem", self.name)
 
     # ---- what a subclass provides -------------------------------------------------------
     @abc.abstractmethod
@@ -405,6 +391,24 @@ def _writable(a: np.ndarray) -> np.ndarray:
     """float64 and writable (torch refuses to wrap read-only buffers, e.g. from Arrow)."""
     a = np.asarray(a, dtype=np.float64)
     return a if a.flags.writeable else a.copy()
+
+
+def coerce_settings(model: type[BaseModel], settings: Any, kind: str, name: str) -> Any:
+    """``settings`` (None, a mapping, or an instance) as a validated ``model``; one clear
+    ConfigError naming the plugin otherwise. Shared by problems, generators and refiners."""
+    if settings is None:
+        return model()
+    if isinstance(settings, Mapping):
+        try:
+            return model(**settings)
+        except ValidationError as err:
+            raise ConfigError(
+                f"invalid settings for {kind} '{name}': {validation_message(err)}"
+            ) from None
+    if not isinstance(settings, model):
+        raise ConfigError(f"settings for {kind} '{name}' must be {model.__name__}, "
+                          f"got {type(settings).__name__}")
+    return settings
 
 
 def validation_message(err: ValidationError) -> str:

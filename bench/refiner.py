@@ -19,10 +19,9 @@ from dataclasses import asdict, dataclass, field
 from typing import Any, ClassVar, Literal, get_args
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-from bench.errors import ConfigError
-from bench.problem import Problem, validation_message
+from bench.problem import Problem, coerce_settings
 
 Status = Literal["converged", "infeasible", "max_iter", "time_limit", "diverged", "error"]
 STATUSES: tuple[str, ...] = get_args(Status)
@@ -77,16 +76,7 @@ class Refiner(abc.ABC):
     Settings: ClassVar[type[RefinerSettings]] = RefinerSettings
 
     def __init__(self, settings: RefinerSettings | Mapping[str, Any] | None = None) -> None:
-        if settings is None:
-            settings = self.Settings()
-        elif isinstance(settings, Mapping):
-            try:
-                settings = self.Settings(**settings)
-            except ValidationError as err:
-                raise ConfigError(
-                    f"invalid settings for refiner '{self.name}': {validation_message(err)}"
-                ) from None
-        self.settings = settings
+        self.settings = coerce_settings(self.Settings, settings, "refiner", self.name)
         self._prepared: dict[int, tuple[Problem, Any, float]] = {}
 
     @classmethod
