@@ -72,8 +72,26 @@ def render(run_dir: Path, out_dir: Path) -> tuple[str, str]:
         f"`{json.dumps(config.generator_settings)}`",
         "",
     ]
-    body = tables.render_markdown(built)
+    body = _paper_effect(tables.table1(tables.Rows.from_table(rows), manifest.generators,
+                                       problem.settings.feasibility_tol))
+    body += tables.render_markdown(built)
     return problem.name, "\n".join(header) + "\n" + body + "\n" + "\n\n".join(links) + "\n"
+
+
+def _paper_effect(table1: list[dict]) -> str:
+    """One line on whether the run shows the paper's claim: the constraint-aware model beats
+    the vanilla one on feasible ratio and on the 25% quantile of V before refinement."""
+    rows = {r["generator"]: r for r in table1}
+    if "constrained" not in rows or "ddpm" not in rows:
+        return ""
+    c, d = rows["constrained"], rows["ddpm"]
+    feasible = c["feasible_permille"] > d["feasible_permille"]
+    quantile = c["v_q25"] < d["v_q25"]
+    verdict = "shown" if feasible and quantile else "NOT shown"
+    return (f"**Paper's effect {verdict} in this run**: constrained vs ddpm feasible "
+            f"{c['feasible_permille']:.1f} vs {d['feasible_permille']:.1f} per mille, V 25% "
+            f"quantile {c['v_q25']:.2f} vs {d['v_q25']:.2f} (the paper: constrained better on "
+            "both).\n\n")
 
 
 def write_leaderboards(results: Path, out_dir: Path, runs: list[str] | None = None) -> list[Path]:

@@ -214,3 +214,14 @@ def test_leaderboard_and_plots_from_a_run(uninterrupted, tmp_path):
                   "img/tabletop-mu_gt.png"):
         assert words in page
     assert (out / "img" / "tabletop-trajectories.png").exists()
+
+
+def test_leaderboard_states_whether_the_papers_effect_shows():
+    from bench.leaderboard import _paper_effect
+
+    def row(name, feasible, q25):
+        return {"generator": name, "feasible_permille": feasible, "v_q25": q25}
+
+    assert "effect shown" in _paper_effect([row("constrained", 5.0, 0.1), row("ddpm", 1.0, 0.2)])
+    assert "NOT shown" in _paper_effect([row("constrained", 5.0, 0.3), row("ddpm", 1.0, 0.2)])
+    assert _paper_effect([row("uniform", 0.0, 30.0)]) == ""
