@@ -205,25 +205,16 @@ def _cmd_data(args: argparse.Namespace) -> int:
     execution = _execution(args)
     meta = data.prepare(spec, out, resume=args.resume)
     from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+
+    from bench.progress import progress_bar
 
     console = Console(stderr=True)
     console.print(f"{problem.name}: {spec.problems} problems x {spec.starts} starts with "
                   f"{refiner.name} on a {execution.label} -> {out}")
-    columns = (TextColumn("solving"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("{task.fields[rate]}"), TimeElapsedColumn(), TextColumn("ETA"),
-               TimeRemainingColumn())
     import time as _time
 
     started = _time.perf_counter()
-    with Progress(*columns, console=console, transient=False) as bar:
+    with progress_bar(console, "solving", "rate") as bar:
         task = bar.add_task("solve", total=spec.problems * spec.starts, rate="")
 
         def on_progress(done: int, total: int, progress: data.Progress) -> None:
@@ -306,21 +297,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         run_dir = None
     execution = _execution(args)
     from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
+
+    from bench.progress import progress_bar
 
     console = Console(stderr=True)
     command = "bench " + " ".join(sys.argv[1:]) if sys.argv[1:] else "bench run"
 
-    bar = Progress(TextColumn("refining"), BarColumn(), MofNCompleteColumn(),
-                   TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-                   console=console)
+    bar = progress_bar(console, "refining")
     task = bar.add_task("refine", total=None)
 
     def on_start(manifest: Any, folder: Path) -> None:

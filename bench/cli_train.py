@@ -170,19 +170,9 @@ class _TrainBar:
 
     def __init__(self, console: Any, header: str) -> None:
         self.console, self.header = console, header
-        from rich.progress import (
-            BarColumn,
-            MofNCompleteColumn,
-            Progress,
-            TextColumn,
-            TimeElapsedColumn,
-            TimeRemainingColumn,
-        )
+        from bench.progress import progress_bar
 
-        self.progress = Progress(
-            TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-            TextColumn("{task.fields[losses]}"), TimeElapsedColumn(), TextColumn("ETA"),
-            TimeRemainingColumn(), console=console, transient=False)
+        self.progress = progress_bar(console, "{task.description}", "losses")
         self.tasks: dict[str, Any] = {}
 
     def __enter__(self) -> _TrainBar:
