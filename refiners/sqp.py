@@ -86,6 +86,11 @@ class SqpSettings(RefinerSettings):
                             "accurate steps and multipliers from loose ADMM tolerances.")
     qp_check_termination: int = Field(10, ge=1, description="OSQP checks termination every "
                                       "this many ADMM iterations.")
+    qp_rho: float = Field(0.1, gt=0.0, description="OSQP's step size rho at the start of "
+                          "every QP (see qp_rho_reset); OSQP adapts it within the QP.")
+    qp_rho_reset: Literal["qp", "solve"] = Field(
+        "qp", description="Restore qp_rho before every QP, or only at the start of a solve "
+        "(a rho adapted to one QP made the next one take ~10x more ADMM iterations here).")
     qp_max_iter: int = Field(4000, ge=1, description="OSQP iteration limit per QP.")
     qp_polish_retries: int = Field(1, ge=0, description="When polishing fails, continue ADMM "
                                    "with eps / 10 and polish again, this many times.")
@@ -306,6 +311,7 @@ class Qp:
     max_iter: int = 4000
     check_termination: int = 10
     retries: int = 1
+    accept: float = 0.0  # a polished solution with QP KKT residual <= this is final
 
 
 @dataclass
@@ -327,10 +333,12 @@ OSQP_STATUS: dict[str, QpStatus] = {
 class OsqpQp:
     """OSQP on fixed P, A patterns: set up once, then only values are updated in place."""
 
-    def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix) -> None:
+    def __init__(self, P: sp.csc_matrix, A: sp.csc_matrix, rho: float = 0.1,
+                 rho_each_qp: bool = True) -> None:
         import osqp
 
         self.P, self.A = P, A
+        self.rho, self.rho_each_qp = rho, rho_each_qp
         self.solver = osqp.OSQP()
         # placeholder values (P = I, A = ones): what is fixed here is the patterns
         diagonal = (P.indices == _columns(P)).astype(float)
@@ -342,11 +350,30 @@ class OsqpQp:
 
     def reset(self) -> None:
         """OSQP's default rho, so a solve does not depend on the ones before it."""
-        self.solver.update_settings(rho=0.1)
+        self.solver.update_settings(rho=self.rho)
+
+    def residual(self, qp: Qp, d: np.ndarray, y: np.ndarray) -> float:
+        """The QP's own KKT residual at (d, y): bound violation of A d, |P d + q + A'y|_inf
+        and complementarity (y > 0 only at A d = upper, y < 0 only at A d = lower)."""
+        P = sp.csc_matrix((qp.Px, self.P.indices, self.P.indptr), shape=self.P.shape)
+        A = sp.csc_matrix((qp.Ax, self.A.indices, self.A.indptr), shape=self.A.shape)
+        ad = A @ d
+        pd = P @ d + P.T @ d - P.diagonal() * d
+        primal = np.maximum(np.maximum(qp.lower - ad, ad - qp.upper), 0.0).max(initial=0.0)
+        dual = np.abs(pd + qp.q + A.T @ y).max(initial=0.0)
+        slack_u = np.where(np.isfinite(qp.upper), qp.upper - ad, 1.0)
+        slack_l = np.where(np.isfinite(qp.lower), ad - qp.lower, 1.0)
+        comp = max((np.maximum(y, 0.0) * np.abs(slack_u)).max(initial=0.0),
+                   (np.maximum(-y, 0.0) * np.abs(slack_l)).max(initial=0.0))
+        return float(max(primal, dual, comp))
 
     def solve(self, qp: Qp) -> QpResult:
-        """Update the values in place, warm-start and solve; when polishing fails, carry on
-        from the ADMM iterate with eps / 10 (qp.retries times at most)."""
+        """Update the values in place, warm-start from (d, y) and solve at eps with polishing.
+        A polished solution whose own KKT residual is at most qp.accept is final (the active
+        set was found: it is the QP's solution); otherwise ADMM carries on from its iterate
+        with eps / 10, qp.retries times at most, and the last solution is returned."""
+        if self.rho_each_qp:  # a rho adapted to the previous QP slows this one down
+            self.solver.update_settings(rho=self.rho)
         self.solver.update(Px=qp.Px, Ax=qp.Ax, q=qp.q, l=qp.lower, u=qp.upper)
         self.solver.warm_start(x=qp.warm[0], y=qp.warm[1])
         eps, iterations = qp.eps, 0
@@ -357,7 +384,9 @@ class OsqpQp:
             res = self.solver.solve(raise_error=False)
             iterations += int(res.info.iter)
             status = OSQP_STATUS.get(res.info.status, "failed")
-            if not qp.polish or status != "solved" or res.info.status_polish == 1:
+            if not qp.polish or status != "solved":
+                break
+            if res.info.status_polish == 1 and self.residual(qp, res.x, res.y) <= qp.accept:
                 break
             eps = max(eps / 10, 1e-9)
         return QpResult(np.array(res.x), np.array(res.y), status, iterations)
@@ -432,7 +461,8 @@ def elastic(m: Model, qp: Qp, nu: float) -> Qp:
               np.concatenate([qp.upper, np.full(k, np.inf)]),
               (np.concatenate([qp.warm[0], np.zeros(k)]),
                np.concatenate([qp.warm[1], lam_g - nu])),
-              qp.eps, qp.polish, qp.time_limit, qp.max_iter, qp.check_termination, qp.retries)
+              qp.eps, qp.polish, qp.time_limit, qp.max_iter, qp.check_termination, qp.retries,
+              qp.accept)
 
 
 # ---- the SQP iteration ------------------------------------------------------------------------
@@ -561,7 +591,11 @@ class SqpRefiner(Refiner):
                 return np.array(w, dtype=float)
 
         model = _model(nlp, lift, project, s.hessian)
-        backend = OsqpQp if s.qp_backend == "osqp" else CvxpyQp
+        if s.qp_backend == "osqp":
+            def backend(P: sp.csc_matrix, A: sp.csc_matrix) -> OsqpQp:
+                return OsqpQp(P, A, s.qp_rho, s.qp_rho_reset == "qp")
+        else:
+            backend = CvxpyQp
         return Built(model, backend(model.P, model.A), backend(*elastic_patterns(model)),
                       InertiaCorrection(model.P))
 
@@ -578,7 +612,8 @@ class SqpRefiner(Refiner):
         lower = np.concatenate([-pt.h, np.full(m.n_ineq, -np.inf), m.lo - wb])
         upper = np.concatenate([-pt.h, -pt.g, m.hi - wb])
         return Qp(px, pt.grad, pt.Ax, lower, upper, (st.d, st.lam), eps, s.qp_polish,
-                  time_limit, s.qp_max_iter, s.qp_check_termination, s.qp_polish_retries)
+                  time_limit, s.qp_max_iter, s.qp_check_termination, s.qp_polish_retries,
+                  float(np.clip(s.qp_eps_factor * st.residual, 1e-10, eps)))
 
     def convex_hessian(self, built: Built, pt: Point, y: np.ndarray, lam: np.ndarray,
                        residual: float) -> np.ndarray:
