@@ -212,6 +212,80 @@ class OptimalControlProblem(Problem):
         ineq = self._path_items(nodes, y, ops) + self.terminal_inequalities(nodes[-1], y, ops)
         return self.cost(t, nodes[-1], y, ops), ineq, []
 
+    # ---- the batched torch path ------------------------------------------------------------
+    # The same mathematics as ``_simulate``/``expressions``, with the state held as one
+    # (B, nx) tensor between steps, so a step costs a few tensor operations instead of a few
+    # per state component (measured 2-3x faster V on the built-in problems; see
+    # benchmarks/violation_speed.py). A subclass that overrides ``step`` or ``expressions``
+    # keeps its own component-wise path.
+
+    def _vectorised(self) -> bool:
+        cls = type(self)
+        return (cls.step is OptimalControlProblem.step
+                and cls.expressions is OptimalControlProblem.expressions)
+
+    def _field(self, s: Any, u: list[Any], ops: Ops) -> Any:
+        """f(s, u) for s (B, nx) and u's components (B,), as a (B, nx) tensor."""
+        import torch
+
+        out = self.dynamics(list(s.unbind(dim=1)), u, ops)
+        return torch.stack([c if torch.is_tensor(c) and c.shape == s.shape[:1]
+                            else torch.as_tensor(c, dtype=s.dtype, device=s.device)
+                            .expand(s.shape[0]) for c in out], dim=1)
+
+    def _rollout_tensor(self, x: Any, y: Any) -> tuple[Any, Any]:
+        """(t (B,), states (B, N+1, nx)) of candidates x (B, n) for parameters y (B, k)."""
+        import torch
+
+        from bench.backend import torch_ops
+
+        ops = torch_ops()
+        batch = x.shape[0]
+        t = x[:, 0]
+        controls = x[:, 1:].reshape(batch, self.horizon, self.nu)
+        s = torch.stack(self._broadcast_initial(self.initial_state(list(y.unbind(dim=1)), ops),
+                                                t, ops), dim=1)
+        dt = (t / self.horizon).unsqueeze(1)
+        euler = self.settings.integrator == "euler"
+        half, sixth = dt / 2, dt / 6
+        nodes = [s]
+        for i in range(self.horizon):
+            u = list(controls[:, i].unbind(dim=1))
+            k1 = self._field(s, u, ops)
+            if euler:
+                s = torch.addcmul(s, dt, k1)
+            else:
+                k2 = self._field(torch.addcmul(s, half, k1), u, ops)
+                k3 = self._field(torch.addcmul(s, half, k2), u, ops)
+                k4 = self._field(torch.addcmul(s, dt, k3), u, ops)
+                s = torch.addcmul(s, sixth, torch.add(k1 + k4, k2 + k3, alpha=2))
+            nodes.append(s)
+        return t, torch.stack(nodes, dim=1)
+
+    def _evaluate_torch(self, x: Any, y: Any) -> tuple[Any, Any, Any]:
+        if not self._vectorised():
+            return super()._evaluate_torch(x, y)
+        import torch
+
+        from bench.backend import torch_ops
+        from bench.problem import torch_expand
+
+        ops = torch_ops()
+        batch = x.shape[0]
+        t, states = self._rollout_tensor(x, y)
+        ys = list(y.unbind(dim=1))
+        per_node = list(states.unbind(dim=2))                      # each (B, N+1)
+        final = list(states[:, -1].unbind(dim=1))                  # each (B,)
+        path = self.path_inequalities(per_node, [yi.unsqueeze(1) for yi in ys], ops)
+        shape = per_node[0].shape
+        columns = [torch.broadcast_to(torch.as_tensor(item, dtype=x.dtype, device=x.device),
+                                      shape) for item in path]
+        columns += [torch_expand(item, batch, x).unsqueeze(1)
+                    for item in self.terminal_inequalities(final, ys, ops)]
+        ineq = torch.cat(columns, dim=1) if columns else x.new_zeros((batch, 0))
+        objective = torch_expand(self.cost(t, final, ys, ops), batch, x)
+        return objective, ineq, x.new_zeros((batch, 0))
+
     def _broadcast_initial(self, s0: State, like: Any, ops: Ops) -> State:
         if not ops.batched:
             return s0
@@ -245,9 +319,12 @@ class OptimalControlProblem(Problem):
 
         as_numpy = isinstance(x, np.ndarray)
         xt, yt = self._check_batch(x, y)
-        ops = torch_ops()
-        _, nodes = self._simulate(list(xt.unbind(dim=1)), list(yt.unbind(dim=1)), ops)
-        states = torch.stack([torch.stack(node, dim=1) for node in nodes], dim=1)
+        if self.step.__func__ is OptimalControlProblem.step:
+            _, states = self._rollout_tensor(xt, yt)
+        else:
+            ops = torch_ops()
+            _, nodes = self._simulate(list(xt.unbind(dim=1)), list(yt.unbind(dim=1)), ops)
+            states = torch.stack([torch.stack(node, dim=1) for node in nodes], dim=1)
         return states.detach().numpy() if as_numpy else states
 
     def node_times(self, x: Any) -> Any:

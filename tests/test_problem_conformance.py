@@ -164,3 +164,48 @@ def test_registered_under_its_own_name(problem_name, problem):
     if isinstance(problem, OptimalControlProblem):
         assert problem.nx == len(problem.state_names) > 0
         assert problem.nu == len(problem.control_names) > 0
+
+
+@pytest.mark.parametrize("integrator", ["rk4", "euler"])
+def test_tensor_rollout_matches_component_path_and_casadi(problem_name, integrator):
+    """The batched (B, nx) rollout that V uses is the same mathematics as the component-wise
+    expressions CasADi sees, for either integrator."""
+    from bench.problem import Problem
+
+    base = registry.create_problem(problem_name)
+    if not isinstance(base, OptimalControlProblem):
+        pytest.skip("not an optimal-control problem")
+    problem = registry.create_problem(problem_name, {"integrator": integrator})
+    assert problem._vectorised()
+    rng = np.random.default_rng(11)
+    y = problem.sample_params(rng, 5)
+    x = _candidates(problem, rng, 5)
+    xt, yt = torch.tensor(x), torch.tensor(y)
+    fast = problem._evaluate_torch(xt, yt)
+    slow = Problem._evaluate_torch(problem, xt, yt)
+    for a, b in zip(fast, slow, strict=True):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-11, atol=1e-11)
+    ineq = problem.symbolic().functions["ineq"]
+    for i in range(len(x)):
+        np.testing.assert_allclose(np.asarray(ineq(x[i], y[i])).ravel(), fast[1][i].numpy(),
+                                   rtol=1e-9, atol=1e-9)
+
+
+def test_a_subclass_that_overrides_step_keeps_its_own_step():
+    from problems.twocar import TwoCar
+
+    calls = []
+
+    class Counted(TwoCar):
+        def step(self, s, u, dt, ops):
+            calls.append(1)
+            return super().step(s, u, dt, ops)
+
+    problem, reference = Counted(), TwoCar()
+    assert not problem._vectorised()
+    rng = np.random.default_rng(2)
+    y = problem.sample_params(rng, 3)
+    x = _candidates(problem, rng, 3)
+    np.testing.assert_allclose(problem.violation(x, y), reference.violation(x, y), rtol=1e-11)
+    np.testing.assert_allclose(problem.rollout(x, y), reference.rollout(x, y), rtol=1e-11)
+    assert len(calls) == 2 * problem.horizon
