@@ -74,13 +74,13 @@ def training_steps(problem, network: NetworkSettings, batch: int, repeats: int) 
     table = {"mu_gt_draws": 4, "mu_gt_grid": 4}
     cases = [
         ("vanilla L_diff (baseline)", TrainSettings(**common)),
-        ("hybrid K_max=500, all rows", ConstrainedTrainSettings(**common, **table)),
-        ("hybrid K_max=500, 128 rows", ConstrainedTrainSettings(**common, **table,
-                                                                violation_rows=128)),
+        ("hybrid K_max=500, all rows", ConstrainedTrainSettings(**common, **table,
+                                                                violation_rows=None)),
+        ("hybrid K_max=500, 128 (default)", ConstrainedTrainSettings(**common, **table)),
         ("hybrid K_max=500, 32 rows", ConstrainedTrainSettings(**common, **table,
                                                                violation_rows=32)),
         ("hybrid K_max=100, all rows", ConstrainedTrainSettings(
-            **common, **table, k_max=100, lambda_vio=1.0)),
+            **common, **table, k_max=100, lambda_vio=1.0, violation_rows=None)),
     ]
     print(f"\n1. training step, {problem.name} (n={problem.n}), batch {batch}, "
           f"{parameter_count(build_network(network, problem.n, problem.k)) / 1e6:.2f}M "

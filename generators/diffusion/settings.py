@@ -124,8 +124,11 @@ class ConstrainedTrainSettings(TrainSettings):
         1e-3, gt=0.0, description="mu_GT is floored here before dividing (the authors have "
         "none; at k = 1 mu_GT is V(x_0), about 0). Default: the feasibility tolerance.")
     violation_rows: int | None = Field(
-        None, ge=1, description="Score V on at most this many (random) rows of a batch, "
-        "reweighted so the term stays an unbiased estimate; None scores every eligible row.")
+        128, ge=1, description="Score V on at most this many (random) rows of a batch, "
+        "reweighted so the term stays an unbiased estimate of the authors' batch mean; None "
+        "scores every eligible row (the authors). Default 128: at batch 512 it keeps the "
+        "two-car step within 1.3x a vanilla one (benchmarks/diffusion.py); batches of 128 or "
+        "fewer rows score every row.")
 
     @model_validator(mode="after")
     def _k_max_in_range(self) -> ConstrainedTrainSettings:
