@@ -12,8 +12,10 @@ solution unchanged, delta from the LDL' inertia as in IPOPT), so the local rate 
 or a damped block-BFGS approximation. mu is a proximal term, x10 after short steps and /10
 after full ones. A and H keep CasADi's structural sparsity (explicit zeros included), so OSQP
 is set up once per problem in :meth:`SqpRefiner.build` and each QP only updates values in
-place, warm-started from the previous step and multipliers, at a loose tolerance with
-polishing (tightened only when polishing fails). Steps are globalised by Armijo backtracking
+place, warm-started from the previous step and multipliers, with OSQP's rho restored (a rho
+adapted to the previous QP made the next one ~10x slower). ADMM runs at a loose tolerance and
+polishes; the polished solution is taken when its own QP KKT residual is below a fraction of
+the NLP's (the active set was found), else ADMM continues at eps / 10 and polishes again. Steps are globalised by Armijo backtracking
 on the l1 merit phi(w) = f + nu_h |h|_1 + nu_g |max(0, g)|_1 (Powell's penalty rule). A QP
 whose linearised constraints are inconsistent is replaced by its elastic version
 (g + Jg d <= v, v >= 0, cost + nu_e sum v).
@@ -52,6 +54,9 @@ class SqpSettings(RefinerSettings):
                                "definite: while the KKT residual is above this, a Gershgorin "
                                "diagonal shift (robust, far from a solution); below it, H + rho "
                                "A_W'A_W + delta I with delta from LDL' inertia (as IPOPT).")
+    inertia_decrease: float = Field(1 / 3, gt=0.0, le=1.0, description="After delta = 0 "
+                                    "fails, the first shift tried is this x the last one.")
+    inertia_min: float = Field(1e-4, gt=0.0, description="Smallest non-zero shift tried.")
     augment: float = Field(100.0, ge=0.0, description="rho of rho A_W'A_W, A_W the equality "
                            "and predicted-active rows: leaves the QP's solution unchanged but "
                            "makes H convex where only the reduced Hessian is.")
@@ -78,10 +83,16 @@ class SqpSettings(RefinerSettings):
     armijo: float = Field(1e-4, gt=0.0, lt=0.5, description="Sufficient-decrease constant.")
     backtrack: float = Field(0.5, gt=0.0, lt=1.0, description="Step shrink per backtrack.")
     max_backtracks: int = Field(20, ge=1, description="Backtracks before a step counts failed.")
-    qp_eps_max: float = Field(1e-3, gt=0.0, description="Loosest OSQP eps_abs = eps_rel.")
-    qp_eps_min: float = Field(1e-4, gt=0.0, description="Tightest OSQP eps_abs = eps_rel.")
-    qp_eps_factor: float = Field(1e-2, gt=0.0, description="eps = clip(factor * KKT residual, "
-                                 "eps_min, eps_max); /10 after a failed or short step.")
+    qp_eps_max: float = Field(1e-2, gt=0.0, description="Loosest OSQP eps_abs = eps_rel: "
+                              "the first ADMM tolerance of a QP (/10 after a failed or short "
+                              "step).")
+    qp_eps_min: float = Field(1e-5, gt=0.0, description="Tightest OSQP eps_abs = eps_rel.")
+    qp_eps_factor: float = Field(1e-2, gt=0.0, description="A polished QP solution is "
+                                 "accepted when its own KKT residual is <= factor x the NLP's "
+                                 "KKT residual (inexact Newton); also the residual schedule.")
+    qp_eps_schedule: Literal["loose_first", "residual"] = Field(
+        "loose_first", description="OSQP's first eps: eps_max (tightened /10 down to eps_min "
+        "while the polished solution fails the QP KKT test), or clip(factor * KKT residual).")
     qp_polish: bool = Field(True, description="OSQP's polishing (active-set refinement): "
                             "accurate steps and multipliers from loose ADMM tolerances.")
     qp_check_termination: int = Field(10, ge=1, description="OSQP checks termination every "
@@ -92,8 +103,9 @@ class SqpSettings(RefinerSettings):
         "qp", description="Restore qp_rho before every QP, or only at the start of a solve "
         "(a rho adapted to one QP made the next one take ~10x more ADMM iterations here).")
     qp_max_iter: int = Field(4000, ge=1, description="OSQP iteration limit per QP.")
-    qp_polish_retries: int = Field(1, ge=0, description="When polishing fails, continue ADMM "
-                                   "with eps / 10 and polish again, this many times.")
+    qp_polish_retries: int = Field(3, ge=0, description="When polishing fails or its solution "
+                                   "fails the QP KKT test, continue ADMM with eps / 10 (down "
+                                   "to eps_min) and polish again, this many times.")
 
 
 # ---- the NLP and the QP's fixed patterns ------------------------------------------------------
@@ -136,6 +148,9 @@ class Model:
     project: Callable[[np.ndarray], np.ndarray]
     blocks: list[np.ndarray] = field(default_factory=list)
 
+    def __post_init__(self) -> None:
+        self.jac = Pattern(self.A)
+
     @property
     def n(self) -> int:
         return self.P.shape[0]
@@ -152,6 +167,30 @@ class Model:
 
 def _columns(M: sp.csc_matrix) -> np.ndarray:
     return np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
+
+
+class Pattern:
+    """Products with a matrix given as its nonzeros on a fixed CSC pattern (np.bincount; no
+    scipy matrix built per product, which cost more than the product itself)."""
+
+    def __init__(self, M: sp.csc_matrix) -> None:
+        self.shape = M.shape
+        self.rows, self.cols = M.indices.astype(np.intp), _columns(M)
+        self.diag = np.flatnonzero(self.rows == self.cols)
+
+    def mv(self, data: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """M x."""
+        return np.bincount(self.rows, data * x[self.cols], minlength=self.shape[0])
+
+    def rmv(self, data: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """M' y."""
+        return np.bincount(self.cols, data * y[self.rows], minlength=self.shape[1])
+
+    def sym_mv(self, data: np.ndarray, x: np.ndarray) -> np.ndarray:
+        """(M + M' - diag M) x: the symmetric matrix whose upper triangle M holds."""
+        off = data.copy()
+        off[self.diag] = 0.0
+        return self.mv(data, x) + self.rmv(off, x)
 
 
 def _csc(expr: ca.SX) -> sp.csc_matrix:
@@ -224,16 +263,20 @@ class InertiaCorrection:
     H + delta I on the fixed pattern, no negative or zero pivot accepted; the first try is
     0, then delta_last / 3 (or 1e-4) growing x8 up to delta_max."""
 
-    def __init__(self, P: sp.csc_matrix, delta_max: float = 1e8) -> None:
+    def __init__(self, P: sp.csc_matrix, delta_max: float = 1e8, decrease: float = 1 / 3,
+                 delta_min: float = 1e-4) -> None:
         self.P, self.diag = P, np.flatnonzero(P.indices == _columns(P))
+        self.M = sp.csc_matrix((np.zeros(P.nnz), P.indices, P.indptr), shape=P.shape)
         self.solver: object | None = None
         self.last, self.delta_max = 0.0, delta_max
+        self.decrease, self.delta_min = decrease, delta_min
 
     def positive_definite(self, data: np.ndarray) -> bool:
         """Does triu(data) have n positive pivots (Sylvester: H is positive definite)?"""
         import qdldl
 
-        M = sp.csc_matrix((data, self.P.indices, self.P.indptr), shape=self.P.shape)
+        M = self.M
+        M.data[:] = data
         try:
             if self.solver is None:
                 self.solver = qdldl.Solver(M, upper=True)
@@ -252,7 +295,7 @@ class InertiaCorrection:
             if self.positive_definite(out):
                 self.last = delta
                 return out
-            delta = 8 * delta if delta > 0 else max(self.last / 3, 1e-4)
+            delta = 8 * delta if delta > 0 else max(self.last * self.decrease, self.delta_min)
         return None
 
 
@@ -312,6 +355,7 @@ class Qp:
     check_termination: int = 10
     retries: int = 1
     accept: float = 0.0  # a polished solution with QP KKT residual <= this is final
+    eps_min: float = 1e-4  # retries tighten eps down to this
 
 
 @dataclass
@@ -338,7 +382,8 @@ class OsqpQp:
         import osqp
 
         self.P, self.A = P, A
-        self.rho, self.rho_each_qp = rho, rho_each_qp
+        self.p_pattern, self.a_pattern = Pattern(P), Pattern(A)
+        self.rho, self.rho_each_qp, self.rho_moved = rho, rho_each_qp, False
         self.solver = osqp.OSQP()
         # placeholder values (P = I, A = ones): what is fixed here is the patterns
         diagonal = (P.indices == _columns(P)).astype(float)
@@ -351,16 +396,15 @@ class OsqpQp:
     def reset(self) -> None:
         """OSQP's default rho, so a solve does not depend on the ones before it."""
         self.solver.update_settings(rho=self.rho)
+        self.rho_moved = False
 
     def residual(self, qp: Qp, d: np.ndarray, y: np.ndarray) -> float:
         """The QP's own KKT residual at (d, y): bound violation of A d, |P d + q + A'y|_inf
         and complementarity (y > 0 only at A d = upper, y < 0 only at A d = lower)."""
-        P = sp.csc_matrix((qp.Px, self.P.indices, self.P.indptr), shape=self.P.shape)
-        A = sp.csc_matrix((qp.Ax, self.A.indices, self.A.indptr), shape=self.A.shape)
-        ad = A @ d
-        pd = P @ d + P.T @ d - P.diagonal() * d
+        ad = self.a_pattern.mv(qp.Ax, d)
         primal = np.maximum(np.maximum(qp.lower - ad, ad - qp.upper), 0.0).max(initial=0.0)
-        dual = np.abs(pd + qp.q + A.T @ y).max(initial=0.0)
+        dual = np.abs(self.p_pattern.sym_mv(qp.Px, d) + qp.q
+                      + self.a_pattern.rmv(qp.Ax, y)).max(initial=0.0)
         slack_u = np.where(np.isfinite(qp.upper), qp.upper - ad, 1.0)
         slack_l = np.where(np.isfinite(qp.lower), ad - qp.lower, 1.0)
         comp = max((np.maximum(y, 0.0) * np.abs(slack_u)).max(initial=0.0),
@@ -372,23 +416,27 @@ class OsqpQp:
         A polished solution whose own KKT residual is at most qp.accept is final (the active
         set was found: it is the QP's solution); otherwise ADMM carries on from its iterate
         with eps / 10, qp.retries times at most, and the last solution is returned."""
-        if self.rho_each_qp:  # a rho adapted to the previous QP slows this one down
-            self.solver.update_settings(rho=self.rho)
+        if self.rho_each_qp and self.rho_moved:  # a rho adapted to the last QP slows this one
+            self.solver.update_settings(rho=self.rho)  # (a refactorisation: only if it moved)
+            self.rho_moved = False
         self.solver.update(Px=qp.Px, Ax=qp.Ax, q=qp.q, l=qp.lower, u=qp.upper)
         self.solver.warm_start(x=qp.warm[0], y=qp.warm[1])
         eps, iterations = qp.eps, 0
-        for _ in range(1 + qp.retries):
+        for attempt in range(1 + qp.retries):
             self.solver.update_settings(eps_abs=eps, eps_rel=eps, polishing=qp.polish,
                                         time_limit=qp.time_limit, max_iter=qp.max_iter,
                                         check_termination=qp.check_termination)
             res = self.solver.solve(raise_error=False)
             iterations += int(res.info.iter)
+            self.rho_moved = self.rho_moved or res.info.rho_updates > 0
             status = OSQP_STATUS.get(res.info.status, "failed")
             if not qp.polish or status != "solved":
                 break
             if res.info.status_polish == 1 and self.residual(qp, res.x, res.y) <= qp.accept:
                 break
-            eps = max(eps / 10, 1e-9)
+            if eps <= qp.eps_min:
+                break
+            eps = max(eps / 10, qp.eps_min)
         return QpResult(np.array(res.x), np.array(res.y), status, iterations)
 
 
@@ -462,7 +510,7 @@ def elastic(m: Model, qp: Qp, nu: float) -> Qp:
               (np.concatenate([qp.warm[0], np.zeros(k)]),
                np.concatenate([qp.warm[1], lam_g - nu])),
               qp.eps, qp.polish, qp.time_limit, qp.max_iter, qp.check_termination, qp.retries,
-              qp.accept)
+              qp.accept, qp.eps_min)
 
 
 # ---- the SQP iteration ------------------------------------------------------------------------
@@ -476,7 +524,6 @@ class Point:
     h: np.ndarray
     grad: np.ndarray
     Ax: np.ndarray
-    jac: sp.csc_matrix
 
 
 @dataclass
@@ -513,8 +560,7 @@ def evaluate(m: Model, w: np.ndarray, y: np.ndarray) -> Point | None:
     finite = all(np.all(np.isfinite(v)) for v in (f, g, h, grad, ax))
     if not finite or np.max(np.abs(w), initial=0.0) > 1e10:
         return None
-    return Point(w, float(f[0]), g, h, grad, ax,
-                  sp.csc_matrix((ax, m.A.indices, m.A.indptr), shape=m.A.shape))
+    return Point(w, float(f[0]), g, h, grad, ax)
 
 
 def _violation(g: np.ndarray, h: np.ndarray, nu: tuple[float, float] = (1.0, 1.0)) -> float:
@@ -525,14 +571,14 @@ def _violation(g: np.ndarray, h: np.ndarray, nu: tuple[float, float] = (1.0, 1.0
 def _linear_violation(m: Model, pt: Point, d: np.ndarray,
                       nu: tuple[float, float] = (1.0, 1.0)) -> float:
     """The (weighted) l1 infeasibility of the linearisation at w + d."""
-    ad = pt.jac @ d
+    ad = m.jac.mv(pt.Ax, d)
     return _violation(pt.g + ad[m.n_eq:m.n_con], pt.h + ad[:m.n_eq], nu)
 
 
 def _kkt(m: Model, pt: Point, lam: np.ndarray) -> tuple[float, float]:
     """(primal, dual) residuals: max(|h|, g+) and max(|grad L| / max(1, |grad f|), |lam g|)."""
     primal = max(np.abs(pt.h).max(initial=0.0), np.maximum(pt.g, 0.0).max(initial=0.0))
-    grad_l = pt.grad + pt.jac.T @ lam
+    grad_l = pt.grad + m.jac.rmv(pt.Ax, lam)
     station = np.abs(grad_l).max(initial=0.0) / max(1.0, np.abs(pt.grad).max(initial=0.0))
     lam_g, lam_b = lam[m.n_eq:m.n_con], lam[m.n_con:]
     wb = pt.w[m.bounded]
@@ -597,7 +643,8 @@ class SqpRefiner(Refiner):
         else:
             backend = CvxpyQp
         return Built(model, backend(model.P, model.A), backend(*elastic_patterns(model)),
-                      InertiaCorrection(model.P))
+                      InertiaCorrection(model.P, decrease=s.inertia_decrease,
+                                        delta_min=s.inertia_min))
 
     def subproblem(self, built: Built, pt: Point, y: np.ndarray, st: State,
                    eps: float, time_limit: float) -> Qp:
@@ -613,7 +660,7 @@ class SqpRefiner(Refiner):
         upper = np.concatenate([-pt.h, -pt.g, m.hi - wb])
         return Qp(px, pt.grad, pt.Ax, lower, upper, (st.d, st.lam), eps, s.qp_polish,
                   time_limit, s.qp_max_iter, s.qp_check_termination, s.qp_polish_retries,
-                  float(np.clip(s.qp_eps_factor * st.residual, 1e-10, eps)))
+                  float(np.clip(s.qp_eps_factor * st.residual, 1e-10, eps)), s.qp_eps_min)
 
     def convex_hessian(self, built: Built, pt: Point, y: np.ndarray, lam: np.ndarray,
                        residual: float) -> np.ndarray:
@@ -680,7 +727,7 @@ class SqpRefiner(Refiner):
                     st.w = st.prev.w
                 return outcome("diverged", "non-finite values or |w| > 1e10", it)
             if st.bfgs is not None and st.prev is not None:
-                st.bfgs.update(pt.w - st.prev.w, (pt.jac - st.prev.jac).T @ st.lam
+                st.bfgs.update(pt.w - st.prev.w, m.jac.rmv(pt.Ax - st.prev.Ax, st.lam)
                                + pt.grad - st.prev.grad)
             primal, dual = _kkt(m, pt, st.lam)
             note = f"primal {primal:.1e}, dual {dual:.1e}"
@@ -694,7 +741,8 @@ class SqpRefiner(Refiner):
             if it == s.max_iter:
                 return outcome("max_iter", f"iteration limit: {note}", it)
             st.residual = max(primal, dual)
-            eps = float(np.clip(s.qp_eps_factor * st.residual, s.qp_eps_min, st.eps_cap))
+            eps = st.eps_cap if s.qp_eps_schedule == "loose_first" else float(
+                np.clip(s.qp_eps_factor * st.residual, s.qp_eps_min, st.eps_cap))
             qp = self.subproblem(built, pt, y, st, eps, remaining + 1e-3)
             res, relaxed = self.step(built, pt, qp, st)
             if res.status == "time_limit":

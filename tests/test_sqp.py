@@ -69,6 +69,33 @@ def test_osqp_and_cvxpy_backends_give_the_same_step(problems, solutions):
     np.testing.assert_allclose(direct.y, through_cvxpy.y, atol=1e-3)
 
 
+def test_a_loose_qp_is_accepted_only_when_its_own_kkt_residual_is_small(problems, solutions):
+    """ADMM at eps 1e-2 then polishing: the step taken passes the QP's KKT test at qp.accept
+    (checked here with the solver's residual and against a tight solve)."""
+    from dataclasses import replace
+
+    problem = problems["tabletop"]
+    y, _, result = solutions["tabletop"]
+    x = result.x.copy()
+    x[1:] += np.random.default_rng(1).normal(0.0, 0.05, x.size - 1)
+    refiner = SqpRefiner()
+    built = refiner.build(problem)
+    state = refiner.start(problem, built, y, problem.clip(x))
+    point = evaluate(built.model, state.w, y)
+    m = built.model
+    tight = OsqpQp(m.P, m.A).solve(refiner.subproblem(built, point, y, state, eps=1e-9,
+                                                      time_limit=10.0))
+    qp = replace(refiner.subproblem(built, point, y, state, eps=1e-2, time_limit=10.0),
+                 accept=1e-8, retries=4, eps_min=1e-6)
+    solver = OsqpQp(m.P, m.A)
+    loose = solver.solve(qp)
+    assert loose.status == "solved"
+    assert solver.residual(qp, loose.d, loose.y) <= 1e-8
+    np.testing.assert_allclose(loose.d, tight.d, atol=1e-5)
+    assert solver.residual(qp, loose.d + 1e-3, loose.y) > 1e-5  # the test has teeth
+    assert solver.residual(qp, loose.d, -loose.y) > 1e-5
+
+
 def test_cvxpy_backend_solves_too(problems, solutions):
     problem = problems["tabletop"]
     y, _, anchor = solutions["tabletop"]
