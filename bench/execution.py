@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 from collections.abc import Iterator
 from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Any
@@ -49,10 +50,14 @@ class ExecutionSettings(BaseModel):
 
 
 def _init_worker() -> None:
+    """One thread per worker. The environment is set before the process starts (the pool's
+    children inherit it; Dask's nannies set the same variables before spawning), so BLAS and
+    torch read it when first imported; torch is not imported here for nothing (its import
+    is seconds of every worker's start-up, and IPOPT solves never need it)."""
     os.environ.update(SINGLE_THREAD_ENV)
-    import torch
-
-    torch.set_num_threads(1)
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        torch.set_num_threads(1)
 
 
 @contextlib.contextmanager

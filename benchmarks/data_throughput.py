@@ -1,10 +1,15 @@
 """Dataset-generation throughput: solves per second with 1 and 2 local workers and with a
 2-worker Dask LocalCluster, measured in one run on the same seeded work.
 
-    python benchmarks/data_throughput.py [--problem tabletop] [--problems 24] [--starts 5]
+    python benchmarks/data_throughput.py [--problem tabletop] [--problems 40] [--starts 5]
+        [--problems-per-shard 2]
 
-Goals (issue 4): 2 workers >= 1.8x one worker; Dask >= 0.9x the process pool. Process start-up
-and solver builds are inside the measurement, as a user would see them.
+Goals (issue 4): 2 workers >= 1.8x one worker; Dask >= 0.9x the process pool.
+
+Two rates per configuration: end to end (process start-up and solver builds inside, as a user
+of this size of run sees them) and steady state (solves finished after the first shard came
+back, over the time since then: what a long run, such as the paper's 237k solves, sees). The
+start-up column is when the first shard came back.
 """
 
 from __future__ import annotations
@@ -20,37 +25,50 @@ from bench.execution import ExecutionSettings
 from bench.registry import create_problem, load
 
 
-def _rate(spec: data.GenerationSpec, execution: ExecutionSettings) -> float:
+def _rate(spec: data.GenerationSpec, execution: ExecutionSettings) -> tuple[float, float, float]:
+    """(end-to-end solves/s, steady-state solves/s, seconds to the first shard)."""
     out = Path(tempfile.mkdtemp()) / "ds"
+    marks: list[tuple[float, int]] = []
     try:
         start = time.perf_counter()
-        meta = data.generate(spec, out, execution)
-        return meta.rows / (time.perf_counter() - start)
+        meta = data.generate(spec, out, execution,
+                             on_progress=lambda done, total, _: marks.append(
+                                 (time.perf_counter() - start, done)))
+        wall = time.perf_counter() - start
     finally:
         shutil.rmtree(out.parent)
+    (first_t, first_done), (last_t, last_done) = marks[1], marks[-1]
+    steady = (last_done - first_done) / (last_t - first_t) if last_t > first_t else float("nan")
+    return meta.rows / wall, steady, first_t
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--problem", default="tabletop")
-    parser.add_argument("--problems", type=int, default=24)
+    parser.add_argument("--problems", type=int, default=40)
     parser.add_argument("--starts", type=int, default=5)
+    parser.add_argument("--problems-per-shard", type=int, default=2)
     args = parser.parse_args()
     problem = create_problem(args.problem)
     refiner = load("refiner", "ipopt")()
     spec = data.GenerationSpec(
         problem=problem.name, problem_settings=problem.settings.model_dump(mode="json"),
         refiner=refiner.name, refiner_settings=refiner.settings.model_dump(mode="json"),
-        seed=0, problems=args.problems, starts=args.starts, problems_per_shard=2)
-    one = _rate(spec, ExecutionSettings(workers=1))
-    two = _rate(spec, ExecutionSettings(workers=2))
-    dask = _rate(spec, ExecutionSettings(dask_local=2))
-    print(f"{args.problem}: {args.problems} problems x {args.starts} starts")
-    print(f"{'execution':28s} {'solves/s':>9s} {'ratio':>7s}")
-    print(f"{'process pool, 1 worker':28s} {one:9.2f} {1.0:7.2f}  (baseline)")
-    print(f"{'process pool, 2 workers':28s} {two:9.2f} {two / one:7.2f}  (goal >= 1.8)")
-    print(f"{'dask LocalCluster, 2':28s} {dask:9.2f} {dask / two:7.2f}  (vs 2-worker pool, "
-          "goal >= 0.9)")
+        seed=0, problems=args.problems, starts=args.starts,
+        problems_per_shard=args.problems_per_shard)
+    runs = [("process pool, 1 worker", ExecutionSettings(workers=1)),
+            ("process pool, 2 workers", ExecutionSettings(workers=2)),
+            ("dask LocalCluster, 2", ExecutionSettings(dask_local=2))]
+    rates = [_rate(spec, execution) for _, execution in runs]
+    print(f"{args.problem}: {args.problems} problems x {args.starts} starts, "
+          f"{spec.problems_per_shard} problems per shard")
+    print(f"{'execution':26s} {'start-up s':>10s} {'end-to-end/s':>12s} {'ratio':>6s} "
+          f"{'steady/s':>9s} {'ratio':>6s}")
+    goals = ["(baseline)", "(2 workers vs 1, goal >= 1.8)", "(dask vs 2-worker pool, goal >= 0.9)"]
+    for i, ((label, _), (total, steady, first)) in enumerate(zip(runs, rates, strict=True)):
+        base_total, base_steady = rates[0][:2] if i < 2 else rates[1][:2]
+        print(f"{label:26s} {first:10.2f} {total:12.2f} {total / base_total:6.2f} "
+              f"{steady:9.2f} {steady / base_steady:6.2f}  {goals[i]}")
 
 
 if __name__ == "__main__":
