@@ -102,6 +102,10 @@ class SqpSettings(RefinerSettings):
     qp_rho_reset: Literal["qp", "solve"] = Field(
         "qp", description="Restore qp_rho before every QP, or only at the start of a solve "
         "(a rho adapted to one QP made the next one take ~10x more ADMM iterations here).")
+    qp_rescues: int = Field(2, ge=0, description="When the QP is still not accepted at "
+                            "eps_min, continue ADMM at eps / 10 with rho set to OSQP's own "
+                            "estimate, this many times (near a solution ADMM stalled at the "
+                            "default rho).")
     qp_max_iter: int = Field(4000, ge=1, description="OSQP iteration limit per QP.")
     qp_polish_retries: int = Field(3, ge=0, description="When polishing fails or its solution "
                                    "fails the QP KKT test, continue ADMM with eps / 10 (down "
@@ -356,6 +360,7 @@ class Qp:
     retries: int = 1
     accept: float = 0.0  # a polished solution with QP KKT residual <= this is final
     eps_min: float = 1e-4  # retries tighten eps down to this
+    rescues: int = 0  # then, while still not accepted, tries with OSQP's rho estimate
 
 
 @dataclass
@@ -421,8 +426,8 @@ class OsqpQp:
             self.rho_moved = False
         self.solver.update(Px=qp.Px, Ax=qp.Ax, q=qp.q, l=qp.lower, u=qp.upper)
         self.solver.warm_start(x=qp.warm[0], y=qp.warm[1])
-        eps, iterations = qp.eps, 0
-        for attempt in range(1 + qp.retries):
+        eps, iterations, retries, rescues = qp.eps, 0, qp.retries, qp.rescues
+        while True:
             self.solver.update_settings(eps_abs=eps, eps_rel=eps, polishing=qp.polish,
                                         time_limit=qp.time_limit, max_iter=qp.max_iter,
                                         check_termination=qp.check_termination)
@@ -434,9 +439,17 @@ class OsqpQp:
                 break
             if res.info.status_polish == 1 and self.residual(qp, res.x, res.y) <= qp.accept:
                 break
-            if eps <= qp.eps_min:
+            if eps > qp.eps_min and retries > 0:
+                retries -= 1
+                eps = max(eps / 10, qp.eps_min)
+            elif rescues > 0 and qp.accept < eps:  # ADMM stalls: OSQP's own rho estimate
+                rescues -= 1
+                self.solver.update_settings(rho=float(np.clip(res.info.rho_estimate, 1e-6,
+                                                              1e6)))
+                self.rho_moved = True
+                eps = max(eps / 10, qp.accept, 1e-10)
+            else:
                 break
-            eps = max(eps / 10, qp.eps_min)
         return QpResult(np.array(res.x), np.array(res.y), status, iterations)
 
 
@@ -510,7 +523,7 @@ def elastic(m: Model, qp: Qp, nu: float) -> Qp:
               (np.concatenate([qp.warm[0], np.zeros(k)]),
                np.concatenate([qp.warm[1], lam_g - nu])),
               qp.eps, qp.polish, qp.time_limit, qp.max_iter, qp.check_termination, qp.retries,
-              qp.accept, qp.eps_min)
+              qp.accept, qp.eps_min, qp.rescues)
 
 
 # ---- the SQP iteration ------------------------------------------------------------------------
@@ -660,7 +673,9 @@ class SqpRefiner(Refiner):
         upper = np.concatenate([-pt.h, -pt.g, m.hi - wb])
         return Qp(px, pt.grad, pt.Ax, lower, upper, (st.d, st.lam), eps, s.qp_polish,
                   time_limit, s.qp_max_iter, s.qp_check_termination, s.qp_polish_retries,
-                  float(np.clip(s.qp_eps_factor * st.residual, 1e-10, eps)), s.qp_eps_min)
+                  float(np.clip(s.qp_eps_factor * st.residual, 1e-10, s.qp_eps_max / 10)),
+                  float(np.clip(s.qp_eps_factor * st.residual, s.qp_eps_min,
+                                s.qp_eps_max / 10)), s.qp_rescues)
 
     def convex_hessian(self, built: Built, pt: Point, y: np.ndarray, lam: np.ndarray,
                        residual: float) -> np.ndarray:
