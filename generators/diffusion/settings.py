@@ -121,8 +121,11 @@ class ConstrainedTrainSettings(TrainSettings):
                             "row at this many k in [1, K_max] (denser at small k) and "
                             "interpolated linearly in k.")
     mu_gt_floor: float = Field(
-        1e-3, gt=0.0, description="mu_GT is floored here before dividing (the authors have "
-        "none; at k = 1 mu_GT is V(x_0), about 0). Default: the feasibility tolerance.")
+        1.0, gt=0.0, description="mu_GT is floored here, in V's units, before dividing (the "
+        "authors have none; at k = 1 mu_GT is V(x_0), about 0). With a floor at the "
+        "feasibility tolerance (1e-3) the few rows with k near 1 had V / mu_GT in the hundreds "
+        "and dominated the clipped gradient: the shipped two-car model's held-out V 25% "
+        "quantile was 127.5 with it and 12.7 with 1.0 (README, 'Generators').")
     violation_rows: int | None = Field(
         128, ge=1, description="Score V on at most this many (random) rows of a batch, "
         "reweighted so the term stays an unbiased estimate of the authors' batch mean; None "
