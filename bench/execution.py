@@ -58,6 +58,30 @@ def _init_worker() -> None:
     torch = sys.modules.get("torch")
     if torch is not None:
         torch.set_num_threads(1)
+    _undo_fixed_malloc_thresholds()
+
+
+# glibc mallopt parameters
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def _undo_fixed_malloc_thresholds() -> None:
+    """Dask's nannies start workers with MALLOC_TRIM_THRESHOLD_=65536 (to hand memory back to
+    the OS). Setting any such variable switches off glibc's adaptive mmap threshold, so every
+    block over 128 KiB is mmapped and unmapped again, and the heap is trimmed at 64 KiB: IPOPT
+    solves measured 1.35x slower in CPU time that way (benchmarks/data_throughput.py). Fixed
+    but large thresholds give the speed back; a solver worker's heap stays small anyway."""
+    if not any(key in os.environ for key in ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_",
+                                            "MALLOC_TOP_PAD_")):
+        return
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(_M_MMAP_THRESHOLD, 32 << 20)
+        libc.mallopt(_M_TRIM_THRESHOLD, 64 << 20)
+    except (OSError, AttributeError):  # not glibc: nothing to undo
+        pass
 
 
 @contextlib.contextmanager
@@ -96,8 +120,16 @@ def _dask_executor(settings: ExecutionSettings) -> Iterator[Executor]:
     cluster: Any = None
     try:
         if settings.dask_local:
-            cluster = LocalCluster(n_workers=settings.dask_local, threads_per_worker=1,
-                                   processes=True, dashboard_address=None)
+            # A LocalCluster's nannies live in this process and write their pre-spawn
+            # environment (MALLOC_TRIM_THRESHOLD_, one thread) into it; put it back after, so
+            # process pools started later by this process are not slowed down.
+            saved = dict(os.environ)
+            try:
+                cluster = LocalCluster(n_workers=settings.dask_local, threads_per_worker=1,
+                                       processes=True, dashboard_address=None)
+            finally:
+                os.environ.clear()
+                os.environ.update(saved)
             client = Client(cluster)
         else:
             client = Client(settings.scheduler, timeout=10)

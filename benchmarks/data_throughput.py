@@ -9,12 +9,15 @@ Goals (issue 4): 2 workers >= 1.8x one worker; Dask >= 0.9x the process pool.
 Two rates per configuration: end to end (process start-up and solver builds inside, as a user
 of this size of run sees them) and steady state (solves finished after the first shard came
 back, over the time since then: what a long run, such as the paper's 237k solves, sees). The
-start-up column is when the first shard came back.
+start-up column is when the first shard came back. Last, the same shards solved by 1 and 2
+bare processes (no executor, solver builds excluded, a shared queue of shards): the ceiling this
+machine itself allows for this work, against which the pool's ratio is judged.
 """
 
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import shutil
 import tempfile
 import time
@@ -40,6 +43,45 @@ def _rate(spec: data.GenerationSpec, execution: ExecutionSettings) -> tuple[floa
     (first_t, first_done), (last_t, last_done) = marks[1], marks[-1]
     steady = (last_done - first_done) / (last_t - first_t) if last_t > first_t else float("nan")
     return meta.rows / wall, steady, first_t
+
+
+def _bare_worker(spec_json: str, tasks, results, barrier) -> None:
+    """Build the solver, wait for the others, then solve shards from the shared queue."""
+    from bench.execution import worker_objects
+
+    spec = data.GenerationSpec.model_validate_json(spec_json)
+    worker_objects(spec.problem, spec.problem_settings, spec.refiner, spec.refiner_settings)
+    barrier.wait()
+    start, solves = time.perf_counter(), 0
+    while (task := tasks.get()) is not None:  # None: no more shards
+        first, last = task
+        solves += len(data.solve_shard(spec_json, first, last)["status"])
+    results.put((solves, time.perf_counter() - start))
+
+
+def _ceiling(spec: data.GenerationSpec, processes: int) -> float:
+    """Solves/s of ``processes`` bare processes on the same shards, start-up excluded: what
+    this machine allows for this work, with no executor in the way."""
+    import os
+
+    from bench.execution import SINGLE_THREAD_ENV
+
+    os.environ.update(SINGLE_THREAD_ENV)
+    ctx = multiprocessing.get_context("spawn")
+    tasks, results, barrier = ctx.Queue(), ctx.Queue(), ctx.Barrier(processes)
+    for r in data.shard_ranges(spec):
+        tasks.put(r)
+    for _ in range(processes):
+        tasks.put(None)
+    workers = [ctx.Process(target=_bare_worker,
+                           args=(spec.model_dump_json(), tasks, results, barrier))
+               for _ in range(processes)]
+    for w in workers:
+        w.start()
+    done = [results.get() for _ in workers]
+    for w in workers:
+        w.join()
+    return sum(n for n, _ in done) / max(t for _, t in done)
 
 
 def main() -> None:
@@ -69,6 +111,11 @@ def main() -> None:
         base_total, base_steady = rates[0][:2] if i < 2 else rates[1][:2]
         print(f"{label:26s} {first:10.2f} {total:12.2f} {total / base_total:6.2f} "
               f"{steady:9.2f} {steady / base_steady:6.2f}  {goals[i]}")
+    one, two = _ceiling(spec, 1), _ceiling(spec, 2)
+    print(f"{'bare processes, 1':26s} {'-':>10s} {'-':>12s} {'':6s} {one:9.2f} {1.0:6.2f}  "
+          "(no executor, start-up excluded)")
+    print(f"{'bare processes, 2':26s} {'-':>10s} {'-':>12s} {'':6s} {two:9.2f} "
+          f"{two / one:6.2f}  (the machine's own 2-process ceiling for this work)")
 
 
 if __name__ == "__main__":
