@@ -2,7 +2,9 @@
 # Rebuilds the small checkpoints shipped in generators/checkpoints/ (one seed each), so that
 # `bench run` needs no training first. Default-scale datasets (100 problems x 10 uniform starts,
 # IPOPT; two-car solutions with t > 12 dropped as the authors did), then both diffusion
-# generators per problem. Measured on the 2-core development machine: see README.md.
+# generators per problem, 800 epochs each (about 11k optimiser steps at batch 64; 60 epochs were
+# far too few: the two-car ddpm's held-out V mean was 311 after 60 and 108 after 800).
+# Measured on the 2-core development machine: see README.md.
 #   bash examples/rebuild_checkpoints.sh          # all four
 #   PROBLEMS=twocar bash examples/rebuild_checkpoints.sh
 set -euo pipefail
@@ -10,9 +12,9 @@ cd "$(dirname "$0")/.."
 PROBLEMS=${PROBLEMS:-"tabletop twocar"}
 # one thread per training: the two problems are trained side by side on 2 cores
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
-EPOCHS=${EPOCHS:-60}
+EPOCHS=${EPOCHS:-800}
 TRAIN=(--train-set batch_size=64 --train-set lr=1e-3 --train-set weights_dtype=float16
-       --train-set checkpoint_every=10)
+       --train-set checkpoint_every=50)
 for problem in $PROBLEMS; do
   extra=()
   [ "$problem" = twocar ] && extra=(--max-final-time 12)
