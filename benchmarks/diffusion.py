@@ -1,13 +1,14 @@
 """Diffusion generators: training-step cost of the hybrid loss, sampling overhead, DDIM vs DDPM.
 
     python benchmarks/diffusion.py [--problem tabletop] [--batch 512] [--candidates 1000]
-        [--network default|mlp-paper|unet1d] [--threads 2] [--checkpoint PATH]
+        [--network default|mlp-paper|unet1d] [--threads 2] [--checkpoint PATH] [--compiled]
 
 Every ratio is against a baseline measured in the same run:
 
 1. training step at batch B (median ms): vanilla L_diff (baseline) against the hybrid loss
    (K_max = 500 and 100, every eligible row scored, and with ``violation_rows`` caps); and the
-   one-time mu_GT table cost per training row, in epochs of vanilla training;
+   one-time mu_GT table cost per training row, in epochs of vanilla training; with
+   ``--compiled`` also the default hybrid loss with ``compile_violation`` (and its compile time);
 2. sampling C candidates with DDPM-500 and DDIM-50: samples/s against the network's own
    forward passes for the same work (one 2B-row call per step; the baseline), so the rest is
    scheduler and guidance overhead;
@@ -68,7 +69,8 @@ def _dataset(problem, rows: int) -> SimpleNamespace:
     return SimpleNamespace(x=x, y=y, fingerprint="synthetic")
 
 
-def training_steps(problem, network: NetworkSettings, batch: int, repeats: int) -> None:
+def training_steps(problem, network: NetworkSettings, batch: int, repeats: int,
+                   compiled: bool = False) -> None:
     data = _dataset(problem, 4 * batch)
     common = {"network": network, "batch_size": batch, "device": "cpu"}
     table = {"mu_gt_draws": 4, "mu_gt_grid": 4}
@@ -82,6 +84,9 @@ def training_steps(problem, network: NetworkSettings, batch: int, repeats: int) 
         ("hybrid K_max=100, all rows", ConstrainedTrainSettings(
             **common, **table, k_max=100, lambda_vio=1.0, violation_rows=None)),
     ]
+    if compiled:
+        cases.append(("hybrid 128 (default), compiled V",
+                      ConstrainedTrainSettings(**common, **table, compile_violation=True)))
     print(f"\n1. training step, {problem.name} (n={problem.n}), batch {batch}, "
           f"{parameter_count(build_network(network, problem.n, problem.k)) / 1e6:.2f}M "
           f"parameters; median of {repeats} rounds, cases interleaved")
@@ -95,7 +100,11 @@ def training_steps(problem, network: NetworkSettings, batch: int, repeats: int) 
             generator = torch.Generator().manual_seed(0)
             rows = trainer.train_rows[:batch]
             steps.append(lambda t=trainer, r=rows, g=generator: t.train_step(r, g, 0))
-            steps[-1]()  # warm-up
+            started = time.perf_counter()
+            steps[-1]()  # warm-up (and, for the compiled case, the compile)
+            if getattr(settings, "compile_violation", False):
+                compile_s = time.perf_counter() - started
+                compiled_table_s = _table_seconds(trainer, **table)
         times = np.zeros((repeats, len(cases)))
         for r in range(repeats):
             for i, step in enumerate(steps):
@@ -114,6 +123,12 @@ def training_steps(problem, network: NetworkSettings, batch: int, repeats: int) 
           f"with the defaults (N={defaults.mu_gt_draws}, {defaults.mu_gt_grid} k) "
           f"{evaluations * per_row_draw / vanilla_row:.0f} vanilla epochs "
           f"(authors' N=100: {1600 * per_row_draw / vanilla_row:.0f})")
+    if compiled:
+        per_row_draw = compiled_table_s / (len(data.x) * table["mu_gt_draws"]
+                                           * table["mu_gt_grid"])
+        print(f"   compiled V: first step {compile_s:.0f} s (the compile; torch caches it); "
+              f"mu_GT table {1e6 * per_row_draw:.1f} us per row, draw and k, "
+              f"{evaluations * per_row_draw / vanilla_row:.0f} vanilla epochs with the defaults")
 
 
 def _table_seconds(trainer: Trainer, mu_gt_draws: int, mu_gt_grid: int) -> float:
@@ -214,6 +229,9 @@ def main() -> None:
     parser.add_argument("--train-problems", action="store_true",
                         help="score on the first training problems instead of held-out ones")
     parser.add_argument("--skip", action="append", default=[], choices=["train", "sample"])
+    parser.add_argument("--compiled", action="store_true",
+                        help="add the hybrid loss with compile_violation (minutes to compile "
+                        "the first time)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     from bench.cli import parse_settings
@@ -231,7 +249,7 @@ def main() -> None:
           f"{network.mlp_dims if network.kind == 'mlp' else network.unet_mults}; "
           f"{torch.get_num_threads()} threads")
     if "train" not in args.skip:
-        training_steps(problem, network, args.batch, args.repeats)
+        training_steps(problem, network, args.batch, args.repeats, args.compiled)
     if "sample" not in args.skip:
         sampling(problem, network, args.candidates, args.sample_repeats)
     if args.checkpoint:

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from bench import data, seeds
 from bench.errors import BenchError
@@ -248,3 +249,30 @@ def test_float16_weights_halve_the_checkpoint_and_still_sample(problem, dataset,
     # The same run stored at half precision samples nearly the same candidates.
     difference = np.abs(runs["float16"][1] - runs["float32"][1])
     assert difference.mean() < 0.02, difference.mean()
+
+
+def test_compiled_violation_gives_the_same_loss(problem, dataset, tmp_path, monkeypatch):
+    """compile_violation routes the hybrid loss's V (and the mu_GT table's) through
+    torch.compile; the values must not change. The "eager" backend captures the same graph
+    without the minutes a cold inductor compile takes here."""
+    from generators.diffusion import training
+    from generators.diffusion.settings import ConstrainedTrainSettings
+
+    monkeypatch.setattr(training, "COMPILE_BACKEND", "eager")
+    common = {"network": TINY_NET, "batch_size": 8, "device": "cpu", "mu_gt_draws": 2,
+              "mu_gt_grid": 3}
+    results = []
+    for compiled in (False, True):
+        settings = ConstrainedTrainSettings(**common, compile_violation=compiled)
+        trainer = training.Trainer(problem, dataset, settings, tmp_path / str(compiled),
+                                   "constrained")
+        trainer.setup()
+        assert (trainer._compiled_violation is not None) == compiled
+        generator = torch.Generator().manual_seed(3)
+        rows = trainer.train_rows[:8]
+        terms = trainer._loss(trainer.network, rows, generator)
+        results.append((float(terms.total), float(terms.violation),
+                        trainer.mu_gt.values.clone()))
+    assert results[0][0] == pytest.approx(results[1][0], rel=1e-5)
+    assert results[0][1] == pytest.approx(results[1][1], rel=1e-5)
+    torch.testing.assert_close(results[0][2], results[1][2], rtol=1e-5, atol=1e-6)

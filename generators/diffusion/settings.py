@@ -132,6 +132,12 @@ class ConstrainedTrainSettings(TrainSettings):
         "scores every eligible row (the authors). Default 128: at batch 512 it keeps the "
         "two-car step within 1.3x a vanilla one (benchmarks/diffusion.py); batches of 128 or "
         "fewer rows score every row.")
+    compile_violation: bool = Field(
+        False, description="Compile the batched V that the hybrid loss and the mu_GT table "
+        "use with torch.compile (dynamic shapes): on the 2-core development machine two-car "
+        "V forward+backward at 128 rows took 7 ms instead of 34 ms, after a one-time compile "
+        "of about 6 min with a cold cache (kept in torch's inductor cache for later runs). "
+        "Worth it for long runs; off by default so short runs and tests start at once.")
 
     @model_validator(mode="after")
     def _k_max_in_range(self) -> ConstrainedTrainSettings:

@@ -35,6 +35,8 @@ from generators.diffusion.settings import ConstrainedTrainSettings, TrainSetting
 
 BEST, LAST, MU_GT = "best.safetensors", "last.safetensors", "mu_gt.safetensors"
 _INIT, _EPOCH, _VALIDATION, _MU_GT, _SPLIT = range(5)
+# torch.compile's backend for ``compile_violation``; tests swap in "eager" (graph capture only).
+COMPILE_BACKEND = "inductor"
 
 
 @dataclass
@@ -97,6 +99,7 @@ class Trainer:
                  generator: str, on_progress: Callable[[TrainProgress], None] | None = None,
                  command: str = "") -> None:
         self.problem, self.dataset, self.settings = problem, dataset, settings
+        self._compiled_violation: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None
         self.out, self.generator, self.command = Path(out), generator, command
         self.on_progress = on_progress or (lambda progress: None)
         self.hybrid = isinstance(settings, ConstrainedTrainSettings)
@@ -144,7 +147,25 @@ class Trainer:
 
     def violation(self, x: torch.Tensor, y_raw: torch.Tensor) -> torch.Tensor:
         """V(unnormalise(x), y) in float32 for x in [-1, 1]."""
-        return self.problem.violation(self.normaliser.unnormalise_x(x.float()), y_raw.float())
+        x_raw = self.normaliser.unnormalise_x(x.float())
+        if self._compiled_violation is not None:
+            return self._compiled_violation(x_raw, y_raw.float())
+        return self.problem.violation(x_raw, y_raw.float())
+
+    def _compile_violation(self) -> None:
+        """With ``compile_violation``: V's batched core (every input here is finite and of
+        the right shape, so the checks of ``Problem.violation`` are not needed) through
+        torch.compile with dynamic shapes, so the varying number of scored rows compiles once."""
+        self._compiled_violation = None
+        if not (self.hybrid and getattr(self.settings, "compile_violation", False)):
+            return
+        problem, relax = self.problem, self.problem.settings.violation_relax
+
+        def core(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+            _, ineq, eq = problem._evaluate_torch(x, y)
+            return torch.relu(ineq - relax).sum(dim=1) + eq.abs().sum(dim=1)
+
+        self._compiled_violation = torch.compile(core, dynamic=True, backend=COMPILE_BACKEND)
 
     def _mu_gt_table(self, resume: bool) -> MuGTTable:
         settings: ConstrainedTrainSettings = self.settings  # type: ignore[assignment]
@@ -301,6 +322,7 @@ class Trainer:
         self.train_rows = torch.as_tensor(train_rows, device=self.device)
         self.val_rows = torch.as_tensor(val_rows, device=self.device)
         self._build(meta)
+        self._compile_violation()
         if self.hybrid:
             self.mu_gt = self._mu_gt_table(resume)
         return meta
