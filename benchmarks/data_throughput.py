@@ -2,7 +2,7 @@
 2-worker Dask LocalCluster, measured in one run on the same seeded work.
 
     python benchmarks/data_throughput.py [--problem tabletop] [--problems 40] [--starts 5]
-        [--problems-per-shard 2]
+        [--problems-per-shard 2] [--rounds 2]
 
 Goals (issue 4): 2 workers >= 1.8x one worker; Dask >= 0.9x the process pool.
 
@@ -11,7 +11,9 @@ of this size of run sees them) and steady state (solves finished after the first
 back, over the time since then: what a long run, such as the paper's 237k solves, sees). The
 start-up column is when the first shard came back. Last, the same shards solved by 1 and 2
 bare processes (no executor, solver builds excluded, a shared queue of shards): the ceiling this
-machine itself allows for this work, against which the pool's ratio is judged.
+machine itself allows for this work, against which the pool's ratio is judged. Each
+configuration runs once per round (``--rounds``, order reversed every other round) and the
+rates are averaged, since a fixed order was seen to bias the ratios on this virtual machine.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
+
+import numpy as np
 
 from bench import data
 from bench.execution import ExecutionSettings
@@ -90,6 +94,7 @@ def main() -> None:
     parser.add_argument("--problems", type=int, default=40)
     parser.add_argument("--starts", type=int, default=5)
     parser.add_argument("--problems-per-shard", type=int, default=2)
+    parser.add_argument("--rounds", type=int, default=2)
     args = parser.parse_args()
     problem = create_problem(args.problem)
     refiner = load("refiner", "ipopt")()
@@ -101,22 +106,37 @@ def main() -> None:
     runs = [("process pool, 1 worker", ExecutionSettings(workers=1)),
             ("process pool, 2 workers", ExecutionSettings(workers=2)),
             ("dask LocalCluster, 2", ExecutionSettings(dask_local=2))]
-    rates = [_rate(spec, execution) for _, execution in runs]
+    # Every configuration once per round, the order reversed every other round, and the rates
+    # averaged: on this virtual machine a configuration measured later in a run was seen to be
+    # slower, which a fixed order turns into a bias of the ratios.
+    jobs: list[tuple[str, object]] = [(label, ex) for label, ex in runs] + [
+        ("bare 1", 1), ("bare 2", 2)]
+    measured: dict[str, list] = {label: [] for label, _ in jobs}
+    for r in range(args.rounds):
+        for label, what in (jobs if r % 2 == 0 else jobs[::-1]):
+            measured[label].append(_ceiling(spec, what) if isinstance(what, int)
+                                   else _rate(spec, what))
+    mean = {label: np.mean(np.asarray(values, float), axis=0)
+            for label, values in measured.items()}
     print(f"{args.problem}: {args.problems} problems x {args.starts} starts, "
-          f"{spec.problems_per_shard} problems per shard")
+          f"{spec.problems_per_shard} problems per shard; mean of {args.rounds} rounds, "
+          "order alternating")
     print(f"{'execution':26s} {'start-up s':>10s} {'end-to-end/s':>12s} {'ratio':>6s} "
           f"{'steady/s':>9s} {'ratio':>6s}")
     goals = ["(baseline)", "(2 workers vs 1, goal >= 1.8)", "(dask vs 2-worker pool, goal >= 0.9)"]
-    for i, ((label, _), (total, steady, first)) in enumerate(zip(runs, rates, strict=True)):
-        base_total, base_steady = rates[0][:2] if i < 2 else rates[1][:2]
+    for i, (label, _) in enumerate(runs):
+        total, steady, first = mean[label]
+        base_total, base_steady = mean[runs[0][0] if i < 2 else runs[1][0]][:2]
         print(f"{label:26s} {first:10.2f} {total:12.2f} {total / base_total:6.2f} "
               f"{steady:9.2f} {steady / base_steady:6.2f}  {goals[i]}")
-    one, two = _ceiling(spec, 1), _ceiling(spec, 2)
+    one, two = float(mean["bare 1"]), float(mean["bare 2"])
     print(f"{'bare processes, 1':26s} {'-':>10s} {'-':>12s} {'':6s} {one:9.2f} {1.0:6.2f}  "
           "(no executor, start-up excluded)")
     print(f"{'bare processes, 2':26s} {'-':>10s} {'-':>12s} {'':6s} {two:9.2f} "
           f"{two / one:6.2f}  (the machine's own 2-process ceiling for this work)")
-
+    per_round = [f"{b[0] / a[0]:.2f}" for a, b in zip(
+        measured[runs[0][0]], measured[runs[1][0]], strict=True)]
+    print(f"2 workers vs 1, end to end, per round: {', '.join(per_round)}")
 
 if __name__ == "__main__":
     main()
