@@ -15,8 +15,9 @@ is set up once per problem in :meth:`SqpRefiner.build` and each QP only updates 
 place, warm-started from the previous step and multipliers, with OSQP's rho restored (a rho
 adapted to the previous QP made the next one ~10x slower). ADMM runs at a loose tolerance and
 polishes; the polished solution is taken when its own QP KKT residual is below a fraction of
-the NLP's (the active set was found), else ADMM continues at eps / 10 and polishes again. Steps are globalised by Armijo backtracking
-on the l1 merit phi(w) = f + nu_h |h|_1 + nu_g |max(0, g)|_1 (Powell's penalty rule). A QP
+the NLP's (the active set was found), else ADMM continues at eps / 10 and polishes again.
+Steps are globalised by Armijo backtracking on the l1 merit
+phi(w) = f + nu_h |h|_1 + nu_g |max(0, g)|_1 (Powell's penalty rule). A QP
 whose linearised constraints are inconsistent is replaced by its elastic version
 (g + Jg d <= v, v >= 0, cost + nu_e sum v).
 """
