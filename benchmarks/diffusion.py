@@ -51,16 +51,6 @@ NETWORKS = {
 }
 
 
-def _median_ms(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
-
-
 def _dataset(problem, rows: int) -> SimpleNamespace:
     lower, upper = problem.bounds()
     rng = np.random.default_rng(0)

@@ -9,22 +9,12 @@ forward and forward+backward, float32 and float64, one thread.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
 import torch
+from _timing import median_ms
 
 from bench import registry
-
-
-def _best_ms(fn, repeats: int) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return 1e3 * float(np.median(times))
 
 
 def main() -> None:
@@ -45,14 +35,14 @@ def _report(name: str, batch: int, repeats: int) -> None:
     lower, upper = problem.bounds()
     x = rng.uniform(lower, upper, size=(batch, problem.n))
     fn = problem._casadi_violation  # the compiled CasADi V itself
-    baseline = _best_ms(lambda: [fn(x[i], y[i]) for i in range(batch)],
+    baseline = median_ms(lambda: [fn(x[i], y[i]) for i in range(batch)],
                         max(3, repeats // 5))
     print(f"{name:10s} {'casadi loop (baseline)':28s} {baseline:9.2f} {1.0:9.2f}")
     for dtype in (torch.float32, torch.float64):
         xt, yt = torch.tensor(x, dtype=dtype), torch.tensor(y, dtype=dtype)
-        forward = _best_ms(lambda xt=xt, yt=yt: problem.violation(xt, yt), repeats)
+        forward = median_ms(lambda xt=xt, yt=yt: problem.violation(xt, yt), repeats)
         xg = xt.clone().requires_grad_(True)
-        backward = _best_ms(lambda xg=xg, yt=yt: problem.violation(xg, yt).sum().backward(),
+        backward = median_ms(lambda xg=xg, yt=yt: problem.violation(xg, yt).sum().backward(),
                             repeats)
         label = str(dtype).removeprefix("torch.")
         for what, ms in ((f"torch {label} forward", forward),
