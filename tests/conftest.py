@@ -34,3 +34,12 @@ def run_bench(*args: str, env: dict[str, str] | None = None, python: str = sys.e
     full_env = {**os.environ, **(env or {})}
     return subprocess.run([python, "-m", "bench", *args], capture_output=True, text=True,
                           env=full_env, timeout=timeout, check=False)
+
+
+def seeded_instance(problem, seed: int):
+    """(y, x0) of one seeded problem instance and one uniform start in the box bounds."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    y = problem.sample_params(rng, 1)[0]
+    return y, rng.uniform(*problem.bounds())

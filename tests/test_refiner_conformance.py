@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from bench import registry
+from tests.conftest import seeded_instance
 from tests.kkt import kkt_report
 
 PROBLEMS = ("tabletop", "twocar")
@@ -18,14 +19,6 @@ PROBLEMS = ("tabletop", "twocar")
 # SNOPT: 62%), so the test asks for half of these and checks every success independently.
 SEEDS = (0, 4, 5, 6)
 SOLVING = [name for name in registry.names("refiner") if name != "none"]
-
-
-def _instance(problem, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """The problem parameters and a uniform start for one seed."""
-    rng = np.random.default_rng(seed)
-    y = problem.sample_params(rng, 1)[0]
-    lower, upper = problem.bounds()
-    return y, rng.uniform(lower, upper)
 
 
 def _refiner(name: str, **settings):
@@ -50,7 +43,7 @@ def reference(problems):
     out = {}
     for name, problem in problems.items():
         for seed in SEEDS:
-            y, x0 = _instance(problem, seed)
+            y, x0 = seeded_instance(problem, seed)
             out[name, seed] = (y, ipopt.refine(problem, y, x0))
     return out
 
@@ -62,7 +55,7 @@ def test_uniform_starts_converge_to_kkt_points(problems, refiner_name, pname):
     refiner = _refiner(refiner_name)
     successes = 0
     for seed in SEEDS:
-        y, x0 = _instance(problem, seed)
+        y, x0 = seeded_instance(problem, seed)
         result = refiner.refine(problem, y, x0)
         assert result.status in ("converged", "infeasible", "max_iter", "time_limit",
                                  "diverged", "error")
@@ -99,7 +92,7 @@ def test_wall_time_limit_is_honoured(problems, refiner_name):
     problem = problems["twocar"]
     limit = 0.05
     refiner = _refiner(refiner_name, time_limit_s=limit, max_iter=100_000)
-    y, x0 = _instance(problem, 0)
+    y, x0 = seeded_instance(problem, 0)
     refiner.prepare(problem)  # the build is not part of the limit
     start = time.perf_counter()
     result = refiner.refine(problem, y, x0)
@@ -114,7 +107,7 @@ def test_wall_time_limit_is_honoured(problems, refiner_name):
 def test_bad_starts_are_errors_not_crashes(problems, refiner_name):
     problem = problems["tabletop"]
     refiner = _refiner(refiner_name)
-    y, x0 = _instance(problem, 0)
+    y, x0 = seeded_instance(problem, 0)
     x_nan = x0.copy()
     x_nan[5] = np.nan
     for bad, words in ((x_nan, "non-finite"), (x0[:-1], "needs 161")):
@@ -125,7 +118,7 @@ def test_bad_starts_are_errors_not_crashes(problems, refiner_name):
 
 def test_none_returns_the_candidate(problems):
     problem = problems["tabletop"]
-    y, x0 = _instance(problem, 0)
+    y, x0 = seeded_instance(problem, 0)
     result = registry.load("refiner", "none")().refine(problem, y, x0)
     np.testing.assert_array_equal(result.x, x0)
     assert result.violation == pytest.approx(problem.violation(x0[None], y)[0])

@@ -18,7 +18,7 @@ import pytest
 
 from bench import registry
 from refiners.snopt import NOT_INSTALLED, SnoptRefiner, message_of, status_of
-from tests.conftest import REPO
+from tests.conftest import REPO, seeded_instance
 from tests.kkt import kkt_report
 
 SKIP_REASON = SnoptRefiner.skip()
@@ -29,12 +29,6 @@ needs_pydrake = pytest.mark.skipif(SKIP_REASON is not None, reason=f"snopt: {SKI
 # from uniform starts) or ends infeasible on tabletop; the benchmark measures that, this test
 # checks correctness, so the time limit is generous.
 CONVERGING_SEEDS = {"tabletop": 0, "twocar": 1}
-
-
-def _instance(problem, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    y = problem.sample_params(rng, 1)[0]
-    return y, rng.uniform(*problem.bounds())
 
 
 @pytest.fixture(scope="module")
@@ -52,7 +46,7 @@ def refiner():
 @pytest.mark.parametrize("which", ["tabletop", "twocar"])
 def test_converges_from_a_seeded_uniform_start(problems, refiner, which):
     problem = problems[which]
-    y, x0 = _instance(problem, CONVERGING_SEEDS[which])
+    y, x0 = seeded_instance(problem, CONVERGING_SEEDS[which])
     result = refiner.refine(problem, y, x0)
     assert result.status == "converged", (result.status, result.message)
     assert result.success and "INFO 1" in result.message
@@ -67,7 +61,7 @@ def test_converges_from_a_seeded_uniform_start(problems, refiner, which):
 @needs_pydrake
 def test_single_shooting_gives_the_same_kind_of_answer(problems):
     problem = problems["tabletop"]
-    y, x0 = _instance(problem, CONVERGING_SEEDS["tabletop"])
+    y, x0 = seeded_instance(problem, CONVERGING_SEEDS["tabletop"])
     result = SnoptRefiner({"transcription": "single_shooting",
                            "time_limit_s": 120.0}).refine(problem, y, x0)
     assert result.success, (result.status, result.message)
@@ -80,8 +74,8 @@ def test_one_build_serves_every_y(problems, refiner):
     """y lives in a holder the evaluators read: solving P_a then P_b on one build gives what a
     fresh build gives for P_b (SNOPT is deterministic)."""
     problem = problems["tabletop"]
-    y_a, x_a = _instance(problem, CONVERGING_SEEDS["tabletop"])
-    y_b, x_b = _instance(problem, 5)
+    y_a, x_a = seeded_instance(problem, CONVERGING_SEEDS["tabletop"])
+    y_b, x_b = seeded_instance(problem, 5)
     refiner.refine(problem, y_a, x_a)
     setup = refiner.prepare(problem)
     shared = refiner.refine(problem, y_b, x_b)
@@ -94,7 +88,7 @@ def test_one_build_serves_every_y(problems, refiner):
 @needs_pydrake
 def test_started_at_its_own_solution_it_stays(problems, refiner):
     problem = problems["tabletop"]
-    y, x0 = _instance(problem, CONVERGING_SEEDS["tabletop"])
+    y, x0 = seeded_instance(problem, CONVERGING_SEEDS["tabletop"])
     first = refiner.refine(problem, y, x0)
     again = refiner.refine(problem, y, first.x)
     assert again.success and again.objective == pytest.approx(first.objective, rel=1e-6)
@@ -112,7 +106,7 @@ def test_evaluators_give_casadi_values_and_chain_rule_derivatives(problems):
 
     problem = problems["twocar"]
     nlp = problem.multiple_shooting()
-    y, x0 = _instance(problem, 3)
+    y, x0 = seeded_instance(problem, 3)
     w = nlp.lift(x0, y) + 0.01 * np.random.default_rng(0).standard_normal(nlp.w.shape[0])
     c = ca.vertcat(nlp.ineq, nlp.eq)
     value = np.asarray(ca.Function("c", [nlp.w, nlp.y], [c])(w, y)).ravel()
@@ -158,7 +152,7 @@ def test_info_codes_map_to_the_taxonomy(info, status):
 @needs_pydrake
 def test_major_iteration_limit_gives_max_iter(problems):
     problem = problems["tabletop"]
-    y, x0 = _instance(problem, CONVERGING_SEEDS["tabletop"])
+    y, x0 = seeded_instance(problem, CONVERGING_SEEDS["tabletop"])
     result = SnoptRefiner({"max_iter": 1}).refine(problem, y, x0)
     assert result.status == "max_iter" and not result.success
     assert "INFO 32" in result.message  # major iteration limit reached
@@ -171,7 +165,7 @@ def test_wall_time_limit_gives_time_limit(problems):
     limit = 0.05
     refiner = SnoptRefiner({"time_limit_s": limit, "max_iter": 100_000})
     refiner.prepare(problem)
-    y, x0 = _instance(problem, 0)
+    y, x0 = seeded_instance(problem, 0)
     start = time.perf_counter()
     result = refiner.refine(problem, y, x0)
     wall = time.perf_counter() - start
@@ -187,7 +181,7 @@ def test_snopt_own_time_limit_maps_to_time_limit(problems):
     problem = problems["twocar"]
     refiner = SnoptRefiner({"time_limit_s": 60.0, "max_iter": 100_000,
                             "options": {"Time limit": 0.05}})
-    y, x0 = _instance(problem, 0)
+    y, x0 = seeded_instance(problem, 0)
     result = refiner.refine(problem, y, x0)
     assert result.status == "time_limit", result.message
     assert "INFO 34" in result.message
@@ -198,7 +192,7 @@ def test_the_minor_iteration_budget(problems):
     """SNOPT's total of minor iterations: a set limit is max_iter; the default budget stands in
     for the wall clock inside SNOPT, so reaching it is time_limit."""
     problem = problems["tabletop"]
-    y, x0 = _instance(problem, CONVERGING_SEEDS["tabletop"])
+    y, x0 = seeded_instance(problem, CONVERGING_SEEDS["tabletop"])
     capped = SnoptRefiner({"total_minor_iter": 50, "time_limit_s": 60.0}).refine(problem, y, x0)
     assert capped.status == "max_iter" and "INFO 31" in capped.message, capped.message
     refiner = SnoptRefiner({"time_limit_s": 30.0})
@@ -220,7 +214,7 @@ def test_ctrl_c_in_a_callback_is_not_swallowed(problems):
     problem = problems["twocar"]
     refiner = SnoptRefiner({"time_limit_s": 60.0})
     refiner.prepare(problem)
-    y, x0 = _instance(problem, 0)  # a solve of seconds
+    y, x0 = seeded_instance(problem, 0)  # a solve of seconds
 
     def _interrupt(signum, frame):
         raise KeyboardInterrupt
@@ -234,13 +228,13 @@ def test_ctrl_c_in_a_callback_is_not_swallowed(problems):
     finally:
         signal.setitimer(signal.ITIMER_REAL, 0)
         signal.signal(signal.SIGALRM, previous)
-    assert refiner.refine(problem, *_instance(problem, 1)).success  # still usable
+    assert refiner.refine(problem, *seeded_instance(problem, 1)).success  # still usable
 
 
 @needs_pydrake
 def test_a_bad_snopt_option_is_an_error_not_a_crash(problems):
     problem = problems["tabletop"]
-    y, x0 = _instance(problem, 0)
+    y, x0 = seeded_instance(problem, 0)
     result = SnoptRefiner({"options": {"Not an option": 3}}).refine(problem, y, x0)
     assert result.status == "error" and not result.success
     assert "Not an option" in result.message

@@ -8,13 +8,8 @@ import pytest
 
 from bench import registry
 from refiners.sqp import CvxpyQp, OsqpQp, SqpRefiner, evaluate
+from tests.conftest import seeded_instance
 from tests.kkt import kkt_report
-
-
-def _instance(problem, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    y = problem.sample_params(rng, 1)[0]
-    return y, rng.uniform(*problem.bounds())
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +23,7 @@ def solutions(problems):
     refiner = SqpRefiner()
     out = {}
     for name, problem in problems.items():
-        y, x0 = _instance(problem, 0)
+        y, x0 = seeded_instance(problem, 0)
         out[name] = (y, x0, refiner.refine(problem, y, x0))
     return out
 
@@ -155,7 +150,7 @@ def test_other_settings_converge_from_a_perturbed_solution(problems, solutions, 
 
 def test_bad_starts_are_errors_or_honest_failures(problems):
     problem = problems["tabletop"]
-    y, x0 = _instance(problem, 0)
+    y, x0 = seeded_instance(problem, 0)
     refiner = SqpRefiner({"max_iter": 20})
     bad = x0.copy()
     bad[3] = np.nan
