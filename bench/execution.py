@@ -137,11 +137,44 @@ def _dask_executor(settings: ExecutionSettings) -> Iterator[Executor]:
         raise BenchError(f"cannot reach the Dask scheduler {settings.scheduler}: {err}") from None
     try:
         client.run(_init_worker)
-        yield client.get_executor(pure=False)
+        client.run(_pause_profiler)
+        try:
+            yield client.get_executor(pure=False)
+        finally:
+            with contextlib.suppress(Exception):  # a worker that died cannot be resumed
+                client.run(_resume_profiler)
     finally:
         client.close()
         if cluster is not None:
             cluster.close()
+
+
+# A Dask worker's statistical profiler samples the running task's stack every 10 ms
+# (distributed.worker.profile). On a LocalCluster of 2 on 2 cores it cost about 9% of the
+# solves per second (benchmarks/data_throughput.py), so it is paused while a run uses the
+# workers and resumed after, which leaves a shared cluster as it was found.
+_PROFILER_CALLBACKS = ("profile", "profile-cycle")
+
+
+def _pause_profiler(dask_worker: Any) -> list[str]:
+    """Stop the worker's profiler callbacks (run in its event loop by ``client.run``)."""
+    paused = []
+    for name in _PROFILER_CALLBACKS:
+        callback = dask_worker.periodic_callbacks.get(name)
+        if callback is not None and callback.is_running():
+            callback.stop()
+            paused.append(name)
+    dask_worker._trajbench_paused_profiler = paused
+    return paused
+
+
+def _resume_profiler(dask_worker: Any) -> list[str]:
+    """Restart what :func:`_pause_profiler` stopped on this worker."""
+    paused = getattr(dask_worker, "_trajbench_paused_profiler", [])
+    for name in paused:
+        dask_worker.periodic_callbacks[name].start()
+    dask_worker._trajbench_paused_profiler = []
+    return paused
 
 
 _WORKER_CACHE: dict[str, tuple[Any, Any]] = {}

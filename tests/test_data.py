@@ -149,3 +149,23 @@ def test_training_and_test_streams_are_disjoint():
         assert not any(tuple(np.round(r, 12)) in rows for r in test)
         # an instance does not depend on how many are drawn
         np.testing.assert_array_equal(seeds.training_params(problem, 0, 5), train[:5])
+
+
+def test_scheduler_address_run_pauses_the_worker_profiler_and_resumes_it():
+    """``--scheduler ADDRESS`` (a cluster this run did not start): the workers' statistical
+    profiler (about 9% of the solves on 2 cores) is stopped while the run holds the workers and
+    running again after, so a shared cluster is left as it was found."""
+    distributed = pytest.importorskip("distributed")
+    from bench.execution import executor
+
+    def profiler_running(dask_worker=None) -> bool:
+        worker = dask_worker or distributed.get_worker()
+        return worker.periodic_callbacks["profile"].is_running()
+
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        assert all(client.run(profiler_running).values())
+        with executor(ExecutionSettings(scheduler=cluster.scheduler_address)) as ex:
+            assert ex.submit(profiler_running).result() is False
+        assert all(client.run(profiler_running).values())
