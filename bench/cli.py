@@ -330,7 +330,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 def _report(run_dir: Path, plots: bool = True) -> None:
     """Print the run's tables, write tables.md (and plots) beside its rows."""
     from bench import tables
-    from bench.data import write_atomic
+    from bench.io import write_atomic
     from bench.registry import create_problem
     from bench.runner import read_results
 

@@ -276,7 +276,7 @@ def violation_summary(violation: np.ndarray, tol: float) -> dict[str, float]:
 def write_samples(path: Path, x: np.ndarray, y: np.ndarray, violation: np.ndarray,
                   info: dict[str, Any]) -> None:
     """x (m, per, n), y (m, k) and V (m, per) to .npz or .parquet, atomically."""
-    from bench.data import write_atomic
+    from bench.io import write_atomic
 
     if path.suffix == ".npz":
         buffer = io.BytesIO()

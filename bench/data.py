@@ -11,7 +11,6 @@ finishes the rest without losing or duplicating any.
 from __future__ import annotations
 
 import math
-import os
 import platform
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -27,6 +26,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from bench import __version__, seeds
 from bench.errors import BenchError
 from bench.execution import ExecutionSettings, executor, worker_objects
+from bench.io import write_atomic, write_table_atomic
 
 FORMAT_VERSION = 1
 METADATA = "metadata.json"
@@ -87,25 +87,6 @@ def library_versions() -> dict[str, str]:
         except PackageNotFoundError:
             continue
     return out
-
-
-# ---- atomic files -----------------------------------------------------------------------
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
-
-
-def write_table_atomic(path: Path, table: Any) -> None:
-    import pyarrow.parquet as pq
-
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
 
 
 # ---- the worker side ----------------------------------------------------------------------

@@ -12,8 +12,8 @@ import shutil
 from pathlib import Path
 
 from bench import __version__, tables
-from bench.data import write_atomic
 from bench.errors import BenchError
+from bench.io import write_atomic
 from bench.runner import MANIFEST, RESULTS, Manifest, read_results
 
 

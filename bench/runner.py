@@ -31,9 +31,10 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from bench import seeds
-from bench.data import library_versions, write_atomic, write_table_atomic
+from bench.data import library_versions
 from bench.errors import BenchError, ConfigError
 from bench.execution import ExecutionSettings, executor, worker_objects
+from bench.io import save_npy_atomic, write_atomic, write_table_atomic
 from bench.problem import validation_message
 
 MANIFEST = "manifest.json"
@@ -376,9 +377,7 @@ def _candidates(run_dir: Path, problem: Any, generator: Any, y: np.ndarray, conf
             raise BenchError(f"generator '{name}' returned shape {sample.shape}, expected "
                              f"(1, {config.per_problem}, {problem.n})")
         out[i] = sample[0]
-    tmp = file.with_name(f".{file.name}.tmp.npy")
-    np.save(tmp, out)
-    os.replace(tmp, file)
+    save_npy_atomic(file, out)
     return out
 
 

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from bench.errors import BenchError
+from bench.io import write_temp
 from generators.diffusion.normaliser import MinMaxNormaliser
 from generators.diffusion.settings import NetworkSettings, ScheduleSettings
 
@@ -99,19 +100,10 @@ def save(path: Path, tensors: dict[str, torch.Tensor], meta: CheckpointMeta) -> 
     tensors = {name: t.detach().cpu().contiguous() for name, t in tensors.items()}
     meta = meta.model_copy(update={"weights_sha256": tensor_digest(tensors)})
     path.parent.mkdir(parents=True, exist_ok=True)
-    weights_tmp = _write_tmp(path, to_bytes(tensors))
-    json_tmp = _write_tmp(meta_path(path), meta.model_dump_json(indent=2).encode())
+    weights_tmp = write_temp(path, to_bytes(tensors))
+    json_tmp = write_temp(meta_path(path), meta.model_dump_json(indent=2).encode())
     os.replace(weights_tmp, path)
     os.replace(json_tmp, meta_path(path))
-
-
-def _write_tmp(path: Path, data: bytes) -> Path:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        fh.write(data)
-        fh.flush()
-        os.fsync(fh.fileno())
-    return tmp
 
 
 def read_meta(path: Path) -> CheckpointMeta:
