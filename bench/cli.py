@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any, NoReturn
 from bench.errors import BenchError, ConfigError
 
 EXIT_USER_ERROR = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report Ctrl-C
 
 
 class _Parser(argparse.ArgumentParser):
@@ -463,7 +465,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="override a refiner setting")
     p_data.add_argument("--json", action="store_true", help="with 'info': JSON output")
     _add_execution_args(p_data)
-    p_data.set_defaults(func=_cmd_data)
+    p_data.set_defaults(func=_cmd_data, resume_hint="the same command with --resume "
+                        "continues it")
 
     p_run = sub.add_parser("run", help="the benchmark: generators x refiners, Tables 1 and 2")
     p_run.add_argument("--problem")
@@ -487,7 +490,8 @@ def build_parser() -> argparse.ArgumentParser:
                        metavar="NAME.KEY=VALUE", help="e.g. ipopt.hessian=limited-memory")
     p_run.add_argument("--no-plots", action="store_true", help="skip the plots")
     _add_execution_args(p_run)
-    p_run.set_defaults(func=_cmd_run)
+    p_run.set_defaults(func=_cmd_run, resume_hint="bench run --resume RUN_FOLDER (printed "
+                       "above) continues it")
 
     from bench.cli_train import register as register_training
 
@@ -516,11 +520,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
+    previous = _terminate_as_interrupt()
     try:
         return args.func(args)
     except BenchError as err:
         sys.stderr.write(f"bench: error: {err}\n")
         return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        hint = getattr(args, "resume_hint", None)
+        sys.stderr.write("bench: interrupted" + (f"; finished work is kept (written atomically): "
+                                                 f"{hint}" if hint else "") + "\n")
+        return EXIT_INTERRUPTED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate_as_interrupt() -> Any:
+    """SIGTERM (``kill``, a batch system's time limit) ends a command the way Ctrl-C does:
+    workers stopped, finished work kept, one line. Returns the previous handler."""
+    def _raise(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        return signal.signal(signal.SIGTERM, _raise)
+    except ValueError:  # not the main thread (main() called from a thread): leave it
+        return None
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -40,7 +40,8 @@ def register(subparsers: Any) -> None:
     p_train.add_argument("--train-set", action="append", default=[], metavar="KEY=VALUE",
                          help="a training setting, e.g. lambda_vio=1, k_max=100, "
                               "network.mlp_dims=[256,256,512], precision=bf16")
-    p_train.set_defaults(func=cmd_train)
+    p_train.set_defaults(func=cmd_train, resume_hint="the same command with --resume "
+                         "continues from the last checkpoint")
 
     p_sample = subparsers.add_parser(
         "sample", help="draw candidates for held-out problems and summarise their violation")

@@ -61,6 +61,16 @@ def _init_worker() -> None:
     _undo_fixed_malloc_thresholds()
 
 
+def _init_pool_worker() -> None:
+    """A pool worker: as :func:`_init_worker`, and deaf to Ctrl-C, which the terminal sends to
+    the whole process group: the parent catches it and stops its workers itself, so a user
+    sees one line, not a traceback from every worker."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _init_worker()
+
+
 # glibc mallopt parameters
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 
@@ -97,7 +107,7 @@ def executor(settings: ExecutionSettings) -> Iterator[Executor]:
     try:
         import multiprocessing
 
-        pool = ProcessPoolExecutor(max_workers=settings.workers, initializer=_init_worker,
+        pool = ProcessPoolExecutor(max_workers=settings.workers, initializer=_init_pool_worker,
                                    mp_context=multiprocessing.get_context("spawn"))
     finally:
         for key, value in saved.items():
@@ -107,8 +117,24 @@ def executor(settings: ExecutionSettings) -> Iterator[Executor]:
                 os.environ[key] = value
     try:
         yield pool
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    except BaseException:
+        # Interrupted (Ctrl-C, SIGTERM) or a task failed: what is in flight is lost anyway (a
+        # task's result is kept only once written), so stop the workers now rather than wait
+        # minutes for their current tasks.
+        _terminate(pool)
+        raise
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _terminate(pool: ProcessPoolExecutor) -> None:
+    processes = list(getattr(pool, "_processes", {}).values())  # no public API before 3.14
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.terminate()
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.join(5)
 
 
 @contextlib.contextmanager

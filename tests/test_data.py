@@ -169,3 +169,36 @@ def test_scheduler_address_run_pauses_the_worker_profiler_and_resumes_it():
         with executor(ExecutionSettings(scheduler=cluster.scheduler_address)) as ex:
             assert ex.submit(profiler_running).result() is False
         assert all(client.run(profiler_running).values())
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_an_interrupted_run_stops_its_workers_and_says_how_to_resume(one_worker, tmp_path,
+                                                                      signum):
+    """``kill PID`` (SIGTERM) or Ctrl-C (SIGINT, to the whole process group as a terminal sends
+    it): exit 130 with one line and no traceback, no worker left running, finished shards kept,
+    and ``--resume`` completes the same rows."""
+    psutil = pytest.importorskip("psutil")
+    out = tmp_path / "ds"
+    args = ["data", "--problem", "tabletop", "--set", "horizon=20", "--problems", "6",
+            "--starts", "2", "--problems-per-shard", "1", "--workers", "2", "--out", str(out)]
+    proc = subprocess.Popen([sys.executable, "-m", "bench", *args], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    deadline = time.monotonic() + 120
+    while not list(out.glob("shard-*.parquet")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    workers = psutil.Process(proc.pid).children(recursive=True)
+    if signum == signal.SIGINT:
+        os.killpg(proc.pid, signum)
+    else:
+        proc.send_signal(signum)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip().splitlines()[-1].startswith(
+        "bench: interrupted; finished work is kept")
+    assert "--resume" in err
+    psutil.wait_procs(workers, timeout=10)
+    assert not [w for w in workers if w.is_running() and w.status() != psutil.STATUS_ZOMBIE]
+    assert 1 <= len(list(out.glob("shard-*.parquet"))) < 6, "the signal should land part-way"
+    resumed = run_bench(*args, "--resume")
+    assert resumed.returncode == 0, resumed.stderr
+    assert _rows(out) == _rows(one_worker)
