@@ -13,7 +13,8 @@ start-up column is when the first shard came back. Last, the same shards solved 
 bare processes (no executor, solver builds excluded, a shared queue of shards): the ceiling this
 machine itself allows for this work, against which the pool's ratio is judged. Each
 configuration runs once per round (``--rounds``, order reversed every other round) and the
-rates are averaged, since a fixed order was seen to bias the ratios on this virtual machine.
+rates are averaged, since a fixed order was seen to bias the ratios on this virtual machine;
+the bare processes run after all executor rounds.
 """
 
 from __future__ import annotations
@@ -108,14 +109,17 @@ def main() -> None:
             ("dask LocalCluster, 2", ExecutionSettings(dask_local=2))]
     # Every configuration once per round, the order reversed every other round, and the rates
     # averaged: on this virtual machine a configuration measured later in a run was seen to be
-    # slower, which a fixed order turns into a bias of the ratios.
-    jobs: list[tuple[str, object]] = [(label, ex) for label, ex in runs] + [
-        ("bare 1", 1), ("bare 2", 2)]
-    measured: dict[str, list] = {label: [] for label, _ in jobs}
-    for r in range(args.rounds):
-        for label, what in (jobs if r % 2 == 0 else jobs[::-1]):
-            measured[label].append(_ceiling(spec, what) if isinstance(what, int)
-                                   else _rate(spec, what))
+    # slower, which a fixed order turns into a bias of the ratios. The bare processes, a
+    # reference and not a goal, are measured after all executor rounds: a LocalCluster started
+    # right after them in the same parent was seen at 0.89x the pool, against 1.00x otherwise.
+    jobs: list[tuple[str, object]] = list(runs)
+    bare: list[tuple[str, object]] = [("bare 1", 1), ("bare 2", 2)]
+    measured: dict[str, list] = {label: [] for label, _ in jobs + bare}
+    for group in (jobs, bare):
+        for r in range(args.rounds):
+            for label, what in (group if r % 2 == 0 else group[::-1]):
+                measured[label].append(_ceiling(spec, what) if isinstance(what, int)
+                                       else _rate(spec, what))
     mean = {label: np.mean(np.asarray(values, float), axis=0)
             for label, values in measured.items()}
     print(f"{args.problem}: {args.problems} problems x {args.starts} starts, "
@@ -134,9 +138,11 @@ def main() -> None:
           "(no executor, start-up excluded)")
     print(f"{'bare processes, 2':26s} {'-':>10s} {'-':>12s} {'':6s} {two:9.2f} "
           f"{two / one:6.2f}  (the machine's own 2-process ceiling for this work)")
-    per_round = [f"{b[0] / a[0]:.2f}" for a, b in zip(
-        measured[runs[0][0]], measured[runs[1][0]], strict=True)]
-    print(f"2 workers vs 1, end to end, per round: {', '.join(per_round)}")
+    for (base, _), (other, _), what in ((runs[0], runs[1], "2 workers vs 1"),
+                                        (runs[1], runs[2], "dask vs 2-worker pool")):
+        per_round = [f"{b[0] / a[0]:.2f}" for a, b in zip(
+            measured[base], measured[other], strict=True)]
+        print(f"{what}, end to end, per round: {', '.join(per_round)}")
 
 if __name__ == "__main__":
     main()
