@@ -15,31 +15,19 @@ time), which leaves start-up and the last shards out.
 from __future__ import annotations
 
 import argparse
-import shutil
-import tempfile
-import time
-from pathlib import Path
 
 import numpy as np
+from _timing import ipopt_dataset_spec, timed_generation
 
 from bench import data, execution
 from bench.execution import ExecutionSettings
-from bench.registry import create_problem, load
 
 
 def _rates(spec: data.GenerationSpec, settings: ExecutionSettings) -> tuple[float, float]:
-    out = Path(tempfile.mkdtemp()) / "ds"
-    marks: list[tuple[float, int]] = []
-    try:
-        start = time.perf_counter()
-        meta = data.generate(spec, out, settings, on_progress=lambda done, total, _: marks.append(
-            (time.perf_counter() - start, done)))
-        wall = time.perf_counter() - start
-    finally:
-        shutil.rmtree(out.parent)
+    rows, wall, marks = timed_generation(spec, settings)
     m = np.asarray(marks[1:], float)
     lo, hi = (m[np.searchsorted(m[:, 1], share * m[-1, 1])] for share in (0.2, 0.9))
-    return meta.rows / wall, (hi[1] - lo[1]) / (hi[0] - lo[0])
+    return rows / wall, (hi[1] - lo[1]) / (hi[0] - lo[0])
 
 
 def main() -> None:
@@ -54,12 +42,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.keep_profiler:
         execution._pause_profiler = lambda dask_worker: []  # noqa: SLF001 (an experiment's knob)
-    problem = create_problem(args.problem)
-    refiner = load("refiner", "ipopt")()
-    spec = data.GenerationSpec(
-        problem=problem.name, problem_settings=problem.settings.model_dump(mode="json"),
-        refiner=refiner.name, refiner_settings=refiner.settings.model_dump(mode="json"),
-        seed=0, problems=args.problems, starts=args.starts, problems_per_shard=2)
+    spec = ipopt_dataset_spec(args.problem, args.problems, args.starts, 2)
     configs = {"pool": ExecutionSettings(workers=args.workers),
                "dask": ExecutionSettings(dask_local=args.workers)}
     measured: dict[str, list[tuple[float, float]]] = {name: [] for name in configs}

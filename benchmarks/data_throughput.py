@@ -21,33 +21,21 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing
-import shutil
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
+from _timing import ipopt_dataset_spec, timed_generation
 
 from bench import data
 from bench.execution import ExecutionSettings
-from bench.registry import create_problem, load
 
 
 def _rate(spec: data.GenerationSpec, execution: ExecutionSettings) -> tuple[float, float, float]:
     """(end-to-end solves/s, steady-state solves/s, seconds to the first shard)."""
-    out = Path(tempfile.mkdtemp()) / "ds"
-    marks: list[tuple[float, int]] = []
-    try:
-        start = time.perf_counter()
-        meta = data.generate(spec, out, execution,
-                             on_progress=lambda done, total, _: marks.append(
-                                 (time.perf_counter() - start, done)))
-        wall = time.perf_counter() - start
-    finally:
-        shutil.rmtree(out.parent)
+    rows, wall, marks = timed_generation(spec, execution)
     (first_t, first_done), (last_t, last_done) = marks[1], marks[-1]
     steady = (last_done - first_done) / (last_t - first_t) if last_t > first_t else float("nan")
-    return meta.rows / wall, steady, first_t
+    return rows / wall, steady, first_t
 
 
 def _bare_worker(spec_json: str, tasks, results, barrier) -> None:
@@ -97,13 +85,8 @@ def main() -> None:
     parser.add_argument("--problems-per-shard", type=int, default=2)
     parser.add_argument("--rounds", type=int, default=2)
     args = parser.parse_args()
-    problem = create_problem(args.problem)
-    refiner = load("refiner", "ipopt")()
-    spec = data.GenerationSpec(
-        problem=problem.name, problem_settings=problem.settings.model_dump(mode="json"),
-        refiner=refiner.name, refiner_settings=refiner.settings.model_dump(mode="json"),
-        seed=0, problems=args.problems, starts=args.starts,
-        problems_per_shard=args.problems_per_shard)
+    spec = ipopt_dataset_spec(args.problem, args.problems, args.starts,
+                              args.problems_per_shard)
     runs = [("process pool, 1 worker", ExecutionSettings(workers=1)),
             ("process pool, 2 workers", ExecutionSettings(workers=2)),
             ("dask LocalCluster, 2", ExecutionSettings(dask_local=2))]
