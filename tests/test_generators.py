@@ -225,7 +225,7 @@ def test_resumed_run_equals_an_uninterrupted_one(problem, dataset, tmp_path):
     for key in a:
         np.testing.assert_array_equal(a[key], b[key], err_msg=key)
     meta = json.loads((tmp_path / "b" / "last.json").read_text())
-    assert meta["epochs_done"] == 4 and len(meta["val_history"]) == 4
+    assert meta["epochs_done"] == 4 and len(meta["history"]) == 4
 
 
 def test_held_out_problems_differ_from_training_ones(problem):

@@ -1,9 +1,13 @@
 """Checkpoint files: ``NAME.safetensors`` (tensors) and ``NAME.json`` (a :class:`CheckpointMeta`).
 
-Loading never unpickles: tensors come from safetensors, everything else from JSON validated
-by pydantic. The JSON records a SHA-256 of the tensors, so a damaged weights file is reported
-as corrupt rather than sampled from. A checkpoint made for another problem, horizon or
-dimension, or by another generator, is refused with one line naming the difference.
+Reading never unpickles: tensors come from safetensors, everything else from JSON validated
+by pydantic. The JSON records a SHA-256 of the tensors and of its own content, so a damaged
+weights file, or metadata edited by hand, is reported as corrupt rather than sampled from. A
+checkpoint made for another problem, horizon or dimension, or by another generator, is
+refused with one line naming the difference.
+
+Format 2 added the prediction type (in ``schedule``), the evaluation history and the
+metadata checksum; a format-1 checkpoint reads as an epsilon model with its tensors checked.
 """
 
 from __future__ import annotations
@@ -14,7 +18,7 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, ValidationError
+from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
 from bench.errors import BenchError
 from bench.io import write_temp
@@ -26,7 +30,7 @@ if TYPE_CHECKING:
 
     from bench.problem import Problem
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 SUFFIX = ".safetensors"
 
 
@@ -34,10 +38,59 @@ class CheckpointError(BenchError):
     """A checkpoint that is missing, corrupt, or made for something else."""
 
 
+class NoiseBucket(BaseModel):
+    """Validation in one range of diffusion steps k (low k = little noise)."""
+
+    model_config = ConfigDict(extra="forbid", ser_json_inf_nan="constants")
+
+    k_low: int
+    k_high: int
+    rows: int
+    loss: float  # L_diff against the model's own target (eps, x_0 or v)
+    x0_error: float  # mean squared error of the predicted x_0 (clamped), comparable across types
+
+
+class HeldOutCheck(BaseModel):
+    """Samples of fixed validation-stream problems, scored by the problem's V."""
+
+    model_config = ConfigDict(extra="forbid", ser_json_inf_nan="constants")
+
+    problems: int
+    samples: int
+    v_mean: float
+    v_median: float
+    feasible_permille: float
+    v_by_group: dict[str, float] = {}  # mean V of each constraint group
+    satisfied_by_group: dict[str, float] = {}  # share of samples with that group's V < tol
+
+
+class Evaluation(BaseModel):
+    """What one checkpoint of a training run measured."""
+
+    model_config = ConfigDict(extra="forbid", ser_json_inf_nan="constants")
+
+    epoch: int
+    step: int
+    lr: float
+    val_loss: float
+    buckets: list[NoiseBucket] = []
+    held_out: HeldOutCheck | None = None
+
+
 class CheckpointMeta(BaseModel):
     """Everything a checkpoint's tensors need to be used, and how they were made."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", ser_json_inf_nan="constants")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _from_format_1(cls, data: Any) -> Any:
+        """Format 1 had no prediction type: its models predict eps (the paper's)."""
+        if isinstance(data, dict) and data.get("format_version", 1) < 2:
+            schedule = data.get("schedule")
+            if isinstance(schedule, dict) and "prediction_type" not in schedule:
+                data = {**data, "schedule": {**schedule, "prediction_type": "epsilon"}}
+        return data
 
     format_version: int = FORMAT_VERSION
     role: Literal["best", "last", "saved", "mu_gt"]
@@ -59,10 +112,17 @@ class CheckpointMeta(BaseModel):
     best_val_loss: float | None = None
     best_epoch: int | None = None
     val_history: list[float] = []
+    history: list[Evaluation] = []
     command: str = ""
     created: str
     weights_sha256: str = ""
+    meta_sha256: str = ""
     state: dict[str, float] = {}
+
+    def content_digest(self) -> str:
+        """SHA-256 of this metadata without its two checksums (format 2 and later)."""
+        content = self.model_dump(mode="json", exclude={"weights_sha256", "meta_sha256"})
+        return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
 
 
 def resolve(path: str | Path) -> Path:
@@ -98,7 +158,9 @@ def save(path: Path, tensors: dict[str, torch.Tensor], meta: CheckpointMeta) -> 
     from safetensors.torch import save as to_bytes
 
     tensors = {name: t.detach().cpu().contiguous() for name, t in tensors.items()}
-    meta = meta.model_copy(update={"weights_sha256": tensor_digest(tensors)})
+    meta = meta.model_copy(update={"format_version": FORMAT_VERSION,
+                                   "weights_sha256": tensor_digest(tensors)})
+    meta = meta.model_copy(update={"meta_sha256": meta.content_digest()})
     path.parent.mkdir(parents=True, exist_ok=True)
     weights_tmp = write_temp(path, to_bytes(tensors))
     json_tmp = write_temp(meta_path(path), meta.model_dump_json(indent=2).encode())
@@ -114,13 +176,20 @@ def read_meta(path: Path) -> CheckpointMeta:
     if not file.is_file():
         raise CheckpointError(f"checkpoint {path} has no metadata file {file.name}")
     try:
-        return CheckpointMeta.model_validate_json(file.read_text())
+        meta = CheckpointMeta.model_validate_json(file.read_text())
     except (ValidationError, ValueError, UnicodeDecodeError) as err:
         first = str(err).splitlines()[0]
         raise CheckpointError(f"checkpoint metadata {file} is corrupt: {first}") from None
+    if meta.format_version > FORMAT_VERSION:
+        raise CheckpointError(f"checkpoint {path} has format {meta.format_version}; this "
+                              f"trajbench reads formats up to {FORMAT_VERSION} (upgrade it)")
+    if meta.format_version >= 2 and meta.meta_sha256 != meta.content_digest():
+        raise CheckpointError(f"checkpoint metadata {file} is corrupt: its content does not "
+                              "match its checksum (edited by hand?)")
+    return meta
 
 
-def load(path: Path) -> tuple[dict[str, torch.Tensor], CheckpointMeta]:
+def read(path: Path) -> tuple[dict[str, torch.Tensor], CheckpointMeta]:
     """Tensors and metadata of the checkpoint ``path``; CheckpointError if either is damaged."""
     from safetensors import SafetensorError
     from safetensors.torch import load as from_bytes

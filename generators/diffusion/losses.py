@@ -1,5 +1,10 @@
 """The training losses: L_diff (eq. 4) and the constraint-aware hybrid loss (eqs. 7-9).
 
+The network predicts eps (the paper), x_0 or v (``ScheduleSettings.prediction_type``); L_diff
+is the mean squared error against that target, and the one-step sample x~_{k-1} of the hybrid
+loss is the posterior mean given the predicted x_0 plus sigma_k z, which for an epsilon model
+is eq. (6) exactly.
+
 Everything random in a loss (k, eps, the dropout mask b, the reverse-step noise z and which
 rows V scores) is drawn first into a :class:`Noise`, so a loss is a plain function of the
 batch and its noise (tests compare it with a hand computation).
@@ -7,7 +12,7 @@ batch and its noise (tests compare it with a hand computation).
 The hybrid loss as implemented, for a batch of B rows with conditions kept on the rows C
 (b = 0) and E = {i in C : k_i <= K_max}:
 
-    L = mean_i |eps_theta(x_k, k, (1 - b) y) - eps|^2
+    L = mean_i |f_theta(x_k, k, (1 - b) y) - target_i|^2
         + lambda * (|E| / |C|) * mean_{i in S} V_i / mu_i
 
 with S = E (or a uniform random subset of E of ``violation_rows`` rows), V_i = V(x~_{k-1}, y)
@@ -15,7 +20,8 @@ scored at the one-step reverse sample from the conditional prediction (only rows
 have one; the others would need a second forward pass), clamped to [-1, 1] and unnormalised,
 and mu_i = max(mu_GT(x_0, y, k), floor). The factor |E| / |C| makes the term an unbiased
 estimate of the authors' batch mean of 1[k <= K_max] V / mu_GT. L_diff is the mean over
-entries, as in the authors' code (the paper writes the squared norm).
+entries, as in the authors' code (the paper writes the squared norm); target_i is eps_i, x_0,i
+or v_i.
 """
 
 from __future__ import annotations
@@ -48,12 +54,15 @@ class Noise:
 
 @dataclass
 class LossTerms:
-    """The loss and its parts, for the optimiser and the progress bar."""
+    """The loss and its parts, for the optimiser, the progress bar and validation."""
 
     total: torch.Tensor
     diffusion: torch.Tensor  # L_diff
     violation: torch.Tensor  # mean V(x~_{k-1}) over the scored rows (L_vio)
     ratio: torch.Tensor  # the weighted mean of V / mu_GT that lambda multiplies
+    per_row: torch.Tensor | None = None  # (B,) L_diff of each row, detached
+    x0_error: torch.Tensor | None = None  # (B,) mean squared error of the predicted x_0
+    t: torch.Tensor | None = None  # (B,) the rows' timesteps
 
 
 def draw_noise(batch: int, n: int, num_steps: int, p_uncond: float,
@@ -79,47 +88,63 @@ def draw_noise(batch: int, n: int, num_steps: int, p_uncond: float,
 
 def noisy_prediction(network: nn.Module, schedule: NoiseSchedule, x0: torch.Tensor,
                      y: torch.Tensor, noise: Noise) -> tuple[torch.Tensor, torch.Tensor]:
-    """(x_k, eps_theta(x_k, k, (1 - b) y + b null)); the null condition is all zeros."""
+    """(x_k, f_theta(x_k, k, (1 - b) y + b null)); the null condition is all zeros."""
     x_t = schedule.q_sample(x0, noise.t, noise.eps)
     condition = torch.where(noise.keep[:, None], y, torch.zeros_like(y))
     return x_t, network(x_t, noise.t, condition).float()
 
 
-def diffusion_loss(eps_pred: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
-    """Eq. (4): E |eps_theta - eps|^2, averaged over entries."""
-    return (eps_pred - eps).pow(2).mean()
+def diffusion_loss(prediction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Eq. (4): E |f_theta - target|^2, averaged over entries (target eps in the paper)."""
+    return (prediction - target).pow(2).mean()
 
 
 def one_step_sample(schedule: NoiseSchedule, x_t: torch.Tensor, t: torch.Tensor,
-                    eps_pred: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
-    """x~_{k-1} of Sec. 3.3: eq. (6) with the conditional noise, clamped to [-1, 1]."""
-    return schedule.reverse_step(x_t, t, eps_pred, z).clamp(-1.0, 1.0)
+                    prediction: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """x~_{k-1} of Sec. 3.3 from the conditional prediction, clamped to [-1, 1]: the posterior
+    mean given the predicted x_0, plus sigma_k z (eq. (6) for an epsilon model)."""
+    x0 = schedule.predicted_x0(x_t, t, prediction)
+    return schedule.posterior_sample(x_t, t, x0, z).clamp(-1.0, 1.0)
+
+
+def _diagnostics(schedule: NoiseSchedule, x0: torch.Tensor, x_t: torch.Tensor,
+                 prediction: torch.Tensor, target: torch.Tensor,
+                 t: torch.Tensor) -> dict[str, torch.Tensor]:
+    with torch.no_grad():
+        x0_pred = schedule.predicted_x0(x_t, t, prediction).clamp(-1.0, 1.0)
+        return {"per_row": (prediction - target).pow(2).mean(dim=1),
+                "x0_error": (x0_pred - x0).pow(2).mean(dim=1), "t": t}
 
 
 def vanilla_loss(network: nn.Module, schedule: NoiseSchedule, x0: torch.Tensor,
                  y: torch.Tensor, noise: Noise) -> LossTerms:
     """L_diff alone (the unconstrained baseline)."""
-    _, eps_pred = noisy_prediction(network, schedule, x0, y, noise)
-    loss = diffusion_loss(eps_pred, noise.eps)
+    x_t, prediction = noisy_prediction(network, schedule, x0, y, noise)
+    target = schedule.target(x0, noise.eps, noise.t)
+    loss = diffusion_loss(prediction, target)
     zero = loss.new_zeros(())
-    return LossTerms(total=loss, diffusion=loss.detach(), violation=zero, ratio=zero)
+    return LossTerms(total=loss, diffusion=loss.detach(), violation=zero, ratio=zero,
+                     **_diagnostics(schedule, x0, x_t, prediction, target, noise.t))
 
 
 def hybrid_loss(network: nn.Module, schedule: NoiseSchedule, x0: torch.Tensor,
                 y: torch.Tensor, noise: Noise, violation: ViolationFn, mu_gt: MuGTFn,
                 lambda_vio: float) -> LossTerms:
     """Eq. (9): L_diff + lambda * L_vio / mu_GT, as spelled out in the module docstring."""
-    x_t, eps_pred = noisy_prediction(network, schedule, x0, y, noise)
-    l_diff = diffusion_loss(eps_pred, noise.eps)
+    x_t, prediction = noisy_prediction(network, schedule, x0, y, noise)
+    target = schedule.target(x0, noise.eps, noise.t)
+    l_diff = diffusion_loss(prediction, target)
+    extra = _diagnostics(schedule, x0, x_t, prediction, target, noise.t)
     rows = noise.scored
     if rows is None or noise.z is None:
         raise ValueError("hybrid_loss needs noise drawn with k_max (draw_noise)")
     if len(rows) == 0:
         zero = l_diff.new_zeros(())
-        return LossTerms(total=l_diff, diffusion=l_diff.detach(), violation=zero, ratio=zero)
+        return LossTerms(total=l_diff, diffusion=l_diff.detach(), violation=zero, ratio=zero,
+                         **extra)
     t = noise.t[rows]
-    x_prev = one_step_sample(schedule, x_t[rows], t, eps_pred[rows], noise.z[rows])
+    x_prev = one_step_sample(schedule, x_t[rows], t, prediction[rows], noise.z[rows])
     values = violation(x_prev, rows)
     ratio = noise.scored_weight * (values / mu_gt(rows, t)).mean()
     return LossTerms(total=l_diff + lambda_vio * ratio, diffusion=l_diff.detach(),
-                     violation=values.mean().detach(), ratio=ratio.detach())
+                     violation=values.mean().detach(), ratio=ratio.detach(), **extra)

@@ -33,6 +33,11 @@ def resolve_device(name: str) -> torch.device:
     return torch.device(name)
 
 
+def ema_tensors(network: nn.Module, dtype: torch.dtype = torch.float32) -> dict[str, torch.Tensor]:
+    """The weights of ``network`` as a checkpoint's ``ema.*`` tensors."""
+    return {EMA_PREFIX + name: t.to(dtype) for name, t in network.state_dict().items()}
+
+
 def chunk_seed(seed: int, chunk: int) -> int:
     """An independent torch seed for chunk ``chunk`` of a seeded sampling call."""
     state = np.random.SeedSequence([seed, chunk]).generate_state(2, dtype=np.uint32)
@@ -48,6 +53,7 @@ class DiffusionModel:
     network_settings: NetworkSettings
     schedule: ScheduleSettings
     meta: checkpoint.CheckpointMeta | None = None
+    path: Path | None = None
 
     @property
     def device(self) -> torch.device:
@@ -55,7 +61,7 @@ class DiffusionModel:
 
     @classmethod
     def from_checkpoint(cls, path: Path, device: torch.device) -> DiffusionModel:
-        tensors, meta = checkpoint.load(path)
+        tensors, meta = checkpoint.read(path)
         network = build_network(meta.network, meta.n, meta.k)
         weights = {name.removeprefix(EMA_PREFIX): t.float() for name, t in tensors.items()
                    if name.startswith(EMA_PREFIX)}
@@ -66,14 +72,24 @@ class DiffusionModel:
                 f"checkpoint {path} is corrupt: its weights do not fit its network settings "
                 f"({str(err).splitlines()[0]})") from None
         network.to(device).eval().requires_grad_(False)
-        return cls(network, meta.normaliser, meta.network, meta.schedule, meta)
+        return cls(network, meta.normaliser, meta.network, meta.schedule, meta, path)
 
     def ema_tensors(self, dtype: torch.dtype = torch.float32) -> dict[str, torch.Tensor]:
-        return {EMA_PREFIX + name: t.to(dtype) for name, t in self.network.state_dict().items()}
+        return ema_tensors(self.network, dtype)
+
+    def check_sampling(self, sampling: DiffusionSettings) -> None:
+        """Refuse sampling settings that contradict the checkpoint (one clear line)."""
+        asked, have = sampling.prediction_type, self.schedule.prediction_type
+        if asked is not None and asked != have:
+            where = f"checkpoint {self.path}" if self.path else "the model"
+            raise checkpoint.CheckpointError(
+                f"{where} predicts {have}, but prediction_type={asked} was asked for; drop "
+                "the setting or use a checkpoint trained with that type")
 
     def sample(self, y: np.ndarray, per_problem: int, sampling: DiffusionSettings,
                seed: int) -> np.ndarray:
         """``per_problem`` candidates per row of y (m, k): float64, shape (m, per_problem, n)."""
+        self.check_sampling(sampling)
         n = len(self.normaliser.x_low)
         y_norm = self.normaliser.normalise_y(np.asarray(y, dtype=np.float64))
         rows = torch.as_tensor(np.repeat(y_norm, per_problem, axis=0), dtype=torch.float32,

@@ -1,8 +1,9 @@
 """The reverse process: x_K ~ N(0, I), then K (or fewer) guided reverse steps (eq. 6).
 
 Conditional and null predictions come from one forward pass over a batch of 2B rows. The
-scheduler (DDPM, DDIM or DPM-Solver++) turns each guided noise into the next sample and clamps
-its predicted x_0 to [-1, 1]; the result is clamped to [-1, 1] as well.
+scheduler (DDPM, DDIM or DPM-Solver++, set up with the model's prediction type) turns each
+guided output into the next sample and clamps its predicted x_0 to [-1, 1]; the result is
+clamped to [-1, 1] as well.
 """
 
 from __future__ import annotations
@@ -10,8 +11,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from generators.diffusion.guidance import guided_noise
-from generators.diffusion.schedule import sampling_scheduler
+from generators.diffusion.guidance import guided_prediction
+from generators.diffusion.schedule import NoiseSchedule, sampling_scheduler
 from generators.diffusion.settings import DiffusionSettings, ScheduleSettings
 
 
@@ -20,6 +21,7 @@ def reverse_process(network: nn.Module, y: torch.Tensor, n: int, schedule: Sched
                     sampling: DiffusionSettings, generator: torch.Generator) -> torch.Tensor:
     """Samples x_0 in [-1, 1], shape (B, n), one per row of the normalised condition y (B, k)."""
     scheduler = sampling_scheduler(schedule, sampling, device=y.device)
+    noise_schedule = NoiseSchedule(schedule, device=y.device)
     x = torch.randn((len(y), n), generator=generator, device=y.device) * scheduler.init_noise_sigma
     weight, guided = sampling.guidance_weight, sampling.guidance_weight != 0.0
     conditions = torch.cat([y, torch.zeros_like(y)]) if guided else y
@@ -30,11 +32,12 @@ def reverse_process(network: nn.Module, y: torch.Tensor, n: int, schedule: Sched
     for t in scheduler.timesteps:
         rows = torch.cat([x, x]) if guided else x
         k = torch.full((len(rows),), int(t), device=y.device, dtype=torch.long)
-        eps = network(scheduler.scale_model_input(rows, t), k, conditions)
+        output = network(scheduler.scale_model_input(rows, t), k, conditions)
         if guided:
-            cond, uncond = eps.chunk(2)
-            eps = guided_noise(cond, uncond, weight, sampling.guidance_rescale)
+            cond, uncond = output.chunk(2)
+            output = guided_prediction(noise_schedule, x, k[:len(x)], cond, uncond, weight,
+                                       sampling.guidance_rescale)
         # As (B, 1, n): diffusers' thresholding (DPM-Solver's x_0 clamp) needs a channel axis.
-        x = scheduler.step(eps[:, None], t, x[:, None], generator=generator,
+        x = scheduler.step(output[:, None], t, x[:, None], generator=generator,
                            **extra).prev_sample[:, 0]
     return x.clamp(-1.0, 1.0)

@@ -6,7 +6,18 @@ the paper's alphabar_k, so x_{k-1} (the sample one step back) has alphabar_{t-1}
 alphabar_{-1} = 1 (x_0 itself).
 
 The betas come from diffusers' :class:`DDPMScheduler`, and sampling uses its schedulers (DDPM,
-DDIM, DPM-Solver++) built on the same betas, so a shorter sampler is only a setting.
+DDIM, DPM-Solver++) built on the same betas and the model's prediction type, so a shorter
+sampler is only a setting.
+
+What the network predicts (``ScheduleSettings.prediction_type``) is one of three equivalent
+parameterisations of the same reverse process, given x_k and alphabar_k:
+
+    epsilon:       eps                                x_0 = (x_k - sqrt(1 - abar) eps) / sqrt(abar)
+    sample:        x_0
+    v_prediction:  v = sqrt(abar) eps - sqrt(1 - abar) x_0, x_0 = sqrt(abar) x_k - sqrt(1 - abar) v
+
+:meth:`NoiseSchedule.predicted_x0`, :meth:`NoiseSchedule.to_epsilon` and
+:meth:`NoiseSchedule.from_epsilon` convert between them.
 """
 
 from __future__ import annotations
@@ -19,7 +30,7 @@ from generators.diffusion.settings import DiffusionSettings, ScheduleSettings
 
 
 def ddpm_scheduler(settings: ScheduleSettings) -> Any:
-    """diffusers' DDPMScheduler for this schedule (epsilon prediction, x_0 clamped to [-1, 1])."""
+    """diffusers' DDPMScheduler for this schedule (its prediction type, x_0 clamped to [-1, 1])."""
     from diffusers.schedulers.scheduling_ddpm import DDPMScheduler
 
     return DDPMScheduler(**_common(settings), variance_type=settings.variance_type,
@@ -62,7 +73,8 @@ def sampling_scheduler(settings: ScheduleSettings, sampling: DiffusionSettings,
 
 def _common(settings: ScheduleSettings) -> dict[str, Any]:
     return {"num_train_timesteps": settings.num_train_timesteps,
-            "beta_schedule": settings.beta_schedule, "prediction_type": "epsilon"}
+            "beta_schedule": settings.beta_schedule,
+            "prediction_type": settings.prediction_type}
 
 
 class NoiseSchedule:
@@ -81,6 +93,11 @@ class NoiseSchedule:
         variance = posterior if settings.variance_type == "fixed_small" else self.betas.clone()
         variance[0] = 0.0  # no noise on the last reverse step (x_0 is returned as is)
         self.sigmas = variance.sqrt()
+        # The posterior mean of q(x_{k-1} | x_k, x_0) (Ho et al. 2020, eq. 7): coefficients of
+        # x_0 and x_k. At k = 1 they are 1 and 0: the mean is x_0 itself.
+        self.posterior_x0 = previous.sqrt() * self.betas / (1.0 - self.alphas_cumprod)
+        self.posterior_xt = self.alphas.sqrt() * (1.0 - previous) / (1.0 - self.alphas_cumprod)
+        self.prediction_type = settings.prediction_type
 
     def q_sample(self, x0: torch.Tensor, t: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
         """Eq. (3): x_k = sqrt(alphabar_k) x_0 + sqrt(1 - alphabar_k) eps."""
@@ -97,9 +114,59 @@ class NoiseSchedule:
                      z: torch.Tensor) -> torch.Tensor:
         """Eq. (6): x_{k-1} = (x_k - beta_k / sqrt(1 - alphabar_k) eps) / sqrt(alpha_k) + sigma_k z.
 
-        Differentiable in ``eps_pred``: the one-step sample of the constraint-aware loss.
+        The paper's reverse step for an epsilon model; :meth:`posterior_sample` is the same
+        step written for any prediction type (they agree for epsilon, a test checks it).
         """
         beta, alpha = self.betas[t][:, None], self.alphas[t][:, None]
         abar = self.alphas_cumprod[t][:, None]
         mean = (x_t - beta / (1.0 - abar).sqrt() * eps_pred) / alpha.sqrt()
+        return mean + self.sigmas[t][:, None] * z
+
+    def target(self, x0: torch.Tensor, eps: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        """What the network is trained to output at x_k = q(x_0, k, eps): eps, x_0 or v."""
+        if self.prediction_type == "epsilon":
+            return eps
+        if self.prediction_type == "sample":
+            return x0
+        abar = self.alphas_cumprod[t][:, None]
+        return abar.sqrt() * eps - (1.0 - abar).sqrt() * x0
+
+    def predicted_x0(self, x_t: torch.Tensor, t: torch.Tensor,
+                     output: torch.Tensor) -> torch.Tensor:
+        """x_0 implied by the network's output at (x_k, k); differentiable, not clamped."""
+        if self.prediction_type == "sample":
+            return output
+        abar = self.alphas_cumprod[t][:, None]
+        if self.prediction_type == "epsilon":
+            return (x_t - (1.0 - abar).sqrt() * output) / abar.sqrt()
+        return abar.sqrt() * x_t - (1.0 - abar).sqrt() * output
+
+    def to_epsilon(self, x_t: torch.Tensor, t: torch.Tensor,
+                   output: torch.Tensor) -> torch.Tensor:
+        """The noise eps implied by the network's output at (x_k, k)."""
+        if self.prediction_type == "epsilon":
+            return output
+        abar = self.alphas_cumprod[t][:, None]
+        if self.prediction_type == "sample":
+            return (x_t - abar.sqrt() * output) / (1.0 - abar).sqrt()
+        return (1.0 - abar).sqrt() * x_t + abar.sqrt() * output
+
+    def from_epsilon(self, x_t: torch.Tensor, t: torch.Tensor, eps: torch.Tensor) -> torch.Tensor:
+        """The network output of this prediction type that implies the noise ``eps``."""
+        if self.prediction_type == "epsilon":
+            return eps
+        abar = self.alphas_cumprod[t][:, None]
+        x0 = (x_t - (1.0 - abar).sqrt() * eps) / abar.sqrt()
+        if self.prediction_type == "sample":
+            return x0
+        return abar.sqrt() * eps - (1.0 - abar).sqrt() * x0
+
+    def posterior_sample(self, x_t: torch.Tensor, t: torch.Tensor, x0: torch.Tensor,
+                         z: torch.Tensor) -> torch.Tensor:
+        """x_{k-1} = mu~(x_k, x_0) + sigma_k z: one reverse step given a predicted x_0.
+
+        Differentiable in ``x0``: the one-step sample of the constraint-aware loss, whatever the
+        network predicts.
+        """
+        mean = self.posterior_x0[t][:, None] * x0 + self.posterior_xt[t][:, None] * x_t
         return mean + self.sigmas[t][:, None] * z

@@ -15,6 +15,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 from bench.generator import GeneratorSettings
 
 Device = Literal["auto", "cpu", "cuda"]
+PredictionType = Literal["epsilon", "sample", "v_prediction"]
 
 
 class _Frozen(BaseModel):
@@ -77,6 +78,11 @@ class ScheduleSettings(_Frozen):
         "(what the authors' code samples with) or beta_k (what the paper writes).")
     clip_sample: bool = Field(True, description="Clamp the predicted x_0 to [-1, 1] at every "
                               "sampling step (authors).")
+    prediction_type: PredictionType = Field(
+        "epsilon", description="What the network predicts from (x_k, k, y): the noise eps "
+        "(the paper, eq. 4), the clean sample x_0 ('sample') or v = sqrt(alphabar) eps - "
+        "sqrt(1 - alphabar) x_0 (Salimans and Ho 2022). Recorded in every checkpoint; "
+        "checkpoints made before the setting existed are epsilon models.")
 
 
 class TrainSettings(_Frozen):
@@ -86,9 +92,20 @@ class TrainSettings(_Frozen):
     schedule: ScheduleSettings = ScheduleSettings()
     p_uncond: float = Field(0.1, ge=0.0, lt=1.0, description="Probability that a training "
                             "condition is replaced by the null condition (zeros).")
-    epochs: int = Field(200, ge=1)
+    epochs: int = Field(200, ge=1, description="Passes over the training rows (ignored when "
+                        "`steps` is set).")
+    steps: int | None = Field(
+        None, ge=1, description="Train for exactly this many optimiser steps instead of "
+        "`epochs` epochs (the last epoch may be partial); a budget that does not change with "
+        "the dataset's size.")
     batch_size: int = Field(512, ge=1)
-    lr: float = Field(8e-5, gt=0.0, description="Adam learning rate.")
+    lr: float = Field(8e-5, gt=0.0, description="Adam learning rate (the peak, with a "
+                      "schedule).")
+    lr_schedule: Literal["constant", "cosine"] = Field(
+        "constant", description="constant (authors), or cosine decay from `lr` to 0 over the "
+        "run's steps after the warm-up.")
+    warmup_steps: int = Field(0, ge=0, description="Linear learning-rate warm-up from 0 over "
+                              "this many steps.")
     betas: tuple[float, float] = Field((0.9, 0.99), description="Adam betas.")
     ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the weights; the EMA "
                              "weights are the ones saved for sampling.")
@@ -105,6 +122,26 @@ class TrainSettings(_Frozen):
     device: Device = "auto"
     precision: Literal["fp32", "bf16", "fp16"] = Field(
         "fp32", description="Autocast of the network on CUDA; ignored on CPU (always fp32).")
+    noise_buckets: int = Field(
+        5, ge=1, le=100, description="Validation reports its loss and the error of the "
+        "predicted x_0 in this many equal ranges of k (low k = little noise).")
+    held_out_problems: int = Field(
+        16, ge=0, description="At every checkpoint, sample this many fixed problems of a "
+        "validation stream (disjoint from training and test problems) and record V mean, "
+        "V by constraint group and the feasible ratio; 0 skips it.")
+    held_out_samples: int = Field(4, ge=1, description="Candidates per held-out problem.")
+    held_out_steps: int = Field(
+        50, ge=1, description="The held-out check samples with DDIM and this many steps (the "
+        "other sampling settings at their defaults).")
+    select_best_by: Literal["val_loss", "held_out_violation"] = Field(
+        "val_loss", description="Which checkpoint is kept as best: lowest validation loss "
+        "(authors) or lowest mean V of the held-out samples.")
+
+    @model_validator(mode="after")
+    def _selection_needs_held_out(self) -> TrainSettings:
+        if self.select_best_by == "held_out_violation" and self.held_out_problems == 0:
+            raise ValueError("select_best_by=held_out_violation needs held_out_problems > 0")
+        return self
 
 
 class ConstrainedTrainSettings(TrainSettings):
@@ -153,6 +190,9 @@ class DiffusionSettings(GeneratorSettings):
     checkpoint: str | None = Field(
         None, description="A .safetensors checkpoint (or a training directory: its best "
         "checkpoint); None uses the one shipped for the problem, if any.")
+    prediction_type: PredictionType | None = Field(
+        None, description="None: what the checkpoint records. Set, it states what the "
+        "checkpoint must be; a checkpoint of another prediction type is refused.")
     sampler: Literal["ddpm", "ddim", "dpm"] = Field(
         "ddpm", description="Reverse process: ancestral DDPM (the paper), DDIM, or "
         "DPM-Solver++ (2M), all on the model's own noise schedule.")

@@ -1,6 +1,9 @@
 """The training loop: Adam, an EMA of the weights, gradient clipping, a validation split,
-the best-validation checkpoint kept, and resume from the last checkpoint (Sec. 4 as the
-authors ran it: lr 8e-5, betas (0.9, 0.99), EMA 0.995, clip 1.0, 90/10 split).
+the best checkpoint kept, and resume from the last checkpoint (Sec. 4 as the authors ran it:
+lr 8e-5, betas (0.9, 0.99), EMA 0.995, clip 1.0, 90/10 split), plus an optional learning-rate
+warm-up and cosine decay, a step budget, and at every checkpoint the measurements of
+:mod:`.evaluation` (validation per noise level, a held-out sampling check), stored in the
+checkpoint's ``history``.
 
 A run directory holds ``best.safetensors`` (EMA weights: what sampling uses), ``last.safetensors``
 (network, EMA and optimiser state: what ``--resume`` continues from), each with its ``.json``,
@@ -26,12 +29,17 @@ from torch import nn
 from bench.errors import BenchError
 from bench.problem import Problem
 from generators.diffusion import checkpoint, losses
-from generators.diffusion.model import DiffusionModel, chunk_seed, resolve_device
+from generators.diffusion.evaluation import HeldOutSet, noise_buckets
+from generators.diffusion.model import DiffusionModel, chunk_seed, ema_tensors, resolve_device
 from generators.diffusion.mu_gt import MuGTTable
 from generators.diffusion.networks import build_network, parameter_count
 from generators.diffusion.normaliser import MinMaxNormaliser
 from generators.diffusion.schedule import NoiseSchedule
-from generators.diffusion.settings import ConstrainedTrainSettings, TrainSettings
+from generators.diffusion.settings import (
+    ConstrainedTrainSettings,
+    DiffusionSettings,
+    TrainSettings,
+)
 
 BEST, LAST, MU_GT = "best.safetensors", "last.safetensors", "mu_gt.safetensors"
 _INIT, _EPOCH, _VALIDATION, _MU_GT, _SPLIT = range(5)
@@ -53,6 +61,10 @@ class TrainProgress:
     ratio: float = math.nan
     val_loss: float = math.nan
     best_val_loss: float = math.nan
+    held_out_v: float = math.nan
+    held_out_feasible: float = math.nan
+    step_total: int = 0  # optimiser steps done in the run
+    steps_total: int = 0  # optimiser steps planned
 
 
 def seed_of(seed: int, *words: int) -> int:
@@ -90,6 +102,25 @@ def ema_update(ema: nn.Module, network: nn.Module, decay: float) -> None:
 def ema_decay_at(step: int, decay: float) -> float:
     """The EMA decay after ``step`` updates, warmed up as (1 + step) / (10 + step)."""
     return min(decay, (1.0 + step) / (10.0 + step))
+
+
+def lr_at(step: int, total: int, settings: TrainSettings) -> float:
+    """The learning rate of step ``step`` (0-based) of ``total``: linear warm-up, then constant
+    or a cosine decay to 0 at the last step."""
+    warmup = settings.warmup_steps
+    if step < warmup:
+        return settings.lr * (step + 1) / warmup
+    if settings.lr_schedule == "constant":
+        return settings.lr
+    span = max(total - warmup, 1)
+    return settings.lr * 0.5 * (1.0 + math.cos(math.pi * min(step - warmup, span) / span))
+
+
+def planned_steps(settings: TrainSettings, steps_per_epoch: int) -> tuple[int, int]:
+    """(optimiser steps, epochs) of a run: ``steps`` if set, else ``epochs`` full epochs."""
+    if settings.steps is not None:
+        return settings.steps, -(-settings.steps // steps_per_epoch)
+    return settings.epochs * steps_per_epoch, settings.epochs
 
 
 class Trainer:
@@ -171,7 +202,7 @@ class Trainer:
         settings: ConstrainedTrainSettings = self.settings  # type: ignore[assignment]
         path = self.out / MU_GT
         if resume and path.is_file():
-            tensors, meta = checkpoint.load(path)
+            tensors, meta = checkpoint.read(path)
             if meta.dataset_fingerprint == self.fingerprint:
                 return MuGTTable(tensors["grid"].to(self.device),
                                  tensors["values"].to(self.device), settings.mu_gt_floor)
@@ -182,7 +213,7 @@ class Trainer:
             on_progress=lambda done, total: self.on_progress(
                 TrainProgress("mu_gt", step=done, steps=total)))
         checkpoint.save(path, {"grid": table.grid, "values": table.values},
-                        self._meta("mu_gt", 0, 0, None, None, []))
+                        self._meta("mu_gt", 0, 0, None, []))
         return table
 
     def _build(self, meta: checkpoint.CheckpointMeta | None) -> None:
@@ -199,12 +230,12 @@ class Trainer:
         self.scaler = (torch.amp.GradScaler("cuda") if use_amp and s.precision == "fp16"
                        else None)
         if meta is not None:
-            tensors, _ = checkpoint.load(self.out / LAST)
+            tensors, _ = checkpoint.read(self.out / LAST)
             self._restore(tensors, meta)
 
     # ---- checkpoints -------------------------------------------------------------------
-    def _meta(self, role: str, epochs: int, steps: int, best: float | None,
-              best_epoch: int | None, history: list[float]) -> checkpoint.CheckpointMeta:
+    def _meta(self, role: str, epochs: int, steps: int, best_epoch: int | None,
+              history: list[checkpoint.Evaluation]) -> checkpoint.CheckpointMeta:
         from importlib.metadata import PackageNotFoundError, version
 
         from bench.data import library_versions
@@ -223,20 +254,18 @@ class Trainer:
             training=self.settings.model_dump(mode="json"),
             parameters=parameter_count(self.network),
             dataset_fingerprint=self.fingerprint, dataset_rows=len(self.dataset.x),
-            versions=versions, epochs_done=epochs, steps_done=steps, best_val_loss=best,
-            best_epoch=best_epoch, val_history=history, command=self.command,
+            versions=versions, epochs_done=epochs, steps_done=steps,
+            best_val_loss=next((e.val_loss for e in history if e.epoch == best_epoch), None),
+            best_epoch=best_epoch, history=history, command=self.command,
             created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
             state={"scaler_scale": float(self.scaler.get_scale())} if self.scaler else {})
 
-    def _ema_tensors(self, dtype: torch.dtype = torch.float32) -> dict[str, torch.Tensor]:
-        return {f"ema.{k}": v.to(dtype) for k, v in self.ema.state_dict().items()}
-
     def _best_tensors(self) -> dict[str, torch.Tensor]:
         dtype = torch.float16 if self.settings.weights_dtype == "float16" else torch.float32
-        return self._ema_tensors(dtype)
+        return ema_tensors(self.ema, dtype)
 
     def _last_tensors(self) -> dict[str, torch.Tensor]:
-        tensors = self._ema_tensors()
+        tensors = ema_tensors(self.ema)
         tensors.update({f"model.{k}": v for k, v in self.network.state_dict().items()})
         for i, state in self.optimiser.state_dict()["state"].items():
             for key, value in state.items():
@@ -280,10 +309,21 @@ class Trainer:
             violation=lambda x, scored: self.violation(x, y_raw[scored]),
             mu_gt=lambda scored, t: self.mu_gt(rows[scored], t), lambda_vio=c.lambda_vio)
 
-    def train_step(self, rows: torch.Tensor, generator: torch.Generator,
-              step: int) -> losses.LossTerms:
-        """One optimiser step on the training rows ``rows``; ``step`` counts earlier steps."""
+    def train_step(self, rows: torch.Tensor, generator: torch.Generator, step: int,
+                   lr: float | None = None) -> losses.LossTerms:
+        """One optimiser step on the training rows ``rows``; ``step`` counts earlier steps.
+
+        A non-finite loss stops the run with one clear error (a learning rate too large, say)
+        before it can reach the weights or a checkpoint.
+        """
+        if lr is not None:
+            for group in self.optimiser.param_groups:
+                group["lr"] = lr
         terms = self._loss(self.forward, rows, generator)
+        if not torch.isfinite(terms.total):
+            raise BenchError(f"training diverged: the loss is {float(terms.total)} at step "
+                             f"{step + 1} (lr {lr if lr is not None else self.settings.lr:g}); "
+                             "lower lr or raise warmup_steps")
         self.optimiser.zero_grad(set_to_none=True)
         if self.scaler is not None:
             self.scaler.scale(terms.total).backward()
@@ -299,16 +339,54 @@ class Trainer:
         return terms
 
     @torch.no_grad()
-    def validation_loss(self) -> float:
-        """The loss of the EMA weights on the validation rows, with the same noise every time."""
+    def validate(self) -> tuple[float, list[checkpoint.NoiseBucket]]:
+        """The loss of the EMA weights on the validation rows (the same noise every time), and
+        L_diff and the predicted x_0's error per noise-level bucket."""
         generator = torch.Generator(self.device).manual_seed(
             seed_of(self.settings.seed, _VALIDATION))
         total, count = 0.0, 0
+        t, per_row, x0_error = [], [], []
         for start in range(0, len(self.val_rows), self.settings.batch_size):
             rows = self.val_rows[start:start + self.settings.batch_size]
-            total += float(self._loss(self.ema, rows, generator).total) * len(rows)
+            terms = self._loss(self.ema, rows, generator)
+            total += float(terms.total) * len(rows)
             count += len(rows)
-        return total / count
+            t.append(terms.t)
+            per_row.append(terms.per_row)
+            x0_error.append(terms.x0_error)
+        buckets = noise_buckets(torch.cat(t), torch.cat(per_row), torch.cat(x0_error),
+                                self.schedule.num_steps, self.settings.noise_buckets)
+        return total / count, buckets
+
+    def validation_loss(self) -> float:
+        return self.validate()[0]
+
+    def held_out_check(self) -> checkpoint.HeldOutCheck | None:
+        """V of the EMA model's samples for the fixed validation-stream problems."""
+        if self.held_out is None:
+            return None
+        model = DiffusionModel(self.ema, self.normaliser, self.settings.network,
+                               self.settings.schedule)
+        sampling = DiffusionSettings(sampler="ddim", steps=self.settings.held_out_steps,
+                                     device=self.settings.device)
+        was_training = self.ema.training
+        self.ema.eval()
+        try:
+            return self.held_out.check(model, sampling, seed=seed_of(self.settings.seed,
+                                                                     _VALIDATION))
+        finally:
+            self.ema.train(was_training)
+
+    def evaluate(self, epoch: int, step: int, lr: float) -> checkpoint.Evaluation:
+        val, buckets = self.validate()
+        return checkpoint.Evaluation(epoch=epoch, step=step, lr=lr, val_loss=val,
+                                     buckets=buckets, held_out=self.held_out_check())
+
+    def _score(self, evaluation: checkpoint.Evaluation) -> float:
+        """What the best checkpoint minimises (``select_best_by``)."""
+        if self.settings.select_best_by == "held_out_violation" and evaluation.held_out:
+            return evaluation.held_out.v_mean
+        return evaluation.val_loss
 
     def setup(self, resume: bool = False) -> checkpoint.CheckpointMeta | None:
         """Everything before the first step: data on the device, split, network, mu_GT."""
@@ -321,6 +399,8 @@ class Trainer:
         train_rows, val_rows = split(len(self.dataset.x), s.val_fraction, s.seed)
         self.train_rows = torch.as_tensor(train_rows, device=self.device)
         self.val_rows = torch.as_tensor(val_rows, device=self.device)
+        self.held_out = (HeldOutSet(self.problem, s.held_out_problems, s.held_out_samples)
+                         if s.held_out_problems else None)
         self._build(meta)
         self._compile_violation()
         if self.hybrid:
@@ -328,43 +408,52 @@ class Trainer:
         return meta
 
     def run(self, resume: bool = False) -> Path:
-        """Train to ``settings.epochs`` and return the best checkpoint's path."""
+        """Train for the planned steps and return the best checkpoint's path."""
         s = self.settings
         meta = self.setup(resume)
         epoch = meta.epochs_done if meta else 0
         step = meta.steps_done if meta else 0
-        best = meta.best_val_loss if meta else None
         best_epoch = meta.best_epoch if meta else None
-        history = list(meta.val_history) if meta else []
-        steps = -(-len(self.train_rows) // s.batch_size)
-        while epoch < s.epochs:
+        history = list(meta.history) if meta else []
+        best = min((self._score(e) for e in history if e.epoch == best_epoch), default=None)
+        per_epoch = -(-len(self.train_rows) // s.batch_size)
+        total, epochs = planned_steps(s, per_epoch)
+        while step < total:
             generator = torch.Generator(self.device).manual_seed(seed_of(s.seed, _EPOCH, epoch))
             order = torch.randperm(len(self.train_rows), generator=generator,
                                    device=self.device)
-            sums = np.zeros(3)
+            sums, count = np.zeros(3), 0
             self.network.train()
-            for i, start in enumerate(range(0, len(order), s.batch_size)):
+            for start in range(0, len(order), s.batch_size):
+                if step >= total:
+                    break
                 rows = self.train_rows[order[start:start + s.batch_size]]
-                terms = self.train_step(rows, generator, step)
-                step += 1
+                lr = lr_at(step, total, s)
+                terms = self.train_step(rows, generator, step, lr)
+                step, count = step + 1, count + 1
                 sums += [float(terms.diffusion), float(terms.violation), float(terms.ratio)]
-                mean = sums / (i + 1)
-                self.on_progress(TrainProgress("step", epoch + 1, s.epochs, i + 1, steps,
-                                               *mean, best_val_loss=_nan(best)))
+                self.on_progress(TrainProgress("step", epoch + 1, epochs, count, per_epoch,
+                                               *(sums / count), best_val_loss=_nan(best),
+                                               step_total=step, steps_total=total))
             epoch += 1
-            if epoch % s.checkpoint_every and epoch < s.epochs:
+            if epoch % s.checkpoint_every and step < total:
                 continue
-            val = self.validation_loss()
-            history.append(val)
-            if best is None or val < best:
-                best, best_epoch = val, epoch
+            evaluation = self.evaluate(epoch, step, lr_at(step - 1, total, s))
+            history.append(evaluation)
+            score = self._score(evaluation)
+            if best is None or score < best:
+                best, best_epoch = score, epoch
                 checkpoint.save(self.out / BEST, self._best_tensors(),
-                                self._meta("best", epoch, step, best, best_epoch, history))
+                                self._meta("best", epoch, step, best_epoch, history))
             checkpoint.save(self.out / LAST, self._last_tensors(),
-                            self._meta("last", epoch, step, best, best_epoch, history))
-            self.on_progress(TrainProgress("epoch", epoch, s.epochs, steps, steps,
-                                           *(sums / max(steps, 1)), val_loss=val,
-                                           best_val_loss=_nan(best)))
+                            self._meta("last", epoch, step, best_epoch, history))
+            held = evaluation.held_out
+            self.on_progress(TrainProgress(
+                "epoch", epoch, epochs, count, per_epoch, *(sums / max(count, 1)),
+                val_loss=evaluation.val_loss, best_val_loss=_nan(best),
+                held_out_v=held.v_mean if held else math.nan,
+                held_out_feasible=held.feasible_permille if held else math.nan,
+                step_total=step, steps_total=total))
         return self.out / BEST
 
 

@@ -1,0 +1,230 @@
+"""Which training recipe makes the diffusion generators learn their condition on a CPU.
+
+Each variant changes one factor of the recipe (``BASE``) and is trained with several seeds on
+subsets of one ``bench data`` dataset; every model is scored on fixed problems of the
+*validation* stream (disjoint from the training and the test streams, so choosing a recipe
+never looks at the problems the leaderboards report). Printed per variant: mean +- std over
+seeds of V mean, V 25% quantile, feasible per mille, the share of samples whose goal groups
+hold, for tabletop the share that ends nearest the goal corner, and the training time.
+
+    python benchmarks/recipe_ablation.py --problem tabletop --data data/tabletop-1000x4 \\
+        --small-data data/tabletop-100x10 --seeds 0 1 2 --workers 2 --json ablation.json
+
+``--small-data`` is today's default dataset (100 problems x 10 starts), for that variant.
+Variants that change only sampling (guidance weight, sampler) reuse the base models.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+CORNERS = np.array([[1.0, 1.0], [1.0, 9.0], [9.0, 1.0], [9.0, 9.0]])
+
+# The recipe every variant starts from; each variant below changes one factor.
+BASE: dict[str, Any] = {
+    "data": "1000x4", "generator": "ddpm",
+    "train": {"schedule": {"prediction_type": "sample"}, "batch_size": 256, "lr": 1e-3,
+              "lr_schedule": "cosine", "warmup_steps": 200, "steps": 6000,
+              "checkpoint_every": 1000, "held_out_problems": 0, "weights_dtype": "float32"},
+    "sampling": {"sampler": "ddim", "steps": 50, "guidance_weight": 0.0},
+}
+TRAINING_VARIANTS: dict[str, dict[str, Any]] = {
+    "base": {},
+    "prediction epsilon (the paper)": {"train": {"schedule": {"prediction_type": "epsilon"}}},
+    "prediction v": {"train": {"schedule": {"prediction_type": "v_prediction"}}},
+    "data 100 x 10 (today's default)": {"data": "100x10"},
+    "data 1000 x 1": {"data": "1000x1"},
+    "lr constant, no warm-up": {"train": {"lr_schedule": "constant", "warmup_steps": 0}},
+    "steps 1500": {"train": {"steps": 1500}},
+    "width 512, 512": {"train": {"network": {"mlp_dims": [512, 512]}}},
+}
+SAMPLING_VARIANTS: dict[str, dict[str, Any]] = {
+    "guidance w = 1": {"guidance_weight": 1.0},
+    "guidance w = 4 (authors' scale 5)": {"guidance_weight": 4.0},
+    "sampler DDPM-500": {"sampler": "ddpm", "steps": None},
+}
+
+
+def merged(base: dict[str, Any], change: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in change.items():
+        out[key] = merged(out[key], value) if isinstance(value, dict) and isinstance(
+            out.get(key), dict) else value
+    return out
+
+
+def subset(path: Path, problems: int, starts: int, problem: Any) -> Any:
+    """The kept rows of the first ``problems`` instances and ``starts`` starts of a dataset."""
+    from bench import data
+
+    meta = data.read_meta(path)
+    if problems > meta.spec.problems or starts > meta.spec.starts:
+        raise SystemExit(f"{path} has {meta.spec.problems} x {meta.spec.starts}; "
+                         f"{problems} x {starts} asked for")
+    table = data.read_rows(path, meta)
+    index = table["problem_index"].to_numpy()
+    start = table["start"].to_numpy()
+    keep = table["kept"].to_numpy() & (index < problems) & (start < starts)
+    table = table.filter(keep)
+    n, k = len(table["x"][0]), len(table["y"][0])
+    return data.Dataset(meta=meta, x=data._fixed_list(table["x"], n),
+                        y=data._fixed_list(table["y"], k),
+                        problem_index=table["problem_index"].to_numpy(),
+                        objective=table["objective"].to_numpy(),
+                        solve_time_s=table["solve_time_s"].to_numpy())
+
+
+def score(problem: Any, model: Any, sampling: dict[str, Any], problems: int,
+          per_problem: int) -> dict[str, float]:
+    """Held-out figures of one model on the validation stream."""
+    from bench import seeds
+    from generators.diffusion.evaluation import VALIDATION_STREAM, violation_by_group
+    from generators.diffusion.settings import DiffusionSettings
+
+    y = seeds.params(problem, VALIDATION_STREAM, 0, range(problems))
+    started = time.perf_counter()
+    x = problem.clip(model.sample(y, per_problem, DiffusionSettings(**sampling), seed=0))
+    sample_s = time.perf_counter() - started
+    flat_x, flat_y = x.reshape(-1, problem.n), np.repeat(y, per_problem, axis=0)
+    v = np.asarray(problem.violation(flat_x, flat_y), float)
+    tol = problem.settings.feasibility_tol
+    groups = violation_by_group(problem, flat_x, flat_y)
+    goal = np.all([g < tol for name, g in groups.items() if "goal" in name], axis=0)
+    out = {"v_mean": float(v.mean()), "v_q25": float(np.quantile(v, 0.25)),
+           "v_median": float(np.median(v)), "feasible_permille": 1e3 * float(np.mean(v < tol)),
+           "goal_satisfied": float(goal.mean()),
+           "sample_ms_per_candidate": 1e3 * sample_s / len(flat_x)}
+    if problem.name == "tabletop":
+        final = problem.rollout(flat_x, flat_y)[:, -1, :2]
+        nearest = CORNERS[np.argmin(((final[:, None] - CORNERS) ** 2).sum(-1), axis=1)]
+        out["right_corner"] = float(np.mean(np.all(nearest == flat_y[:, -2:], axis=1)))
+    return out
+
+
+def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
+    """One (variant, seed): train in a temporary folder, score every sampling variant."""
+    import torch
+
+    from bench.registry import create_problem, load
+
+    torch.set_num_threads(1)
+    problem = create_problem(job["problem"])
+    problems, starts = (int(v) for v in job["recipe"]["data"].split("x"))
+    dataset = subset(Path(job["datasets"][job["recipe"]["data"]]), problems, starts, problem)
+    cls = load("generator", job["recipe"]["generator"])
+    settings = cls.train_settings({**job["recipe"]["train"], "seed": job["seed"],
+                                   "device": "cpu"})
+    generator = cls()
+    with tempfile.TemporaryDirectory() as out:
+        started = time.perf_counter()
+        generator.train(problem, dataset, settings, Path(out))
+        train_s = time.perf_counter() - started
+        model = generator.model(problem)
+        scores = {name: score(problem, model, sampling, job["problems"], job["per_problem"])
+                  for name, sampling in job["samplings"].items()}
+    return {"variant": job["variant"], "seed": job["seed"], "rows": len(dataset.x),
+            "train_s": train_s, "scores": scores}
+
+
+def summary(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean and std over seeds of each figure, per (training variant, sampling variant)."""
+    rows = []
+    for variant in dict.fromkeys(r["variant"] for r in results):
+        runs = [r for r in results if r["variant"] == variant]
+        for sampling in runs[0]["scores"]:
+            label = variant if sampling == "base" else sampling
+            figures: dict[str, tuple[float, float]] = {}
+            for name in runs[0]["scores"][sampling]:
+                values = np.array([r["scores"][sampling][name] for r in runs])
+                figures[name] = (float(values.mean()),
+                                 float(values.std(ddof=1)) if len(values) > 1 else math.nan)
+            train = np.array([r["train_s"] for r in runs]) / 60
+            rows.append({"variant": label, "seeds": len(runs), "rows": runs[0]["rows"],
+                         "train_min": float(train.mean()), **figures})
+    return rows
+
+
+def markdown(rows: list[dict[str, Any]], problem: str) -> str:
+    def pm(value: tuple[float, float], digits: int, scale: float = 1.0) -> str:
+        mean, std = value[0] * scale, value[1] * scale
+        return f"{mean:.{digits}f} +- {std:.{digits}f}" if not math.isnan(std) else \
+            f"{mean:.{digits}f}"
+
+    corner = problem == "tabletop"
+    header = ["variant", "seeds", "training rows", "V mean", "V 25% quantile",
+              "feasible (per mille)", "goal holds %"] + (["right corner %"] if corner else []) \
+        + ["train min", "sample ms / candidate"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for r in rows:
+        cells = [r["variant"], str(r["seeds"]), str(r["rows"]), pm(r["v_mean"], 2),
+                 pm(r["v_q25"], 2), pm(r["feasible_permille"], 1),
+                 pm(r["goal_satisfied"], 1, 100)]
+        if corner:
+            cells.append(pm(r["right_corner"], 1, 100))
+        cells += [f"{r['train_min']:.1f}", f"{r['sample_ms_per_candidate'][0]:.2f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--problem", required=True)
+    parser.add_argument("--data", required=True, help="dataset with at least 1000 x 4")
+    parser.add_argument("--small-data", required=True, help="dataset of 100 x 10")
+    parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
+    parser.add_argument("--variants", nargs="+", help="training variants (default: all)")
+    parser.add_argument("--problems", type=int, default=100, help="validation problems")
+    parser.add_argument("--per-problem", type=int, default=10)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--generator", default="ddpm")
+    parser.add_argument("--json", metavar="FILE", help="write every result here")
+    args = parser.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    base = merged(BASE, {"generator": args.generator})
+    datasets = {base["data"]: args.data, "1000x1": args.data, "100x10": args.small_data}
+    chosen = args.variants or list(TRAINING_VARIANTS)
+    jobs = []
+    for variant in chosen:
+        recipe = merged(base, TRAINING_VARIANTS[variant])
+        samplings = {"base": recipe["sampling"]}
+        if variant == "base":
+            samplings.update({name: merged(recipe["sampling"], change)
+                              for name, change in SAMPLING_VARIANTS.items()})
+        jobs += [{"problem": args.problem, "variant": variant, "seed": seed, "recipe": recipe,
+                  "datasets": datasets, "samplings": samplings, "problems": args.problems,
+                  "per_problem": args.per_problem} for seed in args.seeds]
+    started = time.perf_counter()
+    results = []
+    with ProcessPoolExecutor(args.workers) as pool:
+        for result in pool.map(train_and_score, jobs):
+            results.append(result)
+            print(f"done {result['variant']} seed {result['seed']} "
+                  f"({result['train_s'] / 60:.1f} min): "
+                  f"{json.dumps(result['scores']['base'])}", flush=True)
+    rows = summary(results)
+    print(f"\n{args.problem}: {len(jobs)} trainings in {(time.perf_counter() - started) / 60:.0f}"
+          f" min; figures on {args.problems} validation problems x {args.per_problem} samples "
+          "(mean +- std over seeds)\n")
+    print(markdown(rows, args.problem))
+    if args.json:
+        Path(args.json).write_text(json.dumps({"base": base, "results": results,
+                                               "summary": rows}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
