@@ -17,18 +17,25 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING, Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
 
 from bench.backend import Ops, casadi_ops
-from bench.problem import ConstraintGroup, Problem, ProblemSettings, SymbolicNLP, XBlock
+from bench.problem import (
+    ConstraintGroup,
+    Problem,
+    ProblemSettings,
+    Scene,
+    SymbolicNLP,
+    Transcription,
+    XBlock,
+)
 
-if TYPE_CHECKING:
-    pass
+__all__ = ["LiftedNLP", "OCPSettings", "OptimalControlProblem", "Scene", "State"]
 
 State = list[Any]
 
@@ -59,20 +66,6 @@ class OCPSettings(ProblemSettings):
 
 
 @dataclass(frozen=True)
-class Scene:
-    """What a plot of one instance draws: obstacles and goals as discs, the moving bodies.
-
-    ``bodies`` gives, for each body, the state indices of its (x, y) position.
-    """
-
-    bodies: list[tuple[int, int]]
-    body_radius: float = 0.0
-    obstacles: list[tuple[float, float, float]] = field(default_factory=list)
-    goals: list[tuple[float, float, float]] = field(default_factory=list)
-    limits: tuple[float, float, float, float] | None = None
-
-
-@dataclass(frozen=True)
 class LiftedNLP(SymbolicNLP):
     """The multiple-shooting NLP: w = (x, s_1, ..., s_N), dynamics as equalities h = 0.
 
@@ -82,6 +75,10 @@ class LiftedNLP(SymbolicNLP):
 
     n_x: int = 0
     rollout_fn: Any = None
+
+    @property
+    def lifted(self) -> bool:
+        return True
 
     def lift(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """w whose states are the rollout of x's controls (so h(w) = 0)."""
@@ -327,17 +324,13 @@ class OptimalControlProblem(Problem):
             states = torch.stack([torch.stack(node, dim=1) for node in nodes], dim=1)
         return states.detach().numpy() if as_numpy else states
 
-    def node_times(self, x: Any) -> Any:
-        """Times of nodes 0..N for each candidate, shape (B, N+1)."""
-        fractions = np.linspace(0.0, 1.0, self.horizon + 1)
-        t = x[:, :1]
-        if isinstance(x, np.ndarray):
-            return t * fractions
-        import torch
-
-        return t * torch.as_tensor(fractions, dtype=x.dtype, device=x.device)
-
     # ---- the lifted (multiple-shooting) NLP ---------------------------------------------
+    def nlp(self, transcription: Transcription = "single_shooting") -> SymbolicNLP:
+        """The lifted NLP for ``multiple_shooting``, the paper's x for ``single_shooting``."""
+        if transcription == "multiple_shooting":
+            return self.multiple_shooting()
+        return self.symbolic()
+
     def multiple_shooting(self) -> LiftedNLP:
         """The same NLP with the states s_1..s_N lifted into the decision vector."""
         return self._multiple_shooting

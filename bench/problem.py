@@ -18,7 +18,7 @@ from __future__ import annotations
 import abc
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
@@ -86,13 +86,31 @@ class ConstraintGroup(BaseModel):
     formula: str
 
 
+Transcription = Literal["multiple_shooting", "single_shooting"]
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What a plot of one instance draws: obstacles and goals as discs, the moving bodies.
+
+    ``bodies`` gives, for each body, the state indices of its (x, y) position.
+    """
+
+    bodies: list[tuple[int, int]]
+    body_radius: float = 0.0
+    obstacles: list[tuple[float, float, float]] = field(default_factory=list)
+    goals: list[tuple[float, float, float]] = field(default_factory=list)
+    limits: tuple[float, float, float, float] | None = None
+
+
 @dataclass(frozen=True)
 class SymbolicNLP:
     """An NLP as CasADi SX expressions of the decision vector ``w`` and the parameters ``y``.
 
-    For the paper's formulation ``w`` is x itself; a lifted transcription
-    (:meth:`bench.ocp.OptimalControlProblem.multiple_shooting`) has more entries, with
-    ``lift`` and ``project`` mapping between its w and the problem's x.
+    For the paper's formulation ``w`` is x itself and :meth:`lift` and :meth:`project` are the
+    identity; a lifted transcription (:class:`bench.ocp.LiftedNLP`) has more entries, and
+    its ``lift`` and ``project`` map between its w and the problem's x. Refiners get one from
+    :meth:`Problem.nlp` and use only these two to move between x and w.
     """
 
     w: ca.SX
@@ -102,6 +120,19 @@ class SymbolicNLP:
     eq: ca.SX
     lower: np.ndarray
     upper: np.ndarray
+
+    @property
+    def lifted(self) -> bool:
+        """Whether w holds more than the problem's x (states lifted into the decision vector)."""
+        return False
+
+    def lift(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """The w that starts a solve from the problem's x (a copy of x here)."""
+        return np.array(x, dtype=float).reshape(-1)
+
+    def project(self, w: np.ndarray) -> np.ndarray:
+        """The problem's x of a w (a copy of w here)."""
+        return np.array(w, dtype=float).reshape(-1)
 
     @cached_property
     def functions(self) -> dict[str, ca.Function]:
@@ -192,6 +223,10 @@ class Problem(abc.ABC):
         """The formulation in words, for ``bench describe``."""
         return {}
 
+    def scene(self, y: np.ndarray) -> Scene | None:
+        """The instance as a picture, or None: plots then draw the decision vector itself."""
+        return None
+
     # ---- derived dimensions ---------------------------------------------------------------
     @property
     def n(self) -> int:
@@ -230,6 +265,16 @@ class Problem(abc.ABC):
         """P_y with x and y symbolic (CasADi SX), built once per problem instance."""
         return self._symbolic
 
+    def nlp(self, transcription: Transcription = "single_shooting") -> SymbolicNLP:
+        """The NLP a refiner solves for ``transcription``.
+
+        The problem knows which transcriptions it has; here every one is the problem's own x
+        (single shooting), and :class:`bench.ocp.OptimalControlProblem` lifts its states for
+        ``multiple_shooting``. A refiner moves between x and the NLP's w only through the
+        returned object's ``lift`` and ``project``.
+        """
+        return self.symbolic()
+
     @cached_property
     def _symbolic(self) -> SymbolicNLP:
         import casadi as ca
@@ -267,11 +312,6 @@ class Problem(abc.ABC):
             return math.inf
         value = float(self._casadi_violation(x, y))
         return value if math.isfinite(value) else math.inf
-
-    def violation_expression(self) -> ca.SX:
-        """V as a CasADi expression of ``symbolic().w`` and ``symbolic().y``."""
-        nlp = self.symbolic()
-        return self._casadi_violation(nlp.w, nlp.y)
 
     # ---- the torch side -------------------------------------------------------------------
     def evaluate(self, x: Any, y: Any) -> tuple[Any, Any, Any]:

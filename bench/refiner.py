@@ -4,9 +4,10 @@ Success follows qpbenchmark's rule: the solver says it converged AND an independ
 agrees, here the problem's own violation V(x, y) (computed by the problem, not the solver)
 below the problem's feasibility tolerance.
 
-A refiner builds its solver once per problem (parametric in y, through
-:meth:`bench.problem.Problem.symbolic` or the lifted NLP) and reuses it for every (y, x0);
-that set-up is timed separately and never counted in a solve.
+A refiner builds its solver once per problem (parametric in y, on the NLP that
+:meth:`bench.problem.Problem.nlp` gives for its transcription, moving between the problem's x
+and the NLP's w only through that NLP's ``lift`` and ``project``) and reuses it for every
+(y, x0); that set-up is timed separately and never counted in a solve.
 """
 
 from __future__ import annotations

@@ -16,8 +16,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
-from bench.ocp import LiftedNLP
-from bench.problem import Problem, SymbolicNLP
+from bench.problem import Problem, SymbolicNLP, Transcription
 from bench.refiner import Refiner, RefinerSettings, SolverOutcome, Status
 
 # IPOPT's return_status (CasADi's stats()["return_status"]) -> the fixed taxonomy.
@@ -35,10 +34,10 @@ STATUS_MAP: dict[str, Status] = {
 
 # Options that let a good start stay good when no duals come with it: a small initial barrier
 # parameter, so the first iterates are not pulled towards the analytic centre, and a small push
-# off the bounds. Measured on 2 cores (benchmarks/refiners.py has the comparison): from solutions
-# perturbed by N(0, 0.05) on the controls, tabletop 16 ms / 14 iterations against 23 ms / 19
-# with IPOPT's defaults; from the exact solution 9 ms / 6 against 24 ms / 18. Uniform starts
-# are not hurt (tabletop 11/20 vs 12/20 converged, two-car 20/20 both), so it is the default.
+# off the bounds. Measured on 2 cores (benchmarks/refiner_speed.py has the comparison): from
+# solutions perturbed by N(0, 0.05) on the controls, tabletop 16 ms / 14 iterations against
+# 23 ms / 19 with IPOPT's defaults; from the exact solution 9 ms / 6 against 24 ms / 18. Uniform
+# starts are not hurt (tabletop 11/20 vs 12/20 converged, two-car 20/20 both), so it is the default.
 WARM_PROFILE: dict[str, Any] = {
     "mu_init": 1e-4,
     "bound_push": 1e-6,
@@ -50,7 +49,7 @@ WARM_PROFILE: dict[str, Any] = {
 class IpoptSettings(RefinerSettings):
     """IPOPT's settings as trajbench exposes them; ``options`` passes any other IPOPT option."""
 
-    transcription: Literal["multiple_shooting", "single_shooting"] = Field(
+    transcription: Transcription = Field(
         "multiple_shooting", description="States lifted into the NLP, or the paper's x only."
     )
     hessian: Literal["exact", "limited-memory"] = Field(
@@ -107,12 +106,7 @@ class IpoptRefiner(Refiner):
     def build(self, problem: Problem) -> _Built:
         import casadi as ca
 
-        nlp: SymbolicNLP
-        if self.settings.transcription == "multiple_shooting":
-            lift = getattr(problem, "multiple_shooting", None)
-            nlp = lift() if lift is not None else problem.symbolic()
-        else:
-            nlp = problem.symbolic()
+        nlp = problem.nlp(self.settings.transcription)
         n_ineq, n_eq = nlp.ineq.shape[0], nlp.eq.shape[0]
         solver = ca.nlpsol(
             f"ipopt_{problem.name}", "ipopt",
@@ -126,7 +120,7 @@ class IpoptRefiner(Refiner):
     def solve(self, problem: Problem, built: _Built, y: np.ndarray,
               x0: np.ndarray) -> SolverOutcome:
         nlp = built.nlp
-        w0 = nlp.lift(x0, y) if isinstance(nlp, LiftedNLP) else x0
+        w0 = nlp.lift(x0, y)
         start = time.perf_counter()
         try:
             solution = built.solver(x0=w0, p=y, lbx=nlp.lower, ubx=nlp.upper,
@@ -138,7 +132,7 @@ class IpoptRefiner(Refiner):
         stats = built.solver.stats()
         message = str(stats.get("return_status", "unknown"))
         w = np.asarray(solution["x"]).reshape(-1)
-        x = nlp.project(w) if isinstance(nlp, LiftedNLP) else w
+        x = nlp.project(w)
         status = STATUS_MAP.get(message, "error")
         if status == "converged" and not np.all(np.isfinite(x)):
             status = "error"

@@ -53,8 +53,7 @@ import numpy as np
 from pydantic import Field
 
 from bench.errors import ConfigError
-from bench.ocp import LiftedNLP
-from bench.problem import Problem, SymbolicNLP
+from bench.problem import Problem, SymbolicNLP, Transcription
 from bench.refiner import Refiner, RefinerSettings, SolverOutcome, Status
 
 # skip()'s reason; `bench list`, `bench describe-refiner` and `bench solve` put "not installed"
@@ -148,7 +147,7 @@ def message_of(info: int) -> str:
 class SnoptSettings(RefinerSettings):
     """SNOPT's settings as trajbench exposes them; ``options`` passes any other SNOPT option."""
 
-    transcription: Literal["multiple_shooting", "single_shooting"] = Field(
+    transcription: Transcription = Field(
         "multiple_shooting",
         description="States lifted into the NLP (sparse; initialised by rolling the "
         "candidate's controls out), or the paper's x only (dense). A problem without a "
@@ -301,7 +300,7 @@ class SnoptRefiner(Refiner):
         if not solver.available():
             raise ConfigError("refiner 'snopt' cannot run: this pydrake was built without SNOPT")
 
-        nlp = self._nlp(problem)
+        nlp = problem.nlp(self.settings.transcription)
         w, y = nlp.w, nlp.y
         nw = w.shape[0]
         state = _State(y=np.zeros(y.shape[0]), w=np.zeros(nw))
@@ -344,24 +343,17 @@ class SnoptRefiner(Refiner):
         handle, print_file = tempfile.mkstemp(prefix="trajbench-snopt-", suffix=".out")
         os.close(handle)
         options = {key: _option_value(value)
-                   for key, value in self.snopt_options(isinstance(nlp, LiftedNLP)).items()}
+                   for key, value in self.snopt_options(nlp.lifted).items()}
         built = _Built(prog=prog, variables=variables, solver=solver, options=options, nlp=nlp,
                        state=state, print_file=print_file)
         weakref.finalize(built, _remove, print_file)
         return built
 
-    def _nlp(self, problem: Problem) -> SymbolicNLP:
-        if self.settings.transcription == "multiple_shooting":
-            lift = getattr(problem, "multiple_shooting", None)
-            if lift is not None:
-                return lift()
-        return problem.symbolic()
-
     # ---- solve ------------------------------------------------------------------------------
     def solve(self, problem: Problem, built: _Built, y: np.ndarray,
               x0: np.ndarray) -> SolverOutcome:
         nlp, state = built.nlp, built.state
-        w0 = nlp.lift(x0, y) if isinstance(nlp, LiftedNLP) else np.asarray(x0, float).copy()
+        w0 = nlp.lift(x0, y)
         budget = self._minor_budget(built)
         options = _solver_options(built, budget)
         state.y = np.asarray(y, float).copy()
@@ -392,7 +384,7 @@ class SnoptRefiner(Refiner):
                 status, message = "time_limit", f"past the wall-time limit: {_first_line(error)}"
             else:
                 status, message = "error", _first_line(error)
-            return SolverOutcome(x=_project(nlp, w), status=status, message=message,
+            return SolverOutcome(x=nlp.project(w), status=status, message=message,
                                  iterations=majors, solve_time_s=elapsed)
         info = int(result.get_solver_details().info)
         status, message = status_of(info), message_of(info)
@@ -402,7 +394,7 @@ class SnoptRefiner(Refiner):
             message += (f" (the budget of {budget} minor iterations that stands in for the "
                         f"{limit:g} s wall-time limit inside SNOPT; {elapsed:.2f} s)")
         w = np.asarray(result.GetSolution(built.variables), float).reshape(-1)
-        x = _project(nlp, w)
+        x = nlp.project(w)
         if status == "converged" and not np.all(np.isfinite(x)):
             status, message = "error", message + " (non-finite solution)"
         return SolverOutcome(x=x, status=status, message=message, iterations=majors,
@@ -542,11 +534,6 @@ def _option_value(value: Any) -> Any:
     if isinstance(value, (int, float, str)):
         return value
     raise ConfigError(f"SNOPT option value {value!r} must be a number or a string")
-
-
-def _project(nlp: SymbolicNLP, w: np.ndarray) -> np.ndarray:
-    w = np.asarray(w, float).reshape(-1)
-    return nlp.project(w) if isinstance(nlp, LiftedNLP) else w.copy()
 
 
 def _solver_options(built: _Built, minor_budget: int) -> Any:

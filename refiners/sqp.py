@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 from pydantic import Field
 
-from bench.problem import Problem, SymbolicNLP
+from bench.problem import Problem, SymbolicNLP, Transcription
 from bench.refiner import Refiner, RefinerSettings, SolverOutcome, Status
 
 LOG = logging.getLogger(__name__)
@@ -45,7 +45,7 @@ QpStatus = Literal["solved", "inaccurate", "infeasible", "time_limit", "failed"]
 class SqpSettings(RefinerSettings):
     """Settings of the SQP refiner."""
 
-    transcription: Literal["multiple_shooting", "single_shooting"] = Field(
+    transcription: Transcription = Field(
         "multiple_shooting", description="NLP solved: states lifted into w (sparse, default), "
         "or the paper's single-shooting x (dense Hessian).")
     hessian: Literal["exact_convexified", "bfgs"] = Field(
@@ -219,7 +219,7 @@ def _hessian_blocks(hess: sp.csc_matrix) -> list[np.ndarray]:
     return [np.flatnonzero(label == c) for c in range(label.max() + 1)]
 
 
-def _model(nlp: SymbolicNLP, lift: Callable, project: Callable, hessian: str) -> Model:
+def _model(nlp: SymbolicNLP, hessian: str) -> Model:
     """Compile f, g, h, grad f, A = [Jh; Jg; E] and the Lagrangian Hessian, once."""
     w, y = nlp.w, nlp.y
     n = w.shape[0]
@@ -247,7 +247,7 @@ def _model(nlp: SymbolicNLP, lift: Callable, project: Callable, hessian: str) ->
         hess=Compiled("sqp_hess", [w, y, lam, weights], [p_expr]),
         A=_csc(a_expr), P=_csc(p_expr), n_eq=nlp.eq.shape[0], n_ineq=nlp.ineq.shape[0],
         bounded=bounded, lo=nlp.lower[bounded], hi=nlp.upper[bounded],
-        lift=lift, project=project, blocks=blocks)
+        lift=nlp.lift, project=nlp.project, blocks=blocks)
 
 
 # ---- Hessian approximations ---------------------------------------------------------------
@@ -638,19 +638,8 @@ class SqpRefiner(Refiner):
     def build(self, problem: Problem) -> Built:
         """Compile the derivatives of the chosen transcription and set up the QP solvers."""
         s = self.settings
-        if s.transcription == "multiple_shooting" and hasattr(problem, "multiple_shooting"):
-            nlp = problem.multiple_shooting()
-            lift, project = nlp.lift, nlp.project
-        else:  # the problem's own NLP: w is x
-            nlp = problem.symbolic()
-
-            def lift(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-                return np.array(x, dtype=float)
-
-            def project(w: np.ndarray) -> np.ndarray:
-                return np.array(w, dtype=float)
-
-        model = _model(nlp, lift, project, s.hessian)
+        nlp = problem.nlp(s.transcription)
+        model = _model(nlp, s.hessian)
         if s.qp_backend == "osqp":
             def backend(P: sp.csc_matrix, A: sp.csc_matrix) -> OsqpQp:
                 return OsqpQp(P, A, s.qp_rho, s.qp_rho_reset == "qp")

@@ -150,6 +150,22 @@ def test_multiple_shooting_is_the_same_nlp(problem):
         assert float(f["objective"](w, y[i])) == pytest.approx(x[i, 0])
 
 
+@pytest.mark.parametrize("transcription", ["single_shooting", "multiple_shooting"])
+def test_every_transcription_maps_x_to_w_and_back(problem, transcription):
+    """Problem.nlp is the only way a refiner reaches an NLP: its lift and project carry a
+    candidate into w and back unchanged, whichever transcription (single shooting: w = x)."""
+    rng = np.random.default_rng(6)
+    y = problem.sample_params(rng, 1)[0]
+    x = _candidates(problem, rng, 1)[0]
+    nlp = problem.nlp(transcription)
+    w = nlp.lift(x, y)
+    assert w.shape == (nlp.w.shape[0],) and nlp.lower.shape == nlp.upper.shape == w.shape
+    assert nlp.lifted == (w.size > problem.n)
+    np.testing.assert_array_equal(nlp.project(w), x)
+    if not nlp.lifted:
+        assert nlp is problem.symbolic()
+
+
 def test_describe_has_the_documented_keys(problem):
     info = problem.describe()
     for key in ("name", "n", "k", "x_layout", "integrator", "horizon", "bounds", "settings"):
