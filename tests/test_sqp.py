@@ -61,7 +61,7 @@ def test_osqp_and_cvxpy_backends_give_the_same_step(problems, solutions):
     assert direct.status == through_cvxpy.status == "solved"
     assert np.abs(direct.d).max() > 1e-3  # a real step, not the trivial one
     np.testing.assert_allclose(direct.d, through_cvxpy.d, atol=1e-4)
-    np.testing.assert_allclose(direct.y, through_cvxpy.y, atol=1e-3)
+    np.testing.assert_allclose(direct.lam, through_cvxpy.lam, atol=1e-3)
 
 
 def test_a_loose_qp_is_accepted_only_when_its_own_kkt_residual_is_small(problems, solutions):
@@ -85,10 +85,10 @@ def test_a_loose_qp_is_accepted_only_when_its_own_kkt_residual_is_small(problems
     solver = OsqpQp(m.P, m.A)
     loose = solver.solve(qp)
     assert loose.status == "solved"
-    assert solver.residual(qp, loose.d, loose.y) <= 1e-8
+    assert solver.residual(qp, loose.d, loose.lam) <= 1e-8
     np.testing.assert_allclose(loose.d, tight.d, atol=1e-5)
-    assert solver.residual(qp, loose.d + 1e-3, loose.y) > 1e-5  # the test has teeth
-    assert solver.residual(qp, loose.d, -loose.y) > 1e-5
+    assert solver.residual(qp, loose.d + 1e-3, loose.lam) > 1e-5  # the test has teeth
+    assert solver.residual(qp, loose.d, -loose.lam) > 1e-5
 
 
 def test_cvxpy_backend_solves_too(problems, solutions):
