@@ -1,4 +1,4 @@
-"""The SNOPT refiner (refiners/snopt.py): real solves through pydrake, the INFO-code mapping,
+"""The SNOPT refiner (refiners/snopt/): real solves through pydrake, the INFO-code mapping,
 the limits, and how it presents itself when pydrake is missing.
 
 The solving tests are skipped with the refiner's own reason when pydrake is not installed; the
@@ -102,7 +102,7 @@ def test_evaluators_give_casadi_values_and_chain_rule_derivatives(problems):
     import casadi as ca
     from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
-    from refiners.snopt import _block, _block_evaluator, _constraint_blocks, _State
+    from refiners.snopt.evaluators import _block, _block_evaluator, _constraint_blocks, _State
 
     problem = problems["twocar"]
     nlp = problem.multiple_shooting()

@@ -1,0 +1,268 @@
+"""The SNOPT refiner: the MathematicalProgram built once per problem, one solve per start,
+the minor-iteration budget that stands in for the wall-time limit inside SNOPT."""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import tempfile
+import time
+import weakref
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from bench.errors import ConfigError
+from bench.problem import Problem, SymbolicNLP
+from bench.refiner import Refiner, SolverOutcome, Status
+from refiners.snopt.evaluators import (
+    _block,
+    _block_evaluator,
+    _constraint_blocks,
+    _reraise_foreign,
+    _State,
+)
+from refiners.snopt.settings import SnoptSettings
+from refiners.snopt.status import message_of, status_of
+
+# skip()'s reason; `bench list`, `bench describe-refiner` and `bench solve` put "not installed"
+# in front of it themselves.
+NOT_INSTALLED = "needs pydrake (the 'drake' package): pip install -e '.[snopt]'"
+
+
+# The budget of minor iterations ('Iterations limit') when total_minor_iter is None: SNOPT's
+# "Minor iterations limit" does not bound one QP subproblem (after it, the reduced QP is still
+# solved to optimality), and we saw a single QP run for minutes (two-car, seed 1, major
+# iteration 115, >25,000 minor iterations and counting) with no callback in between, so
+# neither our wall-clock check nor a SIGALRM handler could stop it. Minor iterations ran at
+# about 5,000 per second on tabletop and two-car (multiple shooting, one loaded core).
+_DEFAULT_MINOR_RATE = 5_000.0  # per second, before a build has seen a solve
+_MINOR_BUDGET_FACTOR = 2.0
+_MIN_MINOR_BUDGET = 1_000
+
+
+@dataclass
+class _Built:
+    prog: Any
+    variables: Any
+    solver: Any
+    options: dict[str, Any]  # SNOPT options but the minor-iteration budget
+    nlp: SymbolicNLP
+    state: _State
+    print_file: str
+    minor_rate: float | None = None  # the fastest minor iterations per second seen
+
+
+class SnoptRefiner(Refiner):
+    """SNOPT (sparse SQP) via pydrake, exact CasADi first derivatives, multiple shooting."""
+
+    name = "snopt"
+    description = "SNOPT (sparse SQP, the paper's solver) via pydrake; multiple or single shooting"
+    Settings = SnoptSettings
+    settings: SnoptSettings
+
+    @classmethod
+    def skip(cls) -> str | None:
+        if importlib.util.find_spec("pydrake") is None:
+            return NOT_INSTALLED
+        return None
+
+    def snopt_options(self, lifted: bool = True) -> dict[str, Any]:
+        """The SNOPT options every solve gets, but the minor-iteration budget and the print
+        file; ``lifted``: the NLP is the multiple-shooting one (not the problem's own x)."""
+        s = self.settings
+        options: dict[str, Any] = {
+            "Major optimality tolerance": s.major_optimality_tol,
+            "Major feasibility tolerance": s.major_feasibility_tol,
+            "Minor feasibility tolerance": s.minor_feasibility_tol,
+            "Major iterations limit": s.max_iter,
+            "Minor iterations limit": s.minor_iter,
+            "Elastic weight": s.elastic_weight,
+            # SNOPT's limit is CPU seconds and only checked with timers on; the wall-clock
+            # limit is enforced by the evaluators as well (see the module docstring).
+            "Time limit": s.time_limit_s,
+            "Timing level": 3,
+            # CasADi's derivatives are exact: skip SNOPT's finite-difference check.
+            "Verify level": -1,
+            "Major print level": 0,
+            "Minor print level": 0,
+            "Solution": "No",
+        }
+        if s.hessian == "full-memory" or (s.hessian == "auto" and not lifted):
+            options["Hessian full memory"] = 1
+        elif s.hessian == "limited-memory":
+            options["Hessian limited memory"] = 1
+        options.update(s.options)
+        return options
+
+    # ---- build ------------------------------------------------------------------------------
+    def build(self, problem: Problem) -> _Built:
+        reason = self.skip()
+        if reason:
+            raise ConfigError(f"refiner 'snopt' is not installed: {reason}")
+        import casadi as ca
+        from pydrake.solvers import (
+            MathematicalProgram,
+            PyFunctionConstraint,
+            PyFunctionCost,
+            SnoptSolver,
+        )
+
+        solver = SnoptSolver()
+        if not solver.available():
+            raise ConfigError("refiner 'snopt' cannot run: this pydrake was built without SNOPT")
+
+        nlp = problem.nlp(self.settings.transcription)
+        w, y = nlp.w, nlp.y
+        nw = w.shape[0]
+        state = _State(y=np.zeros(y.shape[0]), w=np.zeros(nw))
+        prog = MathematicalProgram()
+        variables = prog.NewContinuousVariables(nw, "w")
+
+        # Box bounds: only the entries with a finite bound.
+        lower, upper = np.asarray(nlp.lower, float), np.asarray(nlp.upper, float)
+        boxed = np.flatnonzero(np.isfinite(lower) | np.isfinite(upper))
+        if boxed.size:
+            prog.AddBoundingBoxConstraint(lower[boxed], upper[boxed], variables[boxed])
+
+        # Cost: linear when its gradient is constant, else a Python cost on the variables it
+        # depends on.
+        gradient = ca.gradient(nlp.objective, w)
+        cost_vars = np.array(sorted(set(ca.jacobian(nlp.objective, w).sparsity().get_col())),
+                             dtype=int)
+        if cost_vars.size and not ca.depends_on(gradient, ca.vertcat(w, y)):
+            coefficients = np.asarray(ca.evalf(ca.densify(gradient))).reshape(-1)[cost_vars]
+            prog.AddLinearCost(coefficients, 0.0, variables[cost_vars])
+        elif cost_vars.size:
+            block = _block("snopt_cost", nlp.objective, w, y, np.zeros(1, dtype=int), cost_vars,
+                           scalar=True)
+            prog.AddCost(PyFunctionCost(int(cost_vars.size), _block_evaluator(block, state)),
+                         variables[cost_vars])
+
+        # Constraints: (g; h), split into blocks of rows with a small support each (see
+        # _constraint_blocks), every block with its Jacobian's sparsity pattern.
+        c = ca.vertcat(nlp.ineq, nlp.eq)
+        lb = np.concatenate([np.full(nlp.ineq.shape[0], -np.inf), np.zeros(nlp.eq.shape[0])])
+        for index, block in enumerate(_constraint_blocks(c, w, y, self.settings.block_rows)):
+            evaluate = _block_evaluator(block, state)
+            constraint = PyFunctionConstraint(
+                int(block.support.size), evaluate, lb[block.rows], np.zeros(block.rows.size),
+                f"casadi_constraints_{index}")
+            constraint.SetGradientSparsityPattern(
+                list(zip(block.jac_rows.tolist(), block.jac_cols.tolist(), strict=True)))
+            prog.AddConstraint(constraint, variables[block.support])
+
+        handle, print_file = tempfile.mkstemp(prefix="trajbench-snopt-", suffix=".out")
+        os.close(handle)
+        options = {key: _option_value(value)
+                   for key, value in self.snopt_options(nlp.lifted).items()}
+        built = _Built(prog=prog, variables=variables, solver=solver, options=options, nlp=nlp,
+                       state=state, print_file=print_file)
+        weakref.finalize(built, _remove, print_file)
+        return built
+
+    # ---- solve ------------------------------------------------------------------------------
+    def solve(self, problem: Problem, built: _Built, y: np.ndarray,
+              x0: np.ndarray) -> SolverOutcome:
+        nlp, state = built.nlp, built.state
+        w0 = nlp.lift(x0, y)
+        budget = self._minor_budget(built)
+        options = _solver_options(built, budget)
+        state.y = np.asarray(y, float).copy()
+        state.w, state.timed_out, state.raised = w0.copy(), False, None
+        _remove(built.print_file)  # SNOPT appends to its print file
+        result, error = None, None
+        start = time.perf_counter()
+        state.deadline = start + self.settings.time_limit_s
+        try:
+            result = built.solver.Solve(built.prog, w0, options)
+        except Exception as err:  # pydrake re-raises an evaluator's exception as RuntimeError
+            error = err
+        elapsed = time.perf_counter() - start
+        state.deadline = np.inf
+        if error is not None and not state.timed_out:
+            _reraise_foreign(error, state)
+        majors, minors = _iteration_counts(built.print_file)
+        if elapsed > 0.05 and minors > 0:
+            built.minor_rate = max(built.minor_rate or 0.0, minors / elapsed)
+        limit = self.settings.time_limit_s
+        if error is not None or result is None:
+            w = state.w.copy()  # the last point the evaluators saw
+            if state.timed_out:
+                status: Status = "time_limit"
+                message = (f"wall-time limit of {limit:g} s reached (SNOPT stopped from the "
+                           "evaluator)")
+            elif elapsed >= limit:  # e.g. a signal handler's exception, past our deadline
+                status, message = "time_limit", f"past the wall-time limit: {_first_line(error)}"
+            else:
+                status, message = "error", _first_line(error)
+            return SolverOutcome(x=nlp.project(w), status=status, message=message,
+                                 iterations=majors, solve_time_s=elapsed)
+        info = int(result.get_solver_details().info)
+        status, message = status_of(info), message_of(info)
+        if info == 31 and self.settings.total_minor_iter is None and (
+                "Iterations limit" not in built.options):
+            status = "time_limit"
+            message += (f" (the budget of {budget} minor iterations that stands in for the "
+                        f"{limit:g} s wall-time limit inside SNOPT; {elapsed:.2f} s)")
+        w = np.asarray(result.GetSolution(built.variables), float).reshape(-1)
+        x = nlp.project(w)
+        if status == "converged" and not np.all(np.isfinite(x)):
+            status, message = "error", message + " (non-finite solution)"
+        return SolverOutcome(x=x, status=status, message=message, iterations=majors,
+                             solve_time_s=elapsed)
+
+    def _minor_budget(self, built: _Built) -> int:
+        if self.settings.total_minor_iter is not None:
+            return self.settings.total_minor_iter
+        rate = built.minor_rate or _DEFAULT_MINOR_RATE
+        budget = _MINOR_BUDGET_FACTOR * rate * self.settings.time_limit_s
+        return int(min(max(budget, _MIN_MINOR_BUDGET), 2**31 - 1))
+
+
+def _option_value(value: Any) -> Any:
+    if isinstance(value, bool):
+        return int(value)
+    if isinstance(value, (int, float, str)):
+        return value
+    raise ConfigError(f"SNOPT option value {value!r} must be a number or a string")
+
+
+def _solver_options(built: _Built, minor_budget: int) -> Any:
+    from pydrake.solvers import CommonSolverOption, SolverOptions
+
+    options = SolverOptions()
+    options.SetOption(CommonSolverOption.kPrintFileName, built.print_file)
+    solver_id = built.solver.solver_id()
+    for key, value in {"Iterations limit": minor_budget, **built.options}.items():
+        options.SetOption(solver_id, key, value)
+    return options
+
+
+_MAJORS = re.compile(r"No\. of major iterations\s+(\d+)")
+_MINORS = re.compile(r"No\. of iterations\s+(\d+)")
+
+
+def _iteration_counts(print_file: str) -> tuple[int, int]:
+    """(major, minor) iteration counts from SNOPT's print file; 0 where absent."""
+    try:
+        with open(print_file, encoding="ascii", errors="replace") as handle:
+            text = handle.read()
+    except OSError:
+        return 0, 0
+    majors, minors = _MAJORS.findall(text), _MINORS.findall(text)
+    return (int(majors[-1]) if majors else 0), (int(minors[-1]) if minors else 0)
+
+
+def _remove(path: str) -> None:
+    try:
+        os.remove(path)
+    except OSError:
+        pass
+
+
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__

@@ -1,0 +1,69 @@
+"""SNOPT's settings as trajbench exposes them."""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import Field
+
+from bench.problem import Transcription
+from bench.refiner import RefinerSettings
+
+
+class SnoptSettings(RefinerSettings):
+    """SNOPT's settings as trajbench exposes them; ``options`` passes any other SNOPT option."""
+
+    transcription: Transcription = Field(
+        "multiple_shooting",
+        description="States lifted into the NLP (sparse; initialised by rolling the "
+        "candidate's controls out), or the paper's x only (dense). A problem without a "
+        "multiple-shooting form is solved in its own x either way.",
+    )
+    major_optimality_tol: float = Field(
+        1e-6, gt=0.0, description="SNOPT 'Major optimality tolerance' (scaled dual infeasibility)."
+    )
+    major_feasibility_tol: float = Field(
+        1e-6, gt=0.0,
+        description="SNOPT 'Major feasibility tolerance': nonlinear constraint violation.",
+    )
+    minor_feasibility_tol: float = Field(
+        1e-6, gt=0.0,
+        description="SNOPT 'Minor feasibility tolerance': bounds and linearised constraints "
+        "in the QP subproblems.",
+    )
+    minor_iter: int = Field(
+        500, ge=1, description="SNOPT 'Minor iterations limit': iterations of one QP subproblem."
+    )
+    total_minor_iter: int | None = Field(
+        None, ge=1,
+        description="SNOPT 'Iterations limit': all minor iterations of one solve (reaching it "
+        "is max_iter). None: a budget sized from the wall-time limit (twice the fastest "
+        "minor-iteration rate this build has seen, 5,000 per second before its first "
+        "solve), reported as time_limit when reached: SNOPT can loop inside one QP "
+        "subproblem without calling back, where no wall clock can stop it.",
+    )
+    elastic_weight: float = Field(
+        100.0, gt=0.0,
+        description="SNOPT 'Elastic weight': the weight of the constraint violation when a QP "
+        "subproblem is infeasible (SNOPT's default: 1e5). 100 measured best from uniform "
+        "starts: two-car 10/10 converged in 10 s against 3/10, tabletop 5/10 (IPOPT's five) "
+        "against 2/10, both about 3x faster.",
+    )
+    hessian: Literal["auto", "full-memory", "limited-memory"] = Field(
+        "auto",
+        description="SNOPT's quasi-Newton Hessian: full-memory BFGS or limited-memory. "
+        "'auto': full memory for single shooting (161 dense variables: two-car from uniform "
+        "starts 6/10 converged against 0/10), SNOPT's own choice otherwise (limited memory "
+        "above 75 variables; on the lifted two-car NLP full memory was ten times slower).",
+    )
+    block_rows: int = Field(
+        64, ge=1,
+        description="Constraint rows per pydrake evaluator. pydrake's AutoDiffXd values carry "
+        "dense derivatives, so one evaluator over all of w costs rows x variables per call; "
+        "blocks of rows over the few variables they touch are much cheaper (two-car, multiple "
+        "shooting: about 15 ms per evaluation with one block, 4 ms with blocks of 64 rows).",
+    )
+    options: dict[str, Any] = Field(
+        default_factory=dict,
+        description="Further SNOPT options by their SNOPT names, e.g. {'Scale option': 1}.",
+    )
