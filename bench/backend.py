@@ -15,10 +15,14 @@ either side.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cache
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    import casadi as ca
+    import torch
 
 Fn = Callable[..., Any]
 
@@ -90,3 +94,34 @@ def _tensors(a: Any, b: Any) -> tuple[Any, Any]:
 
     like = a if torch.is_tensor(a) else b
     return torch.as_tensor(a, dtype=like.dtype), torch.as_tensor(b, dtype=like.dtype)
+
+
+def flatten_casadi(items: Sequence[Any]) -> ca.SX:
+    """Constraint items (scalars or vectors) as one CasADi column, in order."""
+    import casadi as ca
+
+    if not items:
+        return ca.SX(0, 1)
+    return ca.vertcat(*[ca.vec(ca.SX(item)) for item in items])
+
+
+def flatten_torch(items: Sequence[Any], batch: int, like: torch.Tensor) -> torch.Tensor:
+    """Constraint items (numbers, (B,) or (B, r) tensors) as one (B, sum r) tensor."""
+    import torch
+
+    if not items:
+        return like.new_zeros((batch, 0))
+    columns = [
+        item.reshape(batch, -1) if torch.is_tensor(item) else like.new_full((batch, 1), item)
+        for item in items
+    ]
+    return torch.cat(columns, dim=1)
+
+
+def torch_expand(value: Any, batch: int, like: torch.Tensor) -> torch.Tensor:
+    """A scalar or (B,) expression as a (B,) tensor of ``like``'s dtype and device."""
+    import torch
+
+    if torch.is_tensor(value):
+        return value.expand(batch) if value.ndim == 0 else value.reshape(batch)
+    return like.new_full((batch,), float(value))

@@ -3,12 +3,20 @@
 ``sample(problem, y (m, k), per_problem, seed) -> x (m, per_problem, n)`` in the problem's own
 units. Trainable generators (the diffusion models) add training and checkpoints on top
 (:class:`TrainableGenerator`).
+
+The core knows a generator only through this class. What only a plugin knows it says through
+hooks that do nothing by default: how a model seed picks its model
+(:meth:`Generator.for_model_seed`), which problem settings a model was trained for
+(:meth:`Generator.trained_problem_settings`), a note on how it samples
+(:meth:`Generator.sampling_note`), sections of a leaderboard page
+(:meth:`Generator.report_sections`) and figures of a run (:meth:`Generator.figures`).
 """
 
 from __future__ import annotations
 
 import abc
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -16,7 +24,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
 
 from bench.errors import ConfigError, ShapeError
-from bench.problem import Problem, coerce_settings, validation_message
+from bench.problem import Problem
+from bench.settings import coerce_settings, validation_message
 
 
 class GeneratorSettings(BaseModel):
@@ -25,12 +34,30 @@ class GeneratorSettings(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
 
+@dataclass(frozen=True)
+class RefinedSolutions:
+    """What a figure hook gets of a finished run: every refined sample that succeeded (the
+    identity refiner's rows left out), as the problem's x and its parameters y."""
+
+    x: np.ndarray  # (N, n)
+    y: np.ndarray  # (N, k)
+
+
 class Generator(abc.ABC):
-    """Maps problem parameters to candidate solutions."""
+    """Maps problem parameters to candidate solutions.
+
+    Attributes:
+        name: the registry name (also the entry-point name).
+        description: one line for ``bench list``.
+        Settings: the pydantic model of this generator's settings.
+        default: the start ``bench solve`` uses when ``--init`` names none (the class's own
+            declaration counts, not an inherited one).
+    """
 
     name: ClassVar[str]
     description: ClassVar[str]
     Settings: ClassVar[type[GeneratorSettings]] = GeneratorSettings
+    default: ClassVar[bool] = False
 
     def __init__(self, settings: GeneratorSettings | Mapping[str, Any] | None = None) -> None:
         self.settings = coerce_settings(self.Settings, settings, "generator", self.name)
@@ -38,6 +65,34 @@ class Generator(abc.ABC):
     def ready(self, problem: Problem) -> str | None:
         """Why this generator cannot sample for ``problem`` now (e.g. no checkpoint), or None."""
         return None
+
+    # ---- hooks the core calls; each does nothing unless a plugin says otherwise --------------
+    def for_model_seed(self, seed: int) -> Generator:
+        """The generator of model seed ``seed`` in a run over several trained models (``bench
+        run --seeds``); by default a fresh one with the same settings."""
+        return type(self)(self.settings)
+
+    def trained_problem_settings(self, problem: str) -> dict[str, Any] | None:
+        """The settings of problem ``problem`` this generator's model was trained with, which
+        ``bench sample --checkpoint`` uses unless ``--set`` says otherwise; None: no model."""
+        return None
+
+    def sampling_note(self) -> str:
+        """How it samples, in a few words for ``bench sample``'s summary ("" for nothing)."""
+        return ""
+
+    @classmethod
+    def report_sections(cls, table1: list[dict[str, Any]]) -> list[str]:
+        """Markdown paragraphs a leaderboard page puts above its tables when this generator is
+        in the run; ``table1`` is the run's Table 1 (one dict per generator, see
+        :func:`bench.reporting.tables.table1`)."""
+        return []
+
+    @classmethod
+    def figures(cls, problem: Problem, solutions: RefinedSolutions, folder: Path) -> list[Path]:
+        """PNG files this plugin adds to every run's plots (written into ``folder``, drawn from
+        the run's refined solutions, whether or not the generator took part)."""
+        return []
 
     def sample(self, problem: Problem, y: np.ndarray, per_problem: int, seed: int) -> np.ndarray:
         """``per_problem`` candidates for each row of y: shape (m, per_problem, n)."""
@@ -58,13 +113,37 @@ class Generator(abc.ABC):
         """The candidates, shape (m, per_problem, n)."""
 
 
+@dataclass(frozen=True)
+class TrainSummary:
+    """What one training run kept, as ``bench train`` reports it."""
+
+    checkpoint: Path  # the model kept, what ``bench sample --checkpoint`` takes
+    epochs: int  # epochs trained to
+    best_epoch: int | None  # the epoch of the kept model
+    validation_loss: float | None  # the kept model's validation loss
+    parameters: int  # trainable parameters of the network
+
+
+@dataclass(frozen=True)
+class ProgressUpdate:
+    """One line of ``bench train``'s progress display: a bar ``task`` at ``completed`` of
+    ``total`` with ``text`` beside it."""
+
+    task: str
+    completed: int
+    total: int
+    text: str = ""
+
+
 class TrainableGenerator(Generator):
     """A generator that learns p(x | y) from a dataset and keeps what it learnt in a checkpoint.
 
     ``TrainSettings`` is the pydantic model of one training run (network, schedule, optimiser,
     loss); the generator's own ``Settings`` say how to sample and which checkpoint to use.
-    ``train`` leaves the generator holding the trained model, so ``sample`` works right after;
-    ``save`` and ``load`` move a model to and from a checkpoint file.
+    ``TrainSettings`` has at least ``epochs``, ``device`` and ``seed`` (``bench train``'s
+    options of those names set them). ``train`` leaves the generator holding the trained model,
+    so ``sample`` works right after; ``save`` and ``use_checkpoint`` move a model to and from a
+    checkpoint file.
     """
 
     TrainSettings: ClassVar[type[BaseModel]]
@@ -80,11 +159,22 @@ class TrainableGenerator(Generator):
                 f"{validation_message(err)}"
             ) from None
 
+    @classmethod
+    def describe_training(cls, settings: BaseModel) -> str:
+        """A few words on a training run of ``settings`` for ``bench train``'s header."""
+        return ""
+
+    @classmethod
+    def progress(cls, event: Any) -> ProgressUpdate | None:
+        """How ``bench train`` shows one event that ``train`` passed to ``on_progress``; a
+        plugin emitting its own event type translates it here (None: show nothing)."""
+        return event if isinstance(event, ProgressUpdate) else None
+
     @abc.abstractmethod
     def train(self, problem: Problem, dataset: Any, settings: BaseModel, out: Path,
               resume: bool = False, on_progress: Callable[[Any], None] | None = None,
-              command: str = "") -> Path:
-        """Train on ``dataset`` (a :class:`bench.data.Dataset`) and return the checkpoint kept.
+              command: str = "") -> TrainSummary:
+        """Train on ``dataset`` (a :class:`bench.data.Dataset`) and say what was kept.
 
         Writes its checkpoints into the directory ``out``; with ``resume`` it continues the run
         found there. ``command`` is recorded in the checkpoint as the command that made it.
@@ -95,5 +185,6 @@ class TrainableGenerator(Generator):
         """Write the model held for ``problem`` to the checkpoint ``path``."""
 
     @abc.abstractmethod
-    def load(self, path: Path, problem: Problem | None = None) -> None:
-        """Read the checkpoint ``path``; refuse one made for another problem than ``problem``."""
+    def use_checkpoint(self, path: Path, problem: Problem | None = None) -> None:
+        """Sample from the checkpoint ``path`` from now on; refuse one made for another
+        problem than ``problem``."""

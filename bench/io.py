@@ -68,3 +68,15 @@ def save_npy_atomic(path: Path, array: Any) -> None:
         fh.flush()
         os.fsync(fh.fileno())
     os.replace(tmp, path)
+
+
+def save_figure_atomic(fig: Any, path: Path) -> Path:
+    """A matplotlib figure to ``path`` as PNG (120 dpi, tight), atomically; the figure is
+    closed. Returns ``path``."""
+    import matplotlib.pyplot as plt
+
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    tmp.replace(path)
+    return path

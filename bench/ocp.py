@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import abc
 from collections.abc import Sequence
-from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, ClassVar, Literal
 
@@ -25,15 +24,8 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from bench.backend import Ops, casadi_ops
-from bench.problem import (
-    ConstraintGroup,
-    Problem,
-    ProblemSettings,
-    Scene,
-    SymbolicNLP,
-    Transcription,
-    XBlock,
-)
+from bench.nlp import LiftedNLP, SymbolicNLP, Transcription
+from bench.problem import ConstraintGroup, Problem, ProblemSettings, Scene, XBlock
 
 __all__ = ["LiftedNLP", "OCPSettings", "OptimalControlProblem", "Scene", "State"]
 
@@ -63,31 +55,6 @@ class OCPSettings(ProblemSettings):
         if self.t_min >= self.t_max:
             raise ValueError(f"t_min ({self.t_min}) must be below t_max ({self.t_max})")
         return self
-
-
-@dataclass(frozen=True)
-class LiftedNLP(SymbolicNLP):
-    """The multiple-shooting NLP: w = (x, s_1, ..., s_N), dynamics as equalities h = 0.
-
-    ``lift`` rolls a candidate's controls out to a consistent w (zero defects);
-    ``project`` returns the problem's own x from a w.
-    """
-
-    n_x: int = 0
-    rollout_fn: Any = None
-
-    @property
-    def lifted(self) -> bool:
-        return True
-
-    def lift(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """w whose states are the rollout of x's controls (so h(w) = 0)."""
-        states = np.asarray(self.rollout_fn(x, y)).reshape(-1)
-        return np.concatenate([np.asarray(x, float).reshape(-1), states])
-
-    def project(self, w: np.ndarray) -> np.ndarray:
-        """The problem's x: the first n entries of w."""
-        return np.asarray(w, float).reshape(-1)[: self.n_x]
 
 
 class OptimalControlProblem(Problem):
@@ -134,6 +101,10 @@ class OptimalControlProblem(Problem):
     def scene(self, y: np.ndarray) -> Scene:
         """The instance as a picture; by default one body at state indices (0, 1)."""
         return Scene(bodies=[(0, 1)])
+
+    def final_time(self, x: np.ndarray) -> float:
+        """t, the first entry of x."""
+        return float(np.asarray(x).reshape(-1)[0])
 
     def cost_formula(self) -> str:
         return "J = t (minimum final time)"
@@ -264,8 +235,7 @@ class OptimalControlProblem(Problem):
             return super()._evaluate_torch(x, y)
         import torch
 
-        from bench.backend import torch_ops
-        from bench.problem import torch_expand
+        from bench.backend import torch_expand, torch_ops
 
         ops = torch_ops()
         batch = x.shape[0]

@@ -23,10 +23,22 @@ from functools import cached_property
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-from bench.backend import Ops, casadi_ops, torch_ops
-from bench.errors import ConfigError, ShapeError
+from bench.backend import (
+    Ops,
+    casadi_ops,
+    flatten_casadi,
+    flatten_torch,
+    torch_expand,
+    torch_ops,
+)
+from bench.errors import ShapeError
+from bench.nlp import SymbolicNLP, Transcription
+from bench.settings import coerce_settings, validation_message
+
+__all__ = ["ConstraintGroup", "ParamSpec", "Problem", "ProblemSettings", "Scene", "SymbolicNLP",
+           "Transcription", "XBlock", "coerce_settings", "torch_expand", "validation_message"]
 
 if TYPE_CHECKING:
     import casadi as ca
@@ -86,9 +98,6 @@ class ConstraintGroup(BaseModel):
     formula: str
 
 
-Transcription = Literal["multiple_shooting", "single_shooting"]
-
-
 @dataclass(frozen=True)
 class Scene:
     """What a plot of one instance draws: obstacles and goals as discs, the moving bodies.
@@ -103,73 +112,6 @@ class Scene:
     limits: tuple[float, float, float, float] | None = None
 
 
-@dataclass(frozen=True)
-class SymbolicNLP:
-    """An NLP as CasADi SX expressions of the decision vector ``w`` and the parameters ``y``.
-
-    For the paper's formulation ``w`` is x itself and :meth:`lift` and :meth:`project` are the
-    identity; a lifted transcription (:class:`bench.ocp.LiftedNLP`) has more entries, and
-    its ``lift`` and ``project`` map between its w and the problem's x. Refiners get one from
-    :meth:`Problem.nlp` and use only these two to move between x and w.
-    """
-
-    w: ca.SX
-    y: ca.SX
-    objective: ca.SX
-    ineq: ca.SX
-    eq: ca.SX
-    lower: np.ndarray
-    upper: np.ndarray
-
-    @property
-    def lifted(self) -> bool:
-        """Whether w holds more than the problem's x (states lifted into the decision vector)."""
-        return False
-
-    def lift(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """The w that starts a solve from the problem's x (a copy of x here)."""
-        return np.array(x, dtype=float).reshape(-1)
-
-    def project(self, w: np.ndarray) -> np.ndarray:
-        """The problem's x of a w (a copy of w here)."""
-        return np.array(w, dtype=float).reshape(-1)
-
-    @cached_property
-    def functions(self) -> dict[str, ca.Function]:
-        """CasADi functions ``f(w, y)`` for the objective, g, h and their derivatives."""
-        import casadi as ca
-
-        w, y = self.w, self.y
-        return {
-            "objective": ca.Function("J", [w, y], [self.objective]),
-            "ineq": ca.Function("g", [w, y], [self.ineq]),
-            "eq": ca.Function("h", [w, y], [self.eq]),
-            "grad_objective": ca.Function("dJ", [w, y], [ca.gradient(self.objective, w)]),
-            "jac_ineq": ca.Function("dg", [w, y], [ca.jacobian(self.ineq, w)]),
-            "jac_eq": ca.Function("dh", [w, y], [ca.jacobian(self.eq, w)]),
-        }
-
-
-def _flatten_casadi(items: Sequence[Any]) -> ca.SX:
-    import casadi as ca
-
-    if not items:
-        return ca.SX(0, 1)
-    return ca.vertcat(*[ca.vec(ca.SX(item)) for item in items])
-
-
-def _flatten_torch(items: Sequence[Any], batch: int, like: torch.Tensor) -> torch.Tensor:
-    import torch
-
-    if not items:
-        return like.new_zeros((batch, 0))
-    columns = [
-        item.reshape(batch, -1) if torch.is_tensor(item) else like.new_full((batch, 1), item)
-        for item in items
-    ]
-    return torch.cat(columns, dim=1)
-
-
 class Problem(abc.ABC):
     """A parameterised NLP P_y. Subclasses set the class attributes and the abstract methods.
 
@@ -177,11 +119,14 @@ class Problem(abc.ABC):
         name: the registry name (also the entry-point name).
         description: one line for ``bench list``.
         Settings: the pydantic model of this problem's settings.
+        presets: dataset sizes by preset name, for ``bench data --preset NAME``: any of
+            ``problems``, ``starts`` and ``max_final_time`` (see :meth:`final_time`).
     """
 
     name: ClassVar[str]
     description: ClassVar[str]
     Settings: ClassVar[type[ProblemSettings]] = ProblemSettings
+    presets: ClassVar[dict[str, dict[str, Any]]] = {}
 
     def __init__(self, settings: ProblemSettings | Mapping[str, Any] | None = None) -> None:
         self.settings = coerce_settings(self.Settings, settings, "problem", self.name)
@@ -225,6 +170,11 @@ class Problem(abc.ABC):
 
     def scene(self, y: np.ndarray) -> Scene | None:
         """The instance as a picture, or None: plots then draw the decision vector itself."""
+        return None
+
+    def final_time(self, x: np.ndarray) -> float | None:
+        """The final time of candidate x, which a dataset's cut-off (``max_final_time``)
+        compares; None for a problem without one (the cut-off then does not apply)."""
         return None
 
     # ---- derived dimensions ---------------------------------------------------------------
@@ -290,8 +240,8 @@ class Problem(abc.ABC):
             w=x,
             y=y,
             objective=ca.SX(objective),
-            ineq=_flatten_casadi(ineq),
-            eq=_flatten_casadi(eq),
+            ineq=flatten_casadi(ineq),
+            eq=flatten_casadi(eq),
             lower=lower,
             upper=upper,
         )
@@ -362,7 +312,7 @@ class Problem(abc.ABC):
         ys = list(y.unbind(dim=1))
         objective, ineq, eq = self.expressions(xs, ys, torch_ops())
         objective = torch_expand(objective, batch, x)
-        return objective, _flatten_torch(ineq, batch, x), _flatten_torch(eq, batch, x)
+        return objective, flatten_torch(ineq, batch, x), flatten_torch(eq, batch, x)
 
     # ---- input checks -------------------------------------------------------------------
     def _check_batch(self, x: Any, y: Any) -> tuple[torch.Tensor, torch.Tensor]:
@@ -431,40 +381,3 @@ def _writable(a: np.ndarray) -> np.ndarray:
     """float64 and writable (torch refuses to wrap read-only buffers, e.g. from Arrow)."""
     a = np.asarray(a, dtype=np.float64)
     return a if a.flags.writeable else a.copy()
-
-
-def coerce_settings(model: type[BaseModel], settings: Any, kind: str, name: str) -> Any:
-    """``settings`` (None, a mapping, or an instance) as a validated ``model``; one clear
-    ConfigError naming the plugin otherwise. Shared by problems, generators and refiners."""
-    if settings is None:
-        return model()
-    if isinstance(settings, Mapping):
-        try:
-            return model(**settings)
-        except ValidationError as err:
-            raise ConfigError(
-                f"invalid settings for {kind} '{name}': {validation_message(err)}"
-            ) from None
-    if not isinstance(settings, model):
-        raise ConfigError(f"settings for {kind} '{name}' must be {model.__name__}, "
-                          f"got {type(settings).__name__}")
-    return settings
-
-
-def validation_message(err: ValidationError) -> str:
-    """pydantic's errors as one line: ``field: message; field: message``."""
-    parts = []
-    for item in err.errors():
-        where = ".".join(str(p) for p in item["loc"])
-        message = item["msg"].removeprefix("Value error, ")
-        parts.append(f"{where}: {message}" if where else message)
-    return "; ".join(parts)
-
-
-def torch_expand(value: Any, batch: int, like: torch.Tensor) -> torch.Tensor:
-    """A scalar or (B,) expression as a (B,) tensor of ``like``'s dtype and device."""
-    import torch
-
-    if torch.is_tensor(value):
-        return value.expand(batch) if value.ndim == 0 else value.reshape(batch)
-    return like.new_full((batch,), float(value))

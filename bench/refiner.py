@@ -16,16 +16,16 @@ import abc
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field
-from typing import Any, ClassVar, Literal, get_args
+from dataclasses import dataclass
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
-from bench.problem import Problem, coerce_settings
+from bench.problem import Problem
+from bench.settings import coerce_settings
 
 Status = Literal["converged", "infeasible", "max_iter", "time_limit", "diverged", "error"]
-STATUSES: tuple[str, ...] = get_args(Status)
 
 
 class RefinerSettings(BaseModel):
@@ -61,20 +61,28 @@ class RefineResult:
     iterations: int
     objective: float
     violation: float
-    extra: dict[str, Any] = field(default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["x"] = [float(v) for v in self.x]
-        return out
 
 
 class Refiner(abc.ABC):
-    """Turns a candidate into a locally optimal solution of P_y (or a classified failure)."""
+    """Turns a candidate into a locally optimal solution of P_y (or a classified failure).
+
+    Attributes:
+        name: the registry name (also the entry-point name).
+        description: one line for ``bench list``.
+        Settings: the pydantic model of this refiner's settings.
+        identity: the candidate comes back unchanged. Its rows are the raw samples: every
+            benchmark run includes the identity refiner, Table 1 is computed from its rows and
+            Table 2 leaves them out (a subclass of an identity refiner is one too).
+        default: the refiner a command uses when none is named (``bench solve``, ``bench
+            data``; ``bench run`` runs each default one). Only the class's own declaration
+            counts, so a subclass of a default refiner is not a default too.
+    """
 
     name: ClassVar[str]
     description: ClassVar[str]
     Settings: ClassVar[type[RefinerSettings]] = RefinerSettings
+    identity: ClassVar[bool] = False
+    default: ClassVar[bool] = False
 
     def __init__(self, settings: RefinerSettings | Mapping[str, Any] | None = None) -> None:
         self.settings = coerce_settings(self.Settings, settings, "refiner", self.name)
@@ -164,10 +172,3 @@ def _check(problem: Problem, x: np.ndarray, y: np.ndarray) -> tuple[float, float
         return math.nan, math.inf
     objective = float(problem.symbolic().functions["objective"](x, y))
     return objective, problem.violation_casadi(x, y)
-
-
-def timed(fn: Any, *args: Any, **kwargs: Any) -> tuple[Any, float]:
-    """(fn(*args, **kwargs), wall seconds)."""
-    start = time.perf_counter()
-    out = fn(*args, **kwargs)
-    return out, time.perf_counter() - start

@@ -10,6 +10,8 @@ training y (the authors instead started test seeds at 5000; tests/test_data.py c
 
 from __future__ import annotations
 
+import zlib
+
 import numpy as np
 
 from bench.problem import Problem
@@ -40,3 +42,10 @@ def held_out_params(problem: Problem, seed: int, m: int) -> np.ndarray:
 def start_seed(stream: int, seed: int, index: int, start: int) -> np.random.SeedSequence:
     """The seed of start ``start`` for instance ``index``: independent of chunking."""
     return np.random.SeedSequence([stream, seed, index, start, 1])
+
+
+def derived_seed(*parts: int | str) -> int:
+    """A 63-bit seed from (instance, generator, refiner, sample, seed, ...), stable across runs."""
+    words = [p if isinstance(p, int) else zlib.crc32(p.encode()) for p in parts]
+    return int(np.random.SeedSequence(words).generate_state(2, np.uint32).view(np.uint64)[0]
+               >> np.uint64(1))

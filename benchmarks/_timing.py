@@ -22,11 +22,11 @@ def median_ms(fn: Callable[[], object], repeats: int) -> float:
 
 def ipopt_dataset_spec(problem_name: str, problems: int, starts: int, problems_per_shard: int):
     """The seeded dataset work (seed 0, IPOPT with its defaults) the throughput scripts time."""
-    from bench import data
-    from bench.registry import create_problem, load
+    from bench.running import data
+    from bench.running.registry import create_problem, plugin_class
 
     problem = create_problem(problem_name)
-    refiner = load("refiner", "ipopt")()
+    refiner = plugin_class("refiner", "ipopt")()
     return data.GenerationSpec(
         problem=problem.name, problem_settings=problem.settings.model_dump(mode="json"),
         refiner=refiner.name, refiner_settings=refiner.settings.model_dump(mode="json"),
@@ -40,7 +40,7 @@ def timed_generation(spec, settings) -> tuple[int, float, list[tuple[float, int]
     import tempfile
     from pathlib import Path
 
-    from bench import data
+    from bench.running import data
 
     out = Path(tempfile.mkdtemp()) / "ds"
     marks: list[tuple[float, int]] = []

@@ -19,8 +19,8 @@ import argparse
 import numpy as np
 from _timing import ipopt_dataset_spec, timed_generation
 
-from bench import data, execution
-from bench.execution import ExecutionSettings
+from bench.running import data, execution
+from bench.running.execution import ExecutionSettings
 
 
 def _rates(spec: data.GenerationSpec, settings: ExecutionSettings) -> tuple[float, float]:

@@ -26,8 +26,8 @@ import time
 import numpy as np
 from _timing import ipopt_dataset_spec, timed_generation
 
-from bench import data
-from bench.execution import ExecutionSettings
+from bench.running import data
+from bench.running.execution import ExecutionSettings
 
 
 def _rate(spec: data.GenerationSpec, execution: ExecutionSettings) -> tuple[float, float, float]:
@@ -40,7 +40,7 @@ def _rate(spec: data.GenerationSpec, execution: ExecutionSettings) -> tuple[floa
 
 def _bare_worker(spec_json: str, tasks, results, barrier) -> None:
     """Build the solver, wait for the others, then solve shards from the shared queue."""
-    from bench.execution import worker_objects
+    from bench.running.execution import worker_objects
 
     spec = data.GenerationSpec.model_validate_json(spec_json)
     worker_objects(spec.problem, spec.problem_settings, spec.refiner, spec.refiner_settings)
@@ -57,7 +57,7 @@ def _ceiling(spec: data.GenerationSpec, processes: int) -> float:
     this machine allows for this work, with no executor in the way."""
     import os
 
-    from bench.execution import SINGLE_THREAD_ENV
+    from bench.running.execution import SINGLE_THREAD_ENV
 
     os.environ.update(SINGLE_THREAD_ENV)
     ctx = multiprocessing.get_context("spawn")

@@ -32,7 +32,8 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
-from bench import registry, seeds
+from bench import seeds
+from bench.running import registry
 from generators.diffusion.networks import build_network, parameter_count
 from generators.diffusion.settings import (
     ConstrainedTrainSettings,
@@ -187,8 +188,8 @@ def feasibility(problem, checkpoint: str, problems: int, per: int, on_training: 
     print(f"   {'sampler':18s} {'s':>7s} {'mean V':>9s} {'feasible':>9s} {'vs ddpm':>8s}")
     baseline = None
     for sampler, steps in (("ddpm", 500), ("ddim", 50), ("uniform", 0)):
-        generator = (registry.load("generator", "uniform")() if sampler == "uniform" else
-                     registry.load("generator", meta.generator)(
+        generator = (registry.plugin_class("generator", "uniform")() if sampler == "uniform" else
+                     registry.plugin_class("generator", meta.generator)(
                          {"checkpoint": checkpoint, "sampler": sampler, "steps": steps}))
         started = time.perf_counter()
         x = generator.sample(problem, y, per, seed=0)
@@ -224,7 +225,7 @@ def main() -> None:
                         "the first time)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    from bench.cli import parse_settings
+    from bench.cli.arguments import parse_settings
 
     network = NETWORKS[args.network]
     if args.checkpoint:

@@ -69,7 +69,8 @@ def merged(base: dict[str, Any], change: dict[str, Any]) -> dict[str, Any]:
 
 def subset(path: Path, problems: int, starts: int, problem: Any) -> Any:
     """The kept rows of the first ``problems`` instances and ``starts`` starts of a dataset."""
-    from bench import data
+    from bench.running import data
+    from bench.running.columns import to_matrix
 
     meta = data.read_meta(path)
     if problems > meta.spec.problems or starts > meta.spec.starts:
@@ -81,8 +82,7 @@ def subset(path: Path, problems: int, starts: int, problem: Any) -> Any:
     keep = table["kept"].to_numpy() & (index < problems) & (start < starts)
     table = table.filter(keep)
     n, k = len(table["x"][0]), len(table["y"][0])
-    return data.Dataset(meta=meta, x=data._fixed_list(table["x"], n),
-                        y=data._fixed_list(table["y"], k),
+    return data.Dataset(meta=meta, x=to_matrix(table["x"], n), y=to_matrix(table["y"], k),
                         problem_index=table["problem_index"].to_numpy(),
                         objective=table["objective"].to_numpy(),
                         solve_time_s=table["solve_time_s"].to_numpy())
@@ -119,13 +119,13 @@ def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
     """One (variant, seed): train in a temporary folder, score every sampling variant."""
     import torch
 
-    from bench.registry import create_problem, load
+    from bench.running.registry import create_problem, plugin_class
 
     torch.set_num_threads(1)
     problem = create_problem(job["problem"])
     problems, starts = (int(v) for v in job["recipe"]["data"].split("x"))
     dataset = subset(Path(job["datasets"][job["recipe"]["data"]]), problems, starts, problem)
-    cls = load("generator", job["recipe"]["generator"])
+    cls = plugin_class("generator", job["recipe"]["generator"])
     settings = cls.train_settings({**job["recipe"]["train"], "seed": job["seed"],
                                    "device": "cpu"})
     generator = cls()

@@ -22,7 +22,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from bench import registry, seeds  # noqa: E402
+from bench import seeds  # noqa: E402
+from bench.running import registry  # noqa: E402
 
 VARIANTS: dict[str, tuple[str, dict]] = {
     "ipopt-exact": ("ipopt", {}),
@@ -36,7 +37,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
 
 def _starts(problem, count: int, noise: float):
     lower, upper = problem.bounds()
-    ipopt = registry.load("refiner", "ipopt")()
+    ipopt = registry.plugin_class("refiner", "ipopt")()
     uniform, warm = [], []
     for s in range(count):
         y = seeds.held_out_params(problem, s, 1)[0]
@@ -80,7 +81,7 @@ def main() -> None:
             baseline = None
             for variant in args.variants:
                 refiner_name, settings = VARIANTS[variant]
-                cls = registry.load("refiner", refiner_name)
+                cls = registry.plugin_class("refiner", refiner_name)
                 if cls.skip():
                     print(f"{name:9s} {label:8s} {variant:28s} skipped: {cls.skip()}")
                     continue

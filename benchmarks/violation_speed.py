@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from _timing import median_ms
 
-from bench import registry
+from bench.running import registry
 
 
 def main() -> None:

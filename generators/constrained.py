@@ -1,13 +1,18 @@
 """``constrained``: the constraint-aware diffusion model (Sec. 3.3).
 
 The same network, schedule and sampler as ``ddpm``; only training differs, with the hybrid loss
-L = L_diff + lambda * L_vio / mu_GT of eq. (9) (see :mod:`generators.diffusion.losses`).
+L = L_diff + lambda * L_vio / mu_GT of eq. (9) (see :mod:`generators.diffusion.losses`). Its
+reports say whether a run shows the paper's effect against ``ddpm``, and add the mu_GT figure
+(Fig. 2) to every run's plots.
 """
 
 from __future__ import annotations
 
-from typing import ClassVar
+from pathlib import Path
+from typing import Any, ClassVar
 
+from bench.generator import RefinedSolutions
+from bench.problem import Problem
 from generators.ddpm import DDPMGenerator
 from generators.diffusion.settings import ConstrainedTrainSettings
 
@@ -18,3 +23,28 @@ class ConstrainedGenerator(DDPMGenerator):
     name = "constrained"
     description = "Constraint-aware diffusion: L_diff + lambda L_vio / mu_GT (Li et al. Sec. 3.3)"
     TrainSettings: ClassVar[type[ConstrainedTrainSettings]] = ConstrainedTrainSettings
+
+    @classmethod
+    def report_sections(cls, table1: list[dict[str, Any]]) -> list[str]:
+        """One line on whether the run shows the paper's claim: the constraint-aware model
+        beats the vanilla one on feasible ratio and on the 25% quantile of V before
+        refinement (nothing when the run lacks either)."""
+        rows = {r["generator"]: r for r in table1}
+        ours, vanilla = cls.name, DDPMGenerator.name
+        if ours not in rows or vanilla not in rows:
+            return []
+        c, d = rows[ours], rows[vanilla]
+        feasible = c["feasible_permille"] > d["feasible_permille"]
+        quantile = c["v_q25"] < d["v_q25"]
+        verdict = "shown" if feasible and quantile else "NOT shown"
+        return [f"**Paper's effect {verdict} in this run**: {ours} vs {vanilla} feasible "
+                f"{c['feasible_permille']:.1f} vs {d['feasible_permille']:.1f} per mille, V 25% "
+                f"quantile {c['v_q25']:.2f} vs {d['v_q25']:.2f} (the paper: {ours} better on "
+                "both)."]
+
+    @classmethod
+    def figures(cls, problem: Problem, solutions: RefinedSolutions, folder: Path) -> list[Path]:
+        """mu_GT over the diffusion step for the run's solutions (Fig. 2)."""
+        from generators.diffusion.figures import mu_gt_figure
+
+        return [mu_gt_figure(problem, solutions.x, solutions.y, folder / "mu_gt.png")]

@@ -8,18 +8,20 @@ same problem settings. torch and diffusers are imported only when a model is use
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from bench.generator import TrainableGenerator
+from bench.generator import ProgressUpdate, TrainableGenerator, TrainSummary
 from bench.problem import Problem
 from generators.diffusion.settings import DiffusionSettings, TrainSettings
 
 if TYPE_CHECKING:
     from generators.diffusion.model import DiffusionModel
+    from generators.diffusion.training import TrainProgress
 
 
 def shipped_checkpoint(problem: Problem, generator: str) -> Path:
@@ -93,6 +95,27 @@ class DDPMGenerator(TrainableGenerator):
             return str(err)
         return None
 
+    def for_model_seed(self, seed: int) -> DDPMGenerator:
+        """The model of seed ``seed``: '{seed}' in the checkpoint path becomes the seed."""
+        path = self.settings.checkpoint
+        if path is None:
+            return type(self)(self.settings)
+        return type(self)(self.settings.model_copy(
+            update={"checkpoint": path.replace("{seed}", str(seed))}))
+
+    def trained_problem_settings(self, problem: str) -> dict[str, Any] | None:
+        """The problem settings recorded in the checkpoint, if it was trained for ``problem``."""
+        if self.settings.checkpoint is None:
+            return None
+        from generators.diffusion import checkpoint
+
+        meta = checkpoint.read_meta(checkpoint.resolve(self.settings.checkpoint))
+        return (meta.problem_settings or None) if meta.problem == problem else None
+
+    def sampling_note(self) -> str:
+        s = self.settings
+        return f"{s.sampler}, {s.steps or 'all'} steps, w={s.guidance_weight}"
+
     # ---- sampling ----------------------------------------------------------------------
     def _sample(self, problem: Problem, y: np.ndarray, per_problem: int,
                 rng: np.random.Generator) -> np.ndarray:
@@ -101,18 +124,39 @@ class DDPMGenerator(TrainableGenerator):
         return problem.clip(model.sample(y, per_problem, self.settings, seed))
 
     # ---- training and checkpoints ----------------------------------------------------------
+    @classmethod
+    def describe_training(cls, settings: Any) -> str:
+        return (f"{settings.network.kind} network, {settings.epochs} epochs, batch "
+                f"{settings.batch_size}")
+
+    @classmethod
+    def progress(cls, event: TrainProgress) -> ProgressUpdate:
+        """The mu_GT table's grid points, then every step of every epoch with its losses."""
+        if event.phase == "mu_gt":
+            return ProgressUpdate("mu_GT table", event.step, event.steps, "k grid points")
+        text = f"epoch {event.epoch}/{event.epochs}  L_diff {event.l_diff:.4f}"
+        if not math.isnan(event.l_vio) and event.l_vio:
+            text += f"  L_vio {event.l_vio:.3g}  V/mu_GT {event.ratio:.3g}"
+        if not math.isnan(event.best_val_loss):
+            text += f"  best val {event.best_val_loss:.4f}"
+        return ProgressUpdate("training", (event.epoch - 1) * event.steps + event.step,
+                              event.epochs * event.steps, text)
+
     def train(self, problem: Problem, dataset: Any, settings: Any, out: Path,
               resume: bool = False, on_progress: Callable[[Any], None] | None = None,
-              command: str = "") -> Path:
+              command: str = "") -> TrainSummary:
         """Train with this generator's loss into ``out``; then hold the best model."""
-        from generators.diffusion import training
+        from generators.diffusion import checkpoint, training
 
         if not isinstance(settings, self.TrainSettings):
             settings = self.train_settings(settings if isinstance(settings, dict) else None)
         model = training.train(problem, dataset, settings, Path(out), self.name, resume=resume,
                                on_progress=on_progress, command=command)
         self._models[_problem_key(problem)] = model
-        return Path(out) / training.BEST
+        best = Path(out) / training.BEST
+        meta = checkpoint.read_meta(best)
+        return TrainSummary(checkpoint=best, epochs=settings.epochs, best_epoch=meta.best_epoch,
+                            validation_loss=meta.best_val_loss, parameters=meta.parameters)
 
     def save(self, problem: Problem, path: Path) -> None:
         """Write the model held for ``problem`` (its EMA weights) to ``path``."""
@@ -128,7 +172,7 @@ class DDPMGenerator(TrainableGenerator):
         tensors = model.ema_tensors(torch.float16 if half else torch.float32)
         checkpoint.save(checkpoint.resolve(path), tensors, meta)
 
-    def load(self, path: Path, problem: Problem | None = None) -> None:
+    def use_checkpoint(self, path: Path, problem: Problem | None = None) -> None:
         """Use the checkpoint ``path`` from now on; refuse it if it does not fit ``problem``."""
         from generators.diffusion import checkpoint
         from generators.diffusion.model import DiffusionModel, resolve_device

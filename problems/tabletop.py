@@ -49,6 +49,8 @@ class Tabletop(OptimalControlProblem):
     settings: TabletopSettings
     state_names = ("p_x", "p_y")
     control_names = ("u_x", "u_y")
+    # --preset paper: the paper's scale (Sec. 4), 2,700 problems -> ~237k solutions.
+    presets = {"paper": {"problems": 2700, "starts": 150}}
 
     # y = (c1x, c1y, ..., c4x, c4y, r1, ..., r4, gx, gy): the authors' condition vector order.
     @staticmethod
@@ -80,7 +82,7 @@ class Tabletop(OptimalControlProblem):
         """Obstacles between start and a random corner goal, by the authors' rejection rule.
 
         Three centres are uniform in the start-goal bounding box, the fourth lies on the
-        start->goal segment at a uniform fraction; see :mod:`problems.sampling` for the test.
+        start->goal segment at a uniform fraction; see :mod:`bench.sampling` for the test.
         """
         s = self.settings
         start = np.asarray(s.start, float)

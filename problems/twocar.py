@@ -53,6 +53,9 @@ class TwoCar(OptimalControlProblem):
     # so x = (t, a_1^1, omega_1^1, a_2^1, omega_2^1, ...) as the paper writes it.
     state_names = ("p_x1", "p_y1", "v1", "theta1", "p_x2", "p_y2", "v2", "theta2")
     control_names = ("a1", "omega1", "a2", "omega2")
+    # --preset paper: the paper's scale (Sec. 4), 3,000 problems -> ~114k solutions, without
+    # the solutions slower than t = 12 (the authors dropped them).
+    presets = {"paper": {"problems": 3000, "starts": 40, "max_final_time": 12.0}}
 
     def param_space(self) -> list[ParamSpec]:
         c_lo, c_hi = self.settings.obstacle_centre

@@ -16,7 +16,8 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import Field
 
-from bench.problem import Problem, SymbolicNLP, Transcription
+from bench.nlp import SymbolicNLP, Transcription
+from bench.problem import Problem
 from bench.refiner import Refiner, RefinerSettings, SolverOutcome, Status
 
 # IPOPT's return_status (CasADi's stats()["return_status"]) -> the fixed taxonomy.
@@ -83,6 +84,7 @@ class IpoptRefiner(Refiner):
 
     name = "ipopt"
     description = "IPOPT through CasADi nlpsol; multiple or single shooting, exact or L-BFGS"
+    default = True  # bench solve / data / run use IPOPT unless told otherwise
     Settings = IpoptSettings
     settings: IpoptSettings
 

@@ -16,6 +16,7 @@ class NoRefiner(Refiner):
 
     name = "none"
     description = "No refinement: the candidate unchanged (success = raw candidate feasible)"
+    identity = True
 
     def build(self, problem: Problem) -> Any:
         return None

@@ -50,9 +50,9 @@ def train(data: Path, out: Path) -> Path:
 
 def train_in_process(data: Path, out: Path) -> Path:
     """What :func:`train` runs, in this process (so a benchmark can perturb it)."""
-    from bench import data as datasets
-    from bench.cli_train import nested
-    from bench.registry import create_problem
+    from bench.cli.arguments import nested
+    from bench.running import data as datasets
+    from bench.running.registry import create_problem
     from generators.ddpm import DDPMGenerator
 
     meta = datasets.read_meta(data)
@@ -66,10 +66,10 @@ def train_in_process(data: Path, out: Path) -> Path:
 def held_out_violation(checkpoint: Path) -> np.ndarray:
     """V of the ``RUN_PROBLEMS x RUN_PER_PROBLEM`` candidates ``bench run`` would draw."""
     from bench import seeds
-    from bench.registry import create_problem, load
+    from bench.running.registry import create_problem, plugin_class
 
     problem = create_problem("tabletop", {"horizon": 10})
-    generator = load("generator", "ddpm")({"checkpoint": str(checkpoint), **SAMPLING})
+    generator = plugin_class("generator", "ddpm")({"checkpoint": str(checkpoint), **SAMPLING})
     y = seeds.held_out_params(problem, 0, RUN_PROBLEMS)
     x = generator.sample(problem, y, RUN_PER_PROBLEM, seed=0)
     return problem.violation(x.reshape(-1, problem.n), np.repeat(y, RUN_PER_PROBLEM, axis=0))
@@ -101,8 +101,8 @@ TABLE2 = ("samples", "success", "best_of_k", "iterations_median", "optima_per_in
 
 def run_aggregates(run_dir: Path) -> dict[str, dict[str, dict[str, float]]]:
     """Table 1 per generator and Table 2 per generator/refiner, from the run's rows."""
-    from bench import tables
-    from bench.runner import read_results
+    from bench.reporting import tables
+    from bench.running.runner import read_results
 
     manifest, table = read_results(run_dir)
     rows = tables.Rows.from_table(table)
@@ -119,9 +119,10 @@ def refine_stored_candidates(run_dir: Path, generator: str, noise_scale: float,
     after adding N(0, (noise_scale * box span)^2) to them (the runner's own worker task)."""
     import pyarrow as pa
 
-    from bench import tables
-    from bench.registry import create_problem
-    from bench.runner import _part_table, read_results, refine_part
+    from bench.reporting import tables
+    from bench.running.registry import create_problem
+    from bench.running.runner import _part_table, read_results
+    from bench.running.tasks import RefineJob, refine_part
 
     manifest, _ = read_results(run_dir)
     config = manifest.config
@@ -135,9 +136,9 @@ def refine_stored_candidates(run_dir: Path, generator: str, noise_scale: float,
     for i in range(config.problems):
         x0 = problem.clip(candidates[i] + noise_scale * (upper - lower)
                           * rng.standard_normal(candidates[i].shape))
-        job = {"problem": problem.name, "problem_settings": config.problem_settings,
-               "refiner": "ipopt", "refiner_settings": {}, "grace": 5.0, "instance": i,
-               "generator": generator, "seed": config.seed, "model_seed": 0}
+        job = RefineJob(problem=problem.name, problem_settings=config.problem_settings,
+                        refiner="ipopt", refiner_settings={}, grace=5.0, instance=i,
+                        generator=generator, seed=config.seed, model_seed=0)
         result = refine_part(job, y[i], x0)
         parts.append(_part_table(run_dir.name, problem.name, (0, generator, "ipopt", i), y[i],
                                  x0, result["rows"]))

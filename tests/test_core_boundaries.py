@@ -1,29 +1,227 @@
-"""The core reaches built-in plugins only through entry points, never by import."""
+"""The layering of the code, checked on its source (shared/STYLE.md, issue 15).
+
+* The core (bench/) reaches plugins only through entry points and their base classes: it
+  imports no built-in plugin and writes none of their names; defaults, presets, comparisons
+  and figures belong to the plugins (class attributes and hooks).
+* bench/ is in wings that only import downward: the plugin-facing base modules, then
+  ``bench.running``, ``bench.reporting``, ``bench.cli``; there is no import cycle.
+* A refiner reaches an NLP only through ``Problem.nlp(transcription)``; generators and
+  refiners do not import each other.
+"""
 
 from __future__ import annotations
 
 import ast
+import io
+import re
+import tokenize
 from pathlib import Path
+
+import pytest
 
 from tests.conftest import REPO
 
 PLUGIN_PACKAGES = {"problems", "generators", "refiners"}
+BUILTIN_NAMES = ("none", "ipopt", "sqp", "snopt", "uniform", "ddpm", "constrained", "tabletop",
+                 "twocar")
+# Ordinary English words among them: banned as a whole string or quoted inside one, not as a
+# word of a sentence ("uniform starts", "none registered").
+ENGLISH_WORDS = {"none", "uniform", "constrained"}
+# (file, string): the word, not the plugin. A manifest records "gpu": "none" when there is
+# no GPU, and the leaderboard prints it so.
+NOT_PLUGIN_NAMES = {("bench/running/provenance.py", "none"),
+                    ("bench/reporting/leaderboard.py", "none")}
+
+# The wings, lowest first; a module imports only from its own wing or a lower one.
+WINGS = ["base", "bench.running", "bench.reporting", "bench.cli"]
+# Old paths kept for plugins written against them: only re-exports, imported by nothing in
+# bench/ (they may import a wing, which is why they are listed).
+COMPAT = {"bench.data"}
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for path in sorted((REPO / "bench").rglob("*.py")):
+        parts = path.relative_to(REPO).with_suffix("").parts
+        name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+        out[name] = path
+    return out
+
+
+MODULES = _modules()
+
+
+def _tree(path: Path) -> ast.Module:
+    return ast.parse(path.read_text(), filename=str(path))
+
+
+def _imports(name: str, path: Path) -> list[tuple[int, str]]:
+    """(line, module) of every import in the file, function-level ones included; ``from X
+    import y`` counts as X.y where that is a module."""
+    package = name if path.name == "__init__.py" else name.rpartition(".")[0]
+    found = []
+    for node in ast.walk(_tree(path)):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
+                base = ".".join(anchor + ([node.module] if node.module else []))
+            for alias in node.names:
+                child = f"{base}.{alias.name}"
+                found.append((node.lineno, child if child in MODULES else base))
+    return found
+
+
+def _wing(module: str) -> int:
+    if module == "bench.__main__":  # ``python -m bench`` is the command line
+        return WINGS.index("bench.cli")
+    for rank, wing in enumerate(WINGS[1:], 1):
+        if module == wing or module.startswith(wing + "."):
+            return rank
+    return 0
+
+
+def _graph() -> dict[str, set[str]]:
+    return {name: {m for _, m in _imports(name, path) if m in MODULES}
+            for name, path in MODULES.items()}
 
 
 def test_core_never_imports_a_builtin_plugin():
+    offenders = [f"{path.relative_to(REPO)}:{line} imports {module}"
+                 for name, path in MODULES.items() for line, module in _imports(name, path)
+                 if module.split(".")[0] in PLUGIN_PACKAGES]
+    assert not offenders, offenders
+
+
+def _strings_and_comments(path: Path) -> list[tuple[int, str, bool]]:
+    """(line, text, is_comment) of every string constant and comment of a file."""
+    out = [(node.lineno, node.value, False) for node in ast.walk(_tree(path))
+           if isinstance(node, ast.Constant) and isinstance(node.value, str)]
+    tokens = tokenize.generate_tokens(io.StringIO(path.read_text()).readline)
+    out += [(t.start[0], t.string, True) for t in tokens if t.type == tokenize.COMMENT]
+    return out
+
+
+def _names_in(text: str, is_comment: bool) -> set[str]:
+    found = set()
+    for name in BUILTIN_NAMES:
+        if name in ENGLISH_WORDS:
+            quoted = re.search(rf"""['"`]{name}['"`.]""", text)
+            if (text.strip() == name and not is_comment) or quoted:
+                found.add(name)
+        elif re.search(rf"(?<![\w-]){name}(?![\w-])", text):  # IPOPT (the solver) is not ipopt
+            found.add(name)
+    return found
+
+
+def test_no_builtin_plugin_name_in_the_core():
     offenders = []
-    for path in sorted((REPO / "bench").rglob("*.py")):
-        tree = ast.parse(Path(path).read_text(), filename=str(path))
-        for node in ast.walk(tree):
-            if isinstance(node, ast.Import):
-                modules = [alias.name for alias in node.names]
-            elif isinstance(node, ast.ImportFrom) and node.module:
-                modules = [node.module]
-            else:
+    for path in MODULES.values():
+        relative = str(path.relative_to(REPO))
+        for line, text, is_comment in _strings_and_comments(path):
+            for name in sorted(_names_in(text, is_comment)):
+                if (relative, name) not in NOT_PLUGIN_NAMES:
+                    offenders.append(f"{relative}:{line} names '{name}': {text[:60]!r}")
+    assert not offenders, "\n".join(offenders)
+
+
+def test_the_name_check_has_teeth():
+    assert _names_in("ipopt", False) == {"ipopt"}
+    assert _names_in("e.g. ddpm.steps=50", False) == {"ddpm"}
+    assert _names_in("none", False) == {"none"} and _names_in("'none'", True) == {"none"}
+    assert _names_in("refiners (default: 'uniform')", False) == {"uniform"}
+    assert not _names_in("IPOPT solves; uniform starts; none registered; two-car", False)
+
+
+def test_no_import_cycle_in_the_core():
+    graph = _graph()
+    state: dict[str, int] = {}  # 1: on the DFS stack, 2: done
+    cycles: list[list[str]] = []
+
+    def visit(node: str, stack: list[str]) -> None:
+        state[node] = 1
+        for child in sorted(graph[node]):
+            if state.get(child) == 1:
+                cycles.append(stack[stack.index(child):] + [child])
+            elif child not in state:
+                visit(child, stack + [child])
+        state[node] = 2
+
+    for module in sorted(graph):
+        if module not in state:
+            visit(module, [module])
+    assert not cycles, [" -> ".join(c) for c in cycles]
+
+
+def test_wings_only_import_downward():
+    offenders = []
+    for name, path in MODULES.items():
+        for line, module in _imports(name, path):
+            if module not in MODULES or module == name:
                 continue
-            for module in modules:
-                if module.split(".")[0] in PLUGIN_PACKAGES:
-                    offenders.append(f"{path.relative_to(REPO)}:{node.lineno} imports {module}")
+            if module in COMPAT:
+                offenders.append(f"{name}:{line} imports the compatibility module {module}")
+            elif name not in COMPAT and _wing(module) > _wing(name):
+                offenders.append(f"{name} ({WINGS[_wing(name)]}):{line} imports {module} "
+                                 f"({WINGS[_wing(module)]})")
+    assert not offenders, "\n".join(offenders)
+
+
+@pytest.mark.parametrize("name", sorted(COMPAT))
+def test_compatibility_modules_only_reexport(name):
+    body = _tree(MODULES[name]).body
+    kinds = {type(node).__name__ for node in body[1:]}  # after the docstring
+    assert kinds <= {"ImportFrom", "Assign"}, kinds
+    assert all(not isinstance(node, ast.Assign) or node.targets[0].id == "__all__"
+               for node in body[1:])
+
+
+def test_every_wing_has_modules():
+    for wing in WINGS[1:]:
+        assert any(_wing(m) == WINGS.index(wing) and m != wing for m in MODULES), wing
+
+
+# What a refiner asked of a problem before Problem.nlp answered it.
+TRANSCRIPTION_PROBES = {"multiple_shooting", "symbolic", "lift", "project", "rollout_fn"}
+
+
+def _plugin_files(package: str) -> list[Path]:
+    return sorted((REPO / package).rglob("*.py"))
+
+
+def test_refiners_reach_an_nlp_only_through_problem_nlp():
+    offenders = []
+    for path in _plugin_files("refiners"):
+        for node in ast.walk(_tree(path)):
+            where = f"{path.relative_to(REPO)}:{getattr(node, 'lineno', '?')}"
+            if isinstance(node, ast.Attribute) and node.attr in ("multiple_shooting",
+                                                                 "_multiple_shooting",
+                                                                 "symbolic"):
+                offenders.append(f"{where} calls .{node.attr}")
+            if isinstance(node, ast.Name) and node.id in ("LiftedNLP", "OptimalControlProblem"):
+                offenders.append(f"{where} uses {node.id}")
+            if isinstance(node, ast.ImportFrom) and node.module == "bench.ocp":
+                offenders.append(f"{where} imports bench.ocp")
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Name)
+                    and node.func.id in ("hasattr", "getattr")
+                    and any(isinstance(a, ast.Constant) and a.value in TRANSCRIPTION_PROBES
+                            for a in node.args)):
+                offenders.append(f"{where} asks {node.func.id}(..., {node.args[1].value!r})")
+    assert not offenders, "\n".join(offenders)
+
+
+@pytest.mark.parametrize(("package", "other"), [("generators", "refiners"),
+                                                ("refiners", "generators")])
+def test_generators_and_refiners_do_not_import_each_other(package, other):
+    offenders = []
+    for path in _plugin_files(package):
+        for node in ast.walk(_tree(path)):
+            modules = ([a.name for a in node.names] if isinstance(node, ast.Import) else
+                       [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            offenders += [f"{path.relative_to(REPO)}:{node.lineno} imports {m}"
+                          for m in modules if m.split(".")[0] == other]
     assert not offenders, offenders
 
 
@@ -31,6 +229,27 @@ def test_builtins_register_through_entry_points():
     import tomllib
 
     pyproject = tomllib.loads((REPO / "pyproject.toml").read_text())
-    problems = pyproject["project"]["entry-points"]["bench.problems"]
-    assert problems == {"tabletop": "problems.tabletop:Tabletop",
-                        "twocar": "problems.twocar:TwoCar"}
+    groups = pyproject["project"]["entry-points"]
+    assert groups["bench.problems"] == {"tabletop": "problems.tabletop:Tabletop",
+                                        "twocar": "problems.twocar:TwoCar"}
+    registered = {name for group in groups.values() for name in group}
+    assert registered == set(BUILTIN_NAMES)
+    assert pyproject["project"]["scripts"]["bench"] == "bench.cli:main"
+
+
+def test_the_defaults_the_core_uses_are_the_plugins_own_word():
+    """bench run / solve / data defaults, Table 1's raw rows and the problem presets: each is
+    a class attribute of a built-in plugin, found through the registry."""
+    from bench.running.config import run_refiners
+    from bench.running.registry import create_problem, declaring, default_name, plugin_class
+
+    assert declaring("refiner", "identity", inherited=True) == ["none"]
+    assert default_name("refiner", "--refiner") == "ipopt"
+    assert default_name("generator", "--init") == "uniform"
+    assert run_refiners(None) == ["none", "ipopt"]
+    assert run_refiners(["sqp", "none", "sqp"]) == ["none", "sqp"]
+    # a subclass of the default refiner does not inherit being the default
+    ipopt = plugin_class("refiner", "ipopt")
+    assert vars(type("Subclass", (ipopt,), {})).get("default", False) is False
+    assert create_problem("twocar").presets["paper"]["max_final_time"] == 12.0
+    assert create_problem("tabletop").final_time([3.5, 0.0]) == 3.5

@@ -13,10 +13,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import data, seeds
+from bench import seeds
 from bench.errors import BenchError
-from bench.execution import ExecutionSettings
-from bench.registry import create_problem
+from bench.running import data
+from bench.running.execution import ExecutionSettings
+from bench.running.registry import create_problem
 from tests.conftest import run_bench
 
 SMALL = {"horizon": 20}
@@ -24,9 +25,9 @@ SMALL = {"horizon": 20}
 
 def _spec(problems: int = 6, starts: int = 2, per_shard: int = 2, **extra) -> data.GenerationSpec:
     problem = create_problem("tabletop", SMALL)
-    from bench.registry import load
+    from bench.running.registry import plugin_class
 
-    refiner = load("refiner", "ipopt")()
+    refiner = plugin_class("refiner", "ipopt")()
     return data.GenerationSpec(
         problem="tabletop", problem_settings=problem.settings.model_dump(mode="json"),
         refiner="ipopt", refiner_settings=refiner.settings.model_dump(mode="json"), seed=0,
@@ -156,7 +157,7 @@ def test_scheduler_address_run_pauses_the_worker_profiler_and_resumes_it():
     profiler (about 9% of the solves on 2 cores) is stopped while the run holds the workers and
     running again after, so a shared cluster is left as it was found."""
     distributed = pytest.importorskip("distributed")
-    from bench.execution import executor
+    from bench.running.execution import executor
 
     def profiler_running(dask_worker=None) -> bool:
         worker = dask_worker or distributed.get_worker()

@@ -13,10 +13,11 @@ import numpy as np
 import pytest
 import torch
 
-from bench import data, seeds
+from bench import seeds
 from bench.errors import BenchError
-from bench.execution import ExecutionSettings
-from bench.registry import create_problem, load
+from bench.running import data
+from bench.running.execution import ExecutionSettings
+from bench.running.registry import create_problem, plugin_class
 
 SMALL = {"horizon": 10}
 # The default (shipped) network on a short run: 300 real optimiser steps in a few seconds.
@@ -33,7 +34,7 @@ def tiny_dataset_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     if not (out / data.METADATA).exists() or not data.read_meta(out).complete:
         shutil.rmtree(out, ignore_errors=True)
         problem = create_problem("tabletop", SMALL)
-        refiner = load("refiner", "ipopt")()
+        refiner = plugin_class("refiner", "ipopt")()
         spec = data.GenerationSpec(
             problem="tabletop", problem_settings=problem.settings.model_dump(mode="json"),
             refiner="ipopt", refiner_settings=refiner.settings.model_dump(mode="json"), seed=0,
@@ -57,18 +58,18 @@ def dataset(problem, tmp_path_factory):
 @pytest.fixture(scope="module")
 def trained(problem, dataset, tmp_path_factory):
     """A ddpm generator after a real training run, with what its progress bar saw."""
-    generator = load("generator", "ddpm")(FAST)
+    generator = plugin_class("generator", "ddpm")(FAST)
     events = []
     out = tmp_path_factory.mktemp("ddpm-run")
-    best = generator.train(problem, dataset, generator.train_settings(RUN), out,
-                           on_progress=events.append)
-    return generator, best, events
+    summary = generator.train(problem, dataset, generator.train_settings(RUN), out,
+                              on_progress=events.append)
+    return generator, summary.checkpoint, events
 
 
 # ---- the contract every generator keeps -----------------------------------------------------
 @pytest.mark.parametrize("name", ["uniform", "ddpm", "constrained"])
 def test_generators_are_registered_with_settings(name):
-    cls = load("generator", name)
+    cls = plugin_class("generator", name)
     generator = cls()
     assert generator.name == name and cls.description
     if name != "uniform":
@@ -88,9 +89,9 @@ def test_importing_the_diffusion_generators_loads_neither_torch_nor_diffusers():
 
 def test_unknown_setting_is_one_clear_error():
     with pytest.raises(BenchError, match="sampler"):
-        load("generator", "ddpm")({"sampler": "euler"})
+        plugin_class("generator", "ddpm")({"sampler": "euler"})
     with pytest.raises(BenchError, match="k_max"):
-        load("generator", "constrained").train_settings({"k_max": 501})
+        plugin_class("generator", "constrained").train_settings({"k_max": 501})
 
 
 def test_without_a_checkpoint_ready_names_the_training_command(problem, monkeypatch, tmp_path):
@@ -98,12 +99,12 @@ def test_without_a_checkpoint_ready_names_the_training_command(problem, monkeypa
 
     monkeypatch.setattr(generators.ddpm, "shipped_checkpoint",
                         lambda problem, name: tmp_path / f"{problem.name}-{name}.safetensors")
-    reason = load("generator", "constrained")().ready(problem)
+    reason = plugin_class("generator", "constrained")().ready(problem)
     assert reason.startswith("no checkpoint for tabletop")
     assert "bench train --problem tabletop --generator constrained --data" in reason
     assert "\n" not in reason
     with pytest.raises(BenchError, match="no checkpoint for tabletop"):
-        load("generator", "constrained")().sample(problem, np.zeros((1, problem.k)), 1, 0)
+        plugin_class("generator", "constrained")().sample(problem, np.zeros((1, problem.k)), 1, 0)
 
 
 # ---- training ---------------------------------------------------------------------------
@@ -128,7 +129,7 @@ def test_trained_ddpm_beats_uniform_on_its_training_problems(problem, dataset, t
     assert np.all(x >= lower) and np.all(x <= upper)
     flat_y = np.repeat(y, 8, axis=0)
     v_model = problem.violation(x.reshape(-1, problem.n), flat_y)
-    uniform = load("generator", "uniform")().sample(problem, y, 8, seed=0)
+    uniform = plugin_class("generator", "uniform")().sample(problem, y, 8, seed=0)
     v_uniform = problem.violation(uniform.reshape(-1, problem.n), flat_y)
     assert v_model.mean() < 0.75 * v_uniform.mean()
 
@@ -139,8 +140,8 @@ def test_sampling_is_seeded_and_batched(problem, dataset, trained):
     first = generator.sample(problem, y, 4, seed=5)
     np.testing.assert_array_equal(first, generator.sample(problem, y, 4, seed=5))
     assert not np.allclose(first, generator.sample(problem, y, 4, seed=6))
-    small_batches = load("generator", "ddpm")({**FAST, "batch_size": 5})
-    small_batches.load(generator.settings.checkpoint or trained[1], problem)
+    small_batches = plugin_class("generator", "ddpm")({**FAST, "batch_size": 5})
+    small_batches.use_checkpoint(generator.settings.checkpoint or trained[1], problem)
     assert small_batches.sample(problem, y, 4, seed=5).shape == first.shape
 
 
@@ -153,7 +154,7 @@ def test_save_then_load_gives_identical_samples(problem, dataset, trained, tmp_p
     assert meta["problem"] == "tabletop" and meta["problem_settings"]["horizon"] == 10
     assert meta["normaliser"]["x_low"] and meta["dataset_fingerprint"] == dataset.fingerprint
     assert {"torch", "trajbench", "diffusers"} <= set(meta["versions"])
-    reloaded = load("generator", "ddpm")({**FAST, "checkpoint": str(path)})
+    reloaded = plugin_class("generator", "ddpm")({**FAST, "checkpoint": str(path)})
     assert reloaded.ready(problem) is None
     y = dataset.y[:2]
     np.testing.assert_array_equal(reloaded.sample(problem, y, 3, seed=1),
@@ -166,7 +167,7 @@ def test_checkpoint_for_another_problem_or_horizon_is_refused(trained):
              (create_problem("twocar", {"horizon": 10}), "ddpm", "trained for 'tabletop'"),
              (create_problem("tabletop", SMALL), "constrained", "by generator 'ddpm'")]
     for problem, name, message in cases:
-        generator = load("generator", name)({"checkpoint": str(best)})
+        generator = plugin_class("generator", name)({"checkpoint": str(best)})
         reason = generator.ready(problem)
         assert reason is not None and message in reason and "\n" not in reason
         with pytest.raises(BenchError, match="does not fit"):
@@ -187,7 +188,7 @@ def test_corrupt_checkpoint_is_one_clear_error(problem, trained, tmp_path):
             weights.write_bytes(weights.read_bytes()[:1000])
         else:
             weights.with_suffix(".json").write_text("{not json")
-        reason = load("generator", "ddpm")({"checkpoint": str(weights)}).ready(problem)
+        reason = plugin_class("generator", "ddpm")({"checkpoint": str(weights)}).ready(problem)
         assert reason is not None and "corrupt" in reason and "\n" not in reason, damage
 
 
@@ -199,8 +200,9 @@ def test_shipped_checkpoint_is_used_when_it_fits(problem, trained, monkeypatch, 
     shutil.copy(best.with_suffix(".json"), tmp_path / "tabletop-ddpm.json")
     monkeypatch.setattr(generators.ddpm, "shipped_checkpoint",
                         lambda problem, name: tmp_path / f"{problem.name}-{name}.safetensors")
-    assert load("generator", "ddpm")(FAST).ready(problem) is None
-    other = load("generator", "ddpm")(FAST).ready(create_problem("tabletop", {"horizon": 12}))
+    assert plugin_class("generator", "ddpm")(FAST).ready(problem) is None
+    other = plugin_class("generator", "ddpm")(FAST).ready(create_problem("tabletop",
+                                                                         {"horizon": 12}))
     assert "the shipped one does not fit" in other and "bench train" in other
 
 
@@ -209,7 +211,7 @@ def test_resumed_run_equals_an_uninterrupted_one(problem, dataset, tmp_path):
 
     settings = {**RUN, "network": TINY_NET, "epochs": 4, "checkpoint_every": 1, "mu_gt_draws": 4,
                 "mu_gt_grid": 3, "k_max": 100}
-    cls = load("generator", "constrained")
+    cls = plugin_class("generator", "constrained")
     straight = cls(FAST)
     straight.train(problem, dataset, cls.train_settings(settings), tmp_path / "a")
     cut = cls(FAST)
@@ -236,13 +238,13 @@ def test_held_out_problems_differ_from_training_ones(problem):
 def test_float16_weights_halve_the_checkpoint_and_still_sample(problem, dataset, tmp_path):
     from safetensors.numpy import load_file
 
-    cls = load("generator", "ddpm")
+    cls = plugin_class("generator", "ddpm")
     runs = {}
     for dtype in ("float32", "float16"):
         generator = cls(FAST)
         settings = {**RUN, "network": TINY_NET, "epochs": 2, "weights_dtype": dtype}
         best = generator.train(problem, dataset, cls.train_settings(settings), tmp_path / dtype)
-        runs[dtype] = (best, generator.sample(problem, dataset.y[:2], 3, seed=0))
+        runs[dtype] = (best.checkpoint, generator.sample(problem, dataset.y[:2], 3, seed=0))
     half, full = runs["float16"][0], runs["float32"][0]
     assert {a.dtype for a in load_file(half).values()} == {np.dtype("float16")}
     assert half.stat().st_size < 0.6 * full.stat().st_size

@@ -10,9 +10,9 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bench import registry
 from bench.errors import ShapeError
 from bench.ocp import OptimalControlProblem
+from bench.running import registry
 
 SEEDS = st.integers(min_value=0, max_value=2**32 - 1)
 

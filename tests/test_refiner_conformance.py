@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from bench import registry
+from bench.running import registry
 from tests.conftest import seeded_instance
 from tests.kkt import kkt_report
 
@@ -22,7 +22,7 @@ SOLVING = [name for name in registry.names("refiner") if name != "none"]
 
 
 def _refiner(name: str, **settings):
-    cls = registry.load("refiner", name)
+    cls = registry.plugin_class("refiner", name)
     reason = cls.skip()
     if reason:
         pytest.skip(f"{name}: {reason}")
@@ -119,7 +119,7 @@ def test_bad_starts_are_errors_not_crashes(problems, refiner_name):
 def test_none_returns_the_candidate(problems):
     problem = problems["tabletop"]
     y, x0 = seeded_instance(problem, 0)
-    result = registry.load("refiner", "none")().refine(problem, y, x0)
+    result = registry.plugin_class("refiner", "none")().refine(problem, y, x0)
     np.testing.assert_array_equal(result.x, x0)
     assert result.violation == pytest.approx(problem.violation(x0[None], y)[0])
     assert result.success == (result.violation < 1e-3)

@@ -15,8 +15,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from bench import tables
-from bench.runner import read_results
+from bench.reporting import tables
+from bench.running.runner import read_results
 from tests.conftest import run_bench
 
 COLUMNS = {"run_id", "problem", "model_seed", "instance", "generator", "refiner", "sample",
@@ -56,11 +56,11 @@ def test_rows_hold_every_column(uninterrupted):
 
 
 def test_each_row_can_be_reproduced_alone(uninterrupted):
-    from bench.registry import create_problem, load
+    from bench.running.registry import create_problem, plugin_class
 
     table = pq.read_table(uninterrupted / "results.parquet")
     problem = create_problem("tabletop", {"horizon": 20})
-    ipopt = load("refiner", "ipopt")()
+    ipopt = plugin_class("refiner", "ipopt")()
     row = next(r for r in table.to_pylist() if r["refiner"] == "ipopt" and r["success"])
     again = ipopt.refine(problem, np.array(row["y"]), np.array(row["x0"]))
     assert again.status == row["status"]
@@ -217,11 +217,19 @@ def test_leaderboard_and_plots_from_a_run(uninterrupted, tmp_path):
 
 
 def test_leaderboard_states_whether_the_papers_effect_shows():
-    from bench.leaderboard import _paper_effect
+    """The diffusion plugin adds the line through Generator.report_sections; the core only
+    asks each generator of the run."""
+    from bench.running.registry import plugin_class
+
+    effect = plugin_class("generator", "constrained").report_sections
 
     def row(name, feasible, q25):
         return {"generator": name, "feasible_permille": feasible, "v_q25": q25}
 
-    assert "effect shown" in _paper_effect([row("constrained", 5.0, 0.1), row("ddpm", 1.0, 0.2)])
-    assert "NOT shown" in _paper_effect([row("constrained", 5.0, 0.3), row("ddpm", 1.0, 0.2)])
-    assert _paper_effect([row("uniform", 0.0, 30.0)]) == ""
+    [shown] = effect([row("constrained", 5.0, 0.1), row("ddpm", 1.0, 0.2)])
+    assert "effect shown" in shown and "constrained vs ddpm" in shown
+    assert "NOT shown" in effect([row("constrained", 5.0, 0.3), row("ddpm", 1.0, 0.2)])[0]
+    assert effect([row("uniform", 0.0, 30.0)]) == []
+    for name in ("uniform", "ddpm"):  # only the constraint-aware model says anything
+        assert plugin_class("generator", name).report_sections(
+            [row("constrained", 5.0, 0.1), row("ddpm", 1.0, 0.2)]) == []

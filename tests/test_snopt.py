@@ -16,7 +16,7 @@ import time
 import numpy as np
 import pytest
 
-from bench import registry
+from bench.running import registry
 from refiners.snopt import NOT_INSTALLED, SnoptRefiner, message_of, status_of
 from tests.conftest import REPO, seeded_instance
 from tests.kkt import kkt_report
@@ -287,8 +287,8 @@ def test_without_pydrake_the_module_imports_and_skip_says_why():
     result = _run_without_pydrake("""
         import json
         from bench.errors import ConfigError
-        from bench.registry import create_problem, load
-        cls = load("refiner", "snopt")
+        from bench.running.registry import create_problem, plugin_class
+        cls = plugin_class("refiner", "snopt")
         out = {"skip": cls.skip(), "pydrake_imported": "pydrake" in sys.modules
                and sys.modules["pydrake"] is not None}
         try:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench import registry
+from bench.running import registry
 from refiners.sqp import CvxpyQp, OsqpQp, SqpRefiner, evaluate
 from tests.conftest import seeded_instance
 from tests.kkt import kkt_report
@@ -29,7 +29,7 @@ def solutions(problems):
 
 
 def test_registered_under_its_name():
-    assert registry.load("refiner", "sqp") is SqpRefiner
+    assert registry.plugin_class("refiner", "sqp") is SqpRefiner
     assert SqpRefiner.name == "sqp" and SqpRefiner.description
 
 

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from bench.registry import create_problem
+from bench.running.registry import create_problem
 
 CLEAR_OBSTACLES = np.array([2.0, 5.0, 8.0, 5.0, 0.5, 0.5])  # off both diagonals
 T = 20.0

@@ -15,7 +15,8 @@ from typing import Any
 import numpy as np
 
 from bench.errors import ConfigError
-from bench.problem import Problem, SymbolicNLP
+from bench.nlp import SymbolicNLP
+from bench.problem import Problem
 from bench.refiner import Refiner, SolverOutcome, Status
 from refiners.snopt.evaluators import (
     _block,

@@ -14,7 +14,7 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from bench.problem import SymbolicNLP
+from bench.nlp import SymbolicNLP
 
 
 class Compiled:

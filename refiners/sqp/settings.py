@@ -6,7 +6,7 @@ from typing import Literal
 
 from pydantic import Field
 
-from bench.problem import Transcription
+from bench.nlp import Transcription
 from bench.refiner import RefinerSettings
 
 

@@ -2,10 +2,12 @@
 
 Every number here is computed from ``results.parquet``; nothing is stored twice.
 
-* Table 1 (before refinement, per generator): V mean +- std, 25% quantile, feasible ratio in
-  per mille (V < feasibility tolerance), with a 95% bootstrap interval over test problems.
-* Table 2 (per generator x refiner): solve success ratio, solve time mean +- std, 25% quantile
-  and median over all attempts, with a 95% bootstrap interval of the success ratio.
+* Table 1 (before refinement, per generator, from the identity refiner's rows): V mean +- std,
+  25% quantile, feasible ratio in per mille (V < feasibility tolerance), with a 95% bootstrap
+  interval over test problems.
+* Table 2 (per generator x refiner, the identity refiner left out): solve success ratio, solve
+  time mean +- std, 25% quantile and median over all attempts, with a 95% bootstrap interval
+  of the success ratio.
 * Beyond the paper: best-of-K success (at least one of the K candidates of an instance
   refines successfully), objective gap to the best solution found for the same instance by any
   generator and refiner of the run, distinct local optima per instance, and, with several model
@@ -16,7 +18,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cache
 from typing import Any
 
 import numpy as np
@@ -29,9 +32,27 @@ _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8
         9: 2.262, 10: 2.228}
 
 
+COLUMNS = ("model_seed", "instance", "generator", "refiner", "sample", "v_before", "success",
+           "solve_time_s", "iterations", "objective")
+
+
+@cache
+def identity_refiners() -> frozenset[str]:
+    """Registered refiners that return the candidate unchanged (``Refiner.identity``)."""
+    from bench.running.registry import declaring
+
+    return frozenset(declaring("refiner", "identity", inherited=True))
+
+
+def raw_rows(refiner: np.ndarray) -> np.ndarray:
+    """Which rows are raw candidates: those of an identity refiner."""
+    return np.isin(refiner, sorted(identity_refiners()))
+
+
 @dataclass
 class Rows:
-    """The columns of a run's rows that the tables need, as numpy arrays."""
+    """The columns of a run's rows that the tables need, as numpy arrays; ``raw`` marks the
+    identity refiner's rows (by default from the registry, :func:`raw_rows`)."""
 
     model_seed: np.ndarray
     instance: np.ndarray
@@ -43,21 +64,21 @@ class Rows:
     solve_time_s: np.ndarray
     iterations: np.ndarray
     objective: np.ndarray
-    extra: dict[str, Any] = field(default_factory=dict)
+    raw: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.raw is None:
+            self.raw = raw_rows(self.refiner)
 
     @classmethod
     def from_table(cls, table: Any) -> Rows:
         def col(name: str) -> np.ndarray:
             return np.asarray(table[name].to_numpy(zero_copy_only=False))
 
-        return cls(**{name: col(name) for name in (
-            "model_seed", "instance", "generator", "refiner", "sample", "v_before", "success",
-            "solve_time_s", "iterations", "objective")})
+        return cls(**{name: col(name) for name in COLUMNS})
 
     def where(self, mask: np.ndarray) -> Rows:
-        return Rows(**{k: getattr(self, k)[mask] for k in (
-            "model_seed", "instance", "generator", "refiner", "sample", "v_before", "success",
-            "solve_time_s", "iterations", "objective")})
+        return Rows(**{k: getattr(self, k)[mask] for k in (*COLUMNS, "raw")})
 
     def __len__(self) -> int:
         return len(self.instance)
@@ -106,9 +127,9 @@ def _finite_stats(values: np.ndarray) -> dict[str, float]:
 
 
 def table1(rows: Rows, generators: list[str], tol: float) -> list[dict[str, Any]]:
-    """Violation before refinement, per generator (the rows of refiner ``none``)."""
+    """Violation before refinement, per generator (the identity refiner's rows)."""
     out = []
-    raw = rows.where(rows.refiner == "none")
+    raw = rows.where(rows.raw)
     for name in generators:
         r = raw.where(raw.generator == name)
         if not len(r):
@@ -140,8 +161,9 @@ def _optima_count(objectives: np.ndarray) -> int:
 
 
 def table2(rows: Rows, generators: list[str], refiners: list[str]) -> list[dict[str, Any]]:
-    """Refinement per generator x refiner, with the columns beyond the paper."""
-    solved = rows.where(rows.refiner != "none")
+    """Refinement per generator x refiner, with the columns beyond the paper; the identity
+    refiner has no row (its rows are Table 1's)."""
+    solved = rows.where(~rows.raw)
     best: dict[tuple[int, int], float] = {}
     for ms, i, j, ok in zip(solved.model_seed, solved.instance, solved.objective,
                             solved.success, strict=True):
@@ -150,8 +172,6 @@ def table2(rows: Rows, generators: list[str], refiners: list[str]) -> list[dict[
     out = []
     for name in generators:
         for refiner in refiners:
-            if refiner == "none":
-                continue
             r = solved.where((solved.generator == name) & (solved.refiner == refiner))
             if not len(r):
                 continue
@@ -250,8 +270,11 @@ def markdown_table(title: str, header: list[str], cells: list[list[str]]) -> str
     return "\n".join(lines) + "\n"
 
 
+Table = tuple[str, list[str], list[list[str]]]  # (title, header, cells)
+
+
 def all_tables(rows: Rows, generators: list[str], refiners: list[str],
-               tol: float) -> list[tuple[str, list[str], list[list[str]]]]:
+               tol: float) -> list[Table]:
     """(title, header, cells) of every table of a run."""
     t1 = table1(rows, generators, tol)
     t2 = table2(rows, generators, refiners)
@@ -262,20 +285,5 @@ def all_tables(rows: Rows, generators: list[str], refiners: list[str],
     return out
 
 
-def render_markdown(tables: list[tuple[str, list[str], list[list[str]]]]) -> str:
+def render_markdown(tables: list[Table]) -> str:
     return "\n".join(markdown_table(*t) for t in tables)
-
-
-def print_rich(tables: list[tuple[str, list[str], list[list[str]]]]) -> None:
-    from rich.console import Console
-    from rich.table import Table
-
-    # Wide tables read better unwrapped; a narrow terminal scrolls instead of folding cells.
-    console = Console(width=max(Console().width, 170))
-    for title, header, cells in tables:
-        table = Table(title=title, title_justify="left")
-        for column in header:
-            table.add_column(column)
-        for row in cells:
-            table.add_row(*row)
-        console.print(table)

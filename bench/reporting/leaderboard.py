@@ -1,8 +1,10 @@
 """Leaderboards: ``leaderboards/<problem>.md`` regenerated from stored runs.
 
 Each page has a provenance header (project version, date, machine, library versions,
-settings and tolerances, the command) and the run's tables, each under a one-line title so two
-versions of a page diff cleanly; the run's plots are copied beside the page and linked.
+settings and tolerances, the command), the sections the run's generators add
+(:meth:`bench.generator.Generator.report_sections`) and the run's tables, each under a
+one-line title so two versions of a page diff cleanly; the run's plots are copied beside the
+page and linked.
 """
 
 from __future__ import annotations
@@ -11,10 +13,13 @@ import json
 import shutil
 from pathlib import Path
 
-from bench import __version__, tables
+from bench import __version__
 from bench.errors import BenchError
 from bench.io import write_atomic
-from bench.runner import MANIFEST, RESULTS, Manifest, read_results
+from bench.reporting import tables
+from bench.reporting.plot import plot_run
+from bench.reporting.report import RunReport, run_report
+from bench.running.config import MANIFEST, RESULTS, Manifest
 
 
 def newest_runs(results: Path) -> dict[str, Path]:
@@ -32,15 +37,9 @@ def newest_runs(results: Path) -> dict[str, Path]:
 
 def render(run_dir: Path, out_dir: Path) -> tuple[str, str]:
     """(problem, markdown) of the leaderboard page for one run; copies its plots."""
-    from bench.plot import plot_run
-    from bench.registry import create_problem
-
-    manifest, rows = read_results(run_dir)
-    config = manifest.config
-    problem = create_problem(config.problem, config.problem_settings)
-    built = tables.all_tables(tables.Rows.from_table(rows), manifest.generators,
-                              config.refiners, problem.settings.feasibility_tol)
-    plots = plot_run(run_dir)
+    report = run_report(run_dir)
+    manifest, config, problem = report.manifest, report.manifest.config, report.problem
+    plots = plot_run(run_dir, report)
     image_dir = out_dir / "img"
     image_dir.mkdir(parents=True, exist_ok=True)
     links = []
@@ -65,33 +64,31 @@ def render(run_dir: Path, out_dir: Path) -> tuple[str, str]:
         f"{config.per_problem} samples per generator; model seeds {config.model_seeds}",
         f"- generators: {', '.join(manifest.generators)}"
         + "".join(f"; skipped {k} ({v})" for k, v in manifest.skipped_generators.items()),
-        f"- refiners: {', '.join(config.refiners)}; feasibility tolerance V < "
+        f"- refiners: {', '.join(config.refiners or [])}; feasibility tolerance V < "
         f"{problem.settings.feasibility_tol:g}, V relaxation {problem.settings.violation_relax:g}",
         f"- problem settings: `{json.dumps(problem.settings.model_dump(mode='json'))}`",
         f"- refiner settings: `{json.dumps(config.refiner_settings)}`; generator settings: "
         f"`{json.dumps(config.generator_settings)}`",
         "",
     ]
-    body = _paper_effect(tables.table1(tables.Rows.from_table(rows), manifest.generators,
-                                       problem.settings.feasibility_tol))
-    body += tables.render_markdown(built)
+    body = "".join(f"{section}\n\n" for section in plugin_sections(report))
+    body += tables.render_markdown(report.tables)
     return problem.name, "\n".join(header) + "\n" + body + "\n" + "\n\n".join(links) + "\n"
 
 
-def _paper_effect(table1: list[dict]) -> str:
-    """One line on whether the run shows the paper's claim: the constraint-aware model beats
-    the vanilla one on feasible ratio and on the 25% quantile of V before refinement."""
-    rows = {r["generator"]: r for r in table1}
-    if "constrained" not in rows or "ddpm" not in rows:
-        return ""
-    c, d = rows["constrained"], rows["ddpm"]
-    feasible = c["feasible_permille"] > d["feasible_permille"]
-    quantile = c["v_q25"] < d["v_q25"]
-    verdict = "shown" if feasible and quantile else "NOT shown"
-    return (f"**Paper's effect {verdict} in this run**: constrained vs ddpm feasible "
-            f"{c['feasible_permille']:.1f} vs {d['feasible_permille']:.1f} per mille, V 25% "
-            f"quantile {c['v_q25']:.2f} vs {d['v_q25']:.2f} (the paper: constrained better on "
-            "both).\n\n")
+def plugin_sections(report: RunReport) -> list[str]:
+    """What the run's generators add to its page, in the run's generator order."""
+    from bench.running.registry import plugin_class
+
+    table1 = tables.table1(report.rows, report.manifest.generators, report.tol)
+    out: list[str] = []
+    for name in report.manifest.generators:
+        try:
+            cls = plugin_class("generator", name)
+        except BenchError:  # uninstalled since the run: its rows still make the tables
+            continue
+        out += cls.report_sections(table1)
+    return out
 
 
 def write_leaderboards(results: Path, out_dir: Path, runs: list[str] | None = None) -> list[Path]:

@@ -12,9 +12,9 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-from collections.abc import Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor
-from typing import Any
+from collections.abc import Callable, Iterable, Iterator
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
+from typing import Any, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -203,6 +203,32 @@ def _resume_profiler(dask_worker: Any) -> list[str]:
     return paused
 
 
+Key = TypeVar("Key")
+Result = TypeVar("Result")
+
+
+def run_bounded(settings: ExecutionSettings, keys: Iterable[Key],
+                task: Callable[[Key], tuple[Callable[..., Result], tuple[Any, ...]]],
+                on_result: Callable[[Key, Result], None]) -> None:
+    """Run ``fn(*args)`` for ``(fn, args) = task(key)`` of every key on the executor of
+    ``settings`` and hand each result to ``on_result(key, result)`` as it finishes.
+
+    A bounded number of tasks is kept in flight (twice the workers), so finished work is
+    written early and a killed run loses at most what was in flight."""
+    with executor(settings) as ex:
+        pending: dict[Future, Key] = {}
+        queue = list(keys)
+        limit = 2 * max(settings.workers, settings.dask_local or 0, 2)
+        while queue or pending:
+            while queue and len(pending) < limit:
+                key = queue.pop(0)
+                fn, args = task(key)
+                pending[ex.submit(fn, *args)] = key
+            finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
+            for future in finished:
+                on_result(pending.pop(future), future.result())
+
+
 _WORKER_CACHE: dict[str, tuple[Any, Any]] = {}
 
 
@@ -213,10 +239,10 @@ def worker_objects(problem: str, problem_settings: dict[str, Any], refiner: str,
 
     key = json.dumps([problem, problem_settings, refiner, refiner_settings], sort_keys=True)
     if key not in _WORKER_CACHE:
-        from bench.registry import create_problem, load
+        from bench.running.registry import create_problem, plugin_class
 
         instance = create_problem(problem, problem_settings)
-        solver = load("refiner", refiner)(refiner_settings or None)
+        solver = plugin_class("refiner", refiner)(refiner_settings or None)
         solver.prepare(instance)
         _WORKER_CACHE[key] = (instance, solver)
     return _WORKER_CACHE[key]

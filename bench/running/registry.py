@@ -4,6 +4,10 @@ Three groups: ``bench.problems``, ``bench.generators``, ``bench.refiners``. The 
 plugins register in this project's pyproject exactly as a third-party package would; nothing
 here imports a plugin by name. A plugin is imported only when it is used or listed, and one
 whose import fails is reported (``broken`` / ``not installed``) without affecting the others.
+
+Defaults are the plugins' own word, never a name written here: :func:`declaring` finds the
+plugins whose class declares a flag (a refiner's ``identity`` or ``default``, a generator's
+``default``).
 """
 
 from __future__ import annotations
@@ -82,8 +86,8 @@ def _describe_failure(err: BaseException) -> tuple[Literal["broken", "not instal
     return "broken", f"{type(err).__name__}: {err}"
 
 
-def load(kind: str, name: str) -> Any:
-    """The plugin object (usually a class) registered as ``name``; errors are user-facing."""
+def plugin_class(kind: str, name: str) -> Any:
+    """The class registered as ``name`` (imported now); errors are user-facing."""
     registered = _registered(kind)
     if name not in registered:
         raise UnknownPluginError(_unknown_message(kind, name, list(registered)))
@@ -126,7 +130,7 @@ def describe_all(kind: str) -> list[PluginInfo]:
     for name, ep in registered.items():
         common = _common(kind, ep)
         try:
-            obj = load(kind, name)
+            obj = plugin_class(kind, name)
         except PluginLoadError as err:
             out.append(PluginInfo(**common, status=err.status, description="", reason=str(err)))
             continue
@@ -156,4 +160,32 @@ def _common(kind: str, ep: EntryPoint) -> dict[str, str]:
 
 def create_problem(name: str, settings: Mapping[str, Any] | None = None) -> Problem:
     """An instance of the registered problem ``name`` with validated settings."""
-    return load("problem", name)(settings)
+    return plugin_class("problem", name)(settings)
+
+
+def declaring(kind: str, flag: str, inherited: bool = False) -> list[str]:
+    """Names of the registered plugins of ``kind`` whose class sets ``flag`` true, sorted.
+
+    Plugins that do not import are left out (``bench list`` reports them). ``inherited``:
+    count a flag a class inherits; by default only the class's own declaration counts, so a
+    subclass of a default plugin is not a default too.
+    """
+    out = []
+    for name in names(kind):
+        try:
+            cls = plugin_class(kind, name)
+        except PluginLoadError:
+            continue
+        value = getattr(cls, flag, False) if inherited else vars(cls).get(flag, False)
+        if value is True:
+            out.append(name)
+    return out
+
+
+def default_name(kind: str, what: str) -> str:
+    """The one plugin of ``kind`` that declares itself the default (``default = True``);
+    ``what`` names the option that would choose one, for the error when none does."""
+    found = declaring(kind, "default")
+    if not found:
+        raise UnknownPluginError(f"no {kind} declares itself the default; pass {what}")
+    return found[0]

@@ -1,0 +1,81 @@
+"""Command-line values turned into settings: ``KEY=VALUE`` pairs, ``NAME.KEY=VALUE`` pairs,
+dotted keys as nested groups, and where the solves run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from typing import Any
+
+from bench.errors import ConfigError
+
+
+def parse_settings(pairs: Sequence[str]) -> dict[str, Any]:
+    """``KEY=VALUE`` pairs; a VALUE is read as JSON where it parses, else as a string."""
+    out: dict[str, Any] = {}
+    for pair in pairs:
+        key, sep, raw = pair.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--set expects KEY=VALUE, got '{pair}'")
+        try:
+            out[key] = json.loads(raw)
+        except json.JSONDecodeError:
+            out[key] = raw
+    return out
+
+
+def named_settings(pairs: Sequence[str], flag: str) -> dict[str, dict[str, Any]]:
+    """``NAME.KEY=VALUE`` pairs as {NAME: {KEY: VALUE}}."""
+    out: dict[str, dict[str, Any]] = {}
+    for pair in pairs:
+        name, dot, rest = pair.partition(".")
+        if not dot or "=" not in rest:
+            raise ConfigError(f"{flag} expects NAME.KEY=VALUE, got '{pair}'")
+        out.setdefault(name, {}).update(parse_settings([rest]))
+    return out
+
+
+def nested(values: dict[str, Any]) -> dict[str, Any]:
+    """``{"network.kind": "mlp"}`` -> ``{"network": {"kind": "mlp"}}``."""
+    out: dict[str, Any] = {}
+    for key, value in values.items():
+        *parents, last = key.split(".")
+        node = out
+        for part in parents:
+            child = node.setdefault(part, {})
+            if not isinstance(child, dict):
+                raise ConfigError(f"setting '{part}' is not a group of settings")
+            node = child
+        node[last] = value
+    return out
+
+
+def add_execution_args(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("where the solves run")
+    group.add_argument("--workers", type=int, help="local processes (default: CPU count)")
+    group.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler")
+    group.add_argument("--dask-local", type=int, metavar="N", help="start a Dask LocalCluster")
+
+
+def execution_settings(args: argparse.Namespace) -> Any:
+    """The ExecutionSettings of ``--workers``, ``--scheduler`` and ``--dask-local``."""
+    from pydantic import ValidationError
+
+    from bench.running.execution import ExecutionSettings
+    from bench.settings import validation_message
+
+    values = {"scheduler": args.scheduler, "dask_local": args.dask_local}
+    if args.workers is not None:
+        values["workers"] = args.workers
+    try:
+        return ExecutionSettings(**values)
+    except ValidationError as err:
+        raise ConfigError(f"invalid execution settings: {validation_message(err)}") from None
+
+
+def refiner_or_default(name: str | None) -> str:
+    """``name``, or the refiner that declares itself the default."""
+    from bench.running.registry import default_name
+
+    return name or default_name("refiner", "--refiner")

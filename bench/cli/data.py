@@ -1,0 +1,110 @@
+"""``bench data``: a training dataset of locally optimal solutions; ``bench data info PATH``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+from bench.cli import render
+from bench.cli.arguments import (
+    add_execution_args,
+    execution_settings,
+    parse_settings,
+    refiner_or_default,
+)
+from bench.errors import ConfigError
+
+DEFAULT_SIZES: dict[str, Any] = {"problems": 100, "starts": 10, "max_final_time": None}
+
+
+def register(sub: Any) -> None:
+    p_data = sub.add_parser("data", help="make a training dataset, or 'data info PATH'")
+    p_data.add_argument("action", nargs="?", help="'info' to summarise a dataset")
+    p_data.add_argument("path", nargs="?", help="dataset directory (with 'info')")
+    p_data.add_argument("--problem")
+    p_data.add_argument("--problems", type=int, help="problem instances (default 100)")
+    p_data.add_argument("--starts", type=int, help="uniform starts per instance (default 10)")
+    p_data.add_argument("--seed", type=int, default=0, help="seed of the training stream")
+    p_data.add_argument("--refiner", help="default: the refiner that declares itself the "
+                        "default")
+    p_data.add_argument("--out", help="dataset directory (default data/PROBLEM-seedS)")
+    p_data.add_argument("--resume", action="store_true", help="finish an interrupted dataset")
+    p_data.add_argument("--preset", help="a size the problem declares (Problem.presets), "
+                        "e.g. paper: the paper's scale")
+    p_data.add_argument("--max-final-time", type=float,
+                        help="drop solutions with t above this (authors: 12 for two-car)")
+    p_data.add_argument("--problems-per-shard", type=int, default=4)
+    p_data.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a problem setting")
+    p_data.add_argument("--refiner-set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a refiner setting")
+    p_data.add_argument("--json", action="store_true", help="with 'info': JSON output")
+    add_execution_args(p_data)
+    p_data.set_defaults(func=cmd_data, resume_hint="the same command with --resume "
+                        "continues it")
+
+
+def cmd_data(args: argparse.Namespace) -> int:
+    if args.action == "info":
+        return cmd_data_info(args)
+    if args.action is not None or args.path is not None:
+        raise ConfigError("usage: bench data --problem NAME ... or bench data info PATH")
+    if not args.problem:
+        raise ConfigError("bench data needs --problem (see 'bench list')")
+    from bench.running import data
+    from bench.running.registry import create_problem, plugin_class
+
+    problem = create_problem(args.problem, parse_settings(args.set))
+    refiner = plugin_class("refiner", refiner_or_default(args.refiner))(
+        parse_settings(args.refiner_set) or None)
+    sizes = dict(DEFAULT_SIZES)
+    if args.preset:
+        if args.preset not in problem.presets:
+            raise ConfigError(f"no preset '{args.preset}' for problem '{problem.name}'")
+        sizes.update(problem.presets[args.preset])
+    for key in sizes:
+        if getattr(args, key) is not None:
+            sizes[key] = getattr(args, key)
+    try:
+        spec = data.GenerationSpec(
+            problem=problem.name, problem_settings=problem.settings.model_dump(mode="json"),
+            refiner=refiner.name, refiner_settings=refiner.settings.model_dump(mode="json"),
+            seed=args.seed, problems_per_shard=args.problems_per_shard, **sizes)
+    except Exception as err:  # pydantic's ValidationError
+        raise ConfigError(f"invalid dataset settings: {err}") from None
+    out = Path(args.out or f"data/{problem.name}-seed{args.seed}")
+    execution = execution_settings(args)
+    meta = data.prepare(spec, out, resume=args.resume)
+    console = render.console(stderr=True)
+    console.print(f"{problem.name}: {spec.problems} problems x {spec.starts} starts with "
+                  f"{refiner.name} on a {execution.label} -> {out}")
+    started = time.perf_counter()
+    with render.progress_bar(console, "solving", "rate") as bar:
+        task = bar.add_task("solve", total=spec.problems * spec.starts, rate="")
+
+        def on_progress(done: int, total: int, progress: data.Progress) -> None:
+            elapsed = max(time.perf_counter() - started, 1e-9)
+            share = progress.successes / progress.solves if progress.solves else 0.0
+            bar.update(task, completed=done,
+                       rate=f"{progress.solves / elapsed:.1f} solves/s, {share:.0%} succeeded")
+
+        meta = data.generate(spec, out, execution, resume=args.resume,
+                             on_progress=on_progress, meta=meta)
+    console.print(f"{out}: {meta.rows} solves, {meta.kept} kept, statuses {meta.status_counts}")
+    return 0
+
+
+def cmd_data_info(args: argparse.Namespace) -> int:
+    from bench.running import data
+
+    if not args.path:
+        raise ConfigError("usage: bench data info PATH")
+    info = data.summary(Path(args.path))
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    render.print_dataset(info)
+    return 0

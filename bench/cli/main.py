@@ -1,0 +1,84 @@
+"""The ``bench`` command line.
+
+Errors a user can cause (an unknown name, invalid settings, a bad file) print one line on
+stderr and exit with code 2; anything else is our bug and stays a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+from collections.abc import Sequence
+from typing import Any, NoReturn
+
+from bench.cli import data, plugins, run, sample, solve, train
+from bench.errors import BenchError
+
+EXIT_USER_ERROR = 2
+EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report Ctrl-C
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reports a usage error in one line (no usage dump) with exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+        raise SystemExit(EXIT_USER_ERROR)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="bench", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--version", action="store_true", help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", parser_class=_Parser)
+    plugins.register(sub)  # list, describe, describe-refiner
+    solve.register(sub)
+    data.register(sub)
+    run.register_run(sub)
+    train.register(sub)
+    sample.register(sub)
+    run.register_reports(sub)  # plot, leaderboard
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.version:
+        from bench import __version__
+
+        print(f"trajbench {__version__}")
+        return 0
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 0
+    previous = _terminate_as_interrupt()
+    try:
+        return args.func(args)
+    except BenchError as err:
+        sys.stderr.write(f"bench: error: {err}\n")
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        hint = getattr(args, "resume_hint", None)
+        sys.stderr.write("bench: interrupted" + (f"; finished work is kept (written atomically): "
+                                                 f"{hint}" if hint else "") + "\n")
+        return EXIT_INTERRUPTED
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _terminate_as_interrupt() -> Any:
+    """SIGTERM (``kill``, a batch system's time limit) ends a command the way Ctrl-C does:
+    workers stopped, finished work kept, one line. Returns the previous handler."""
+    def _raise(signum: int, frame: Any) -> None:
+        raise KeyboardInterrupt
+
+    try:
+        return signal.signal(signal.SIGTERM, _raise)
+    except ValueError:  # not the main thread (main() called from a thread): leave it
+        return None
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

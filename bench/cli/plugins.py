@@ -1,0 +1,66 @@
+"""``bench list``, ``bench describe`` and ``bench describe-refiner``: what is registered and
+what a problem or a refiner is."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from typing import Any
+
+from bench.cli import render
+from bench.cli.arguments import parse_settings
+
+
+def register(sub: Any) -> None:
+    p_list = sub.add_parser("list", help="registered problems, generators and refiners")
+    p_list.add_argument("--kind", choices=["problem", "generator", "refiner"])
+    p_list.add_argument("--json", action="store_true", help="machine-readable output")
+    p_list.set_defaults(func=cmd_list)
+
+    p_desc = sub.add_parser("describe", help="a problem's formulation")
+    p_desc.add_argument("problem", help="registered problem name (see 'bench list')")
+    p_desc.add_argument("--json", action="store_true", help="machine-readable output")
+    p_desc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a problem setting, e.g. --set horizon=20")
+    p_desc.set_defaults(func=cmd_describe)
+
+    p_dref = sub.add_parser("describe-refiner", help="a refiner's settings and defaults")
+    p_dref.add_argument("refiner", help="registered refiner name (see 'bench list')")
+    p_dref.add_argument("--json", action="store_true", help="machine-readable output")
+    p_dref.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a refiner setting")
+    p_dref.set_defaults(func=cmd_describe_refiner)
+
+
+def cmd_list(args: argparse.Namespace) -> int:
+    from bench.running import registry
+
+    kinds = [args.kind] if args.kind else list(registry.GROUPS)
+    infos = {kind: registry.describe_all(kind) for kind in kinds}
+    if args.json:
+        print(json.dumps({k: [vars(i) for i in v] for k, v in infos.items()}, indent=2))
+        return 0
+    render.print_plugins(infos, registry.GROUPS)
+    return 0
+
+
+def cmd_describe(args: argparse.Namespace) -> int:
+    from bench.running.registry import create_problem
+
+    info = create_problem(args.problem, parse_settings(args.set)).describe()
+    if args.json:
+        print(json.dumps(info, indent=2))
+        return 0
+    render.print_problem(info)
+    return 0
+
+
+def cmd_describe_refiner(args: argparse.Namespace) -> int:
+    from bench.running.registry import plugin_class
+
+    info = plugin_class("refiner", args.refiner)(parse_settings(args.set) or None).describe()
+    if args.json:
+        print(json.dumps(info, indent=2, default=str))
+        return 0
+    render.print_refiner(info)
+    return 0

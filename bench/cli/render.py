@@ -1,0 +1,173 @@
+"""Everything ``bench`` shows with rich: plugin lists, a problem's description, a refiner's
+settings, dataset statistics, the run's tables and the one progress-bar layout every long
+command uses. Commands compute plain data and hand it here; rich is imported only when
+something is shown."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # `bench --help` stays fast: nothing heavy is imported before a command runs
+    from bench.generator import ProgressUpdate
+
+
+def console(stderr: bool = False) -> Any:
+    from rich.console import Console
+
+    return Console(stderr=stderr)
+
+
+def progress_bar(console: Any, label: str, field: str | None = None) -> Any:
+    """A rich Progress: label, bar, done/total, an optional live field, elapsed time and ETA.
+    ``label`` may be "{task.description}", ``field`` a task field name."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    columns = [TextColumn(label), BarColumn(), MofNCompleteColumn()]
+    if field:
+        columns.append(TextColumn(f"{{task.fields[{field}]}}"))
+    columns += [TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
+    return Progress(*columns, console=console, transient=False)
+
+
+def _table(title: str, columns: tuple[str, ...], **options: Any) -> Any:
+    from rich.table import Table
+
+    table = Table(title=title, title_justify="left", **options)
+    for column in columns:
+        table.add_column(column)
+    return table
+
+
+def print_plugins(infos: dict[str, list[Any]], groups: dict[str, str]) -> None:
+    """``bench list``: one table per kind of plugin."""
+    out = console()
+    for kind, rows in infos.items():
+        table = _table(f"{kind}s ({groups[kind]})", ("name", "status", "distribution",
+                                                    "description"))
+        for info in rows:
+            style = {"ok": "green", "broken": "red"}.get(info.status, "yellow")
+            text = info.description if info.status == "ok" else info.reason
+            table.add_row(info.name, f"[{style}]{info.status}[/]",
+                          f"{info.distribution} {info.version}", text)
+        if not rows:
+            table.add_row("-", "-", "-", "none registered")
+        out.print(table)
+
+
+def print_refiner(info: dict[str, Any]) -> None:
+    """``bench describe-refiner``: its description, whether it can run, its settings."""
+    out = console()
+    out.print(f"[bold]{info['name']}[/]: {info['description']}")
+    if info["skip"]:
+        out.print(f"[yellow]not installed[/]: {info['skip']}")
+    table = _table("settings", ("setting", "value", "default", "meaning"))
+    for key, field in info["settings"].items():
+        table.add_row(key, str(field["value"]), str(field["default"]), field["description"])
+    out.print(table)
+
+
+def print_problem(info: dict[str, Any]) -> None:
+    """``bench describe``: layout of x, parameters, constraints, formulation, settings."""
+    out = console()
+    out.print(f"[bold]{info['name']}[/]: {info['description']}")
+    out.print(f"n = {info['n']} decision variables, k = {info['k']} parameters, "
+              f"horizon N = {info['horizon']}")
+    out.print(f"integrator: {info['integrator']}")
+    layout = _table("layout of x", ("block", "indices", "shape", "components", "lower",
+                                    "upper", "meaning"))
+    for b in info["x_layout"]:
+        layout.add_row(b["name"], f"{b['start']}..{b['start'] + b['size'] - 1}",
+                       "x".join(map(str, b["shape"])), ", ".join(b["components"]),
+                       ", ".join(f"{v:g}" for v in b["lower"]),
+                       ", ".join(f"{v:g}" for v in b["upper"]), b["description"])
+    out.print(layout)
+    params = _table("parameters y (sampler ranges)", ("index", "name", "low", "high",
+                                                      "meaning"))
+    for j, p in enumerate(info["params"]):
+        params.add_row(str(j), p["name"], f"{p['low']:g}", f"{p['high']:g}", p["description"])
+    out.print(params)
+    cons = info["constraints"]
+    table = _table(f"constraints: {cons['n_ineq']} inequalities g <= 0, "
+                   f"{cons['n_eq']} equalities h = 0", ("name", "kind", "count", "where",
+                                                        "formula"))
+    for g in cons["groups"]:
+        table.add_row(g["name"], g["kind"], str(g["count"]), g["where"], g["formula"])
+    out.print(table)
+    formulas = _table("formulation in words", ("what", "formula"), show_header=False)
+    for what, text in info["formulas"].items():
+        formulas.add_row(what, text)
+    out.print(formulas)
+    out.print("settings: " + ", ".join(f"{k}={v}" for k, v in info["settings"].items()))
+
+
+def print_dataset(info: dict[str, Any]) -> None:
+    """``bench data info``: counts, statuses, objective and solve-time statistics."""
+    out = console()
+    out.print(f"[bold]{info['path']}[/]: {info['problem']} solved by {info['refiner']}, "
+              f"seed {info['seed']}, {'complete' if info['complete'] else 'INCOMPLETE'}")
+    out.print(f"{info['problems']}/{info['problems_planned']} problems, "
+              f"{info['rows']}/{info['rows_planned']} solves, {info['kept']} kept")
+    out.print("statuses: " + ", ".join(f"{k} {v}" for k, v in info["status_counts"].items()))
+    table = _table("statistics", ("quantity", "mean", "std", "min", "p25", "median", "p75",
+                                  "max"))
+    for label, key in (("objective (kept)", "objective"), ("solve time s", "solve_time_s")):
+        stats = info[key]
+        table.add_row(label, *(f"{stats[c]:.4g}" for c in
+                               ("mean", "std", "min", "p25", "median", "p75", "max")))
+    out.print(table)
+
+
+def print_tables(tables: list[tuple[str, list[str], list[list[str]]]]) -> None:
+    """A run's tables, each under its one-line title."""
+    from rich.console import Console
+
+    # Wide tables read better unwrapped; a narrow terminal scrolls instead of folding cells.
+    out = Console(width=max(Console().width, 170))
+    for title, header, cells in tables:
+        table = _table(title, tuple(header))
+        for row in cells:
+            table.add_row(*row)
+        out.print(table)
+
+
+class TrainBar:
+    """A rich progress bar per task of a training run (the generator says what each event
+    shows, :meth:`bench.generator.TrainableGenerator.progress`).
+
+    The header is printed with the first event, so a run refused before it starts (an
+    existing run directory, say) prints only its one error line.
+    """
+
+    def __init__(self, console: Any, header: str, translate: Any) -> None:
+        self.console, self.header, self.translate = console, header, translate
+        self.progress = progress_bar(console, "{task.description}", "losses")
+        self.tasks: dict[str, Any] = {}
+        self.started = False
+
+    def __enter__(self) -> TrainBar:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        if self.started:
+            self.progress.__exit__(*exc)
+
+    def update(self, event: Any) -> None:
+        if not self.started:
+            self.started = True
+            self.console.print(self.header)
+            self.progress.__enter__()
+        shown: ProgressUpdate | None = self.translate(event)
+        if shown is None:
+            return
+        if shown.task not in self.tasks:
+            self.tasks[shown.task] = self.progress.add_task(shown.task, total=shown.total,
+                                                            losses="")
+        self.progress.update(self.tasks[shown.task], completed=shown.completed,
+                             losses=shown.text)

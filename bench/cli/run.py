@@ -1,0 +1,146 @@
+"""``bench run`` (the benchmark), ``bench plot`` and ``bench leaderboard`` (reports of runs)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from bench.cli import render
+from bench.cli.arguments import (
+    add_execution_args,
+    execution_settings,
+    named_settings,
+    parse_settings,
+)
+from bench.errors import ConfigError
+
+
+def register_run(sub: Any) -> None:
+    p_run = sub.add_parser("run", help="the benchmark: generators x refiners, Tables 1 and 2")
+    p_run.add_argument("--problem")
+    p_run.add_argument("--generator", nargs="+", action="extend",
+                       help="generators (default: every ready one)")
+    p_run.add_argument("--refiner", nargs="+", action="extend",
+                       help="refiners (default: every refiner that declares itself a default; "
+                            "the identity refiner is always run)")
+    p_run.add_argument("--problems", type=int, help="held-out problems M (default 10)")
+    p_run.add_argument("--per-problem", type=int, help="candidates K per problem (default 10)")
+    p_run.add_argument("--seed", type=int, help="held-out stream and sampling seed (default 0)")
+    p_run.add_argument("--seeds", type=int, nargs="+", help="model seeds (one model each)")
+    p_run.add_argument("--config", help="TOML or YAML file with any of these options")
+    p_run.add_argument("--resume", metavar="RUN", help="finish the run in folder RUN")
+    p_run.add_argument("--out", help="folder of runs (default results)")
+    p_run.add_argument("--run-id", help="name of the run folder (default: time and problem)")
+    p_run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                       help="override a problem setting")
+    p_run.add_argument("--generator-set", action="append", default=[],
+                       metavar="NAME.KEY=VALUE", help="a setting of generator NAME, e.g. "
+                       "NAME.steps=50")
+    p_run.add_argument("--refiner-set", action="append", default=[],
+                       metavar="NAME.KEY=VALUE", help="a setting of refiner NAME, e.g. "
+                       "NAME.hessian=limited-memory")
+    p_run.add_argument("--no-plots", action="store_true", help="skip the plots")
+    add_execution_args(p_run)
+    p_run.set_defaults(func=cmd_run, resume_hint="bench run --resume RUN_FOLDER (printed "
+                       "above) continues it")
+
+
+def register_reports(sub: Any) -> None:
+    p_plot = sub.add_parser("plot", help="plots of a finished run")
+    p_plot.add_argument("run", help="run folder, e.g. results/20261213-101500-PROBLEM")
+    p_plot.set_defaults(func=cmd_plot)
+
+    p_lead = sub.add_parser("leaderboard", help="regenerate leaderboards/*.md from runs")
+    p_lead.add_argument("--results", default="results", help="folder of runs")
+    p_lead.add_argument("--run", nargs="+", help="these runs (default: newest per problem)")
+    p_lead.add_argument("--out", default="leaderboards")
+    p_lead.set_defaults(func=cmd_leaderboard)
+
+
+def _config(args: argparse.Namespace) -> tuple[Any, Path | None]:
+    """The run's config (and folder, to resume one) from the options and a config file."""
+    from bench.running import config as run_config
+
+    values: dict[str, Any] = run_config.load_config_file(args.config) if args.config else {}
+    if args.resume:
+        run_dir = Path(args.resume)
+        if not (run_dir / run_config.MANIFEST).is_file():
+            raise ConfigError(f"--resume: {run_dir} is not a benchmark run (no manifest.json)")
+        stored = run_config.Manifest.model_validate_json(
+            (run_dir / run_config.MANIFEST).read_text())
+        return stored.config, run_dir
+    cli = {"problem": args.problem, "generators": args.generator, "refiners": args.refiner,
+           "problems": args.problems, "per_problem": args.per_problem, "seed": args.seed,
+           "seeds": args.seeds, "out": args.out, "run_id": args.run_id}
+    values.update({k: v for k, v in cli.items() if v is not None})
+    if args.set:
+        values["problem_settings"] = {**values.get("problem_settings", {}),
+                                      **parse_settings(args.set)}
+    for key, flag, pairs in (("generator_settings", "--generator-set", args.generator_set),
+                             ("refiner_settings", "--refiner-set", args.refiner_set)):
+        for name, settings in named_settings(pairs, flag).items():
+            values.setdefault(key, {}).setdefault(name, {}).update(settings)
+    if "problem" not in values:
+        raise ConfigError("bench run needs --problem (or 'problem' in --config)")
+    return run_config.make_config(values), None
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from bench.running import runner
+
+    config, run_dir = _config(args)
+    execution = execution_settings(args)
+    console = render.console(stderr=True)
+    command = "bench " + " ".join(sys.argv[1:]) if sys.argv[1:] else "bench run"
+
+    bar = render.progress_bar(console, "refining")
+    task = bar.add_task("refine", total=None)
+
+    def on_start(manifest: Any, folder: Path) -> None:
+        # called once names, settings and the run folder are checked: only then the bar shows
+        skipped = "".join(f"\n  skipped {k}: {v}" for k, v in manifest.skipped_generators.items())
+        console.print(f"run {manifest.run_id}: {config.problem}, {config.problems} problems x "
+                      f"{config.per_problem} samples, generators {', '.join(manifest.generators)}"
+                      f", refiners {', '.join(manifest.config.refiners)} on a "
+                      f"{execution.label} -> {folder}{skipped}")
+        bar.start()
+
+    def on_progress(done: int, total: int) -> None:
+        bar.update(task, completed=done, total=total)
+
+    try:
+        run_dir = runner.run(config, execution, command=command, resume_dir=run_dir,
+                             on_progress=on_progress, on_start=on_start)
+    finally:
+        bar.stop()
+    _report(run_dir, plots=not args.no_plots)
+    return 0
+
+
+def _report(run_dir: Path, plots: bool = True) -> None:
+    """Print the run's tables, write tables.md (and plots) beside its rows."""
+    from bench.reporting.plot import plot_run
+    from bench.reporting.report import run_report, write_tables_md
+
+    report = run_report(run_dir)
+    render.print_tables(report.tables)
+    write_tables_md(report, plot_run(run_dir, report) if plots else [])
+    print(f"rows: {run_dir / 'results.parquet'}; tables: {run_dir / 'tables.md'}")
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from bench.reporting.plot import plot_run
+
+    for file in plot_run(Path(args.run)):
+        print(file)
+    return 0
+
+
+def cmd_leaderboard(args: argparse.Namespace) -> int:
+    from bench.reporting.leaderboard import write_leaderboards
+
+    for file in write_leaderboards(Path(args.results), Path(args.out), runs=args.run):
+        print(file)
+    return 0

@@ -1,0 +1,134 @@
+"""``bench sample``: candidates for held-out problems from a generator, their violation
+summary (the paper's Table 1 figures), optionally written to .npz or .parquet."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.cli import render
+from bench.cli.arguments import parse_settings
+from bench.errors import BenchError, ConfigError
+
+# Options that set the generator setting of the same name (shortcuts for --generator-set).
+SETTING_OPTIONS = ("checkpoint", "sampler", "steps", "guidance_weight", "device")
+
+
+def register(sub: Any) -> None:
+    p_sample = sub.add_parser(
+        "sample", help="draw candidates for held-out problems and summarise their violation")
+    p_sample.add_argument("--problem", required=True, help="registered problem name")
+    p_sample.add_argument("--generator", required=True, help="registered generator name")
+    p_sample.add_argument("--checkpoint", metavar="PATH",
+                          help="a .safetensors checkpoint or a run directory (default: the "
+                               "shipped one)")
+    p_sample.add_argument("--problems", type=int, default=5, help="held-out problems")
+    p_sample.add_argument("--per-problem", type=int, default=10, help="candidates per problem")
+    p_sample.add_argument("--seed", type=int, default=0,
+                          help="draws the held-out problems and the samples")
+    p_sample.add_argument("--out", metavar="FILE", help="write samples to FILE (.npz or "
+                                                       ".parquet)")
+    p_sample.add_argument("--sampler", help="the generator's sampler, e.g. ddim")
+    p_sample.add_argument("--steps", type=int, help="reverse steps (default: all K)")
+    p_sample.add_argument("--guidance-weight", type=float,
+                          help="w of (w + 1) eps(y) - w eps(null); 0 = conditional model")
+    p_sample.add_argument("--device", choices=["auto", "cpu", "cuda"])
+    p_sample.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                          help="a problem setting (default: the checkpoint's)")
+    p_sample.add_argument("--generator-set", action="append", default=[], metavar="KEY=VALUE",
+                          help="a generator setting, e.g. guidance_rescale=0, batch_size=256")
+    p_sample.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p_sample.set_defaults(func=cmd_sample)
+
+
+def cmd_sample(args: argparse.Namespace) -> int:
+    from bench import seeds
+    from bench.running.registry import create_problem, plugin_class
+
+    if args.problems < 1 or args.per_problem < 1:
+        raise ConfigError("--problems and --per-problem must be at least 1")
+    cls = plugin_class("generator", args.generator)
+    values = parse_settings(args.generator_set)
+    for key in SETTING_OPTIONS:
+        if getattr(args, key) is not None:
+            values[key] = getattr(args, key)
+    generator = cls(values or None)
+    problem_settings = parse_settings(args.set)
+    if args.checkpoint and not problem_settings:
+        problem_settings = generator.trained_problem_settings(args.problem) or {}
+    problem = create_problem(args.problem, problem_settings or None)
+    reason = generator.ready(problem)
+    if reason:
+        raise BenchError(reason)
+    if args.out and not Path(args.out).resolve().parent.is_dir():
+        raise BenchError(f"--out: folder {Path(args.out).parent} does not exist")
+    if args.out and Path(args.out).suffix not in (".npz", ".parquet"):
+        raise ConfigError(f"--out must end in .npz or .parquet, got '{args.out}'")
+    y = seeds.held_out_params(problem, args.seed, args.problems)
+    started = time.perf_counter()
+    x = generator.sample(problem, y, args.per_problem, seed=args.seed)
+    seconds = time.perf_counter() - started
+    flat_y = np.repeat(y, args.per_problem, axis=0)
+    violation = np.asarray(problem.violation(x.reshape(-1, problem.n), flat_y))
+    summary = violation_summary(violation, problem.settings.feasibility_tol)
+    info = {"problem": problem.name, "problem_settings": problem.settings.model_dump(mode="json"),
+            "generator": generator.name, "settings": generator.settings.model_dump(mode="json"),
+            "seed": args.seed, "problems": args.problems, "per_problem": args.per_problem,
+            "sample_time_s": seconds, **summary}
+    if args.out:
+        write_samples(Path(args.out), x, y, violation.reshape(x.shape[:2]), info)
+        info["out"] = args.out
+    if args.json:
+        print(json.dumps(info))
+        return 0
+    how = generator.sampling_note()
+    render.console().print(
+        f"{problem.name}: {x.shape[0] * x.shape[1]} samples ({args.problems} held-out problems "
+        f"x {args.per_problem}) from {generator.name}{f' ({how})' if how else ''} in "
+        f"{seconds:.2f} s: V mean {summary['mean']:.4g} ± {summary['std']:.4g}, 25% quantile "
+        f"{summary['p25']:.4g}, feasible {summary['feasible_per_mille']:.1f}‰ "
+        f"(V < {problem.settings.feasibility_tol:g})"
+        + (f"; wrote {args.out}" if args.out else ""))
+    return 0
+
+
+def violation_summary(violation: np.ndarray, tol: float) -> dict[str, float]:
+    """Mean, std, 25% quantile and feasible ratio (per mille, V < tol): the paper's Table 1."""
+    v = np.asarray(violation, dtype=float).reshape(-1)
+    finite = v[np.isfinite(v)]
+    return {"mean": float(np.mean(v)), "std": float(np.std(v)),
+            "p25": float(np.quantile(finite, 0.25)) if finite.size else math.inf,
+            "feasible_per_mille": 1e3 * float(np.mean(v < tol))}
+
+
+def write_samples(path: Path, x: np.ndarray, y: np.ndarray, violation: np.ndarray,
+                  info: dict[str, Any]) -> None:
+    """x (m, per, n), y (m, k) and V (m, per) to .npz or .parquet, atomically."""
+    from bench.io import write_atomic
+
+    if path.suffix == ".npz":
+        buffer = io.BytesIO()
+        np.savez(buffer, x=x, y=y, violation=violation, info=np.array(json.dumps(info)))
+        write_atomic(path, buffer.getvalue())
+        return
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from bench.running.columns import fixed_size_list
+
+    m, per, n = x.shape
+    table = pa.table({
+        "problem_index": np.repeat(np.arange(m), per), "candidate": np.tile(np.arange(per), m),
+        "y": fixed_size_list(np.repeat(y, per, axis=0), y.shape[1]), "x": fixed_size_list(x, n),
+        "violation": violation.reshape(-1)})
+    table = table.replace_schema_metadata({"trajbench": json.dumps(info)})
+    buffer = pa.BufferOutputStream()
+    pq.write_table(table, buffer)
+    write_atomic(path, buffer.getvalue().to_pybytes())

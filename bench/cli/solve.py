@@ -1,0 +1,76 @@
+"""``bench solve``: one held-out instance, one start from a generator, refined."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from bench.cli import render
+from bench.cli.arguments import parse_settings, refiner_or_default
+
+
+def register(sub: Any) -> None:
+    p_solve = sub.add_parser("solve", help="refine one start on one seeded problem instance")
+    p_solve.add_argument("--problem", required=True)
+    p_solve.add_argument("--seed", type=int, default=0, help="draws the instance and the start")
+    p_solve.add_argument("--refiner", help="default: the refiner that declares itself the "
+                         "default")
+    p_solve.add_argument("--init", help="generator giving the start (default: the generator "
+                         "that declares itself the default)")
+    p_solve.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p_solve.add_argument("--plot", metavar="PNG", help="draw start and result")
+    p_solve.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                         help="override a problem setting")
+    p_solve.add_argument("--refiner-set", action="append", default=[], metavar="KEY=VALUE",
+                         help="override a refiner setting, e.g. hessian=limited-memory")
+    p_solve.set_defaults(func=cmd_solve)
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    from bench import seeds
+    from bench.errors import BenchError
+    from bench.running.registry import create_problem, default_name, plugin_class
+
+    problem = create_problem(args.problem, parse_settings(args.set))
+    refiner_name = refiner_or_default(args.refiner)
+    refiner = plugin_class("refiner", refiner_name)(parse_settings(args.refiner_set) or None)
+    reason = refiner.skip()
+    if reason:
+        raise BenchError(f"refiner '{refiner_name}' is not installed: {reason}")
+    init = args.init or default_name("generator", "--init")
+    generator = plugin_class("generator", init)()
+    if args.plot and not Path(args.plot).resolve().parent.is_dir():
+        raise BenchError(f"--plot: folder {Path(args.plot).parent} does not exist")
+    y = seeds.held_out_params(problem, args.seed, 1)
+    x0 = generator.sample(problem, y, 1, seed=args.seed)[0, 0]
+    result = refiner.refine(problem, y[0], x0)
+    report = {
+        "problem": problem.name, "seed": args.seed, "init": init, "refiner": refiner.name,
+        "y": y[0].tolist(), "x0": x0.tolist(), "x": result.x.tolist(),
+        "status": result.status, "success": result.success, "message": result.message,
+        "objective": result.objective, "violation": result.violation,
+        "violation_x0": float(problem.violation(x0[None], y[0])[0]),
+        "solve_time_s": result.solve_time_s, "setup_time_s": result.setup_time_s,
+        "iterations": result.iterations,
+    }
+    if args.plot:
+        from bench.reporting.plot import plot_trajectories
+
+        plot_trajectories(problem, y[0], [(f"{init} start", x0),
+                                          (f"{refiner.name}: {result.status}", result.x)],
+                          args.plot, title=f"{problem.name}, seed {args.seed}")
+    if args.json:
+        print(json.dumps(report))
+        return 0
+    colour = "green" if result.success else "red"
+    render.console().print(
+        f"{problem.name} seed {args.seed}: {init} start (V = {report['violation_x0']:.4g})"
+        f" -> {refiner.name} [{colour}]{result.status}[/] ({result.message}); "
+        f"success {result.success}; J = {result.objective:.6g}, V = {result.violation:.3g}; "
+        f"{result.iterations} iterations in {1e3 * result.solve_time_s:.1f} ms "
+        f"(setup {1e3 * result.setup_time_s:.0f} ms)"
+        + (f"; plot: {args.plot}" if args.plot else "")
+    )
+    return 0

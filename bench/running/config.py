@@ -1,0 +1,110 @@
+"""A benchmark run's configuration (what a user writes) and manifest (what the run stores)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from bench.errors import ConfigError
+from bench.settings import validation_message
+
+MANIFEST = "manifest.json"
+RESULTS = "results.parquet"
+
+
+class RunConfig(BaseModel):
+    """Everything a run needs; a TOML/YAML config file holds the same fields."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    problem: str
+    problem_settings: dict[str, Any] = Field(default_factory=dict)
+    generators: list[str] | None = Field(
+        None, description="None: every registered generator that is ready.")
+    generator_settings: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    refiners: list[str] | None = Field(
+        None, description="None: every refiner that declares itself a default. The identity "
+        "refiner (raw candidates) is always run, first.")
+    refiner_settings: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    problems: int = Field(10, ge=1, description="Held-out instances M.")
+    per_problem: int = Field(10, ge=1, description="Candidates K per instance and generator.")
+    seed: int = Field(0, description="Seed of the held-out stream and of sampling.")
+    seeds: list[int] | None = Field(
+        None, description="Model seeds: one trained model per seed (each generator picks the "
+        "model of a seed itself, Generator.for_model_seed); confidence intervals then run "
+        "across models.")
+    time_limit_grace_s: float = Field(
+        5.0, ge=0.0, description="A refine call running this long past its refiner's own "
+        "time limit is stopped and recorded as time_limit.")
+    out: str = Field("results", description="Folder that holds one folder per run.")
+    run_id: str | None = None
+
+    @property
+    def model_seeds(self) -> list[int]:
+        return self.seeds if self.seeds else [self.seed]
+
+
+class Manifest(BaseModel):
+    """manifest.json of a run."""
+
+    config: RunConfig
+    run_id: str
+    command: str
+    generators: list[str]
+    skipped_generators: dict[str, str]
+    versions: dict[str, str]
+    machine: dict[str, str]
+    git_commit: str
+    started: str
+    finished: str | None = None
+    rows: int = 0
+    wall_s: float = 0.0
+
+
+def run_refiners(requested: list[str] | None) -> list[str]:
+    """The refiners a run uses: the identity refiner first (its rows are the raw candidates),
+    then ``requested`` in order without repeats, or every default refiner if None."""
+    from bench.running.registry import declaring
+
+    identity = declaring("refiner", "identity", inherited=True)[:1]
+    chosen = declaring("refiner", "default") if requested is None else requested
+    return identity + [r for r in dict.fromkeys(chosen) if r not in identity]
+
+
+def load_config_file(path: str) -> dict[str, Any]:
+    """A TOML or YAML config file as a dict (validated later by RunConfig)."""
+    file = Path(path)
+    if not file.is_file():
+        raise ConfigError(f"config file {path} does not exist")
+    text = file.read_text()
+    try:
+        if file.suffix == ".toml":
+            import tomllib
+
+            return tomllib.loads(text)
+        if file.suffix in (".yaml", ".yml"):
+            try:
+                import yaml
+            except ModuleNotFoundError:
+                raise ConfigError("YAML configs need PyYAML: pip install pyyaml") from None
+            loaded = yaml.safe_load(text)
+            if not isinstance(loaded, dict):
+                raise ConfigError(f"{path}: expected a mapping at the top level")
+            return loaded
+    except ConfigError:
+        raise
+    except Exception as err:  # tomllib.TOMLDecodeError, yaml.YAMLError
+        raise ConfigError(f"{path}: {str(err).splitlines()[0]}") from None
+    raise ConfigError(f"{path}: config files are .toml or .yaml")
+
+
+def make_config(values: dict[str, Any]) -> RunConfig:
+    """A validated RunConfig with its refiners resolved (:func:`run_refiners`), as a run's
+    manifest stores it."""
+    try:
+        config = RunConfig(**values)
+    except ValidationError as err:
+        raise ConfigError(f"invalid run config: {validation_message(err)}") from None
+    return config.model_copy(update={"refiners": run_refiners(config.refiners)})

@@ -1,0 +1,55 @@
+"""Where a number came from: library versions, the machine, the git commit. Recorded in every
+dataset's metadata, run manifest and checkpoint, and printed in every leaderboard header."""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+from pathlib import Path
+
+from bench import __version__
+
+
+def library_versions() -> dict[str, str]:
+    """Versions that matter for reproducing a number."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"trajbench": __version__, "python": platform.python_version()}
+    for name in ("numpy", "torch", "casadi", "osqp", "pyarrow", "drake"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            continue
+    return out
+
+
+def machine_info() -> dict[str, str]:
+    info = {"platform": platform.platform(), "processor": platform.processor() or "",
+            "cpus": str(os.cpu_count())}
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                info["cpu"] = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    try:
+        import torch
+
+        info["gpu"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"
+    except Exception:  # torch without a working CUDA runtime
+        info["gpu"] = "none"
+    return info
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).resolve().parent, timeout=5, check=False)
+        dirty = subprocess.run(["git", "status", "--porcelain"], capture_output=True, text=True,
+                               cwd=Path(__file__).resolve().parent, timeout=5, check=False)
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    commit = out.stdout.strip() or "unknown"
+    return commit + ("+dirty" if dirty.stdout.strip() else "")

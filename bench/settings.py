@@ -1,0 +1,39 @@
+"""Settings of a plugin from what a user wrote, or one clear error naming the plugin. Shared by
+problems, generators and refiners."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+from pydantic import BaseModel, ValidationError
+
+from bench.errors import ConfigError
+
+
+def coerce_settings(model: type[BaseModel], settings: Any, kind: str, name: str) -> Any:
+    """``settings`` (None, a mapping, or an instance) as a validated ``model``; one clear
+    ConfigError naming the plugin otherwise. Shared by problems, generators and refiners."""
+    if settings is None:
+        return model()
+    if isinstance(settings, Mapping):
+        try:
+            return model(**settings)
+        except ValidationError as err:
+            raise ConfigError(
+                f"invalid settings for {kind} '{name}': {validation_message(err)}"
+            ) from None
+    if not isinstance(settings, model):
+        raise ConfigError(f"settings for {kind} '{name}' must be {model.__name__}, "
+                          f"got {type(settings).__name__}")
+    return settings
+
+
+def validation_message(err: ValidationError) -> str:
+    """pydantic's errors as one line: ``field: message; field: message``."""
+    parts = []
+    for item in err.errors():
+        where = ".".join(str(p) for p in item["loc"])
+        message = item["msg"].removeprefix("Value error, ")
+        parts.append(f"{where}: {message}" if where else message)
+    return "; ".join(parts)
