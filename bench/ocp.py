@@ -87,12 +87,13 @@ class OptimalControlProblem(Problem):
         """c_N(s_N; y) <= 0, imposed at the final node."""
 
     @abc.abstractmethod
-    def path_constraint_info(self) -> list[tuple[str, str]]:
-        """(name, formula in words) of each path inequality, in order."""
+    def path_constraint_info(self) -> list[tuple[str, ...]]:
+        """(name, formula in words) of each path inequality, in order; a third entry names
+        the family the tables group it under (default: its name)."""
 
     @abc.abstractmethod
-    def terminal_constraint_info(self) -> list[tuple[str, str]]:
-        """(name, formula in words) of each terminal inequality, in order."""
+    def terminal_constraint_info(self) -> list[tuple[str, ...]]:
+        """(name, formula in words[, family]) of each terminal inequality, in order."""
 
     def cost(self, t: Any, s_final: Sequence[Any], y: Sequence[Any], ops: Ops) -> Any:
         """J; minimum final time unless a subclass says otherwise."""
@@ -136,13 +137,17 @@ class OptimalControlProblem(Problem):
         ]
 
     def constraint_groups(self) -> list[ConstraintGroup]:
+        """Path groups then terminal groups, from the ``*_constraint_info`` entries (each
+        ``(name, formula)`` or ``(name, formula, family)``)."""
         nodes = self.horizon + 1
-        path = [ConstraintGroup(name=name, kind="ineq", count=nodes,
-                                where=f"every node 0..{self.horizon}", formula=formula)
-                for name, formula in self.path_constraint_info()]
-        terminal = [ConstraintGroup(name=name, kind="ineq", count=1,
-                                    where=f"final node {self.horizon}", formula=formula)
-                    for name, formula in self.terminal_constraint_info()]
+        path = [ConstraintGroup(name=info[0], kind="ineq", count=nodes,
+                                where=f"every node 0..{self.horizon}", formula=info[1],
+                                family=info[2] if len(info) > 2 else "")
+                for info in self.path_constraint_info()]
+        terminal = [ConstraintGroup(name=info[0], kind="ineq", count=1,
+                                    where=f"final node {self.horizon}", formula=info[1],
+                                    family=info[2] if len(info) > 2 else "")
+                    for info in self.terminal_constraint_info()]
         return path + terminal
 
     # ---- the step function F --------------------------------------------------------------

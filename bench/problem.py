@@ -23,7 +23,7 @@ from functools import cached_property
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from bench.backend import (
     Ops,
@@ -89,13 +89,24 @@ class XBlock(BaseModel):
 
 
 class ConstraintGroup(BaseModel):
-    """A named family of constraints, as ``bench describe`` prints it."""
+    """A named group of constraints, as ``bench describe`` prints it.
+
+    ``family`` gathers groups for the tables (e.g. the four obstacle groups of tabletop are
+    the family ``obstacles``); it defaults to the group's own name.
+    """
 
     name: str
     kind: Literal["ineq", "eq"]
     count: int
     where: str
     formula: str
+    family: str = ""
+
+    @model_validator(mode="after")
+    def _family_defaults_to_name(self) -> ConstraintGroup:
+        if not self.family:
+            self.family = self.name
+        return self
 
 
 @dataclass(frozen=True)
@@ -305,6 +316,31 @@ class Problem(abc.ABC):
     def is_feasible(self, x: Any, y: Any) -> Any:
         """V(x, y) < feasibility_tol, shape (B,)."""
         return self.violation(x, y) < self.settings.feasibility_tol
+
+    def constraint_families(self) -> list[str]:
+        """The families of :meth:`constraint_groups`, in order of first appearance."""
+        return list(dict.fromkeys(g.family for g in self.constraint_groups()))
+
+    def violation_by_family(self, x: np.ndarray, y: np.ndarray) -> dict[str, np.ndarray]:
+        """Each constraint family's share of V(x, y), per candidate: {family: (B,)}.
+
+        The inequality groups of :meth:`constraint_groups` follow the columns of g in order,
+        the equality groups those of h; the families' values add up to V. A candidate with a
+        non-finite entry has +inf in every family.
+        """
+        x = np.asarray(x, dtype=float)
+        y = np.asarray(y, dtype=float)
+        _, ineq, eq = self.evaluate(x, y)
+        parts = {"ineq": np.maximum(ineq - self.settings.violation_relax, 0.0),
+                 "eq": np.abs(eq)}
+        start = {"ineq": 0, "eq": 0}
+        out = {family: np.zeros(len(x)) for family in self.constraint_families()}
+        for group in self.constraint_groups():
+            first = start[group.kind]
+            out[group.family] += parts[group.kind][:, first:first + group.count].sum(axis=1)
+            start[group.kind] += group.count
+        finite = np.isfinite(x).all(axis=1) & np.isfinite(y.reshape(-1, self.k)).all(axis=1)
+        return {family: np.where(finite & ~np.isnan(v), v, math.inf) for family, v in out.items()}
 
     def _evaluate_torch(self, x: torch.Tensor, y: torch.Tensor) -> tuple[Any, Any, Any]:
         batch = x.shape[0]

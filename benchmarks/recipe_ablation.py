@@ -92,7 +92,7 @@ def score(problem: Any, model: Any, sampling: dict[str, Any], problems: int,
           per_problem: int) -> dict[str, float]:
     """Held-out figures of one model on the validation stream."""
     from bench import seeds
-    from generators.diffusion.evaluation import VALIDATION_STREAM, violation_by_group
+    from generators.diffusion.evaluation import VALIDATION_STREAM
     from generators.diffusion.settings import DiffusionSettings
 
     y = seeds.params(problem, VALIDATION_STREAM, 0, range(problems))
@@ -102,12 +102,13 @@ def score(problem: Any, model: Any, sampling: dict[str, Any], problems: int,
     flat_x, flat_y = x.reshape(-1, problem.n), np.repeat(y, per_problem, axis=0)
     v = np.asarray(problem.violation(flat_x, flat_y), float)
     tol = problem.settings.feasibility_tol
-    groups = violation_by_group(problem, flat_x, flat_y)
+    groups = problem.violation_by_family(flat_x, flat_y)
     goal = np.all([g < tol for name, g in groups.items() if "goal" in name], axis=0)
     out = {"v_mean": float(v.mean()), "v_q25": float(np.quantile(v, 0.25)),
            "v_median": float(np.median(v)), "feasible_permille": 1e3 * float(np.mean(v < tol)),
            "goal_satisfied": float(goal.mean()),
-           "sample_ms_per_candidate": 1e3 * sample_s / len(flat_x)}
+           "sample_ms_per_candidate": 1e3 * sample_s / len(flat_x),
+           **{f"V {name}": float(g.mean()) for name, g in groups.items()}}
     if problem.name == "tabletop":
         final = problem.rollout(flat_x, flat_y)[:, -1, :2]
         nearest = CORNERS[np.argmin(((final[:, None] - CORNERS) ** 2).sum(-1), axis=1)]
@@ -136,8 +137,10 @@ def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
         model = generator.model(problem)
         scores = {name: score(problem, model, sampling, job["problems"], job["per_problem"])
                   for name, sampling in job["samplings"].items()}
+    final = model.meta.history[-1]
+    buckets = {f"k {b.k_low}-{b.k_high}": b.x0_error for b in final.buckets}
     return {"variant": job["variant"], "seed": job["seed"], "rows": len(dataset.x),
-            "train_s": train_s, "scores": scores}
+            "train_s": train_s, "scores": scores, "x0_error_by_noise": buckets}
 
 
 def summary(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -192,11 +195,19 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--generator", default="ddpm")
     parser.add_argument("--json", metavar="FILE", help="write every result here")
+    parser.add_argument("--extra", action="append", default=[], metavar="NAME=JSON",
+                        help="an ad hoc training variant, e.g. 'steps 12000={\"train\": "
+                             "{\"steps\": 12000}}'")
     args = parser.parse_args()
+    for item in args.extra:
+        name, _, change = item.partition("=")
+        TRAINING_VARIANTS[name] = json.loads(change)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     base = merged(BASE, {"generator": args.generator})
     datasets = {base["data"]: args.data, "1000x1": args.data, "100x10": args.small_data}
     chosen = args.variants or list(TRAINING_VARIANTS)
+    chosen += [item.partition("=")[0] for item in args.extra if item.partition("=")[0]
+               not in chosen]
     jobs = []
     for variant in chosen:
         recipe = merged(base, TRAINING_VARIANTS[variant])
@@ -214,7 +225,8 @@ def main() -> int:
             results.append(result)
             print(f"done {result['variant']} seed {result['seed']} "
                   f"({result['train_s'] / 60:.1f} min): "
-                  f"{json.dumps(result['scores']['base'])}", flush=True)
+                  f"{json.dumps(result['scores']['base'])}; x0 error by noise level "
+                  f"{json.dumps(result['x0_error_by_noise'])}", flush=True)
     rows = summary(results)
     print(f"\n{args.problem}: {len(jobs)} trainings in {(time.perf_counter() - started) / 60:.0f}"
           f" min; figures on {args.problems} validation problems x {args.per_problem} samples "

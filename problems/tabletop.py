@@ -133,10 +133,10 @@ class Tabletop(OptimalControlProblem):
         gx, gy = self._goal(y)
         return [(s[0] - gx) ** 2 + (s[1] - gy) ** 2 - self.settings.goal_radius**2]
 
-    def path_constraint_info(self) -> list[tuple[str, str]]:
+    def path_constraint_info(self) -> list[tuple[str, ...]]:
         r = self.settings.effector_radius
-        return [(f"obstacle {i + 1}", f"({r:g} + r{i + 1})^2 - |p_i - c{i + 1}|^2 <= 0")
-                for i in range(N_OBSTACLES)]
+        return [(f"obstacle {i + 1}", f"({r:g} + r{i + 1})^2 - |p_i - c{i + 1}|^2 <= 0",
+                 "obstacles") for i in range(N_OBSTACLES)]
 
-    def terminal_constraint_info(self) -> list[tuple[str, str]]:
-        return [("goal", f"|p_N - g|^2 - {self.settings.goal_radius:g}^2 <= 0")]
+    def terminal_constraint_info(self) -> list[tuple[str, ...]]:
+        return [("goal", f"|p_N - g|^2 - {self.settings.goal_radius:g}^2 <= 0", "goal")]

@@ -128,18 +128,19 @@ class TwoCar(OptimalControlProblem):
             out.append((s[4 * car] - gx) ** 2 + (s[4 * car + 1] - gy) ** 2 - r**2)
         return out
 
-    def path_constraint_info(self) -> list[tuple[str, str]]:
+    def path_constraint_info(self) -> list[tuple[str, ...]]:
         st = self.settings
         rows = [(f"car {c + 1} / obstacle {j + 1}",
-                 f"({st.car_radius:g} + r{j + 1})^2 - |p{c + 1}_i - c{j + 1}|^2 <= 0")
-                for c in range(N_CARS) for j in range(N_OBSTACLES)]
-        rows.append(("car-car", f"(2 * {st.car_radius:g})^2 - |p1_i - p2_i|^2 <= 0 (same node)"))
+                 f"({st.car_radius:g} + r{j + 1})^2 - |p{c + 1}_i - c{j + 1}|^2 <= 0",
+                 "obstacles") for c in range(N_CARS) for j in range(N_OBSTACLES)]
+        rows.append(("car-car", f"(2 * {st.car_radius:g})^2 - |p1_i - p2_i|^2 <= 0 (same node)",
+                     "car-car"))
         for c in range(N_CARS):
-            rows += [(f"car {c + 1} speed max", f"v{c + 1}_i - {st.v_max:g} <= 0"),
-                     (f"car {c + 1} speed min", f"-v{c + 1}_i - {st.v_max:g} <= 0")]
+            rows += [(f"car {c + 1} speed max", f"v{c + 1}_i - {st.v_max:g} <= 0", "speed"),
+                     (f"car {c + 1} speed min", f"-v{c + 1}_i - {st.v_max:g} <= 0", "speed")]
         return rows
 
-    def terminal_constraint_info(self) -> list[tuple[str, str]]:
+    def terminal_constraint_info(self) -> list[tuple[str, ...]]:
         r = self.settings.goal_radius
-        return [(f"car {c + 1} goal", f"|p{c + 1}_N - goal{c + 1}|^2 - {r:g}^2 <= 0")
+        return [(f"car {c + 1} goal", f"|p{c + 1}_N - goal{c + 1}|^2 - {r:g}^2 <= 0", "goal")
                 for c in range(N_CARS)]

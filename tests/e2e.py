@@ -140,8 +140,8 @@ def refine_stored_candidates(run_dir: Path, generator: str, noise_scale: float,
                         refiner="ipopt", refiner_settings={}, grace=5.0, instance=i,
                         generator=generator, seed=config.seed, model_seed=0)
         result = refine_part(job, y[i], x0)
-        parts.append(_part_table(run_dir.name, problem.name, (0, generator, "ipopt", i), y[i],
-                                 x0, result["rows"]))
+        parts.append(_part_table(run_dir.name, problem, (0, generator, "ipopt", i), y[i],
+                                 x0, result["rows"], sample_time_s=0.0))
     rows = tables.Rows.from_table(pa.concat_tables(parts))
     (row,) = tables.table2(rows, [generator], ["none", "ipopt"])
     return {k: float(row[k]) for k in TABLE2}

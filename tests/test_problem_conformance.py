@@ -37,6 +37,21 @@ def test_dimensions_are_consistent(problem):
     )
 
 
+def test_violation_by_family_adds_up_to_v(problem):
+    """The families the tables split V by cover every constraint once and sum to V; a
+    non-finite candidate is +inf in every family."""
+    rng = np.random.default_rng(3)
+    y = problem.sample_params(rng, 6)
+    x = _candidates(problem, rng, 6, spread=1.5)
+    x[0, -1] = np.nan
+    by_family = problem.violation_by_family(x, y)
+    assert list(by_family) == problem.constraint_families()
+    assert set(problem.constraint_families()) == {g.family for g in problem.constraint_groups()}
+    total = sum(by_family.values())
+    assert np.all(np.isinf(total[0])) and all(np.isinf(v[0]) for v in by_family.values())
+    np.testing.assert_allclose(total[1:], problem.violation(x, y)[1:], rtol=1e-9, atol=1e-12)
+
+
 def test_sampler_is_seeded_and_in_range(problem):
     a = problem.sample_params(np.random.default_rng(7), 25)
     b = problem.sample_params(np.random.default_rng(7), 25)

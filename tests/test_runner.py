@@ -28,7 +28,7 @@ TINY = ["--problem", "tabletop", "--set", "horizon=20", "--generator", "uniform"
 
 def _rows(run_dir: Path) -> list[tuple]:
     table = pq.read_table(run_dir / "results.parquet").drop_columns(
-        ["run_id", "solve_time_s", "setup_time_s"])
+        ["run_id", "solve_time_s", "setup_time_s", "sample_time_s"])
     return sorted(zip(*[table[c].to_pylist() for c in table.column_names], strict=True),
                   key=lambda r: json.dumps(r[:6], default=str))
 
@@ -182,22 +182,48 @@ def test_config_file_with_cli_override(tmp_path):
 GOLDEN_TABLE1 = """\
 ### Table 1: constraint violation V before refinement (feasible when V < 0.001; per mille)
 
-| rank | generator | samples | V mean +- std | V 25% quantile | feasible (per mille) | feasible 95% CI (problems) | feasible across models | non-finite |
-| --- | --- | --- | --- | --- | --- | --- | --- | --- |
-| 1 | good | 4 | 0.50 +- 0.50 | 0.00 | 500.0 | [500.0, 500.0] | - | 0 |
-| 2 | bad | 4 | inf +- - | 2.00 | 0.0 | [0.0, 0.0] | - | 1 |
+| rank | generator | samples | V mean +- std | V 25% quantile | feasible (per mille) | feasible 95% CI (problems) | feasible across models | non-finite | sampling ms / candidate |
+| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
+| 1 | good | 4 | 0.50 +- 0.50 | 0.00 | 500.0 | [500.0, 500.0] | - | 0 | 2.50 |
+| 2 | bad | 4 | inf +- - | 2.00 | 0.0 | [0.0, 0.0] | - | 1 | - |
+
+### Table 1b: V before refinement by constraint family: mean V (share of samples where the family holds, V < 0.001)
+
+| generator | goal | obstacles |
+| --- | --- | --- |
+| good | 0.25 (75.0%) | 0.25 (75.0%) |
+| bad | inf (0.0%) | inf (25.0%) |
 """
 
 
 def test_markdown_layout_is_stable():
+    v = np.array([0, 1, 0, 1, 2, 2, 3, np.inf])
+    goal = np.array([0, 1, 0, 0, 1, 1, 3, np.inf])
     rows = tables.Rows(
         model_seed=np.zeros(8, int), instance=np.array([0, 0, 1, 1] * 2),
         generator=np.array(["good"] * 4 + ["bad"] * 4), refiner=np.array(["none"] * 8),
-        sample=np.array([0, 1] * 4), v_before=np.array([0, 1, 0, 1, 2, 2, 3, np.inf]),
+        sample=np.array([0, 1] * 4), v_before=v,
         success=np.array([1, 0, 1, 0, 0, 0, 0, 0], bool), solve_time_s=np.zeros(8),
-        iterations=np.zeros(8, int), objective=np.full(8, np.nan))
+        iterations=np.zeros(8, int), objective=np.full(8, np.nan),
+        sample_time_s=np.array([2e-3, 3e-3, 2e-3, 3e-3] + [np.nan] * 4),
+        families={"goal": goal, "obstacles": np.array([0, 0, 0, 1, 1, 1, 0, np.inf])})
     built = tables.all_tables(rows, ["bad", "good"], ["none"], 1e-3)
     assert tables.render_markdown(built) == GOLDEN_TABLE1
+
+
+def test_rows_split_v_by_constraint_family_and_time_the_sampling(uninterrupted):
+    """Every row carries V before refinement per family (they add up to v_before) and the
+    sampling time per candidate; Table 1b and the time columns come from them."""
+    table = pq.read_table(uninterrupted / "results.parquet")
+    families = [c for c in table.column_names if c.startswith("v_before:")]
+    assert families == ["v_before:obstacles", "v_before:goal"]
+    total = sum(np.asarray(table[c].to_numpy()) for c in families)
+    np.testing.assert_allclose(total, table["v_before"].to_numpy(), rtol=1e-9)
+    seconds = table["sample_time_s"].to_numpy()
+    assert np.all(seconds > 0) and np.all(np.isfinite(seconds))
+    text = (uninterrupted / "tables.md").read_text()
+    assert "### Table 1b:" in text and "| uniform |" in text
+    assert "median sampling + solve" in text
 
 
 def test_leaderboard_and_plots_from_a_run(uninterrupted, tmp_path):

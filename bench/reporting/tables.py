@@ -4,10 +4,13 @@ Every number here is computed from ``results.parquet``; nothing is stored twice.
 
 * Table 1 (before refinement, per generator, from the identity refiner's rows): V mean +- std,
   25% quantile, feasible ratio in per mille (V < feasibility tolerance), with a 95% bootstrap
-  interval over test problems.
+  interval over test problems, and what a candidate cost to draw.
+* Table 1b: V before refinement per constraint family (``Problem.constraint_families``), and
+  how often each family holds, so a reader sees which constraint a generator misses.
 * Table 2 (per generator x refiner, the identity refiner left out): solve success ratio, solve
   time mean +- std, 25% quantile and median over all attempts, with a 95% bootstrap interval
-  of the success ratio.
+  of the success ratio, and the median of sampling + solve time (what a warm start costs in
+  all, as the authors' follow-up, arXiv 2403.05571, reports it).
 * Beyond the paper: best-of-K success (at least one of the K candidates of an instance
   refines successfully), objective gap to the best solution found for the same instance by any
   generator and refiner of the run, distinct local optima per instance, and, with several model
@@ -18,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cache
 from typing import Any
 
@@ -33,7 +36,8 @@ _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8
 
 
 COLUMNS = ("model_seed", "instance", "generator", "refiner", "sample", "v_before", "success",
-           "solve_time_s", "iterations", "objective")
+           "solve_time_s", "iterations", "objective", "sample_time_s")
+FAMILY_PREFIX = "v_before:"  # columns of V before refinement per constraint family
 
 
 @cache
@@ -64,21 +68,30 @@ class Rows:
     solve_time_s: np.ndarray
     iterations: np.ndarray
     objective: np.ndarray
+    sample_time_s: np.ndarray | None = None  # NaN where a run predates the column
     raw: np.ndarray | None = None
+    families: dict[str, np.ndarray] = field(default_factory=dict)  # V before, per family
 
     def __post_init__(self) -> None:
         if self.raw is None:
             self.raw = raw_rows(self.refiner)
+        if self.sample_time_s is None:
+            self.sample_time_s = np.full(len(self.instance), np.nan)
 
     @classmethod
     def from_table(cls, table: Any) -> Rows:
         def col(name: str) -> np.ndarray:
             return np.asarray(table[name].to_numpy(zero_copy_only=False))
 
-        return cls(**{name: col(name) for name in COLUMNS})
+        present = set(table.column_names)
+        families = {name.removeprefix(FAMILY_PREFIX): col(name) for name in table.column_names
+                    if name.startswith(FAMILY_PREFIX)}
+        return cls(**{name: col(name) for name in COLUMNS if name in present},
+                   families=families)
 
     def where(self, mask: np.ndarray) -> Rows:
-        return Rows(**{k: getattr(self, k)[mask] for k in (*COLUMNS, "raw")})
+        return Rows(**{k: getattr(self, k)[mask] for k in (*COLUMNS, "raw")},
+                    families={k: v[mask] for k, v in self.families.items()})
 
     def __len__(self) -> int:
         return len(self.instance)
@@ -145,11 +158,34 @@ def table1(rows: Rows, generators: list[str], tol: float) -> list[dict[str, Any]
             "feasible_permille": feasible_permille(tol)(r),
             "feasible_ci": bootstrap_ci(r, feasible_permille(tol)),
             "feasible_models": across_models(r, feasible_permille(tol)),
+            "sample_ms": _mean_or_nan(1e3 * r.sample_time_s),
         })
     out.sort(key=lambda d: (-d["feasible_permille"], d["v_q25"]))
     for rank, row in enumerate(out, 1):
         row["rank"] = rank
     return out
+
+
+def _mean_or_nan(values: np.ndarray) -> float:
+    values = values[np.isfinite(values)]
+    return float(values.mean()) if values.size else math.nan
+
+
+def table1_families(rows: Rows, generators: list[str],
+                    tol: float) -> tuple[list[str], list[dict[str, Any]]]:
+    """(families, one row per generator): mean V before refinement of each constraint family
+    and the share of candidates where it holds (its V below ``tol``)."""
+    raw = rows.where(rows.raw)
+    families = list(raw.families)
+    out = []
+    for name in generators:
+        r = raw.where(raw.generator == name)
+        if not len(r) or not families:
+            continue
+        out.append({"generator": name, **{
+            family: (float(np.mean(r.families[family])),
+                     float(np.mean(r.families[family] < tol))) for family in families}})
+    return families, out
 
 
 def _optima_count(objectives: np.ndarray) -> int:
@@ -176,6 +212,7 @@ def table2(rows: Rows, generators: list[str], refiners: list[str]) -> list[dict[
             if not len(r):
                 continue
             times = _finite_stats(r.solve_time_s)
+            total = _finite_stats(r.sample_time_s + r.solve_time_s)
             ok = r.where(r.success)
             gaps = [(j - best[ms, i]) / abs(best[ms, i])
                     for ms, i, j in zip(ok.model_seed, ok.instance, ok.objective, strict=True)]
@@ -193,6 +230,7 @@ def table2(rows: Rows, generators: list[str], refiners: list[str]) -> list[dict[
                 "time_mean": times["mean"], "time_std": times["std"],
                 "time_q25": times["q25"], "time_median": times["median"],
                 "iterations_median": float(np.median(r.iterations)),
+                "with_sampling_median": total["median"],
                 "best_of_k": float(best_of_k),
                 "gap_mean": float(np.mean(gaps)) if gaps else math.nan,
                 "at_best": float(np.mean(np.asarray(gaps) <= OPTIMUM_RTOL)) if gaps else math.nan,
@@ -226,12 +264,15 @@ TABLE1_TITLE = ("Table 1: constraint violation V before refinement "
                 "(feasible when V < {tol:g}; per mille)")
 TABLE1_HEADER = ["rank", "generator", "samples", "V mean +- std", "V 25% quantile",
                  "feasible (per mille)", "feasible 95% CI (problems)",
-                 "feasible across models", "non-finite"]
+                 "feasible across models", "non-finite", "sampling ms / candidate"]
+TABLE1B_TITLE = ("Table 1b: V before refinement by constraint family: mean V (share of "
+                 "samples where the family holds, V < {tol:g})")
 TABLE2_TITLE = ("Table 2: refinement success and solve time in seconds "
                 "(all attempts; success = solver converged and V < {tol:g})")
 TABLE2_HEADER = ["rank", "generator", "refiner", "samples", "success %",
                  "success 95% CI (problems)", "success across models", "time mean +- std",
-                 "time 25% quantile", "time median", "median iterations"]
+                 "time 25% quantile", "time median", "median iterations",
+                 "median sampling + solve"]
 TABLE3_TITLE = ("Table 3: beyond the paper: best-of-K success, objective gap to the best "
                 "solution found per problem, distinct local optima per problem")
 TABLE3_HEADER = ["generator", "refiner", "best-of-K success %", "mean objective gap %",
@@ -242,7 +283,13 @@ def table1_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
     return [[str(r["rank"]), r["generator"], str(r["samples"]),
              f"{_f(r['v_mean'])} +- {_f(r['v_std'])}", _f(r["v_q25"]),
              _f(r["feasible_permille"], 1), _ci(r["feasible_ci"]),
-             _models(r["feasible_models"]), str(r["nonfinite"])] for r in rows]
+             _models(r["feasible_models"]), str(r["nonfinite"]), _f(r["sample_ms"], 2)]
+            for r in rows]
+
+
+def table1_family_cells(families: list[str], rows: list[dict[str, Any]]) -> list[list[str]]:
+    return [[r["generator"], *(f"{_f(r[f][0])} ({_f(100 * r[f][1], 1)}%)" for f in families)]
+            for r in rows]
 
 
 def table2_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
@@ -254,7 +301,8 @@ def table2_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
              _models(None if r["success_models"] is None else
                      (100 * r["success_models"][0], 100 * r["success_models"][1])),
              f"{_f(r['time_mean'], 3)} +- {_f(r['time_std'], 3)}", _f(r["time_q25"], 3),
-             _f(r["time_median"], 3), _f(r["iterations_median"], 0)] for r in rows]
+             _f(r["time_median"], 3), _f(r["iterations_median"], 0),
+             _f(r["with_sampling_median"], 3)] for r in rows]
 
 
 def table3_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
@@ -279,6 +327,10 @@ def all_tables(rows: Rows, generators: list[str], refiners: list[str],
     t1 = table1(rows, generators, tol)
     t2 = table2(rows, generators, refiners)
     out = [(TABLE1_TITLE.format(tol=tol), TABLE1_HEADER, table1_cells(t1))]
+    families, by_family = table1_families(rows, [r["generator"] for r in t1], tol)
+    if by_family:
+        out.append((TABLE1B_TITLE.format(tol=tol), ["generator", *families],
+                    table1_family_cells(families, by_family)))
     if t2:
         out.append((TABLE2_TITLE.format(tol=tol), TABLE2_HEADER, table2_cells(t2)))
         out.append((TABLE3_TITLE, TABLE3_HEADER, table3_cells(t2)))

@@ -7,6 +7,10 @@ included, so the raw candidates go through the same path), and writes one row pe
 with a manifest. Work is written in parts as it finishes (atomically), so a killed run
 resumes with ``--resume RUN`` without redoing finished parts. Every table, leaderboard and
 plot is derived from the rows (:mod:`bench.reporting`).
+
+Besides the refiner's outcome, each row carries what the candidate cost to draw
+(``sample_time_s``: the generator's wall time for its instance over K) and its violation before
+refinement per constraint family (``v_before:FAMILY``, summing to ``v_before``).
 """
 
 from __future__ import annotations
@@ -40,6 +44,10 @@ def _part_name(model_seed: int, generator: str, refiner: str, instance: int) -> 
 
 def _candidate_file(run_dir: Path, model_seed: int, generator: str) -> Path:
     return run_dir / "candidates" / f"s{model_seed}-{generator}.npy"
+
+
+def _time_file(run_dir: Path, model_seed: int, generator: str) -> Path:
+    return run_dir / "candidates" / f"s{model_seed}-{generator}-seconds.npy"
 
 
 def _generators(config: RunConfig,
@@ -117,9 +125,11 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
         on_start(manifest, run_dir)
     started = time.perf_counter()
     y = seeds.held_out_params(problem, config.seed, config.problems)
-    candidates = {(ms, name): _candidates(run_dir, problem, gen, y, config, ms, name)
-                  for name, per_seed in generators.items()
-                  for ms, gen in zip(config.model_seeds, per_seed, strict=True)}
+    drawn = {(ms, name): _candidates(run_dir, problem, gen, y, config, ms, name)
+             for name, per_seed in generators.items()
+             for ms, gen in zip(config.model_seeds, per_seed, strict=True)}
+    candidates = {key: x for key, (x, _) in drawn.items()}
+    sample_seconds = {key: seconds for key, (_, seconds) in drawn.items()}
     keys: list[PartKey] = [(ms, name, refiner, i) for (ms, name) in candidates
                            for refiner in config.refiners or [] for i in range(config.problems)]
     todo = [k for k in keys if not (run_dir / "parts" / _part_name(*k)).exists()]
@@ -140,8 +150,8 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
     def write_part(key: PartKey, result: dict[str, Any]) -> None:
         nonlocal done
         ms, name, _, i = key
-        table = _part_table(run_dir.name, problem.name, key, y[i], candidates[ms, name][i],
-                            result["rows"])
+        table = _part_table(run_dir.name, problem, key, y[i], candidates[ms, name][i],
+                            result["rows"], sample_seconds[ms, name][i] / config.per_problem)
         write_table_atomic(run_dir / "parts" / _part_name(*key), table)
         done += config.per_problem
         if on_progress:
@@ -158,33 +168,44 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
 
 
 def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.ndarray,
-                config: RunConfig, model_seed: int, name: str) -> np.ndarray:
-    """K candidates per instance, (M, K, n); sampled once and kept with the run.
+                config: RunConfig, model_seed: int,
+                name: str) -> tuple[np.ndarray, np.ndarray]:
+    """K candidates per instance, (M, K, n), and the seconds each instance's K took, (M,);
+    sampled once and kept with the run (a run from before the timing was kept has NaN).
 
     ``Generator.sample`` checks the shape of what a plugin returns."""
-    file = _candidate_file(run_dir, model_seed, name)
+    file, time_file = _candidate_file(run_dir, model_seed, name), _time_file(run_dir,
+                                                                              model_seed, name)
     if file.exists():
         stored = np.load(file, allow_pickle=False)
         if stored.shape == (config.problems, config.per_problem, problem.n):
-            return stored
+            seconds = (np.load(time_file, allow_pickle=False) if time_file.exists()
+                       else np.full(config.problems, np.nan))
+            return stored, seconds
     out = np.empty((config.problems, config.per_problem, problem.n))
+    seconds = np.empty(config.problems)
     for i in range(config.problems):
         # one seed per (instance, generator, seed): any instance's candidates can be redrawn
         seed = seeds.derived_seed(i, name, config.seed, model_seed)
+        started = time.perf_counter()
         out[i] = generator.sample(problem, y[i:i + 1], config.per_problem, seed)[0]
+        seconds[i] = time.perf_counter() - started
+    save_npy_atomic(time_file, seconds)
     save_npy_atomic(file, out)
-    return out
+    return out, seconds
 
 
-def _part_table(run_id: str, problem: str, key: PartKey, y: np.ndarray,
-                candidates: np.ndarray, rows: list[dict[str, Any]]) -> Any:
+def _part_table(run_id: str, problem: Problem, key: PartKey, y: np.ndarray,
+                candidates: np.ndarray, rows: list[dict[str, Any]],
+                sample_time_s: float) -> Any:
     import pyarrow as pa
 
     model_seed, generator, refiner, instance = key
     n = candidates.shape[1]
     count = len(rows)
+    families = problem.violation_by_family(candidates, np.tile(y, (count, 1)))
     columns = {
-        "run_id": [run_id] * count, "problem": [problem] * count,
+        "run_id": [run_id] * count, "problem": [problem.name] * count,
         "model_seed": [model_seed] * count, "instance": [instance] * count,
         "generator": [generator] * count, "refiner": [refiner] * count,
         "sample": [r["sample"] for r in rows], "row_seed": [r["row_seed"] for r in rows],
@@ -196,6 +217,8 @@ def _part_table(run_id: str, problem: str, key: PartKey, y: np.ndarray,
         "iterations": [int(r["iterations"]) for r in rows],
         "objective": [float(r["objective"]) for r in rows],
         "v_after": [float(r["v_after"]) for r in rows],
+        "sample_time_s": [float(sample_time_s)] * count,
+        **{f"v_before:{family}": values.astype(float) for family, values in families.items()},
     }
     table = pa.table(columns)
     table = table.append_column("y", fixed_size_list(np.tile(y, (count, 1)), len(y)))

@@ -60,8 +60,8 @@ class HeldOutCheck(BaseModel):
     v_mean: float
     v_median: float
     feasible_permille: float
-    v_by_group: dict[str, float] = {}  # mean V of each constraint group
-    satisfied_by_group: dict[str, float] = {}  # share of samples with that group's V < tol
+    v_by_family: dict[str, float] = {}  # mean V of each constraint family
+    satisfied_by_family: dict[str, float] = {}  # share of samples with that family's V < tol
 
 
 class Evaluation(BaseModel):

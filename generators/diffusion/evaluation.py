@@ -6,7 +6,7 @@ its condition before any benchmark is run.
   x_0 error is comparable across prediction types and shows where the condition is learnt.
 * A held-out check: candidates for fixed problems of a validation stream (disjoint from the
   training and test streams, so model selection never sees a test problem), scored by the
-  problem's V, in total and per constraint group.
+  problem's V, in total and per constraint family.
 """
 
 from __future__ import annotations
@@ -47,25 +47,6 @@ def noise_buckets(t: torch.Tensor, loss: torch.Tensor, x0_error: torch.Tensor,
     return out
 
 
-def violation_by_group(problem: Problem, x: np.ndarray, y: np.ndarray) -> dict[str, np.ndarray]:
-    """Each constraint group's share of V(x, y), per candidate: {group name: (B,)}.
-
-    Groups are :meth:`Problem.constraint_groups`, whose inequality groups follow the columns
-    of g in order and whose equality groups follow the columns of h; their sum is V.
-    """
-    _, ineq, eq = problem.evaluate(np.asarray(x, float), np.asarray(y, float))
-    relax = problem.settings.violation_relax
-    parts = {"ineq": np.maximum(ineq - relax, 0.0), "eq": np.abs(eq)}
-    columns = {"ineq": 0, "eq": 0}
-    out: dict[str, np.ndarray] = {}
-    for group in problem.constraint_groups():
-        start = columns[group.kind]
-        block = parts[group.kind][:, start:start + group.count]
-        columns[group.kind] += group.count
-        out[group.name] = out.get(group.name, 0.0) + block.sum(axis=1)
-    return out
-
-
 class HeldOutSet:
     """``problems`` fixed validation-stream problems and ``samples`` candidates for each."""
 
@@ -81,13 +62,10 @@ class HeldOutSet:
         flat_y = np.repeat(self.y, self.samples, axis=0)
         v = np.asarray(problem.violation(flat_x, flat_y), float)
         tol = problem.settings.feasibility_tol
-        finite = np.isfinite(flat_x).all(axis=1)
-        groups = violation_by_group(problem, np.where(finite[:, None], flat_x, 0.0), flat_y)
+        families = problem.violation_by_family(flat_x, flat_y)
         return HeldOutCheck(
             problems=len(self.y), samples=self.samples,
             v_mean=float(np.mean(v)), v_median=float(np.median(v)),
             feasible_permille=1e3 * float(np.mean(v < tol)),
-            v_by_group={name: float(np.mean(np.where(finite, g, math.inf)))
-                        for name, g in groups.items()},
-            satisfied_by_group={name: float(np.mean(finite & (g < tol)))
-                                for name, g in groups.items()})
+            v_by_family={name: float(np.mean(g)) for name, g in families.items()},
+            satisfied_by_family={name: float(np.mean(g < tol)) for name, g in families.items()})

@@ -114,8 +114,9 @@ class TrainSettings(_Frozen):
                                 "validation; the best-validation checkpoint is kept.")
     seed: int = Field(0, ge=0, description="Seeds the split, the network's initial weights, the "
                       "batch order and the noise.")
-    checkpoint_every: int = Field(1, ge=1, description="Validate and checkpoint every this "
-                                  "many epochs (and after the last).")
+    checkpoint_every: int | None = Field(
+        None, ge=1, description="Evaluate and checkpoint every this many epochs (and after "
+        "the last step); None: 20 times over the run, evenly spaced.")
     weights_dtype: Literal["float32", "float16"] = Field(
         "float16", description="How the best checkpoint stores the EMA weights; float16 "
         "halves the file (for shipping); sampling always computes in float32.")

@@ -418,6 +418,7 @@ class Trainer:
         best = min((self._score(e) for e in history if e.epoch == best_epoch), default=None)
         per_epoch = -(-len(self.train_rows) // s.batch_size)
         total, epochs = planned_steps(s, per_epoch)
+        every = s.checkpoint_every or max(1, epochs // 20)
         while step < total:
             generator = torch.Generator(self.device).manual_seed(seed_of(s.seed, _EPOCH, epoch))
             order = torch.randperm(len(self.train_rows), generator=generator,
@@ -436,7 +437,7 @@ class Trainer:
                                                *(sums / count), best_val_loss=_nan(best),
                                                step_total=step, steps_total=total))
             epoch += 1
-            if epoch % s.checkpoint_every and step < total:
+            if epoch % every and step < total:
                 continue
             evaluation = self.evaluate(epoch, step, lr_at(step - 1, total, s))
             history.append(evaluation)
