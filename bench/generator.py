@@ -122,7 +122,7 @@ class TrainSummary:
     best_epoch: int | None  # the epoch of the kept model
     validation_loss: float | None  # the kept model's validation loss
     parameters: int  # trainable parameters of the network
-
+    notes: tuple[str, ...] = ()  # further lines for the user, e.g. a held-out check
 
 @dataclass(frozen=True)
 class ProgressUpdate:
@@ -163,6 +163,12 @@ class TrainableGenerator(Generator):
     def describe_training(cls, settings: BaseModel) -> str:
         """A few words on a training run of ``settings`` for ``bench train``'s header."""
         return ""
+
+    @classmethod
+    def training_figures(cls, run_dir: Path) -> list[Path]:
+        """Figures of the training run in ``run_dir`` (``bench plot RUN_DIR``), if this
+        generator made it; by default none."""
+        return []
 
     @classmethod
     def progress(cls, event: Any) -> ProgressUpdate | None:

@@ -126,8 +126,26 @@ class DDPMGenerator(TrainableGenerator):
     # ---- training and checkpoints ----------------------------------------------------------
     @classmethod
     def describe_training(cls, settings: Any) -> str:
-        return (f"{settings.network.kind} network, {settings.epochs} epochs, batch "
-                f"{settings.batch_size}")
+        length = (f"{settings.steps} steps" if settings.steps is not None
+                  else f"{settings.epochs} epochs")
+        return (f"{settings.network.kind} network predicting "
+                f"{settings.schedule.prediction_type}, {length}, batch {settings.batch_size}, "
+                f"lr {settings.lr:g} {settings.lr_schedule}")
+
+    @classmethod
+    def training_figures(cls, run_dir: Path) -> list[Path]:
+        """Validation by noise level and the held-out check over the run (from the last
+        checkpoint's history), if ``run_dir`` is a training run of this plugin."""
+        from generators.diffusion import checkpoint, training
+        from generators.diffusion.figures import training_figure
+
+        last = Path(run_dir) / training.LAST
+        if not last.is_file():
+            return []
+        meta = checkpoint.read_meta(last)
+        if meta.generator != cls.name:
+            return []
+        return [training_figure(meta, Path(run_dir) / "plots" / "training.png")]
 
     @classmethod
     def progress(cls, event: TrainProgress) -> ProgressUpdate:
@@ -138,9 +156,11 @@ class DDPMGenerator(TrainableGenerator):
         if not math.isnan(event.l_vio) and event.l_vio:
             text += f"  L_vio {event.l_vio:.3g}  V/mu_GT {event.ratio:.3g}"
         if not math.isnan(event.best_val_loss):
-            text += f"  best val {event.best_val_loss:.4f}"
-        return ProgressUpdate("training", (event.epoch - 1) * event.steps + event.step,
-                              event.epochs * event.steps, text)
+            text += f"  best {event.best_val_loss:.4g}"
+        if not math.isnan(event.held_out_v):
+            text += (f"  held-out V {event.held_out_v:.3g}, feasible "
+                     f"{event.held_out_feasible:.0f}‰")
+        return ProgressUpdate("training", event.step_total, event.steps_total, text)
 
     def train(self, problem: Problem, dataset: Any, settings: Any, out: Path,
               resume: bool = False, on_progress: Callable[[Any], None] | None = None,
@@ -155,8 +175,20 @@ class DDPMGenerator(TrainableGenerator):
         self._models[_problem_key(problem)] = model
         best = Path(out) / training.BEST
         meta = checkpoint.read_meta(best)
-        return TrainSummary(checkpoint=best, epochs=settings.epochs, best_epoch=meta.best_epoch,
-                            validation_loss=meta.best_val_loss, parameters=meta.parameters)
+        kept = next((e for e in meta.history if e.epoch == meta.best_epoch), None)
+        notes = []
+        if kept is not None and kept.held_out is not None:
+            held = kept.held_out
+            families = ", ".join(f"{name} {100 * share:.0f}%"
+                                 for name, share in held.satisfied_by_family.items())
+            notes.append(f"held-out check of the kept model ({held.problems} validation "
+                         f"problems x {held.samples}): V mean {held.v_mean:.4g}, median "
+                         f"{held.v_median:.4g}, feasible {held.feasible_permille:.1f}‰; "
+                         f"constraint families holding: {families}")
+        notes.append(f"figures: bench plot {out}")
+        return TrainSummary(checkpoint=best, epochs=meta.epochs_done,
+                            best_epoch=meta.best_epoch, validation_loss=meta.best_val_loss,
+                            parameters=meta.parameters, notes=tuple(notes))
 
     def save(self, problem: Problem, path: Path) -> None:
         """Write the model held for ``problem`` (its EMA weights) to ``path``."""

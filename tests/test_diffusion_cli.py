@@ -28,7 +28,8 @@ def one_line_error(result: subprocess.CompletedProcess[str]) -> str:
 
 TRAIN = ("--epochs", "2", "--device", "cpu", "--seed", "1", "--train-set", "batch_size=16",
          "--train-set", "mu_gt_draws=4", "--train-set", "mu_gt_grid=3",
-         "--train-set", "network.mlp_dims=[32,32,64]", "--train-set", "network.groups=4")
+         "--train-set", "network.mlp_dims=[32,32,64]", "--train-set", "network.groups=4",
+         "--train-set", "held_out_problems=3", "--train-set", "held_out_steps=5")
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +41,24 @@ def run_dir(tmp_path_factory) -> Path:
     assert result.returncode == 0, result.stderr
     assert "best checkpoint:" in result.stderr and "L_diff" in result.stderr
     assert "L_vio" in result.stderr
+    assert "held-out check of the kept model (3 validation problems" in result.stderr
     return out
+
+
+def test_a_training_run_records_and_plots_what_it_measured(run_dir):
+    """Every checkpoint's evaluation (validation per noise level, the held-out check by
+    constraint family) is in the metadata, and `bench plot RUN` draws it."""
+    meta = json.loads((run_dir / "last.json").read_text())
+    assert meta["schedule"]["prediction_type"] in ("epsilon", "sample", "v_prediction")
+    last = meta["history"][-1]
+    assert [b["k_low"] for b in last["buckets"]] == [1, 101, 201, 301, 401]
+    assert set(last["held_out"]["v_by_family"]) == {"obstacles", "goal"}
+    assert last["held_out"]["samples"] == 4 and last["held_out"]["problems"] == 3
+    result = bench("plot", str(run_dir))
+    assert result.returncode == 0, result.stderr
+    assert (run_dir / "plots" / "training.png").read_bytes()[:4] == b"\x89PNG"
+    line = one_line_error(bench("plot", str(run_dir.parent)))
+    assert "neither a benchmark run" in line
 
 
 def test_train_then_sample_writes_samples_and_a_summary(run_dir, tmp_path):

@@ -14,7 +14,7 @@ from bench.cli.arguments import (
     named_settings,
     parse_settings,
 )
-from bench.errors import ConfigError
+from bench.errors import BenchError, ConfigError
 
 
 def register_run(sub: Any) -> None:
@@ -131,11 +131,37 @@ def _report(run_dir: Path, plots: bool = True) -> None:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
+    """A benchmark run's plots, or a training run's (asked of every trainable generator)."""
     from bench.reporting.plot import plot_run
+    from bench.running.config import MANIFEST
 
-    for file in plot_run(Path(args.run)):
+    run = Path(args.run)
+    if (run / MANIFEST).is_file() or not run.is_dir():
+        files = plot_run(run)
+    else:
+        files = _training_figures(run)
+        if not files:
+            raise BenchError(f"{run} is neither a benchmark run (no {MANIFEST}) nor a training "
+                             "run of a registered generator")
+    for file in files:
         print(file)
     return 0
+
+
+def _training_figures(run: Path) -> list[Path]:
+    from bench.generator import TrainableGenerator
+    from bench.running.registry import names, plugin_class
+
+    for name in names("generator"):
+        try:
+            cls = plugin_class("generator", name)
+        except BenchError:  # a broken plugin draws nothing; `bench list` says why
+            continue
+        if issubclass(cls, TrainableGenerator):
+            files = cls.training_figures(run)
+            if files:
+                return files
+    return []
 
 
 def cmd_leaderboard(args: argparse.Namespace) -> int:

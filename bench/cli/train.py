@@ -92,6 +92,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     console.print(f"best checkpoint: {summary.checkpoint} (epoch {summary.best_epoch} of "
                   f"{summary.epochs}, validation loss {loss}, {summary.parameters:,} "
                   "parameters)")
+    for note in summary.notes:
+        console.print(note)
     console.print(f"sample with: bench sample --problem {problem.name} --generator {cls.name} "
                   f"--checkpoint {summary.checkpoint}")
     return 0

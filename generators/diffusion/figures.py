@@ -1,18 +1,25 @@
-"""Figures of the diffusion plugin that a run's plots include (``bench plot``, leaderboards).
+"""Figures of the diffusion plugin: what a benchmark run's plots include (``bench plot``,
+leaderboards) and what ``bench plot`` draws for a training run.
 
-Fig. 2 of Li et al.: the ground-truth violation mu_GT of eq. (8) over the diffusion step k,
-for the run's successful refined solutions, with the schedule the models use
-(:class:`generators.diffusion.schedule.NoiseSchedule`).
+* Fig. 2 of Li et al.: the ground-truth violation mu_GT of eq. (8) over the diffusion step k,
+  for the run's successful refined solutions, with the schedule the models use
+  (:class:`generators.diffusion.schedule.NoiseSchedule`).
+* A training run's history: validation error of the predicted x_0 per noise level, and the
+  held-out check's V and feasible ratio, over the optimiser steps.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bench.io import save_figure_atomic
 from bench.problem import Problem
+
+if TYPE_CHECKING:
+    from generators.diffusion.checkpoint import CheckpointMeta
 
 
 def mu_gt_figure(problem: Problem, solutions: np.ndarray, y: np.ndarray, path: Path,
@@ -65,4 +72,53 @@ def mu_gt_figure(problem: Problem, solutions: np.ndarray, y: np.ndarray, path: P
     ax.set_ylabel("ground-truth violation mu_GT")
     used = min(max_solutions, len(solutions))
     ax.set_title(f"{problem.name}: mu_GT over {used} solutions x {draws} draws", fontsize=9)
+    return save_figure_atomic(fig, path)
+
+
+def training_figure(meta: CheckpointMeta, path: Path) -> Path:
+    """Three panels over the optimiser steps of a run: validation x_0 error per noise bucket,
+    the held-out check's V mean and median, its feasible ratio and constraint families."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    history = meta.history
+    steps = [e.step for e in history]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
+    ax = axes[0]
+    if history and history[0].buckets:
+        for j, bucket in enumerate(history[0].buckets):
+            ax.plot(steps, [e.buckets[j].x0_error for e in history], "-o", ms=3,
+                    label=f"k {bucket.k_low}-{bucket.k_high}")
+        ax.set_yscale("log")
+        ax.legend(fontsize=7)
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel("validation MSE of predicted x_0")
+    held = [(e.step, e.held_out) for e in history if e.held_out is not None]
+    ax = axes[1]
+    if held:
+        ax.plot([s for s, _ in held], [h.v_mean for _, h in held], "-o", ms=3, label="V mean")
+        ax.plot([s for s, _ in held], [h.v_median for _, h in held], "-o", ms=3,
+                label="V median")
+        ax.set_yscale("log")
+        ax.legend(fontsize=7)
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel("held-out V (validation problems)")
+    ax = axes[2]
+    if held:
+        ax.plot([s for s, _ in held], [h.feasible_permille / 10 for _, h in held], "-o",
+                ms=3, color="black", label="feasible (%)")
+        for family in held[0][1].satisfied_by_family:
+            ax.plot([s for s, _ in held], [100 * h.satisfied_by_family.get(family, np.nan)
+                                           for _, h in held], "--", label=f"{family} holds")
+        ax.set_ylim(-2, 102)
+        ax.legend(fontsize=7)
+    ax.set_xlabel("optimiser step")
+    ax.set_ylabel("share of held-out samples (%)")
+    fig.suptitle(f"{meta.problem}: {meta.generator} training, "
+                 f"{meta.schedule.prediction_type} prediction, best at epoch {meta.best_epoch}",
+                 fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
     return save_figure_atomic(fig, path)
