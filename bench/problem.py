@@ -91,8 +91,8 @@ class XBlock(BaseModel):
 class ConstraintGroup(BaseModel):
     """A named group of constraints, as ``bench describe`` prints it.
 
-    ``family`` gathers groups for the tables (e.g. the four obstacle groups of tabletop are
-    the family ``obstacles``); it defaults to the group's own name.
+    ``family`` gathers groups for the tables (e.g. one group per obstacle, all in the family
+    ``obstacles``); it defaults to the group's own name.
     """
 
     name: str

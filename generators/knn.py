@@ -1,0 +1,115 @@
+"""``knn``: the classic warm-start baseline: the solutions of the nearest training problems.
+
+For a held-out y, training problems are ranked by the Euclidean distance of their parameters,
+each entry scaled to [0, 1] by the problem's own parameter ranges (``Problem.param_space``), so
+no entry dominates by its units. Candidate j of y is a solution of the j-th nearest training
+problem (distinct neighbours per candidate; after every problem of the dataset has been used,
+the ranking starts again). ``pick`` chooses which of a neighbour's solutions (the lowest
+objective, or one at random), ``jitter`` optionally adds Gaussian noise in units of each
+entry's box span, clipped back into the box. No network, no training: any ``bench data``
+dataset of the same problem and problem settings will do.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from bench.errors import BenchError
+from bench.generator import Generator, GeneratorSettings
+from bench.problem import Problem
+
+
+class KnnSettings(GeneratorSettings):
+    data: str | None = Field(None, description="A `bench data` dataset of the same problem "
+                             "and problem settings, whose solutions are the candidates.")
+    pick: Literal["best", "random"] = Field(
+        "best", description="Which solution of a neighbour: its lowest objective, or one at "
+        "random (seeded).")
+    jitter: float = Field(0.0, ge=0.0, le=1.0, allow_inf_nan=False,
+                          description="Standard deviation of Gaussian noise added to each "
+                          "entry, as a fraction of its box span; 0: the solutions as stored.")
+
+
+@dataclass
+class _Library:
+    """A dataset's kept solutions grouped by training problem."""
+
+    y_scaled: np.ndarray  # (P, k) each problem's parameters in [0, 1]
+    solutions: list[np.ndarray]  # per problem: its solutions (S_p, n), best objective first
+
+
+class KnnGenerator(Generator):
+    """Solutions of the training problems nearest in normalised y (no learning)."""
+
+    name = "knn"
+    description = "Solutions of the nearest training problems (normalised y): warm-start baseline"
+    Settings = KnnSettings
+    settings: KnnSettings
+
+    def __init__(self, settings: KnnSettings | dict[str, Any] | None = None) -> None:
+        super().__init__(settings)
+        self._libraries: dict[str, _Library] = {}
+
+    def ready(self, problem: Problem) -> str | None:
+        try:
+            self._library(problem)
+        except BenchError as err:
+            return str(err)
+        return None
+
+    def _library(self, problem: Problem) -> _Library:
+        key = f"{problem.name}:{problem.settings.model_dump_json()}"
+        if key in self._libraries:
+            return self._libraries[key]
+        if self.settings.data is None:
+            raise BenchError(f"knn needs a dataset of {problem.name}: pass data=PATH (make one "
+                             f"with: bench data --problem {problem.name})")
+        from bench.running.data import load_dataset
+
+        dataset = load_dataset(Path(self.settings.data), problem)
+        low, high = _param_ranges(problem)
+        order = np.lexsort((dataset.objective, dataset.problem_index))
+        index = dataset.problem_index[order]
+        starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]])
+        groups = np.split(order, starts[1:])
+        library = _Library(
+            y_scaled=np.stack([(dataset.y[g[0]] - low) / (high - low) for g in groups]),
+            solutions=[dataset.x[g] for g in groups])
+        self._libraries[key] = library
+        return library
+
+    def neighbours(self, problem: Problem, y: np.ndarray) -> np.ndarray:
+        """Training problems by distance to each row of y: indices, shape (m, P)."""
+        library = self._library(problem)
+        low, high = _param_ranges(problem)
+        scaled = (np.asarray(y, float) - low) / (high - low)
+        distance = ((scaled[:, None, :] - library.y_scaled[None]) ** 2).sum(axis=-1)
+        return np.argsort(distance, axis=1, kind="stable")
+
+    def _sample(self, problem: Problem, y: np.ndarray, per_problem: int,
+                rng: np.random.Generator) -> np.ndarray:
+        library = self._library(problem)
+        ranked = self.neighbours(problem, y)
+        out = np.empty((len(y), per_problem, problem.n))
+        for i in range(len(y)):
+            for j in range(per_problem):
+                solutions = library.solutions[ranked[i, j % ranked.shape[1]]]
+                pick = 0 if self.settings.pick == "best" else rng.integers(len(solutions))
+                out[i, j] = solutions[pick]
+        if self.settings.jitter > 0:
+            lower, upper = problem.bounds()
+            out = problem.clip(out + self.settings.jitter * (upper - lower)
+                               * rng.standard_normal(out.shape))
+        return out
+
+
+def _param_ranges(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    specs = problem.param_space()
+    low = np.array([p.low for p in specs], float)
+    high = np.array([p.high for p in specs], float)
+    return low, np.where(high > low, high, low + 1.0)

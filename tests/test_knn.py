@@ -1,0 +1,122 @@
+"""``knn``: the nearest training problems' solutions, on a hand-made dataset whose answers are
+known, and one clear line for a dataset that does not fit."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench.errors import BenchError
+from bench.io import write_atomic, write_table_atomic
+from bench.running import data
+from bench.running.registry import create_problem, plugin_class
+from tests.conftest import run_bench
+
+SETTINGS = {"horizon": 10}
+
+
+def hand_made_dataset(out: Path, problem, ys: np.ndarray, solutions: list[list[tuple]]) -> Path:
+    """A dataset directory with the given problem parameters and (objective, x fill value)
+    solutions per problem, written the way `bench data` writes one."""
+    spec = data.GenerationSpec(problem=problem.name,
+                               problem_settings=problem.settings.model_dump(mode="json"),
+                               refiner="ipopt", refiner_settings={}, seed=0, problems=len(ys),
+                               starts=max(len(s) for s in solutions), problems_per_shard=len(ys))
+    columns: dict[str, list] = {key: [] for key in (
+        "problem_index", "start", "y", "x", "status", "success", "kept", "objective",
+        "violation", "solve_time_s", "iterations")}
+    for index, (y, rows) in enumerate(zip(ys, solutions, strict=True)):
+        for start, (objective, fill) in enumerate(rows):
+            for key, value in (("problem_index", index), ("start", start), ("y", y),
+                               ("x", np.full(problem.n, fill)), ("status", "converged"),
+                               ("success", True), ("kept", True), ("objective", objective),
+                               ("violation", 0.0), ("solve_time_s", 0.01), ("iterations", 5)):
+                columns[key].append(value)
+    out.mkdir(parents=True)
+    table = data._to_table({key: np.asarray(value) for key, value in columns.items()})
+    write_table_atomic(out / data.shard_name(0, len(ys)), table)
+    meta = data.DatasetMeta(spec=spec, versions={}, created="now", complete=True,
+                            rows=table.num_rows, kept=table.num_rows)
+    write_atomic(out / data.METADATA, meta.model_dump_json().encode())
+    return out
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return create_problem("tabletop", SETTINGS)
+
+
+@pytest.fixture(scope="module")
+def dataset(problem, tmp_path_factory) -> tuple[Path, np.ndarray]:
+    ys = problem.sample_params(np.random.default_rng(0), 5)
+    # problem p's solutions: x filled with p + 0.1 (objective 2) and p + 0.2 (objective 1)
+    solutions = [[(2.0, p + 0.1), (1.0, p + 0.2)] for p in range(5)]
+    return hand_made_dataset(tmp_path_factory.mktemp("knn") / "data", problem, ys,
+                             solutions), ys
+
+
+def test_candidates_are_the_nearest_problems_best_solutions(problem, dataset):
+    path, ys = dataset
+    generator = plugin_class("generator", "knn")({"data": str(path)})
+    assert generator.ready(problem) is None
+    query = ys[[3, 1]] + 1e-3  # next to training problems 3 and 1
+    ranked = generator.neighbours(problem, query)
+    assert ranked[0, 0] == 3 and ranked[1, 0] == 1
+    low = np.array([p.low for p in problem.param_space()])
+    high = np.array([p.high for p in problem.param_space()])
+    by_hand = (((query[0] - low) / (high - low) - (ys - low) / (high - low)) ** 2).sum(axis=1)
+    assert ranked[0].tolist() == np.argsort(by_hand, kind="stable").tolist()
+    x = generator.sample(problem, query, 7, seed=0)
+    assert x.shape == (2, 7, problem.n)
+    # candidate j: the best (lowest objective) solution of the j-th nearest; 7 > 5 wraps
+    for i in range(2):
+        expected = [ranked[i, j % 5] + 0.2 for j in range(7)]
+        np.testing.assert_allclose(x[i, :, 5], expected)
+    assert len({float(v) for v in x[0, :5, 5]}) == 5  # distinct neighbours
+
+
+def test_random_pick_and_jitter_stay_in_the_box(problem, dataset):
+    path, ys = dataset
+    knn = plugin_class("generator", "knn")
+    picked = knn({"data": str(path), "pick": "random"}).sample(problem, ys[:1], 5, seed=3)
+    fills = picked[0, :, 5] % 1
+    assert set(np.round(fills, 6)) <= {0.1, 0.2}
+    jittered = knn({"data": str(path), "jitter": 0.5}).sample(problem, ys[:1], 5, seed=3)
+    lower, upper = problem.bounds()
+    assert np.all(jittered >= lower) and np.all(jittered <= upper)
+    assert not np.allclose(jittered, knn({"data": str(path)}).sample(problem, ys[:1], 5, 3))
+
+
+def test_without_a_dataset_or_with_one_that_does_not_fit_it_says_so(problem, dataset,
+                                                                    tmp_path):
+    path, _ = dataset
+    knn = plugin_class("generator", "knn")
+    assert "bench data --problem tabletop" in knn().ready(problem)
+    other = create_problem("tabletop", {"horizon": 12})
+    assert "other 'tabletop' settings" in knn({"data": str(path)}).ready(other)
+    assert "not 'twocar'" in knn({"data": str(path)}).ready(create_problem("twocar"))
+    with pytest.raises(BenchError):
+        knn({"data": str(tmp_path / "missing")}).sample(problem, np.zeros((1, problem.k)), 1, 0)
+    result = run_bench("run", "--problem", "twocar", "--generator", "knn",
+                       "--generator-set", f"knn.data={path}", "--problems", "1",
+                       "--per-problem", "1", "--workers", "1", "--no-plots",
+                       "--out", str(tmp_path / "runs"))
+    assert result.returncode == 2 and "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "not 'twocar'" in lines[0], result.stderr
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
+
+
+def test_knn_in_a_run_reports_its_sampling_time(problem, dataset, tmp_path):
+    path, _ = dataset
+    result = run_bench("run", "--problem", "tabletop", "--set", "horizon=10",
+                       "--generator", "knn", "--generator-set", f"knn.data={path}",
+                       "--refiner", "none", "--problems", "2", "--per-problem", "3",
+                       "--workers", "1", "--no-plots", "--out", str(tmp_path), "--run-id", "k")
+    assert result.returncode == 0, result.stderr
+    manifest = json.loads((tmp_path / "k" / "manifest.json").read_text())
+    assert manifest["generators"] == ["knn"]
+    assert "| knn |" in (tmp_path / "k" / "tables.md").read_text()
