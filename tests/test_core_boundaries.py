@@ -23,7 +23,7 @@ from tests.conftest import REPO
 
 PLUGIN_PACKAGES = {"problems", "generators", "refiners"}
 BUILTIN_NAMES = ("none", "ipopt", "sqp", "snopt", "uniform", "ddpm", "constrained", "knn",
-                 "tabletop", "twocar")
+                 "guided", "polished", "tabletop", "twocar")
 # Ordinary English words among them: banned as a whole string or quoted inside one, not as a
 # word of a sentence ("uniform starts", "none registered").
 ENGLISH_WORDS = {"none", "uniform", "constrained"}

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -87,8 +88,11 @@ class DiffusionModel:
                 "the setting or use a checkpoint trained with that type")
 
     def sample(self, y: np.ndarray, per_problem: int, sampling: DiffusionSettings,
-               seed: int) -> np.ndarray:
-        """``per_problem`` candidates per row of y (m, k): float64, shape (m, per_problem, n)."""
+               seed: int, steering: Any | None = None) -> np.ndarray:
+        """``per_problem`` candidates per row of y (m, k): float64, shape (m, per_problem, n).
+
+        ``steering`` (a :class:`~generators.diffusion.steering.ConstraintSteering`) guides the
+        reverse process towards the problem's constraints."""
         self.check_sampling(sampling)
         n = len(self.normaliser.x_low)
         y_norm = self.normaliser.normalise_y(np.asarray(y, dtype=np.float64))
@@ -102,8 +106,13 @@ class DiffusionModel:
             for chunk, start in enumerate(range(0, len(rows), sampling.batch_size)):
                 generator = torch.Generator(self.device).manual_seed(chunk_seed(seed, chunk))
                 part = rows[start:start + sampling.batch_size]
+                steer = None
+                if steering is not None:
+                    raw = np.repeat(np.asarray(y, float), per_problem, axis=0)
+                    steer = steering.for_rows(raw[start:start + sampling.batch_size],
+                                              self.normaliser, self.schedule)
                 out.append(reverse_process(self.network, part, n, self.schedule, sampling,
-                                           generator))
+                                           generator, steer))
         finally:
             torch.set_num_threads(threads)
         x = self.normaliser.unnormalise_x(torch.cat(out).double().cpu().numpy())

@@ -4,9 +4,15 @@ Conditional and null predictions come from one forward pass over a batch of 2B r
 scheduler (DDPM, DDIM or DPM-Solver++, set up with the model's prediction type) turns each
 guided output into the next sample and clamps its predicted x_0 to [-1, 1]; the result is
 clamped to [-1, 1] as well.
+
+An optional ``steer`` (sampling-time constraint guidance, :mod:`.steering`) moves the
+predicted x_0 of a step before the scheduler uses it; the output handed on is the one that
+implies the moved x_0, so every sampler and prediction type is steered the same way.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import torch
 from torch import nn
@@ -15,10 +21,14 @@ from generators.diffusion.guidance import guided_prediction
 from generators.diffusion.schedule import NoiseSchedule, sampling_scheduler
 from generators.diffusion.settings import DiffusionSettings, ScheduleSettings
 
+# (predicted x_0 in [-1, 1], diffusers timestep t) -> the x_0 to use; None: leave this step
+Steer = Callable[[torch.Tensor, int], torch.Tensor | None]
+
 
 @torch.no_grad()
 def reverse_process(network: nn.Module, y: torch.Tensor, n: int, schedule: ScheduleSettings,
-                    sampling: DiffusionSettings, generator: torch.Generator) -> torch.Tensor:
+                    sampling: DiffusionSettings, generator: torch.Generator,
+                    steer: Steer | None = None) -> torch.Tensor:
     """Samples x_0 in [-1, 1], shape (B, n), one per row of the normalised condition y (B, k)."""
     scheduler = sampling_scheduler(schedule, sampling, device=y.device)
     noise_schedule = NoiseSchedule(schedule, device=y.device)
@@ -37,6 +47,11 @@ def reverse_process(network: nn.Module, y: torch.Tensor, n: int, schedule: Sched
             cond, uncond = output.chunk(2)
             output = guided_prediction(noise_schedule, x, k[:len(x)], cond, uncond, weight,
                                        sampling.guidance_rescale)
+        if steer is not None:
+            x0 = noise_schedule.predicted_x0(x, k[:len(x)], output).clamp(-1.0, 1.0)
+            moved = steer(x0, int(t))
+            if moved is not None:
+                output = noise_schedule.from_x0(x, k[:len(x)], moved)
         # As (B, 1, n): diffusers' thresholding (DPM-Solver's x_0 clamp) needs a channel axis.
         x = scheduler.step(output[:, None], t, x[:, None], generator=generator,
                            **extra).prev_sample[:, 0]

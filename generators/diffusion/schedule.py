@@ -161,6 +161,16 @@ class NoiseSchedule:
             return x0
         return abar.sqrt() * eps - (1.0 - abar).sqrt() * x0
 
+    def from_x0(self, x_t: torch.Tensor, t: torch.Tensor, x0: torch.Tensor) -> torch.Tensor:
+        """The network output of this prediction type that implies the clean sample ``x0``."""
+        if self.prediction_type == "sample":
+            return x0
+        abar = self.alphas_cumprod[t][:, None]
+        eps = (x_t - abar.sqrt() * x0) / (1.0 - abar).sqrt()
+        if self.prediction_type == "epsilon":
+            return eps
+        return abar.sqrt() * eps - (1.0 - abar).sqrt() * x0
+
     def posterior_sample(self, x_t: torch.Tensor, t: torch.Tensor, x0: torch.Tensor,
                          z: torch.Tensor) -> torch.Tensor:
         """x_{k-1} = mu~(x_k, x_0) + sigma_k z: one reverse step given a predicted x_0.

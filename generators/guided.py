@@ -1,0 +1,171 @@
+"""``guided`` and ``polished``: constraint handling at sampling time, beyond the paper (which
+handles constraints only in training).
+
+* ``guided`` steers a trained diffusion model's reverse process with the gradient of the
+  problem's batched V (:mod:`generators.diffusion.steering`), then optionally polishes the
+  result (:mod:`generators.polish`). ``base`` names the diffusion generator whose model is
+  steered (its shipped checkpoint, or ``checkpoint``); every sampling setting of that generator
+  applies, and the default sampler is DDIM with 50 steps.
+* ``polished`` is any registered generator's output, polished.
+
+Both do their work inside ``sample``, so the runner counts it as sampling time.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+import numpy as np
+from pydantic import Field
+
+from bench.errors import ConfigError
+from bench.generator import Generator, GeneratorSettings
+from bench.problem import Problem
+from generators.diffusion.settings import DiffusionSettings
+from generators.polish import PolishSettings, polish
+
+
+class _PolishFields(GeneratorSettings):
+    polish_steps: int = Field(0, ge=0, le=100_000, description="Projected Adam steps on V "
+                              "after sampling (generators.polish); 0: none.")
+    polish_lr: float = Field(0.02, gt=0.0, le=1.0, allow_inf_nan=False,
+                             description="Polish step, as a fraction of each entry's box span.")
+    polish_margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
+                                 description="Polish aims each inequality this far inside.")
+
+    def polish_settings(self) -> PolishSettings:
+        return PolishSettings(steps=self.polish_steps, lr=self.polish_lr,
+                              margin=self.polish_margin)
+
+
+class GuidedSettings(DiffusionSettings, _PolishFields):
+    base: str = Field("constrained", description="The diffusion generator whose model is "
+                      "steered (its shipped checkpoint unless `checkpoint` is set).")
+    sampler: Literal["ddpm", "ddim", "dpm"] = Field("ddim", description="Reverse process "
+                                                     "of the base model (DDIM by default).")
+    steps: int | None = Field(50, ge=1, description="Reverse steps; None = K.")
+    guidance_step: float = Field(
+        0.05, ge=0.0, le=2.0, allow_inf_nan=False, description="eta: each steering step "
+        "moves the predicted x_0 by this much (root-mean-square, in the model's [-1, 1] "
+        "units) down the gradient of V; 0 samples the base model unchanged.")
+    guidance_schedule: Literal["constant", "alphabar"] = Field(
+        "constant", description="eta_k = eta, or eta * sqrt(alphabar_k) (small at high noise).")
+    guidance_start: int | None = Field(None, ge=1, description="Steer only at diffusion "
+                                       "steps k <= this; None: at every step.")
+    guidance_inner_steps: int = Field(1, ge=1, le=100, description="Gradient steps per "
+                                      "reverse step.")
+    guidance_margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
+                                   description="Steer each inequality this far inside.")
+
+
+def _base_class(name: str) -> type:
+    from bench.running.registry import plugin_class
+    from generators.ddpm import DDPMGenerator
+
+    cls = plugin_class("generator", name)
+    if not issubclass(cls, DDPMGenerator):
+        raise ConfigError(f"guided: base '{name}' is not a diffusion generator (ddpm or one "
+                          "derived from it)")
+    return cls
+
+
+class GuidedGenerator(Generator):
+    """A trained diffusion model steered by the gradient of V while it samples."""
+
+    name = "guided"
+    description = "A diffusion model steered by grad V while sampling, then polished"
+    Settings = GuidedSettings
+    settings: GuidedSettings
+
+    def __init__(self, settings: GuidedSettings | dict[str, Any] | None = None) -> None:
+        super().__init__(settings)
+        cls = _base_class(self.settings.base)
+        own = set(DiffusionSettings.model_fields) - set(GeneratorSettings.model_fields)
+        self.base = cls({key: getattr(self.settings, key) for key in own})
+
+    def ready(self, problem: Problem) -> str | None:
+        return self.base.ready(problem)
+
+    def for_model_seed(self, seed: int) -> Generator:
+        checkpoint = self.settings.checkpoint
+        if checkpoint is None:
+            return type(self)(self.settings)
+        return type(self)(self.settings.model_copy(
+            update={"checkpoint": checkpoint.replace("{seed}", str(seed))}))
+
+    def trained_problem_settings(self, problem: str) -> dict[str, Any] | None:
+        return self.base.trained_problem_settings(problem)
+
+    def sampling_note(self) -> str:
+        s = self.settings
+        return (f"{s.base} steered with eta {s.guidance_step:g} ({s.guidance_schedule}), "
+                f"{self.base.sampling_note()}, {s.polish_steps} polish steps")
+
+    def steering(self, problem: Problem) -> Any:
+        from generators.diffusion.steering import ConstraintSteering
+
+        s = self.settings
+        if s.guidance_step == 0.0:
+            return None
+        return ConstraintSteering(problem=problem, step=s.guidance_step,
+                                  k_start=s.guidance_start, inner_steps=s.guidance_inner_steps,
+                                  schedule=s.guidance_schedule, margin=s.guidance_margin)
+
+    def _sample(self, problem: Problem, y: np.ndarray, per_problem: int,
+                rng: np.random.Generator) -> np.ndarray:
+        model = self.base.model(problem)
+        seed = int(rng.integers(0, 2**63 - 1))  # as the base draws it: eta 0 gives its samples
+        x = problem.clip(model.sample(y, per_problem, self.settings, seed,
+                                      steering=self.steering(problem)))
+        flat = polish(problem, x.reshape(-1, problem.n), np.repeat(y, per_problem, axis=0),
+                      self.settings.polish_settings())
+        return flat.reshape(x.shape)
+
+
+class PolishedSettings(_PolishFields):
+    base: str = Field("uniform", description="The generator whose candidates are polished.")
+    base_settings: dict[str, Any] = Field(default_factory=dict,
+                                          description="Settings of the base generator.")
+    polish_steps: int = Field(50, ge=0, le=100_000, description="Projected Adam steps on V "
+                              "after sampling (generators.polish).")
+
+
+class PolishedGenerator(Generator):
+    """Any registered generator's candidates after a few projected steps on V."""
+
+    name = "polished"
+    description = "Another generator's candidates after projected gradient steps on V"
+    Settings = PolishedSettings
+    settings: PolishedSettings
+
+    def __init__(self, settings: PolishedSettings | dict[str, Any] | None = None) -> None:
+        super().__init__(settings)
+        from bench.running.registry import plugin_class
+
+        if self.settings.base == self.name:
+            raise ConfigError("polished: base must be another generator")
+        self.base = plugin_class("generator", self.settings.base)(
+            self.settings.base_settings or None)
+
+    def ready(self, problem: Problem) -> str | None:
+        return self.base.ready(problem)
+
+    def for_model_seed(self, seed: int) -> Generator:
+        polished = type(self)(self.settings)
+        polished.base = self.base.for_model_seed(seed)
+        return polished
+
+    def trained_problem_settings(self, problem: str) -> dict[str, Any] | None:
+        return self.base.trained_problem_settings(problem)
+
+    def sampling_note(self) -> str:
+        note = self.base.sampling_note()
+        return (f"{self.settings.base}{f' ({note})' if note else ''}, "
+                f"{self.settings.polish_steps} polish steps")
+
+    def _sample(self, problem: Problem, y: np.ndarray, per_problem: int,
+                rng: np.random.Generator) -> np.ndarray:
+        x = self.base.sample(problem, y, per_problem, int(rng.integers(0, 2**63 - 1)))
+        flat = polish(problem, x.reshape(-1, problem.n), np.repeat(y, per_problem, axis=0),
+                      self.settings.polish_settings())
+        return flat.reshape(x.shape)

@@ -1,0 +1,97 @@
+"""Projection at the end of sampling: a few first-order steps on the constraint violation with x
+kept in its box, batched in torch, for any generator's candidates.
+
+Each candidate x (with its problem parameters y) takes ``steps`` steps of projected Adam on
+
+    V_margin(x, y) = sum_i max(0, g_i(x; y) - relax + margin) + sum_j |h_j(x; y)|,
+    lower <= x <= upper (clipped after every step),
+
+in box-span units (x = lower + z (upper - lower), Adam on z with learning rate ``lr``). The
+margin aims a little inside each relaxed bound: V itself is flat once a constraint holds, so
+descending V alone stalls on the boundary, where the smallest error makes the candidate
+infeasible again. Every candidate keeps the iterate with the lowest V of all it visited, its
+start included, so polishing never raises V. It is a cheap projection, not a solver: it
+ignores the objective, and its time counts as the generator's sampling time.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field
+
+from bench.problem import Problem
+
+
+class PolishSettings(BaseModel):
+    """How candidates are projected towards feasibility after sampling."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    steps: int = Field(0, ge=0, le=100_000, description="Projected Adam steps on V; 0: none.")
+    lr: float = Field(0.02, gt=0.0, le=1.0, allow_inf_nan=False,
+                      description="Adam's step, as a fraction of each entry's box span.")
+    margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
+                          description="Aim each inequality this far inside its relaxed bound "
+                          "(in the units of g), so polished candidates hold strictly.")
+
+
+def margin_violation(problem: Problem, x, y, margin: float):
+    """V_margin(x, y) per row (torch, differentiable): V with every inequality tightened."""
+    import torch
+
+    _, ineq, eq = problem.evaluate(x, y)
+    relax = problem.settings.violation_relax
+    return torch.relu(ineq - relax + margin).sum(dim=1) + eq.abs().sum(dim=1)
+
+
+def polish(problem: Problem, x: np.ndarray, y: np.ndarray, settings: PolishSettings,
+           batch_size: int = 4096) -> np.ndarray:
+    """Candidates x (B, n) for parameters y (B, k) after ``settings.steps`` projected steps."""
+    x = np.asarray(x, dtype=float)
+    if settings.steps == 0 or len(x) == 0:
+        return x
+    out = x.copy()
+    for start in range(0, len(x), batch_size):
+        rows = slice(start, start + batch_size)
+        out[rows] = _polish_batch(problem, x[rows], np.asarray(y, float)[rows], settings)
+    # The float32 iterations chose each best iterate; keep the start wherever V in float64
+    # (what the tables score) says it was better.
+    before, after = problem.violation(x, y), problem.violation(out, y)
+    worse = ~(after <= before)
+    out[worse] = x[worse]
+    return out
+
+
+def _polish_batch(problem: Problem, x: np.ndarray, y: np.ndarray,
+                  settings: PolishSettings) -> np.ndarray:
+    import torch
+
+    finite = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
+    lower, upper = (torch.as_tensor(b, dtype=torch.float32) for b in problem.bounds())
+    span = upper - lower
+    yt = torch.as_tensor(np.where(finite[:, None], y, 0.0), dtype=torch.float32)
+    start = torch.as_tensor(np.where(finite[:, None], x, 0.0), dtype=torch.float32)
+    z = ((start - lower) / span).clamp(0.0, 1.0).requires_grad_(True)
+    optimiser = torch.optim.Adam([z], lr=settings.lr)
+    best = start.clone()
+    best_v = torch.full((len(x),), float("inf"))
+    relax = problem.settings.violation_relax
+    for step in range(settings.steps + 1):
+        current = lower + z * span
+        _, ineq, eq = problem.evaluate(current, yt)
+        equality = eq.abs().sum(dim=1)
+        with torch.no_grad():  # V of the current iterate; keep each candidate's best
+            v = torch.relu(ineq - relax).sum(dim=1) + equality
+            better = v < best_v
+            best[better] = current[better]
+            best_v = torch.where(better, v, best_v)
+        if step == settings.steps:
+            break
+        optimiser.zero_grad(set_to_none=True)
+        (torch.relu(ineq - relax + settings.margin).sum(dim=1) + equality).sum().backward()
+        optimiser.step()
+        with torch.no_grad():
+            z.clamp_(0.0, 1.0)
+    out = best.detach().double().numpy()
+    out[~finite] = x[~finite]
+    return out

@@ -1,0 +1,105 @@
+"""Sampling-time constraint handling: ``guided`` (steering a trained model with grad V) and
+polishing (projected steps on V), on the committed tiny tabletop checkpoint."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from bench import seeds
+from bench.running.registry import create_problem, plugin_class
+from generators.diffusion.model import DiffusionModel
+from generators.diffusion.steering import ConstraintSteering
+from generators.polish import PolishSettings, polish
+from tests.e2e import PINNED
+
+SETTINGS = {"horizon": 10}
+
+
+@pytest.fixture(scope="module")
+def problem():
+    return create_problem("tabletop", SETTINGS)
+
+
+@pytest.fixture(scope="module")
+def y(problem):
+    return seeds.held_out_params(problem, 0, 4)
+
+
+@pytest.mark.parametrize("sampler", ["ddpm", "ddim", "dpm"])
+def test_guidance_step_zero_without_polish_is_the_base_model(problem, y, sampler):
+    sampling = {"checkpoint": str(PINNED), "sampler": sampler, "steps": 20}
+    base = plugin_class("generator", "ddpm")(sampling)
+    guided = plugin_class("generator", "guided")({**sampling, "base": "ddpm",
+                                                  "guidance_step": 0.0, "polish_steps": 0})
+    np.testing.assert_array_equal(guided.sample(problem, y, 3, seed=7),
+                                  base.sample(problem, y, 3, seed=7))
+
+
+def test_one_steering_step_lowers_v_and_its_gradient_is_v_s(problem, y):
+    model = DiffusionModel.from_checkpoint(PINNED, torch.device("cpu"))
+    normaliser = model.normaliser
+    rng = np.random.default_rng(0)
+    x = rng.uniform(*problem.bounds(), size=(6, problem.n))
+    yy = np.repeat(y[:2], 3, axis=0)
+    x0 = torch.as_tensor(normaliser.normalise_x(x), dtype=torch.float64).clamp(-1, 1)
+    yt = torch.as_tensor(yy, dtype=torch.float64)
+    steering = ConstraintSteering(problem=problem, step=0.02, margin=0.0)
+    grad = steering.gradient(x0, yt, normaliser)
+
+    def v(z):
+        return problem.violation(normaliser.unnormalise_x(z), yt)
+
+    h = 1e-6
+    for row, column in [(0, 0), (1, 5), (4, problem.n - 1)]:
+        up, down = x0.clone(), x0.clone()
+        up[row, column] += h
+        down[row, column] -= h
+        numeric = float((v(up)[row] - v(down)[row]) / (2 * h))
+        assert float(grad[row, column]) == pytest.approx(numeric, rel=1e-4, abs=1e-6)
+    moved = steering.move(x0, yt, normaliser, eta=0.02)
+    assert torch.all(v(moved) < v(x0))
+    assert float((moved - x0).pow(2).mean(dim=1).sqrt().max()) <= 0.02 + 1e-9
+
+
+@pytest.mark.parametrize("sampler", ["ddpm", "ddim", "dpm"])
+def test_steering_lowers_v_with_every_sampler(problem, y, sampler):
+    sampling = {"checkpoint": str(PINNED), "sampler": sampler, "steps": 20, "base": "ddpm",
+                "polish_steps": 0}
+    guided = plugin_class("generator", "guided")
+    free = guided({**sampling, "guidance_step": 0.0}).sample(problem, y, 8, seed=1)
+    steered = guided({**sampling, "guidance_step": 0.3}).sample(problem, y, 8, seed=1)
+    flat_y = np.repeat(y, 8, axis=0)
+    v_free = problem.violation(free.reshape(-1, problem.n), flat_y)
+    v_steered = problem.violation(steered.reshape(-1, problem.n), flat_y)
+    assert v_steered.mean() < 0.5 * v_free.mean()
+
+
+def test_polish_never_leaves_the_box_and_never_raises_v(problem):
+    rng = np.random.default_rng(1)
+    lower, upper = problem.bounds()
+    y = problem.sample_params(rng, 40)
+    x = rng.uniform(lower - 0.2 * (upper - lower), upper, size=(40, problem.n))
+    x = problem.clip(x)
+    x[3] = np.nan
+    before = problem.violation(x, y)
+    for steps, lr in ((1, 0.5), (30, 0.02), (60, 0.3)):
+        out = polish(problem, x, y, PolishSettings(steps=steps, lr=lr))
+        finite = np.isfinite(out).all(axis=1)
+        assert np.all((out[finite] >= lower) & (out[finite] <= upper))
+        after = problem.violation(out, y)
+        assert np.all(after[finite] <= before[finite])
+        assert np.isnan(out[3]).all()  # a non-finite candidate is left alone
+    assert np.mean(after < 1e-3) > np.mean(before < 1e-3)
+
+
+def test_polished_wraps_any_generator(problem, y):
+    polished = plugin_class("generator", "polished")
+    raw = plugin_class("generator", "uniform")().sample(problem, y, 5, seed=int(
+        np.random.default_rng(2).integers(0, 2**63 - 1)))
+    out = polished({"base": "uniform", "polish_steps": 40}).sample(problem, y, 5, seed=2)
+    flat_y = np.repeat(y, 5, axis=0)
+    assert np.all(problem.violation(out.reshape(-1, problem.n), flat_y)
+                  <= problem.violation(raw.reshape(-1, problem.n), flat_y))
+    assert polished({"base": "knn"}).ready(problem).startswith("knn needs a dataset")
