@@ -25,7 +25,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError
 
 from bench.errors import ConfigError, ShapeError
 from bench.problem import Problem
-from bench.settings import coerce_settings, validation_message
+from bench.settings import coerce_settings, describe_fields, validation_message
 
 
 class GeneratorSettings(BaseModel):
@@ -65,6 +65,21 @@ class Generator(abc.ABC):
     def ready(self, problem: Problem) -> str | None:
         """Why this generator cannot sample for ``problem`` now (e.g. no checkpoint), or None."""
         return None
+
+    def describe(self, problem: Problem | None = None) -> dict[str, Any]:
+        """Name, description, settings with their defaults, and for a trainable generator its
+        training settings; with ``problem``, whether it can sample for it now
+        (``bench describe-generator``)."""
+        info: dict[str, Any] = {"name": self.name, "description": self.description,
+                                "settings": describe_fields(self.Settings, self.settings)}
+        train = getattr(self, "TrainSettings", None)
+        info["trainable"] = train is not None
+        if train is not None:
+            info["train_settings"] = describe_fields(train)
+        if problem is not None:
+            info["problem"] = problem.name
+            info["ready"] = self.ready(problem)
+        return info
 
     # ---- hooks the core calls; each does nothing unless a plugin says otherwise --------------
     def for_model_seed(self, seed: int) -> Generator:

@@ -23,7 +23,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bench.problem import Problem
-from bench.settings import coerce_settings
+from bench.settings import coerce_settings, describe_fields
 
 Status = Literal["converged", "infeasible", "max_iter", "time_limit", "diverged", "error"]
 
@@ -145,13 +145,8 @@ class Refiner(abc.ABC):
 
     def describe(self) -> dict[str, Any]:
         """Name, description and settings with their defaults (``bench describe-refiner``)."""
-        fields = {}
-        for key, info in self.Settings.model_fields.items():
-            fields[key] = {"value": getattr(self.settings, key),
-                           "default": info.get_default(call_default_factory=True),
-                           "description": info.description or ""}
-        return {"name": self.name, "description": self.description, "settings": fields,
-                "skip": self.skip()}
+        return {"name": self.name, "description": self.description,
+                "settings": describe_fields(self.Settings, self.settings), "skip": self.skip()}
 
 
 def _input_error(problem: Problem, y: np.ndarray, x0: np.ndarray) -> str:

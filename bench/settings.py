@@ -37,3 +37,19 @@ def validation_message(err: ValidationError) -> str:
         message = item["msg"].removeprefix("Value error, ")
         parts.append(f"{where}: {message}" if where else message)
     return "; ".join(parts)
+
+
+def describe_fields(model: type[BaseModel], values: BaseModel | None = None) -> dict[str, Any]:
+    """Each setting of ``model`` with its value (in ``values``, else its default), default and
+    meaning, as plain data (``bench describe-refiner`` and ``describe-generator``)."""
+    out = {}
+    for key, info in model.model_fields.items():
+        default = info.get_default(call_default_factory=True)
+        value = getattr(values, key) if values is not None else default
+        out[key] = {"value": _plain(value), "default": _plain(default),
+                    "description": info.description or ""}
+    return out
+
+
+def _plain(value: Any) -> Any:
+    return value.model_dump(mode="json") if isinstance(value, BaseModel) else value

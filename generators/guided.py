@@ -38,7 +38,7 @@ class _PolishFields(GeneratorSettings):
                               margin=self.polish_margin)
 
 
-class GuidedSettings(DiffusionSettings, _PolishFields):
+class GuidedSettings(_PolishFields, DiffusionSettings):
     base: str = Field("constrained", description="The diffusion generator whose model is "
                       "steered (its shipped checkpoint unless `checkpoint` is set).")
     sampler: Literal["ddpm", "ddim", "dpm"] = Field("ddim", description="Reverse process "

@@ -1,5 +1,5 @@
-"""``bench list``, ``bench describe`` and ``bench describe-refiner``: what is registered and
-what a problem or a refiner is."""
+"""``bench list``, ``bench describe``, ``bench describe-refiner`` and ``bench
+describe-generator``: what is registered and what a problem, a refiner or a generator is."""
 
 from __future__ import annotations
 
@@ -31,6 +31,15 @@ def register(sub: Any) -> None:
                         help="override a refiner setting")
     p_dref.set_defaults(func=cmd_describe_refiner)
 
+    p_dgen = sub.add_parser("describe-generator",
+                            help="a generator's sampling (and training) settings and defaults")
+    p_dgen.add_argument("generator", help="registered generator name (see 'bench list')")
+    p_dgen.add_argument("--json", action="store_true", help="machine-readable output")
+    p_dgen.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                        help="override a generator setting")
+    p_dgen.add_argument("--problem", help="also say whether it can sample for this problem")
+    p_dgen.set_defaults(func=cmd_describe_generator)
+
 
 def cmd_list(args: argparse.Namespace) -> int:
     from bench.running import registry
@@ -52,6 +61,19 @@ def cmd_describe(args: argparse.Namespace) -> int:
         print(json.dumps(info, indent=2))
         return 0
     render.print_problem(info)
+    return 0
+
+
+def cmd_describe_generator(args: argparse.Namespace) -> int:
+    from bench.running.registry import create_problem, plugin_class
+
+    generator = plugin_class("generator", args.generator)(parse_settings(args.set) or None)
+    problem = create_problem(args.problem) if args.problem else None
+    info = generator.describe(problem)
+    if args.json:
+        print(json.dumps(info, indent=2, default=str))
+        return 0
+    render.print_generator(info)
     return 0
 
 

@@ -67,10 +67,29 @@ def print_refiner(info: dict[str, Any]) -> None:
     out.print(f"[bold]{info['name']}[/]: {info['description']}")
     if info["skip"]:
         out.print(f"[yellow]not installed[/]: {info['skip']}")
-    table = _table("settings", ("setting", "value", "default", "meaning"))
-    for key, field in info["settings"].items():
+    out.print(_settings_table("settings", info["settings"]))
+
+
+def print_generator(info: dict[str, Any]) -> None:
+    """``bench describe-generator``: its description, readiness, settings (and training's)."""
+    out = console()
+    out.print(f"[bold]{info['name']}[/]: {info['description']}")
+    if "ready" in info:
+        state = "[green]ready[/]" if info["ready"] is None else f"[yellow]not ready[/]: " \
+            f"{info['ready']}"
+        out.print(f"for {info['problem']}: {state}")
+    out.print(_settings_table("sampling settings (--generator-set NAME.KEY=VALUE)",
+                              info["settings"]))
+    if info.get("trainable"):
+        out.print(_settings_table("training settings (bench train --train-set KEY=VALUE)",
+                                  info["train_settings"]))
+
+
+def _settings_table(title: str, settings: dict[str, Any]) -> Any:
+    table = _table(title, ("setting", "value", "default", "meaning"))
+    for key, field in settings.items():
         table.add_row(key, str(field["value"]), str(field["default"]), field["description"])
-    out.print(table)
+    return table
 
 
 def print_problem(info: dict[str, Any]) -> None:

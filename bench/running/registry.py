@@ -75,7 +75,7 @@ def names(kind: str) -> list[str]:
 
 def _unknown_message(what: str, name: str, known: list[str]) -> str:
     close = difflib.get_close_matches(name, known, n=1)
-    hint = f"; did you mean '{close[0]}'?" if close else ""
+    hint = f"; did you mean '{close[0]}'?" if close else ";"
     listing = ", ".join(known) if known else "none registered"
     return f"unknown {what} '{name}'{hint} known: {listing}"
 
