@@ -52,12 +52,16 @@ class Generator(abc.ABC):
         Settings: the pydantic model of this generator's settings.
         default: the start ``bench solve`` uses when ``--init`` names none (the class's own
             declaration counts, not an inherited one).
+        per_model_seed: each model seed of a run is a different model of this generator.
     """
 
     name: ClassVar[str]
     description: ClassVar[str]
     Settings: ClassVar[type[GeneratorSettings]] = GeneratorSettings
     default: ClassVar[bool] = False
+    # Whether each model seed of a run (``bench run --seeds``) is a different model of this
+    # generator; one that has no model (uniform sampling, retrieval) runs once per run.
+    per_model_seed: ClassVar[bool] = False
 
     def __init__(self, settings: GeneratorSettings | Mapping[str, Any] | None = None) -> None:
         self.settings = coerce_settings(self.Settings, settings, "generator", self.name)

@@ -40,6 +40,7 @@ class DDPMGenerator(TrainableGenerator):
     """Conditional DDPM, epsilon prediction, cosine schedule, classifier-free guidance."""
 
     name = "ddpm"
+    per_model_seed = True  # each model seed of a run is another trained model
     description = "Conditional DDPM with classifier-free guidance (Li et al. Sec. 3.2)"
     Settings = DiffusionSettings
     TrainSettings: ClassVar[type[TrainSettings]] = TrainSettings

@@ -73,6 +73,7 @@ class GuidedGenerator(Generator):
     """A trained diffusion model steered by the gradient of V while it samples."""
 
     name = "guided"
+    per_model_seed = True
     description = "A diffusion model steered by grad V while sampling, then polished"
     Settings = GuidedSettings
     settings: GuidedSettings
@@ -154,6 +155,10 @@ class PolishedGenerator(Generator):
         polished = type(self)(self.settings)
         polished.base = self.base.for_model_seed(seed)
         return polished
+
+    @property
+    def per_model_seed(self) -> bool:  # type: ignore[override]
+        return self.base.per_model_seed
 
     def trained_problem_settings(self, problem: str) -> dict[str, Any] | None:
         return self.base.trained_problem_settings(problem)

@@ -259,3 +259,30 @@ def test_leaderboard_states_whether_the_papers_effect_shows():
     for name in ("uniform", "ddpm"):  # only the constraint-aware model says anything
         assert plugin_class("generator", name).report_sections(
             [row("constrained", 5.0, 0.1), row("ddpm", 1.0, 0.2)]) == []
+
+
+def test_model_seeds_run_each_trained_model_and_a_model_free_generator_once(tmp_path):
+    """--seeds 0 1 with a '{seed}' checkpoint: ddpm runs both models (Table 1's 'across
+    models' column is filled for it), uniform, which has no model, runs once."""
+    import shutil
+
+    from tests.e2e import PINNED
+
+    for seed in (0, 1):
+        for suffix in (".safetensors", ".json"):
+            shutil.copy(PINNED.with_suffix(suffix), tmp_path / f"model-{seed}{suffix}")
+    result = run_bench("run", "--problem", "tabletop", "--set", "horizon=10",
+                       "--generator", "uniform", "ddpm", "--generator-set",
+                       f"ddpm.checkpoint={tmp_path / 'model-{seed}.safetensors'}",
+                       "--generator-set", "ddpm.steps=5", "--seeds", "0", "1",
+                       "--refiner", "none", "--problems", "2", "--per-problem", "2",
+                       "--workers", "1", "--no-plots", "--out", str(tmp_path), "--run-id", "s")
+    assert result.returncode == 0, result.stderr
+    table = pq.read_table(tmp_path / "s" / "results.parquet")
+    seeds = {(g, s) for g, s in zip(table["generator"].to_pylist(),
+                                    table["model_seed"].to_pylist(), strict=True)}
+    assert seeds == {("uniform", 0), ("ddpm", 0), ("ddpm", 1)}
+    rows = {line.split("|")[2].strip(): line for line in
+            (tmp_path / "s" / "tables.md").read_text().splitlines()
+            if line.startswith("| ") and "Table" not in line}
+    assert " +- " in rows["ddpm"].split("|")[8] and rows["uniform"].split("|")[8].strip() == "-"

@@ -200,11 +200,12 @@ def table2(rows: Rows, generators: list[str], refiners: list[str]) -> list[dict[
     """Refinement per generator x refiner, with the columns beyond the paper; the identity
     refiner has no row (its rows are Table 1's)."""
     solved = rows.where(~rows.raw)
-    best: dict[tuple[int, int], float] = {}
-    for ms, i, j, ok in zip(solved.model_seed, solved.instance, solved.objective,
-                            solved.success, strict=True):
+    # The best objective found for each held-out instance by any generator, refiner and model
+    # seed of the run (every model seed sees the same instances).
+    best: dict[int, float] = {}
+    for i, j, ok in zip(solved.instance, solved.objective, solved.success, strict=True):
         if ok and np.isfinite(j):
-            best[ms, i] = min(best.get((ms, i), math.inf), float(j))
+            best[i] = min(best.get(i, math.inf), float(j))
     out = []
     for name in generators:
         for refiner in refiners:
@@ -214,8 +215,8 @@ def table2(rows: Rows, generators: list[str], refiners: list[str]) -> list[dict[
             times = _finite_stats(r.solve_time_s)
             total = _finite_stats(r.sample_time_s + r.solve_time_s)
             ok = r.where(r.success)
-            gaps = [(j - best[ms, i]) / abs(best[ms, i])
-                    for ms, i, j in zip(ok.model_seed, ok.instance, ok.objective, strict=True)]
+            gaps = [(j - best[i]) / abs(best[i])
+                    for i, j in zip(ok.instance, ok.objective, strict=True)]
             per_instance = [(ms, i) for ms in np.unique(r.model_seed)
                             for i in np.unique(r.instance[r.model_seed == ms])]
             best_of_k = np.mean([r.success[(r.model_seed == ms) & (r.instance == i)].any()

@@ -62,7 +62,9 @@ def _generators(config: RunConfig,
     for name in wanted:
         configured = plugin_class("generator", name)(config.generator_settings.get(name) or None)
         per_seed = []
-        for model_seed in config.model_seeds:
+        # a generator without models (per_model_seed False) runs for the first seed only
+        model_seeds = config.model_seeds if configured.per_model_seed else config.model_seeds[:1]
+        for model_seed in model_seeds:
             generator = configured.for_model_seed(model_seed)
             reason = generator.ready(problem)
             if reason:
@@ -127,7 +129,7 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
     y = seeds.held_out_params(problem, config.seed, config.problems)
     drawn = {(ms, name): _candidates(run_dir, problem, gen, y, config, ms, name)
              for name, per_seed in generators.items()
-             for ms, gen in zip(config.model_seeds, per_seed, strict=True)}
+             for ms, gen in zip(config.model_seeds, per_seed, strict=False)}
     candidates = {key: x for key, (x, _) in drawn.items()}
     sample_seconds = {key: seconds for key, (_, seconds) in drawn.items()}
     keys: list[PartKey] = [(ms, name, refiner, i) for (ms, name) in candidates
