@@ -149,7 +149,7 @@ def test_bad_run_input_is_one_line(tmp_path):
         (["run", "--resume", str(tmp_path)], "not a benchmark run"),
         (["run", "--problem", "tabletop", "--config", str(tmp_path / "none.toml")],
          "does not exist"),
-        (["plot", str(tmp_path)], "not a benchmark run"),
+        (["plot", str(tmp_path)], "neither a benchmark run"),
     ]
     for args, words in cases:
         result = run_bench(*args)
