@@ -1,5 +1,5 @@
-"""Trajectory pictures (the paper's Fig. 1), the ECDF of V per generator, and the figures
-plugins add (:meth:`bench.generator.Generator.figures`, e.g. the diffusion plugin's mu_GT).
+"""Trajectory pictures (the paper's Fig. 1), the ECDF of V per generator, the profiles, and the
+figures plugins add (:meth:`bench.generator.Generator.figures`, e.g. the diffusion plugin's mu_GT).
 
 A problem without a :meth:`~bench.problem.Problem.scene` is drawn as its decision vector
 (each candidate's x over its index) instead of as paths in the plane.
@@ -89,7 +89,9 @@ def plot_trajectories(problem: Problem, y: np.ndarray, candidates: Sequence[tupl
 
 def plot_run(run_dir: Path, report: RunReport | None = None) -> list[Path]:
     """The run's figures, as PNGs in ``run_dir/plots``: trajectories per generator (Fig. 1),
-    the ECDF of V per generator, then every registered generator's own figures."""
+    the ECDF of V per generator, the performance and data profiles
+    (:mod:`bench.reporting.profile_plot`), then every registered generator's own figures."""
+    from bench.reporting.profile_plot import plot_profiles
     from bench.reporting.report import run_report
 
     report = report or run_report(run_dir)
@@ -111,6 +113,10 @@ def plot_run(run_dir: Path, report: RunReport | None = None) -> list[Path]:
         _violation_ecdf(report.manifest.generators, columns, report.tol,
                         folder / "violation_ecdf.png"),
     ]
+    profiles = plot_profiles(report.rows, report.manifest.generators,
+                             report.manifest.config.refiners or [], folder / "profiles.png")
+    if profiles is not None:
+        files.append(profiles)
     for path in _plugin_figures(problem, RefinedSolutions(x=x[solved], y=y[solved]), folder):
         if path not in files:  # a subclass inherits its parent's figures
             files.append(path)

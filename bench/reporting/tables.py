@@ -10,7 +10,9 @@ Every number here is computed from ``results.parquet``; nothing is stored twice.
 * Table 2 (per generator x refiner, the identity refiner left out): solve success ratio, solve
   time mean +- std, 25% quantile and median over all attempts, with a 95% bootstrap interval
   of the success ratio, and the median of sampling + solve time (what a warm start costs in
-  all, as the authors' follow-up, arXiv 2403.05571, reports it).
+  all, as the authors' follow-up, arXiv 2403.05571, reports it); and the shifted geometric
+  mean of solve time and of sampling + solve time, failures counted at the refiner's time
+  limit, as a ratio to the best pair (:mod:`bench.reporting.timing`).
 * Beyond the paper: best-of-K success (at least one of the K candidates of an instance
   refines successfully), objective gap to the best solution found for the same instance by any
   generator and refiner of the run, distinct local optima per instance, and, with several model
@@ -20,12 +22,14 @@ Every number here is computed from ``results.parquet``; nothing is stored twice.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import cache
 from typing import Any
 
 import numpy as np
+
+from bench.reporting.timing import TIME_SHIFT_S, penalised_times, shifted_geometric_mean
 
 BOOTSTRAP_RESAMPLES = 1000
 OPTIMUM_RTOL = 1e-4  # two solutions with objectives this close count as one local optimum
@@ -196,9 +200,20 @@ def _optima_count(objectives: np.ndarray) -> int:
     return int(1 + gaps.sum())
 
 
-def table2(rows: Rows, generators: list[str], refiners: list[str]) -> list[dict[str, Any]]:
+def default_time_limit() -> float:
+    """The time limit every refiner has unless its settings say otherwise."""
+    from bench.refiner import RefinerSettings
+
+    return RefinerSettings().time_limit_s
+
+
+def table2(rows: Rows, generators: list[str], refiners: list[str],
+           time_limits: Mapping[str, float] | None = None) -> list[dict[str, Any]]:
     """Refinement per generator x refiner, with the columns beyond the paper; the identity
-    refiner has no row (its rows are Table 1's)."""
+    refiner has no row (its rows are Table 1's). ``time_limits`` (seconds, per refiner;
+    default :func:`default_time_limit`) is what a failed attempt counts as in the shifted
+    geometric means."""
+    time_limits = time_limits or {}
     solved = rows.where(~rows.raw)
     # The best objective found for each held-out instance by any generator, refiner and model
     # seed of the run (every model seed sees the same instances).
@@ -224,6 +239,9 @@ def table2(rows: Rows, generators: list[str], refiners: list[str]) -> list[dict[
             optima = np.mean([_optima_count(ok.objective[(ok.model_seed == ms)
                                                         & (ok.instance == i)])
                               for ms, i in per_instance])
+            limit = time_limits.get(refiner, default_time_limit())
+            solve = penalised_times(r.solve_time_s, r.success, limit)
+            with_sampling = r.sample_time_s + solve  # drawing the candidate is paid anyway
             out.append({
                 "generator": name, "refiner": refiner, "samples": len(r),
                 "success": success_ratio(r), "success_ci": bootstrap_ci(r, success_ratio),
@@ -236,7 +254,15 @@ def table2(rows: Rows, generators: list[str], refiners: list[str]) -> list[dict[
                 "gap_mean": float(np.mean(gaps)) if gaps else math.nan,
                 "at_best": float(np.mean(np.asarray(gaps) <= OPTIMUM_RTOL)) if gaps else math.nan,
                 "optima_per_instance": float(optima),
+                "time_limit": limit,
+                "time_sgm": shifted_geometric_mean(solve),
+                "with_sampling_sgm": (shifted_geometric_mean(with_sampling)
+                                      if np.all(np.isfinite(with_sampling)) else math.nan),
             })
+    for key in ("time_sgm", "with_sampling_sgm"):
+        best = min((d[key] for d in out if np.isfinite(d[key])), default=math.nan)
+        for d in out:
+            d[key + "_ratio"] = d[key] / best if best > 0 else math.nan
     out.sort(key=lambda d: (-d["success"], d["time_median"]))
     for rank, row in enumerate(out, 1):
         row["rank"] = rank
@@ -269,11 +295,14 @@ TABLE1_HEADER = ["rank", "generator", "samples", "V mean +- std", "V 25% quantil
 TABLE1B_TITLE = ("Table 1b: V before refinement by constraint family: mean V (share of "
                  "samples where the family holds, V < {tol:g})")
 TABLE2_TITLE = ("Table 2: refinement success and solve time in seconds "
-                "(all attempts; success = solver converged and V < {tol:g})")
+                "(all attempts; success = solver converged and V < {tol:g}; shifted geometric "
+                "means with shift {shift:g} s, a failure counted at the time limit, "
+                "x the best pair's)")
 TABLE2_HEADER = ["rank", "generator", "refiner", "samples", "success %",
                  "success 95% CI (problems)", "success across models", "time mean +- std",
                  "time 25% quantile", "time median", "median iterations",
-                 "median sampling + solve"]
+                 "median sampling + solve", "shifted geo. mean time: x best (s)",
+                 "shifted geo. mean sampling + solve: x best (s)"]
 TABLE3_TITLE = ("Table 3: beyond the paper: best-of-K success, objective gap to the best "
                 "solution found per problem, distinct local optima per problem")
 TABLE3_HEADER = ["generator", "refiner", "best-of-K success %", "mean objective gap %",
@@ -303,7 +332,12 @@ def table2_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
                      (100 * r["success_models"][0], 100 * r["success_models"][1])),
              f"{_f(r['time_mean'], 3)} +- {_f(r['time_std'], 3)}", _f(r["time_q25"], 3),
              _f(r["time_median"], 3), _f(r["iterations_median"], 0),
-             _f(r["with_sampling_median"], 3)] for r in rows]
+             _f(r["with_sampling_median"], 3), _ratio(r["time_sgm_ratio"], r["time_sgm"]),
+             _ratio(r["with_sampling_sgm_ratio"], r["with_sampling_sgm"])] for r in rows]
+
+
+def _ratio(ratio: float, seconds: float) -> str:
+    return "-" if math.isnan(ratio) else f"{ratio:.2f} ({seconds:.3f})"
 
 
 def table3_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
@@ -322,18 +356,19 @@ def markdown_table(title: str, header: list[str], cells: list[list[str]]) -> str
 Table = tuple[str, list[str], list[list[str]]]  # (title, header, cells)
 
 
-def all_tables(rows: Rows, generators: list[str], refiners: list[str],
-               tol: float) -> list[Table]:
-    """(title, header, cells) of every table of a run."""
+def all_tables(rows: Rows, generators: list[str], refiners: list[str], tol: float,
+               time_limits: Mapping[str, float] | None = None) -> list[Table]:
+    """(title, header, cells) of every table of a run; ``time_limits`` as in :func:`table2`."""
     t1 = table1(rows, generators, tol)
-    t2 = table2(rows, generators, refiners)
+    t2 = table2(rows, generators, refiners, time_limits)
     out = [(TABLE1_TITLE.format(tol=tol), TABLE1_HEADER, table1_cells(t1))]
     families, by_family = table1_families(rows, [r["generator"] for r in t1], tol)
     if by_family:
         out.append((TABLE1B_TITLE.format(tol=tol), ["generator", *families],
                     table1_family_cells(families, by_family)))
     if t2:
-        out.append((TABLE2_TITLE.format(tol=tol), TABLE2_HEADER, table2_cells(t2)))
+        out.append((TABLE2_TITLE.format(tol=tol, shift=TIME_SHIFT_S), TABLE2_HEADER,
+                    table2_cells(t2)))
         out.append((TABLE3_TITLE, TABLE3_HEADER, table3_cells(t2)))
     return out
 
