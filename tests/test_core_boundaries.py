@@ -28,9 +28,8 @@ BUILTIN_NAMES = ("none", "ipopt", "sqp", "snopt", "uniform", "ddpm", "constraine
 # word of a sentence ("uniform starts", "none registered").
 ENGLISH_WORDS = {"none", "uniform", "constrained"}
 # (file, string): the word, not the plugin. A manifest records "gpu": "none" when there is
-# no GPU, and the leaderboard prints it so.
-NOT_PLUGIN_NAMES = {("bench/running/provenance.py", "none"),
-                    ("bench/reporting/leaderboard.py", "none")}
+# no GPU.
+NOT_PLUGIN_NAMES = {("bench/running/provenance.py", "none")}
 
 # The wings, lowest first; a module imports only from its own wing or a lower one.
 WINGS = ["base", "bench.running", "bench.reporting", "bench.cli"]

@@ -12,7 +12,7 @@ import sys
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
-from bench.cli import data, plugins, run, sample, solve, train
+from bench.cli import data, plugins, report, run, sample, solve, train
 from bench.errors import BenchError
 
 EXIT_USER_ERROR = 2
@@ -38,6 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     train.register(sub)
     sample.register(sub)
     run.register_reports(sub)  # plot, leaderboard
+    report.register(sub)
     return parser
 
 

@@ -3,10 +3,12 @@ problem they belong to and the tables derived from them."""
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from bench import __version__
 from bench.io import write_atomic
 from bench.problem import Problem
 from bench.reporting import tables
@@ -25,6 +27,7 @@ class RunReport:
     problem: Problem
     rows: tables.Rows
     tables: list[tables.Table]
+    time_limits: dict[str, float]  # seconds per refiner of the run, from its settings
 
     @property
     def tol(self) -> float:
@@ -38,10 +41,69 @@ def run_report(run_dir: Path) -> RunReport:
     manifest, table = read_results(run_dir)
     problem = create_problem(manifest.config.problem, manifest.config.problem_settings)
     rows = tables.Rows.from_table(table)
+    limits = time_limits(manifest)
     built = tables.all_tables(rows, manifest.generators, manifest.config.refiners or [],
-                              problem.settings.feasibility_tol)
+                              problem.settings.feasibility_tol, limits)
     return RunReport(run_dir=run_dir, manifest=manifest, table=table, problem=problem,
-                     rows=rows, tables=built)
+                     rows=rows, tables=built, time_limits=limits)
+
+
+def provenance(report: RunReport) -> list[str]:
+    """Where the run's numbers came from, one markdown line each (inline code in backticks):
+    version, run, machine, libraries, command, sizes, plugins, settings and tolerances."""
+    manifest, config, problem = report.manifest, report.manifest.config, report.problem
+    versions = ", ".join(f"{k} {v}" for k, v in sorted(manifest.versions.items()))
+    machine = manifest.machine
+    return [
+        f"trajbench {__version__}, run `{manifest.run_id}` (git {manifest.git_commit}), "
+        f"finished {manifest.finished}, {manifest.wall_s:.0f} s wall",
+        f"machine: {machine.get('cpu', machine.get('processor', '?'))}, "
+        f"{machine.get('cpus', '?')} CPUs, GPU {machine.get('gpu', '?')}",
+        f"libraries: {versions}",
+        f"command: `{manifest.command}`",
+        f"{config.problems} held-out problems (test seed stream, seed {config.seed}) x "
+        f"{config.per_problem} samples per generator; model seeds {config.model_seeds}",
+        f"generators: {', '.join(manifest.generators)}"
+        + "".join(f"; skipped {k} ({v})" for k, v in manifest.skipped_generators.items()),
+        f"refiners: {', '.join(config.refiners or [])}; feasibility tolerance V < "
+        f"{problem.settings.feasibility_tol:g}, V relaxation {problem.settings.violation_relax:g}",
+        f"problem settings: `{json.dumps(problem.settings.model_dump(mode='json'))}`",
+        f"refiner settings: `{json.dumps(config.refiner_settings)}`; generator settings: "
+        f"`{json.dumps(config.generator_settings)}`",
+    ]
+
+
+def plugin_sections(report: RunReport) -> list[str]:
+    """What the run's generators add to its page, in the run's generator order."""
+    from bench.errors import BenchError
+    from bench.running.registry import plugin_class
+
+    table1 = tables.table1(report.rows, report.manifest.generators, report.tol)
+    out: list[str] = []
+    for name in report.manifest.generators:
+        try:
+            cls = plugin_class("generator", name)
+        except BenchError:  # uninstalled since the run: its rows still make the tables
+            continue
+        out += cls.report_sections(table1)
+    return out
+
+
+def time_limits(manifest: Manifest) -> dict[str, float]:
+    """Each refiner's time limit in the run's settings; a refiner uninstalled since the run
+    gets the default (:func:`bench.reporting.tables.default_time_limit`)."""
+    from bench.errors import BenchError
+    from bench.running.registry import plugin_class
+
+    out = {}
+    for name in manifest.config.refiners or []:
+        try:
+            refiner = plugin_class("refiner", name)(manifest.config.refiner_settings.get(name)
+                                                    or None)
+            out[name] = float(refiner.settings.time_limit_s)
+        except BenchError:
+            out[name] = tables.default_time_limit()
+    return out
 
 
 def write_tables_md(report: RunReport, plots: list[Path]) -> Path:

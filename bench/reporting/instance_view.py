@@ -1,0 +1,82 @@
+"""One held-out instance of a run, drawn whole: for each generator, every sample it drew
+for that y and what each refiner made of each sample (solid when the refinement succeeded,
+dotted when it failed), so a reader sees where the warm starts lay and where they ended."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bench.io import save_figure_atomic
+from bench.reporting.plot import _draw_scene, _frame, _paths, _pyplot
+from bench.reporting.report import RunReport
+from bench.running.columns import to_matrix
+
+
+@dataclass(frozen=True)
+class Instance:
+    """Which instance: its model seed, index in the held-out stream and parameters y."""
+
+    model_seed: int
+    instance: int
+    y: np.ndarray
+
+    @property
+    def label(self) -> str:
+        values = ", ".join(f"{v:.3g}" for v in self.y)
+        return f"model seed {self.model_seed}, instance {self.instance}: y = ({values})"
+
+
+def instances(report: RunReport) -> list[Instance]:
+    """The run's instances in order, with their parameters."""
+    table = report.table
+    seeds = np.asarray(table["model_seed"].to_numpy())
+    index = np.asarray(table["instance"].to_numpy())
+    y = to_matrix(table["y"], report.problem.k)
+    out = []
+    for ms, i in sorted(set(zip(seeds.tolist(), index.tolist(), strict=True))):
+        row = int(np.flatnonzero((seeds == ms) & (index == i))[0])
+        out.append(Instance(int(ms), int(i), y[row]))
+    return out
+
+
+def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
+    """Every generator's samples for ``chosen`` and their refinements, one panel each."""
+    plt = _pyplot()
+    problem, table, rows = report.problem, report.table, report.rows
+    here = np.flatnonzero((rows.model_seed == chosen.model_seed)
+                          & (rows.instance == chosen.instance))
+    x0 = to_matrix(table["x0"].take(here), problem.n)
+    x = to_matrix(table["x"].take(here), problem.n)
+    generator, refiner = rows.generator[here], rows.refiner[here]
+    raw, success, sample = np.asarray(rows.raw, bool)[here], rows.success[here], rows.sample[here]
+    refiners = [r for r in report.manifest.config.refiners or [] if r in set(refiner[~raw])]
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    names = report.manifest.generators
+    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 4.6), squeeze=False)
+    scene = problem.scene(chosen.y)
+    for ax, name in zip(axes[0], names, strict=True):
+        if scene is not None:
+            _draw_scene(ax, scene)
+        # every row of a sample starts from the same candidate: draw each sample once
+        mine_all = np.flatnonzero(generator == name)
+        samples = mine_all[np.unique(sample[mine_all], return_index=True)[1]]
+        _paths(ax, problem, scene, x0[samples], chosen.y, color="0.45", alpha=0.6, lw=0.8)
+        for j, name_r in enumerate(refiners):
+            mine = (generator == name) & (refiner == name_r)
+            colour = colours[(j + 1) % len(colours)]
+            if (mine & success).any():
+                _paths(ax, problem, scene, x[mine & success], chosen.y, color=colour, lw=1.5)
+            if (mine & ~success).any():
+                _paths(ax, problem, scene, x[mine & ~success], chosen.y, color=colour, lw=1.0,
+                       ls=":")
+            ax.plot([], [], color=colour, lw=1.5, label=f"{name_r}: {int((mine & success).sum())}"
+                    f"/{int(mine.sum())} solved")
+        ax.plot([], [], color="0.45", lw=0.8, label=f"samples ({samples.size})")
+        _frame(ax, scene)
+        ax.set_title(name, fontsize=10)
+        ax.legend(fontsize=7, loc="best")
+    fig.suptitle(chosen.label, fontsize=9)
+    return save_figure_atomic(fig, path)
