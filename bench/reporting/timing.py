@@ -5,15 +5,17 @@ sgm(t) = exp(mean(log(t_a + sh))) - sh over a pair's attempts a, a failed attemp
 refiner's time limit; tables report it as a ratio to the best pair's, so 2.0 reads "twice as
 slow as the fastest pair on this run's attempts".
 
-The shift is 0.01 s (:data:`TIME_SHIFT_S`), not qpbenchmark's 10 s. It sets the time below
-which differences stop counting: qpbenchmark's solves run up to its 1,000 s limit, ours take
-5 ms to 5 s (medians 0.05-0.2 s), and a 10 s shift would add the same large number to every
-time so that every ratio read 1.0. 0.01 s is about the fastest warm-started solve and the size
-of the timing noise on a loaded 2-core machine, so differences below it weigh little while a
-0.06 s median against a 0.19 s one still reads as about 2.5x. It is 1/1000 of the default time
-limit (10 s), the ratio qpbenchmark keeps (10 s of 1,000 s is 1/100); so a failure weighs
-log(10.01 / 0.11), about 4.5, against a 0.1 s success: one failure in 20 attempts costs a pair
-a factor of about 1.25.
+The shift sets the scale below which differences stop counting. As it goes to 0 the mean
+becomes the geometric mean, where 2 ms against 4 ms weighs as much as 1 s against 2 s, so
+timer noise on the fastest solves moves the ranking; far above the times it becomes the
+arithmetic mean, led by the slowest attempts and by the failures counted at the time limit,
+the outliers it is meant to resist. qpbenchmark's 10 s follows Mittelmann's benchmarks, whose
+solves run for seconds to hours; ours take milliseconds to seconds (medians 0.05-0.2 s in the
+leaderboards), so 10 s would be the arithmetic mean here. The shift is 0.01 s
+(:data:`TIME_SHIFT_S`): about the fastest warm-started solve and the size of the timing noise
+on a loaded 2-core machine, and 1/1000 of the default time limit (10 s). A failure then
+weighs log(10.01 / 0.11), about 4.5, against a 0.1 s success, so one failure in 20 attempts
+makes a pair about 1.25x slower.
 """
 
 from __future__ import annotations
