@@ -216,6 +216,16 @@ class Browser:
         self.close()
 
 
+def _compact(path: Path) -> Path:
+    """A screenshot to commit as a 256-colour PNG (text on white: a third of the size)."""
+    from PIL import Image
+
+    with Image.open(path) as image:
+        small = image.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT)
+    small.save(path, "PNG", optimize=True)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description="open a page in headless Chromium; report "
                                      "its errors, optionally save a screenshot")
@@ -231,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     with Browser(binary) as browser:
         browser.open(args.page, width=args.width)
         if args.screenshot:
-            print(browser.screenshot(args.screenshot, args.height))
+            print(_compact(browser.screenshot(args.screenshot, args.height)))
         errors = browser.errors()
     for line in errors:
         print(line, file=sys.stderr)

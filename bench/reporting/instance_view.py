@@ -14,6 +14,8 @@ from bench.reporting.plot import _draw_scene, _frame, _paths, _pyplot
 from bench.reporting.report import RunReport
 from bench.running.columns import to_matrix
 
+_COLUMNS = 3  # panels per row: a page's width holds three legibly
+
 
 @dataclass(frozen=True)
 class Instance:
@@ -55,9 +57,15 @@ def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
     refiners = [r for r in report.manifest.config.refiners or [] if r in set(refiner[~raw])]
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     names = report.manifest.generators
-    fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 4.6), squeeze=False)
+    columns = min(len(names), _COLUMNS)
+    rows_of_panels = -(-len(names) // columns)
+    fig, axes = plt.subplots(rows_of_panels, columns, figsize=(4.2 * columns,
+                                                               4.4 * rows_of_panels + 0.3),
+                             squeeze=False)
+    for ax in axes.flat[len(names):]:
+        ax.set_visible(False)
     scene = problem.scene(chosen.y)
-    for ax, name in zip(axes[0], names, strict=True):
+    for ax, name in zip(axes.flat, names, strict=False):
         if scene is not None:
             _draw_scene(ax, scene)
         # every row of a sample starts from the same candidate: draw each sample once
@@ -79,4 +87,5 @@ def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
         ax.set_title(name, fontsize=10)
         ax.legend(fontsize=7, loc="best")
     fig.suptitle(chosen.label, fontsize=9)
+    fig.tight_layout()
     return save_figure_atomic(fig, path)

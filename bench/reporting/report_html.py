@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import base64
 import html
+import io
 import re
 import tempfile
 from collections.abc import Sequence
@@ -108,8 +109,21 @@ def _inline(text: str) -> str:
     return re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", out)
 
 
+def _compact_png(path: Path) -> bytes:
+    """The figure as a 256-colour PNG: line plots on white lose nothing visible and shrink
+    2.5-3.5x (a five-panel instance view: 265 KB to 99 KB), which keeps a page with its
+    instances near a megabyte."""
+    from PIL import Image
+
+    with Image.open(path) as image:
+        buffer = io.BytesIO()
+        image.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(
+            buffer, "PNG", optimize=True)
+    return min(buffer.getvalue(), path.read_bytes(), key=len)
+
+
 def _image(path: Path, alt: str) -> str:
-    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    data = base64.b64encode(_compact_png(path)).decode("ascii")
     return f'<img src="data:image/png;base64,{data}" alt="{html.escape(alt)}">'
 
 
