@@ -80,3 +80,17 @@ def test_table2_ratio_to_best_counts_failures_at_the_time_limit():
     column = header.index("shifted geo. mean time: x best (s)")
     assert {row[1]: row[column] for row in cells} == {"a": f"1.00 ({a:.3f})",
                                                       "b": f"{b / a:.2f} ({b:.3f})"}
+
+
+def test_the_reference_is_the_instance_across_model_seeds():
+    """Every model seed sees the same held-out instances: a model-free pair that ran once
+    (seed 0) and a model pair on seeds 0 and 1 share one best time per instance."""
+    rows = tables.Rows(
+        model_seed=np.array([0, 0, 1]), instance=np.zeros(3, int),
+        generator=np.array(["free", "model", "model"]), refiner=np.array(["r"] * 3),
+        sample=np.zeros(3, int), v_before=np.ones(3), success=np.ones(3, bool),
+        solve_time_s=np.array([2.0, 4.0, 1.0]), iterations=np.ones(3, int),
+        objective=np.ones(3), raw=np.zeros(3, bool))
+    free, model = profiles.performance_profiles(rows, [("free", "r"), ("model", "r")])
+    assert free.at(1.99) == 0 and free.at(2) == 1
+    assert model.at(1) == .5 and model.at(4) == 1

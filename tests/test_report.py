@@ -92,7 +92,7 @@ def test_report_page_is_static_and_whole(page):
     assert text.startswith("<!DOCTYPE html>")
     for words in ("trajbench report: tabletop, run tiny", "libraries:", "command:",
                   "Table 1: constraint violation", "Table 2: refinement success",
-                  'id="profiles"', 'id="instance-select"', "model seed 0, instance 1"):
+                  'id="profiles"', 'id="instance-select"', "instance 1: y = ("):
         assert words in text
     # nothing to fetch: no http(s) address, no src or href outside the page and data: URIs
     assert not re.search(r"https?://", text)

@@ -19,41 +19,36 @@ _COLUMNS = 3  # panels per row: a page's width holds three legibly
 
 @dataclass(frozen=True)
 class Instance:
-    """Which instance: its model seed, index in the held-out stream and parameters y."""
+    """Which held-out instance (every model seed of a run sees the same ones): its index in
+    the held-out stream and its parameters y."""
 
-    model_seed: int
     instance: int
     y: np.ndarray
 
     @property
     def label(self) -> str:
         values = ", ".join(f"{v:.3g}" for v in self.y)
-        return f"model seed {self.model_seed}, instance {self.instance}: y = ({values})"
+        return f"instance {self.instance}: y = ({values})"
 
 
 def instances(report: RunReport) -> list[Instance]:
     """The run's instances in order, with their parameters."""
-    table = report.table
-    seeds = np.asarray(table["model_seed"].to_numpy())
-    index = np.asarray(table["instance"].to_numpy())
-    y = to_matrix(table["y"], report.problem.k)
-    out = []
-    for ms, i in sorted(set(zip(seeds.tolist(), index.tolist(), strict=True))):
-        row = int(np.flatnonzero((seeds == ms) & (index == i))[0])
-        out.append(Instance(int(ms), int(i), y[row]))
-    return out
+    index = np.asarray(report.table["instance"].to_numpy())
+    y = to_matrix(report.table["y"], report.problem.k)
+    return [Instance(int(i), y[int(np.flatnonzero(index == i)[0])]) for i in np.unique(index)]
 
 
 def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
     """Every generator's samples for ``chosen`` and their refinements, one panel each."""
     plt = _pyplot()
     problem, table, rows = report.problem, report.table, report.rows
-    here = np.flatnonzero((rows.model_seed == chosen.model_seed)
-                          & (rows.instance == chosen.instance))
+    here = np.flatnonzero(rows.instance == chosen.instance)
     x0 = to_matrix(table["x0"].take(here), problem.n)
     x = to_matrix(table["x"].take(here), problem.n)
     generator, refiner = rows.generator[here], rows.refiner[here]
-    raw, success, sample = np.asarray(rows.raw, bool)[here], rows.success[here], rows.sample[here]
+    success, sample = rows.success[here], rows.sample[here]
+    model_seed, raw = rows.model_seed[here], np.asarray(rows.raw, bool)[here]
+    several_seeds = len(np.unique(model_seed)) > 1
     refiners = [r for r in report.manifest.config.refiners or [] if r in set(refiner[~raw])]
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     names = report.manifest.generators
@@ -68,12 +63,15 @@ def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
     for ax, name in zip(axes.flat, names, strict=False):
         if scene is not None:
             _draw_scene(ax, scene)
-        # every row of a sample starts from the same candidate: draw each sample once
-        mine_all = np.flatnonzero(generator == name)
+        # one model per panel (the first seed a generator ran with), and every row of a
+        # sample starts from the same candidate: each sample drawn once
+        seeds = model_seed[generator == name]
+        seed = int(seeds.min()) if seeds.size else 0
+        mine_all = np.flatnonzero((generator == name) & (model_seed == seed))
         samples = mine_all[np.unique(sample[mine_all], return_index=True)[1]]
         _paths(ax, problem, scene, x0[samples], chosen.y, color="0.45", alpha=0.6, lw=0.8)
         for j, name_r in enumerate(refiners):
-            mine = (generator == name) & (refiner == name_r)
+            mine = (generator == name) & (refiner == name_r) & (model_seed == seed)
             colour = colours[(j + 1) % len(colours)]
             if (mine & success).any():
                 _paths(ax, problem, scene, x[mine & success], chosen.y, color=colour, lw=1.5)
@@ -84,7 +82,7 @@ def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
                     f"/{int(mine.sum())} solved")
         ax.plot([], [], color="0.45", lw=0.8, label=f"samples ({samples.size})")
         _frame(ax, scene)
-        ax.set_title(name, fontsize=10)
+        ax.set_title(f"{name} (model seed {seed})" if several_seeds else name, fontsize=10)
         ax.legend(fontsize=7, loc="best")
     fig.suptitle(chosen.label, fontsize=9)
     fig.tight_layout()

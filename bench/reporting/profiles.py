@@ -2,11 +2,13 @@
 and data profiles (More and Wild 2009).
 
 A *solver* here is a (generator, refiner) pair and an *attempt* is one refinement of one
-sample on one held-out instance, so a pair with K samples on M instances has M x K attempts.
+sample on one held-out instance, so a pair with K samples on M instances has M x K attempts
+per model seed.
 
 * Performance profile (Dolan and More, Math. Program. 91, 2002, eq. 1): with t_a the time of
   attempt a (infinite when it failed) and t*_i the best time of any successful attempt of any
-  pair on the same instance i, the performance ratio is r_a = t_a / t*_i and
+  pair (and any model seed: they all see the same instances) on the same instance i, the
+  performance ratio is r_a = t_a / t*_i and
   rho_s(tau) = |{a of s : r_a <= tau}| / |attempts of s|. rho_s(1) is the share of s's attempts
   that are their instance's fastest, rho_s(inf) is s's success ratio (Table 2's success %).
   The reference is the instance, not (instance, sample): sample j of one generator and sample
@@ -33,13 +35,6 @@ from bench.reporting.tables import Rows
 _TIMER_FLOOR_S = 1e-6  # a best time below the timer's resolution is read as this
 
 Pair = tuple[str, str]  # (generator, refiner)
-
-
-def _instance_keys(rows: Rows) -> np.ndarray:
-    """One integer per (model seed, instance): a model seed's instances are its own."""
-    pairs = np.stack([np.asarray(rows.model_seed, np.int64),
-                      np.asarray(rows.instance, np.int64)], axis=1)
-    return np.unique(pairs, axis=0, return_inverse=True)[1].reshape(-1)
 
 
 def attempt_times(rows: Rows, with_sampling: bool = False) -> np.ndarray:
@@ -86,7 +81,8 @@ def performance_profiles(rows: Rows, pairs: Sequence[Pair],
     r = r.where(chosen)
     times = attempt_times(r, with_sampling)
     ok = np.asarray(r.success, bool) & np.isfinite(times)
-    keys = _instance_keys(r) if len(r) else np.zeros(0, np.int64)
+    # every model seed of a run sees the same held-out instances: one reference per instance
+    keys = np.asarray(r.instance, np.int64)
     best = np.full(keys.max() + 1 if keys.size else 0, np.inf)
     np.minimum.at(best, keys[ok], times[ok])
     ratio = np.where(ok, times / np.maximum(best[keys], _TIMER_FLOOR_S), np.inf)
