@@ -233,7 +233,8 @@ def run_figures(report: RunReport, replot: bool = False) -> list[Path]:
     when there are none or with ``replot``. (A plugin's figure can take minutes: the
     diffusion plugin's mu_GT curve scores V along the noise schedule.)"""
     folder = report.run_dir / "plots"
-    drawn = sorted(folder.glob("*.png")) if folder.is_dir() else []
+    drawn = sorted(f for f in folder.glob("*.png") if not f.name.startswith(".")) \
+        if folder.is_dir() else []
     if replot or not any(f.name == ECDF_FIGURE for f in drawn):
         return plot_run(report.run_dir, report)
     if not any(f.name == PROFILE_FIGURE for f in drawn):
