@@ -195,6 +195,8 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--generator", default="ddpm")
     parser.add_argument("--json", metavar="FILE", help="write every result here")
+    parser.add_argument("--dataset", action="append", default=[], metavar="PxS=PATH",
+                        help="another dataset a variant's 'data' may name, e.g. 4000x2=PATH")
     parser.add_argument("--extra", action="append", default=[], metavar="NAME=JSON",
                         help="an ad hoc training variant, e.g. 'steps 12000={\"train\": "
                              "{\"steps\": 12000}}'")
@@ -205,6 +207,7 @@ def main() -> int:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     base = merged(BASE, {"generator": args.generator})
     datasets = {base["data"]: args.data, "1000x1": args.data, "100x10": args.small_data}
+    datasets.update(dict(item.split("=", 1) for item in args.dataset))
     chosen = args.variants or list(TRAINING_VARIANTS)
     chosen += [item.partition("=")[0] for item in args.extra if item.partition("=")[0]
                not in chosen]

@@ -3,7 +3,10 @@
     python benchmarks/violation_speed.py [--batch 1024] [--repeats 20]
 
 Prints milliseconds per batch and the speed-up of torch over the CasADi loop (the baseline),
-forward and forward+backward, float32 and float64, one thread.
+forward and forward+backward, float32 and float64, one thread. Where a shipped diffusion
+checkpoint exists, it also times one reverse step of that network at the same batch (its
+forward pass over 2 x batch rows: conditional and null, as classifier-free guidance runs it)
+and prints V forward+backward as a share of it: the cost of steering (``guided``) per step.
 """
 
 from __future__ import annotations
@@ -48,6 +51,27 @@ def _report(name: str, batch: int, repeats: int) -> None:
         for what, ms in ((f"torch {label} forward", forward),
                          (f"torch {label} forward+backward", backward)):
             print(f"{name:10s} {what:28s} {ms:9.2f} {baseline / ms:9.2f}")
+        if dtype == torch.float32:
+            step = _network_step_ms(problem, batch, repeats)
+            if step is not None:
+                print(f"{name:10s} {'network step (2 x batch rows)':28s} {step:9.2f}   "
+                      f"V fwd+bwd = {100 * backward / step:.0f}% of it")
+
+
+def _network_step_ms(problem, batch: int, repeats: int) -> float | None:
+    """One reverse step's forward pass of the shipped model, or None without one."""
+    from generators.ddpm import shipped_checkpoint
+    from generators.diffusion.model import DiffusionModel
+
+    path = shipped_checkpoint(problem, "constrained")
+    if not path.is_file():
+        return None
+    model = DiffusionModel.from_checkpoint(path, torch.device("cpu"))
+    x = torch.randn(2 * batch, problem.n)
+    y = torch.rand(2 * batch, problem.k)
+    k = torch.full((2 * batch,), 250)
+    with torch.no_grad():
+        return median_ms(lambda: model.network(x, k, y), repeats)
 
 
 if __name__ == "__main__":

@@ -115,3 +115,24 @@ def test_bad_inputs_are_one_line_and_exit_2(run_dir, tmp_path):
     damaged = one_line_error(bench("sample", "--problem", "tabletop", "--generator",
                                    "constrained", "--checkpoint", str(corrupt)))
     assert "corrupt" in damaged
+
+
+def test_non_finite_or_absurd_training_and_sampling_settings_are_one_line(run_dir, tmp_path):
+    dataset = tiny_dataset_dir_for(run_dir)
+    for setting, words in (("lr=Infinity", "lr"), ("epochs=1000000000000", "epochs"),
+                           ("network.unet_dim=1000000000", "unet_dim"),
+                           ("network.mlp_dims=[1000000000]", "mlp_dims")):
+        line = one_line_error(bench("train", "--problem", "tabletop", "--generator", "ddpm",
+                                    "--data", str(dataset), "--out", str(tmp_path / "x"),
+                                    "--train-set", setting))
+        assert words in line, line
+    assert not (tmp_path / "x").exists()
+    line = one_line_error(bench("sample", "--problem", "tabletop", "--generator", "ddpm",
+                                "--checkpoint", str(run_dir / "best.safetensors"),
+                                "--guidance-weight", "nan"))
+    assert "guidance_weight" in line
+
+
+def tiny_dataset_dir_for(run_dir: Path) -> Path:
+    return Path(json.loads((run_dir / "best.json").read_text())["command"].split(
+        "--data ")[1].split(" ")[0])

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -22,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
 from bench.errors import BenchError
 from bench.io import write_temp
+from bench.settings import validation_message
 from generators.diffusion.normaliser import MinMaxNormaliser
 from generators.diffusion.settings import NetworkSettings, ScheduleSettings
 
@@ -119,6 +121,22 @@ class CheckpointMeta(BaseModel):
     meta_sha256: str = ""
     state: dict[str, float] = {}
 
+    @model_validator(mode="after")
+    def _normaliser_fits(self) -> CheckpointMeta:
+        """The normaliser must have n finite ranges for x and k for y, each low < high."""
+        norm = self.normaliser
+        for name, low, high, size in (("x", norm.x_low, norm.x_high, self.n),
+                                      ("y", norm.y_low, norm.y_high, self.k)):
+            if len(low) != size or len(high) != size:
+                raise ValueError(f"its normaliser has {len(low)}/{len(high)} {name} ranges for "
+                                 f"{size} entries")
+            values = [*low, *high]
+            if not all(math.isfinite(v) for v in values):
+                raise ValueError(f"its normaliser's {name} ranges are not finite")
+            if any(lo >= hi for lo, hi in zip(low, high, strict=True)):
+                raise ValueError(f"its normaliser has an empty {name} range")
+        return self
+
     def content_digest(self) -> str:
         """SHA-256 of this metadata without its two checksums (format 2 and later)."""
         content = self.model_dump(mode="json", exclude={"weights_sha256", "meta_sha256"})
@@ -177,7 +195,10 @@ def read_meta(path: Path) -> CheckpointMeta:
         raise CheckpointError(f"checkpoint {path} has no metadata file {file.name}")
     try:
         meta = CheckpointMeta.model_validate_json(file.read_text())
-    except (ValidationError, ValueError, UnicodeDecodeError) as err:
+    except ValidationError as err:
+        raise CheckpointError(f"checkpoint metadata {file} is corrupt: "
+                              f"{validation_message(err)}") from None
+    except (ValueError, UnicodeDecodeError, OSError) as err:
         first = str(err).splitlines()[0]
         raise CheckpointError(f"checkpoint metadata {file} is corrupt: {first}") from None
     if meta.format_version > FORMAT_VERSION:

@@ -19,7 +19,9 @@ PredictionType = Literal["epsilon", "sample", "v_prediction"]
 
 
 class _Frozen(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # Non-finite numbers are refused at once: an lr of inf trains to NaN, a width of 1e9 fails
+    # deep inside torch; every size has a ceiling far above any sensible run.
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class NetworkSettings(_Frozen):
@@ -36,17 +38,17 @@ class NetworkSettings(_Frozen):
         (256, 256), min_length=1,
         description="Widths of the MLP U-Net's down path (the up path mirrors it). Keep the "
         "first at least n: a narrower input layer is a bottleneck the model cannot fit past.")
-    unet_dim: int = Field(128, ge=8, description="Base channels of the 1-D U-Net.")
+    unet_dim: int = Field(128, ge=8, le=4096, description="Base channels of the 1-D U-Net.")
     unet_mults: tuple[int, ...] = Field(
         (4, 4, 8), min_length=1, description="Channel multipliers per 1-D U-Net level.")
-    groups: int = Field(8, ge=1, description="GroupNorm groups in every ResNet block.")
-    time_dim: int = Field(64, ge=2, description="Size of the sinusoidal embedding of k "
+    groups: int = Field(8, ge=1, le=1024, description="GroupNorm groups in every ResNet block.")
+    time_dim: int = Field(64, ge=2, le=8192, description="Size of the sinusoidal embedding of k "
                           "(authors: 128).")
-    time_emb_dim: int = Field(64, ge=1, description="Time embedding after its two-layer MLP "
-                              "(authors: 512).")
-    cond_hidden: int = Field(128, ge=1, description="Hidden layer of the condition encoder "
-                             "(authors: 256).")
-    cond_emb_dim: int = Field(64, ge=1, description="Condition embedding (authors: 512).")
+    time_emb_dim: int = Field(
+        64, ge=1, le=16384, description="Time embedding after its two-layer MLP (authors: 512).")
+    cond_hidden: int = Field(
+        128, ge=1, le=16384, description="Hidden layer of the condition encoder (authors: 256).")
+    cond_emb_dim: int = Field(64, ge=1, le=16384, description="Condition embedding (authors: 512).")
 
     @model_validator(mode="after")
     def _divisible_by_groups(self) -> NetworkSettings:
@@ -57,6 +59,10 @@ class NetworkSettings(_Frozen):
             raise ValueError(f"widths {bad} are not divisible by groups={self.groups}")
         if self.time_dim % 2:
             raise ValueError(f"time_dim must be even, got {self.time_dim}")
+        if any(not 1 <= w <= 16384 for w in self.mlp_dims):
+            raise ValueError(f"mlp_dims must be between 1 and 16384, got {list(self.mlp_dims)}")
+        if any(not 1 <= m <= 64 for m in self.unet_mults):
+            raise ValueError(f"unet_mults must be between 1 and 64, got {list(self.unet_mults)}")
         return self
 
 
@@ -69,7 +75,8 @@ def paper_network() -> NetworkSettings:
 class ScheduleSettings(_Frozen):
     """The forward process q(x_k | x_0) and the reverse-step variance (Sec. 3.2)."""
 
-    num_train_timesteps: int = Field(500, ge=2, description="K, the number of diffusion steps.")
+    num_train_timesteps: int = Field(
+        500, ge=2, le=100_000, description="K, the number of diffusion steps.")
     beta_schedule: Literal["squaredcos_cap_v2", "linear", "scaled_linear", "sigmoid"] = Field(
         "squaredcos_cap_v2", description="diffusers' name; squaredcos_cap_v2 is the cosine "
         "schedule (s = 0.008, betas clipped at 0.999) the authors ran.")
@@ -92,20 +99,23 @@ class TrainSettings(_Frozen):
     schedule: ScheduleSettings = ScheduleSettings()
     p_uncond: float = Field(0.1, ge=0.0, lt=1.0, description="Probability that a training "
                             "condition is replaced by the null condition (zeros).")
-    epochs: int = Field(200, ge=1, description="Passes over the training rows (ignored when "
-                        "`steps` is set).")
+    epochs: int = Field(
+        200, ge=1, le=1_000_000, description="Passes over the training rows (ignored when `steps` "
+        "is set).")
     steps: int | None = Field(
-        None, ge=1, description="Train for exactly this many optimiser steps instead of "
+        None, ge=1, le=100_000_000,
+        description="Train for exactly this many optimiser steps instead of "
         "`epochs` epochs (the last epoch may be partial); a budget that does not change with "
         "the dataset's size.")
-    batch_size: int = Field(512, ge=1)
+    batch_size: int = Field(512, ge=1, le=1_000_000)
     lr: float = Field(8e-5, gt=0.0, description="Adam learning rate (the peak, with a "
                       "schedule).")
     lr_schedule: Literal["constant", "cosine"] = Field(
         "constant", description="constant (authors), or cosine decay from `lr` to 0 over the "
         "run's steps after the warm-up.")
-    warmup_steps: int = Field(0, ge=0, description="Linear learning-rate warm-up from 0 over "
-                              "this many steps.")
+    warmup_steps: int = Field(
+        0, ge=0, le=100_000_000, description="Linear learning-rate warm-up from 0 over this many "
+        "steps.")
     betas: tuple[float, float] = Field((0.9, 0.99), description="Adam betas.")
     ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the weights; the EMA "
                              "weights are the ones saved for sampling.")
@@ -127,12 +137,14 @@ class TrainSettings(_Frozen):
         5, ge=1, le=100, description="Validation reports its loss and the error of the "
         "predicted x_0 in this many equal ranges of k (low k = little noise).")
     held_out_problems: int = Field(
-        16, ge=0, description="At every checkpoint, sample this many fixed problems of a "
+        16, ge=0, le=10_000,
+        description="At every checkpoint, sample this many fixed problems of a "
         "validation stream (disjoint from training and test problems) and record V mean, "
         "V by constraint group and the feasible ratio; 0 skips it.")
-    held_out_samples: int = Field(4, ge=1, description="Candidates per held-out problem.")
+    held_out_samples: int = Field(4, ge=1, le=1000, description="Candidates per held-out problem.")
     held_out_steps: int = Field(
-        50, ge=1, description="The held-out check samples with DDIM and this many steps (the "
+        50, ge=1, le=10_000,
+        description="The held-out check samples with DDIM and this many steps (the "
         "other sampling settings at their defaults).")
     select_best_by: Literal["val_loss", "held_out_violation"] = Field(
         "val_loss", description="Which checkpoint is kept as best: lowest validation loss "
@@ -150,14 +162,15 @@ class ConstrainedTrainSettings(TrainSettings):
 
     lambda_vio: float = Field(0.1, ge=0.0, description="lambda of eq. (9) (authors: 0.1 with "
                               "K_max = 500, or 1 with K_max = 100).")
-    k_max: int = Field(500, ge=1, description="L_vio counts only steps k <= K_max.")
+    k_max: int = Field(500, ge=1, le=100_000, description="L_vio counts only steps k <= K_max.")
     mu_gt_draws: int = Field(
-        32, ge=1, description="N, draws of q(x_{k-1} | x_0) per mu_GT estimate (eq. 8). The "
+        32, ge=1, le=10_000,
+        description="N, draws of q(x_{k-1} | x_0) per mu_GT estimate (eq. 8). The "
         "authors drew 100 at every step; here each row is estimated once per grid k, and 32 "
         "keeps that one-time table at a fraction of the run on a CPU.")
-    mu_gt_grid: int = Field(16, ge=2, description="mu_GT is precomputed for every training "
-                            "row at this many k in [1, K_max] (denser at small k) and "
-                            "interpolated linearly in k.")
+    mu_gt_grid: int = Field(
+        16, ge=2, le=10_000, description="mu_GT is precomputed for every training row at this "
+        "many k in [1, K_max] (denser at small k) and interpolated linearly in k.")
     mu_gt_floor: float = Field(
         1.0, gt=0.0, description="mu_GT is floored here, in V's units, before dividing (the "
         "authors have none; at k = 1 mu_GT is V(x_0), about 0). With a floor at the "
@@ -165,7 +178,8 @@ class ConstrainedTrainSettings(TrainSettings):
         "and dominated the clipped gradient: the shipped two-car model's held-out V 25% "
         "quantile was 127.5 with it and 12.7 with 1.0 (README, 'Generators').")
     violation_rows: int | None = Field(
-        128, ge=1, description="Score V on at most this many (random) rows of a batch, "
+        128, ge=1, le=1_000_000,
+        description="Score V on at most this many (random) rows of a batch, "
         "reweighted so the term stays an unbiased estimate of the authors' batch mean; None "
         "scores every eligible row (the authors). Default 128: at batch 512 it keeps the "
         "two-car step within 1.3x a vanilla one (benchmarks/diffusion.py); batches of 128 or "
@@ -188,6 +202,8 @@ class ConstrainedTrainSettings(TrainSettings):
 class DiffusionSettings(GeneratorSettings):
     """How a trained diffusion generator samples, and from which checkpoint."""
 
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
     checkpoint: str | None = Field(
         None, description="A .safetensors checkpoint (or a training directory: its best "
         "checkpoint); None uses the one shipped for the problem, if any.")
@@ -197,9 +213,10 @@ class DiffusionSettings(GeneratorSettings):
     sampler: Literal["ddpm", "ddim", "dpm"] = Field(
         "ddpm", description="Reverse process: ancestral DDPM (the paper), DDIM, or "
         "DPM-Solver++ (2M), all on the model's own noise schedule.")
-    steps: int | None = Field(None, ge=1, description="Reverse steps; None = K (500).")
+    steps: int | None = Field(None, ge=1, le=100_000, description="Reverse steps; None = K.")
     guidance_weight: float = Field(
-        4.0, description="w in the paper's (w + 1) eps(y) - w eps(null); w = 0 is the "
+        4.0, ge=-100.0, le=100.0,
+        description="w in the paper's (w + 1) eps(y) - w eps(null); w = 0 is the "
         "conditional model. The authors' scale 5 (null + 5 (cond - null)) is w = 4.")
     guidance_rescale: float = Field(0.7, ge=0.0, le=1.0, description="phi of guidance "
                                     "rescale (Lin et al. 2023); authors 0.7.")
@@ -208,8 +225,9 @@ class DiffusionSettings(GeneratorSettings):
     timestep_spacing: Literal["trailing", "leading", "linspace"] = Field(
         "trailing", description="Which of the K steps a shorter sampler visits; trailing "
         "starts at k = K (identical to the full chain when steps = K).")
-    batch_size: int = Field(1024, ge=1, description="Candidates per network call (guidance "
-                            "evaluates 2x this many rows in one forward pass).")
+    batch_size: int = Field(
+        1024, ge=1, le=1_000_000, description="Candidates per network call (guidance evaluates 2x "
+        "this many rows in one forward pass).")
     device: Device = "auto"
     threads: int | None = Field(
         None, ge=1, description="torch CPU threads while sampling (None: torch's own setting). "
