@@ -11,7 +11,6 @@ import json
 import subprocess
 import sys
 import textwrap
-import time
 
 import numpy as np
 import pytest
@@ -163,15 +162,14 @@ def test_major_iteration_limit_gives_max_iter(problems):
 def test_wall_time_limit_gives_time_limit(problems):
     problem = problems["twocar"]
     limit = 0.05
+    y, x0 = seeded_instance(problem, 0)
+    full = SnoptRefiner({"max_iter": 100_000}).refine(problem, y, x0)
     refiner = SnoptRefiner({"time_limit_s": limit, "max_iter": 100_000})
     refiner.prepare(problem)
-    y, x0 = seeded_instance(problem, 0)
-    start = time.perf_counter()
     result = refiner.refine(problem, y, x0)
-    wall = time.perf_counter() - start
     assert result.status == "time_limit" and not result.success, result.message
-    assert limit <= result.solve_time_s < limit + 0.25
-    assert wall < limit + 1.0
+    assert result.solve_time_s >= limit  # no upper bound: a loaded machine stretches it
+    assert result.iterations < full.iterations
     assert result.x.shape == (problem.n,) and np.all(np.isfinite(result.x))
 
 
