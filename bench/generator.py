@@ -80,6 +80,7 @@ class Generator(abc.ABC):
         info["trainable"] = train is not None
         if train is not None:
             info["train_settings"] = describe_fields(train)
+            info["train_presets"] = dict(getattr(self, "train_presets", {}))
         if problem is not None:
             info["problem"] = problem.name
             info["ready"] = self.ready(problem)
@@ -166,6 +167,9 @@ class TrainableGenerator(Generator):
     """
 
     TrainSettings: ClassVar[type[BaseModel]]
+    # Named sets of training settings (``bench train --preset NAME``), e.g. a paper's recipe;
+    # explicit --train-set values override them.
+    train_presets: ClassVar[dict[str, dict[str, Any]]] = {}
 
     @classmethod
     def train_settings(cls, values: Mapping[str, Any] | None = None) -> BaseModel:

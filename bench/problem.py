@@ -131,7 +131,8 @@ class Problem(abc.ABC):
         description: one line for ``bench list``.
         Settings: the pydantic model of this problem's settings.
         presets: dataset sizes by preset name, for ``bench data --preset NAME``: any of
-            ``problems``, ``starts`` and ``max_final_time`` (see :meth:`final_time`).
+            ``problems``, ``starts`` and ``max_final_time`` (see :meth:`final_time`); the
+            preset ``default``, if any, is what ``bench data`` makes without ``--preset``.
     """
 
     name: ClassVar[str]

@@ -1,32 +1,51 @@
 #!/usr/bin/env bash
-# Rebuilds the small checkpoints shipped in generators/checkpoints/ (one seed each), so that
-# `bench run` needs no training first. Default-scale datasets (100 problems x 10 uniform starts,
-# IPOPT; two-car solutions with t > 12 dropped as the authors did), then both diffusion
-# generators per problem, 800 epochs each (about 11k optimiser steps at batch 64; 60 epochs were
-# far too few: the two-car ddpm's held-out V mean was 311 after 60 and 108 after 800).
-# Measured on the 2-core development machine: see README.md.
-#   bash examples/rebuild_checkpoints.sh          # all four
-#   PROBLEMS=twocar bash examples/rebuild_checkpoints.sh
+# Rebuilds the diffusion models: the shipped checkpoints in generators/checkpoints/ (seed 0 of
+# each problem and generator) and the models of the other seeds that the leaderboards compare
+# across (runs/PROBLEM-GENERATOR-seedS). Everything uses the defaults: `bench data`'s default
+# dataset for each problem (1,000 problems x 4 uniform starts, IPOPT; two-car solutions slower
+# than 12 dropped as the authors did) and `bench train`'s default recipe (x_0 prediction,
+# 6,000 steps at batch 256, lr 1e-3 with warm-up and cosine decay; README "Recipe").
+# Resumable: finished datasets and runs are kept, interrupted ones continue.
+#   bash examples/rebuild_checkpoints.sh                  # both problems, seeds 0 1 2
+#   PROBLEMS=twocar SEEDS=0 bash examples/rebuild_checkpoints.sh
+# Measured on the 2-core development machine: see README.md ("Recipe").
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PROBLEMS=${PROBLEMS:-"tabletop twocar"}
-# one thread per training: the two problems are trained side by side on 2 cores
-export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
-EPOCHS=${EPOCHS:-800}
-TRAIN=(--train-set batch_size=64 --train-set lr=1e-3 --train-set weights_dtype=float16
-       --train-set checkpoint_every=50)
+SEEDS=${SEEDS:-"0 1 2"}
+GENERATORS=${GENERATORS:-"ddpm constrained"}
+JOBS=${JOBS:-2}  # trainings side by side, one thread each
+export OMP_NUM_THREADS=1
+
 for problem in $PROBLEMS; do
-  extra=()
-  [ "$problem" = twocar ] && extra=(--max-final-time 12)
-  if [ ! -f "data/$problem-seed0/metadata.json" ]; then
-    bench data --problem "$problem" --seed 0 --out "data/$problem-seed0" "${extra[@]}"
+  data="data/$problem-seed0"
+  if [ -f "$data/metadata.json" ]; then
+    bench data --problem "$problem" --seed 0 --out "$data" --resume
+  else
+    bench data --problem "$problem" --seed 0 --out "$data"
   fi
-  for generator in ddpm constrained; do
-    bench train --problem "$problem" --generator "$generator" --data "data/$problem-seed0" \
-      --epochs "$EPOCHS" --seed 0 --out "runs/$problem-$generator-seed0" "${TRAIN[@]}"
-    mkdir -p generators/checkpoints
-    cp "runs/$problem-$generator-seed0/best.safetensors" \
-      "generators/checkpoints/$problem-$generator.safetensors"
-    cp "runs/$problem-$generator-seed0/best.json" "generators/checkpoints/$problem-$generator.json"
-  done
 done
+
+train() {
+  local problem=$1 generator=$2 seed=$3
+  local out="runs/$problem-$generator-seed$seed"
+  local resume=()
+  [ -f "$out/last.safetensors" ] && resume=(--resume)
+  bench train --problem "$problem" --generator "$generator" --data "data/$problem-seed0" \
+    --seed "$seed" --device cpu --out "$out" "${resume[@]}" > "$out.log" 2>&1 \
+    || { echo "training $out failed; see $out.log" >&2; return 1; }
+  echo "trained $out: $(grep 'held-out check' "$out.log" | head -1)"
+}
+export -f train
+mkdir -p runs
+for problem in $PROBLEMS; do for generator in $GENERATORS; do for seed in $SEEDS; do
+  echo "$problem $generator $seed"
+done; done; done | xargs -P "$JOBS" -L 1 bash -c 'train "$@"' _
+
+mkdir -p generators/checkpoints
+for problem in $PROBLEMS; do for generator in $GENERATORS; do
+  for suffix in safetensors json; do
+    cp "runs/$problem-$generator-seed0/best.$suffix" \
+      "generators/checkpoints/$problem-$generator.$suffix"
+  done
+done; done

@@ -23,6 +23,9 @@ class ConstrainedGenerator(DDPMGenerator):
     name = "constrained"
     description = "Constraint-aware diffusion: L_diff + lambda L_vio / mu_GT (Li et al. Sec. 3.3)"
     TrainSettings: ClassVar[type[ConstrainedTrainSettings]] = ConstrainedTrainSettings
+    # the authors' runs: their training, 100 draws per mu_GT estimate, V on every row
+    train_presets: ClassVar[dict[str, dict[str, Any]]] = {"paper": {
+        **DDPMGenerator.train_presets["paper"], "mu_gt_draws": 100, "violation_rows": None}}
 
     @classmethod
     def report_sections(cls, table1: list[dict[str, Any]]) -> list[str]:

@@ -17,7 +17,7 @@ import numpy as np
 
 from bench.generator import ProgressUpdate, TrainableGenerator, TrainSummary
 from bench.problem import Problem
-from generators.diffusion.settings import DiffusionSettings, TrainSettings
+from generators.diffusion.settings import DiffusionSettings, TrainSettings, paper_network
 
 if TYPE_CHECKING:
     from generators.diffusion.model import DiffusionModel
@@ -41,6 +41,11 @@ class DDPMGenerator(TrainableGenerator):
 
     name = "ddpm"
     per_model_seed = True  # each model seed of a run is another trained model
+    # The authors' training (REFERENCE-FACTS.md); our default recipe is the module docstring's.
+    train_presets: ClassVar[dict[str, dict[str, Any]]] = {"paper": {
+        "schedule": {"prediction_type": "epsilon"}, "lr": 8e-5, "lr_schedule": "constant",
+        "warmup_steps": 0, "batch_size": 512, "steps": None, "epochs": 200,
+        "network": paper_network().model_dump(mode="json")}}
     description = "Conditional DDPM with classifier-free guidance (Li et al. Sec. 3.2)"
     Settings = DiffusionSettings
     TrainSettings: ClassVar[type[TrainSettings]] = TrainSettings

@@ -55,7 +55,10 @@ class TwoCar(OptimalControlProblem):
     control_names = ("a1", "omega1", "a2", "omega2")
     # --preset paper: the paper's scale (Sec. 4), 3,000 problems -> ~114k solutions, without
     # the solutions slower than t = 12 (the authors dropped them).
-    presets = {"paper": {"problems": 3000, "starts": 40, "max_final_time": 12.0}}
+    # default: 1,000 problems x 4 starts, solutions slower than 12 dropped as the authors did
+    # (~3.7k kept, 1/31 of the paper's)
+    presets = {"default": {"problems": 1000, "starts": 4, "max_final_time": 12.0},
+               "paper": {"problems": 3000, "starts": 40, "max_final_time": 12.0}}
 
     def param_space(self) -> list[ParamSpec]:
         c_lo, c_hi = self.settings.obstacle_centre

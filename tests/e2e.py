@@ -23,7 +23,7 @@ NET = {"network.mlp_dims": [32, 32, 64], "network.groups": 4, "network.time_dim"
        "network.time_emb_dim": 16, "network.cond_hidden": 16, "network.cond_emb_dim": 16}
 TRAIN = {"batch_size": 8, "checkpoint_every": 50, **NET}
 EPOCHS, TRAIN_SEED = 150, 0
-SAMPLING = {"sampler": "ddim", "steps": 20}
+SAMPLING = {"sampler": "ddim", "steps": 20, "guidance_weight": 4.0}  # pinned, not the defaults
 RUN_PROBLEMS, RUN_PER_PROBLEM = 6, 8
 
 

@@ -100,8 +100,8 @@ def test_sampling_with_weight_zero_equals_the_conditional_chain(problem, batch):
     _, y, norm = batch
     network = _network(problem).eval()
     yt = torch.as_tensor(norm.normalise_y(y[:3]), dtype=torch.float32)
-    schedule = ScheduleSettings(num_train_timesteps=50)
-    settings = DiffusionSettings(sampler="ddpm", guidance_weight=0.0)
+    schedule = ScheduleSettings(num_train_timesteps=50, prediction_type="epsilon")
+    settings = DiffusionSettings(sampler="ddpm", steps=None, guidance_weight=0.0)
     got = reverse_process(network, yt, problem.n, schedule, settings,
                           torch.Generator().manual_seed(3))
     scheduler = sampling_scheduler(schedule, settings)
@@ -121,9 +121,9 @@ def test_sampling_with_weight_zero_equals_the_conditional_chain(problem, batch):
 def test_eq6_one_step_sample_is_the_ddpm_scheduler_step():
     """Our differentiable reverse step (eq. 6) is diffusers' DDPM step without clipping, with
     the same noise: the training loss and the sampler share one schedule."""
-    settings = ScheduleSettings(clip_sample=False)
+    settings = ScheduleSettings(clip_sample=False, prediction_type="epsilon")
     schedule = NoiseSchedule(settings)
-    scheduler = sampling_scheduler(settings, DiffusionSettings(sampler="ddpm"))
+    scheduler = sampling_scheduler(settings, DiffusionSettings(sampler="ddpm", steps=None))
     x, eps = torch.randn(6, 9), torch.randn(6, 9)
     for t in (0, 1, 7, 250, 499):
         steps = torch.full((6,), t)
@@ -136,9 +136,9 @@ def test_eq6_one_step_sample_is_the_ddpm_scheduler_step():
 def test_ddim_with_eta_one_and_all_steps_is_ddpm():
     """DDIM with eta = 1 over all K steps has DDPM's posterior variance and mean: fed the same
     noise, the two chains (x_0 clamped at every step) agree to rounding."""
-    settings = ScheduleSettings(num_train_timesteps=100)
-    ddpm = sampling_scheduler(settings, DiffusionSettings(sampler="ddpm"))
-    ddim = sampling_scheduler(settings, DiffusionSettings(sampler="ddim", eta=1.0))
+    settings = ScheduleSettings(num_train_timesteps=100, prediction_type="epsilon")
+    ddpm = sampling_scheduler(settings, DiffusionSettings(sampler="ddpm", steps=None))
+    ddim = sampling_scheduler(settings, DiffusionSettings(sampler="ddim", steps=None, eta=1.0))
     assert torch.equal(ddpm.timesteps, ddim.timesteps)
     for t in (1, 50, 99):
         posterior = ddpm._get_variance(t)
@@ -161,7 +161,7 @@ def test_hybrid_loss_equals_a_hand_computation(problem, batch):
     x0 = torch.as_tensor(norm.normalise_x(x), dtype=torch.float32)
     yn = torch.as_tensor(norm.normalise_y(y), dtype=torch.float32)
     y_raw = torch.as_tensor(y, dtype=torch.float32)
-    schedule = NoiseSchedule(ScheduleSettings())
+    schedule = NoiseSchedule(ScheduleSettings(prediction_type="epsilon"))
     noise = losses.draw_noise(len(x), problem.n, 500, 0.25, torch.Generator().manual_seed(1),
                               torch.device("cpu"), k_max=300)
     noise.t[:3] = torch.tensor([0, 299, 300])  # k = 1 (no noise), k = K_max, k = K_max + 1
@@ -263,7 +263,7 @@ def test_every_sampler_runs_the_requested_steps_and_stays_in_range(problem, batc
         calls.append(len(x))
         return network(x, k, c)
 
-    settings = DiffusionSettings(sampler=sampler, steps=12)
+    settings = DiffusionSettings(sampler=sampler, steps=12, guidance_weight=4.0)
     yt = torch.as_tensor(norm.normalise_y(y[:4]), dtype=torch.float32)
     x = reverse_process(counted, yt, problem.n, ScheduleSettings(), settings,
                         torch.Generator().manual_seed(0))

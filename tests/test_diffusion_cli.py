@@ -136,3 +136,23 @@ def test_non_finite_or_absurd_training_and_sampling_settings_are_one_line(run_di
 def tiny_dataset_dir_for(run_dir: Path) -> Path:
     return Path(json.loads((run_dir / "best.json").read_text())["command"].split(
         "--data ")[1].split(" ")[0])
+
+
+def test_the_paper_preset_trains_the_authors_way_and_train_set_overrides_it(run_dir, tmp_path):
+    dataset = tiny_dataset_dir_for(run_dir)
+    out = tmp_path / "paper"
+    result = bench("train", "--problem", "tabletop", "--generator", "ddpm", "--preset", "paper",
+                   "--data", str(dataset), "--out", str(out), "--epochs", "1",
+                   "--train-set", "network.kind=mlp", "--train-set", "network.mlp_dims=[32,32]",
+                   "--train-set", "held_out_problems=0")
+    assert result.returncode == 0, result.stderr
+    training = json.loads((out / "best.json").read_text())["training"]
+    assert training["schedule"]["prediction_type"] == "epsilon"
+    assert (training["lr"], training["lr_schedule"], training["batch_size"]) == (8e-5,
+                                                                                "constant", 512)
+    assert training["steps"] is None and training["epochs"] == 1
+    assert training["network"]["kind"] == "mlp"  # --train-set wins over the preset
+    line = one_line_error(bench("train", "--problem", "tabletop", "--generator", "ddpm",
+                                "--preset", "nope", "--data", str(dataset),
+                                "--out", str(tmp_path / "nope")))
+    assert "no training preset 'nope'" in line and "paper" in line

@@ -69,7 +69,7 @@ def test_posterior_sample_is_the_ddpm_scheduler_step_for_each_type(kind):
     the same prediction type (no clipping, same noise); for eps it is also eq. (6)."""
     settings = ScheduleSettings(clip_sample=False, prediction_type=kind)
     schedule = NoiseSchedule(settings)
-    scheduler = sampling_scheduler(settings, DiffusionSettings(sampler="ddpm"))
+    scheduler = sampling_scheduler(settings, DiffusionSettings(sampler="ddpm", steps=None))
     x, out = torch.randn(6, 9), torch.randn(6, 9)
     for t in (0, 1, 7, 250, 499):
         steps = torch.full((6,), t)
@@ -152,7 +152,8 @@ def test_guidance_means_the_same_for_every_prediction_type(problem, batch, sampl
     sampling = DiffusionSettings(sampler=sampler, steps=10, guidance_weight=2.0,
                                  guidance_rescale=0.7, eta=0.5)
     reference = reverse_process(eps_net, yt, problem.n,
-                                ScheduleSettings(num_train_timesteps=steps), sampling,
+                                ScheduleSettings(num_train_timesteps=steps,
+                                                 prediction_type="epsilon"), sampling,
                                 torch.Generator().manual_seed(5))
     got = reverse_process(converted, yt, problem.n,
                           ScheduleSettings(num_train_timesteps=steps, prediction_type=kind),

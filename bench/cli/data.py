@@ -25,8 +25,10 @@ def register(sub: Any) -> None:
     p_data.add_argument("action", nargs="?", help="'info' to summarise a dataset")
     p_data.add_argument("path", nargs="?", help="dataset directory (with 'info')")
     p_data.add_argument("--problem")
-    p_data.add_argument("--problems", type=int, help="problem instances (default 100)")
-    p_data.add_argument("--starts", type=int, help="uniform starts per instance (default 10)")
+    p_data.add_argument("--problems", type=int, help="problem instances (default: the problem's "
+                        "'default' preset, else 100)")
+    p_data.add_argument("--starts", type=int, help="uniform starts per instance (default: the "
+                        "problem's 'default' preset, else 10)")
     p_data.add_argument("--seed", type=int, default=0, help="seed of the training stream")
     p_data.add_argument("--refiner", help="default: the refiner that declares itself the "
                         "default")
@@ -60,7 +62,7 @@ def cmd_data(args: argparse.Namespace) -> int:
     problem = create_problem(args.problem, parse_settings(args.set))
     refiner = plugin_class("refiner", refiner_or_default(args.refiner))(
         parse_settings(args.refiner_set) or None)
-    sizes = dict(DEFAULT_SIZES)
+    sizes = {**DEFAULT_SIZES, **problem.presets.get("default", {})}
     if args.preset:
         if args.preset not in problem.presets:
             raise ConfigError(f"no preset '{args.preset}' for problem '{problem.name}'")

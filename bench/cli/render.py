@@ -83,6 +83,8 @@ def print_generator(info: dict[str, Any]) -> None:
     if info.get("trainable"):
         out.print(_settings_table("training settings (bench train --train-set KEY=VALUE)",
                                   info["train_settings"]))
+        for name, values in info.get("train_presets", {}).items():
+            out.print(f"training preset {name} (bench train --preset {name}): {values}")
 
 
 def _settings_table(title: str, settings: dict[str, Any]) -> Any:

@@ -23,14 +23,16 @@ def register(sub: Any) -> None:
                          help="a trainable generator (see 'bench list')")
     p_train.add_argument("--data", required=True, metavar="PATH",
                          help="dataset directory made by 'bench data'")
-    p_train.add_argument("--epochs", type=int, help="epochs to train to (default: the "
-                         "generator's)")
+    p_train.add_argument("--epochs", type=int, help="epochs to train to (for the diffusion "
+                         "generators: instead of their step budget)")
     p_train.add_argument("--device", choices=["auto", "cpu", "cuda"], help="default auto")
     p_train.add_argument("--seed", type=int, help="seeds split, weights and noise (default 0)")
     p_train.add_argument("--out", metavar="DIR",
                          help="run directory (default runs/PROBLEM-GENERATOR-seedS)")
     p_train.add_argument("--resume", action="store_true",
                          help="continue the run in --out from its last checkpoint")
+    p_train.add_argument("--preset", metavar="NAME", help="a named recipe of the generator "
+                         "(see 'bench describe-generator'), e.g. paper; --train-set overrides")
     p_train.add_argument("--train-set", action="append", default=[], metavar="KEY=VALUE",
                          help="a training setting, e.g. lambda_vio=1, k_max=100, "
                               "network.mlp_dims=[256,256,512], precision=bf16")
@@ -72,6 +74,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise BenchError(f"{path} holds a dataset of '{meta.spec.problem}', not '{args.problem}'")
     problem = create_problem(args.problem, meta.spec.problem_settings)
     values = nested(parse_settings(args.train_set))
+    if args.preset is not None:
+        if args.preset not in cls.train_presets:
+            known = ", ".join(cls.train_presets) or "none"
+            raise BenchError(f"generator '{cls.name}' has no training preset '{args.preset}'; "
+                             f"presets: {known}")
+        values = _merge(cls.train_presets[args.preset], values)
     for key in ("epochs", "device", "seed"):
         if getattr(args, key) is not None:
             values[key] = getattr(args, key)
@@ -97,3 +105,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     console.print(f"sample with: bench sample --problem {problem.name} --generator {cls.name} "
                   f"--checkpoint {summary.checkpoint}")
     return 0
+
+
+def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
+    """``base`` with ``override`` on top, nested groups merged key by key."""
+    out = dict(base)
+    for key, value in override.items():
+        out[key] = (_merge(out[key], value) if isinstance(value, dict)
+                    and isinstance(out.get(key), dict) else value)
+    return out

@@ -1,14 +1,18 @@
 """Settings of a diffusion run: network, noise schedule, training, hybrid loss and sampling.
 
-Defaults follow the authors' runs (REFERENCE-FACTS.md) except the network: the default is a
-small MLP U-Net (widths 256/256, 1.49M parameters for n = 161; a 3 MB checkpoint with float16
-weights) so a trained model ships with the package and samples 10 x 10 candidates with DDPM-500
-in seconds on a CPU; :func:`paper_network` is the authors' 1-D U-Net.
+The defaults are a recipe that learns on a CPU, chosen by measurement (README, "Recipe"):
+x_0 prediction, a budget of 6,000 steps at batch 256, Adam at 1e-3 with a 200-step warm-up and
+cosine decay, a small MLP U-Net (widths 256/256, 1.49M parameters for n = 161; a 3 MB checkpoint
+with float16 weights, so trained models ship with the package), and sampling with DDIM-50 and
+no classifier-free guidance (w = 0). The authors' runs (REFERENCE-FACTS.md) differ: epsilon
+prediction, lr 8e-5 constant, batch 512, 200 epochs, their 1-D U-Net (:func:`paper_network`),
+DDPM-500 with w = 4; ``bench train --preset paper`` trains that way, and the sampling settings
+say how to sample that way.
 """
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -86,8 +90,9 @@ class ScheduleSettings(_Frozen):
     clip_sample: bool = Field(True, description="Clamp the predicted x_0 to [-1, 1] at every "
                               "sampling step (authors).")
     prediction_type: PredictionType = Field(
-        "epsilon", description="What the network predicts from (x_k, k, y): the noise eps "
-        "(the paper, eq. 4), the clean sample x_0 ('sample') or v = sqrt(alphabar) eps - "
+        "sample", description="What the network predicts from (x_k, k, y): the clean sample "
+        "x_0 ('sample', the default: an epsilon model ignored y where the goal is decided, "
+        "README 'Recipe'), the noise eps (the paper, eq. 4) or v = sqrt(alphabar) eps - "
         "sqrt(1 - alphabar) x_0 (Salimans and Ho 2022). Recorded in every checkpoint; "
         "checkpoints made before the setting existed are epsilon models.")
 
@@ -103,18 +108,20 @@ class TrainSettings(_Frozen):
         200, ge=1, le=1_000_000, description="Passes over the training rows (ignored when `steps` "
         "is set).")
     steps: int | None = Field(
-        None, ge=1, le=100_000_000,
-        description="Train for exactly this many optimiser steps instead of "
+        6000, ge=1, le=100_000_000,
+        description="Train for exactly this many optimiser steps (setting `epochs` alone "
+        "means epochs instead) rather than "
         "`epochs` epochs (the last epoch may be partial); a budget that does not change with "
         "the dataset's size.")
-    batch_size: int = Field(512, ge=1, le=1_000_000)
-    lr: float = Field(8e-5, gt=0.0, description="Adam learning rate (the peak, with a "
-                      "schedule).")
+    batch_size: int = Field(256, ge=1, le=1_000_000, description="Rows per step (authors: "
+                            "512).")
+    lr: float = Field(1e-3, gt=0.0, description="Adam learning rate (the peak, with a "
+                      "schedule; authors: 8e-5).")
     lr_schedule: Literal["constant", "cosine"] = Field(
-        "constant", description="constant (authors), or cosine decay from `lr` to 0 over the "
-        "run's steps after the warm-up.")
+        "cosine", description="Cosine decay from `lr` to 0 over the run's steps after the "
+        "warm-up, or constant (authors).")
     warmup_steps: int = Field(
-        0, ge=0, le=100_000_000, description="Linear learning-rate warm-up from 0 over this many "
+        200, ge=0, le=100_000_000, description="Linear learning-rate warm-up from 0 over this many "
         "steps.")
     betas: tuple[float, float] = Field((0.9, 0.99), description="Adam betas.")
     ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the weights; the EMA "
@@ -149,6 +156,14 @@ class TrainSettings(_Frozen):
     select_best_by: Literal["val_loss", "held_out_violation"] = Field(
         "val_loss", description="Which checkpoint is kept as best: lowest validation loss "
         "(authors) or lowest mean V of the held-out samples.")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _epochs_without_steps(cls, data: Any) -> Any:
+        """Asking for ``epochs`` alone means epochs, not the default step budget."""
+        if isinstance(data, dict) and "epochs" in data and "steps" not in data:
+            data = {**data, "steps": None}
+        return data
 
     @model_validator(mode="after")
     def _selection_needs_held_out(self) -> TrainSettings:
@@ -211,11 +226,13 @@ class DiffusionSettings(GeneratorSettings):
         None, description="None: what the checkpoint records. Set, it states what the "
         "checkpoint must be; a checkpoint of another prediction type is refused.")
     sampler: Literal["ddpm", "ddim", "dpm"] = Field(
-        "ddpm", description="Reverse process: ancestral DDPM (the paper), DDIM, or "
-        "DPM-Solver++ (2M), all on the model's own noise schedule.")
-    steps: int | None = Field(None, ge=1, le=100_000, description="Reverse steps; None = K.")
+        "ddim", description="Reverse process: DDIM (default, with `steps` 50: as good as the "
+        "paper's 500 ancestral steps at a tenth of the cost, README 'Recipe'), ancestral "
+        "DDPM (the paper), or DPM-Solver++ (2M), all on the model's own noise schedule.")
+    steps: int | None = Field(50, ge=1, le=100_000, description="Reverse steps; None = K "
+                              "(the paper: 500).")
     guidance_weight: float = Field(
-        4.0, ge=-100.0, le=100.0,
+        0.0, ge=-100.0, le=100.0,
         description="w in the paper's (w + 1) eps(y) - w eps(null); w = 0 is the "
         "conditional model. The authors' scale 5 (null + 5 (cond - null)) is w = 4.")
     guidance_rescale: float = Field(0.7, ge=0.0, le=1.0, description="phi of guidance "
