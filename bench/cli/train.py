@@ -76,9 +76,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     values = nested(parse_settings(args.train_set))
     if args.preset is not None:
         if args.preset not in cls.train_presets:
-            known = ", ".join(cls.train_presets) or "none"
+            known = ", ".join(cls.train_presets)
+            listed = f"presets: {known}" if known else "it defines no presets"
             raise BenchError(f"generator '{cls.name}' has no training preset '{args.preset}'; "
-                             f"presets: {known}")
+                             f"{listed}")
         values = _merge(cls.train_presets[args.preset], values)
     for key in ("epochs", "device", "seed"):
         if getattr(args, key) is not None:

@@ -135,6 +135,18 @@ def _terminate(pool: ProcessPoolExecutor) -> None:
     for process in processes:
         with contextlib.suppress(Exception):
             process.join(5)
+    _join_manager(pool)
+
+
+def _join_manager(pool: ProcessPoolExecutor) -> None:
+    """Wait for the pool's manager thread, which notices its dead workers and closes its
+    wake-up pipe. Left running, it races the interpreter's exit hook
+    (``concurrent.futures.process._python_exit``), which writes to that pipe: an ``OSError:
+    Bad file descriptor`` traceback after the user's one-line message."""
+    thread = getattr(pool, "_executor_manager_thread", None)  # no public API
+    if thread is not None:
+        with contextlib.suppress(Exception):
+            thread.join(10)
 
 
 @contextlib.contextmanager
