@@ -34,17 +34,13 @@ sys.path.insert(0, str(REPO))
 
 CORNERS = np.array([[1.0, 1.0], [1.0, 9.0], [9.0, 1.0], [9.0, 9.0]])
 
-# The recipe every variant starts from; each variant below changes one factor.
-BASE: dict[str, Any] = {
-    "data": "1000x4", "generator": "ddpm",
-    "train": {"schedule": {"prediction_type": "sample"}, "batch_size": 256, "lr": 1e-3,
-              "lr_schedule": "cosine", "warmup_steps": 200, "steps": 6000,
-              "checkpoint_every": 1000, "held_out_problems": 0, "weights_dtype": "float32"},
-    "sampling": {"sampler": "ddim", "steps": 50, "guidance_weight": 0.0},
-}
+# The recipe every variant starts from: bench train's and bench data's defaults (the
+# shipped models'); each variant below changes one factor.
+BASE: dict[str, Any] = {"data": "1000x4", "generator": "ddpm", "train": {}, "sampling": {}}
 TRAINING_VARIANTS: dict[str, dict[str, Any]] = {
     "base": {},
     "prediction epsilon (the paper)": {"train": {"schedule": {"prediction_type": "epsilon"}}},
+    "data 2000 x 2 (more problems)": {"data": "2000x2"},
     "prediction v": {"train": {"schedule": {"prediction_type": "v_prediction"}}},
     "data 100 x 10 (today's default)": {"data": "100x10"},
     "data 1000 x 1": {"data": "1000x1"},
@@ -55,7 +51,7 @@ TRAINING_VARIANTS: dict[str, dict[str, Any]] = {
 SAMPLING_VARIANTS: dict[str, dict[str, Any]] = {
     "guidance w = 1": {"guidance_weight": 1.0},
     "guidance w = 4 (authors' scale 5)": {"guidance_weight": 4.0},
-    "sampler DDPM-500": {"sampler": "ddpm", "steps": None},
+    "sampler DDPM-500 (the paper)": {"sampler": "ddpm", "steps": None},
 }
 
 
@@ -132,8 +128,21 @@ def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
     generator = cls()
     with tempfile.TemporaryDirectory() as out:
         started = time.perf_counter()
-        generator.train(problem, dataset, settings, Path(out))
-        train_s = time.perf_counter() - started
+        if job.get("reuse"):  # a run made with exactly this recipe (the rebuild script's)
+            from generators.diffusion import checkpoint
+
+            path = Path(job["reuse"].format(seed=job["seed"]))
+            made = checkpoint.read_meta(path).training
+            wanted = settings.model_dump(mode="json")
+            differ = sorted(k for k in wanted if k not in ("device", "checkpoint_every")
+                            and made.get(k) != wanted[k])
+            if differ:
+                raise SystemExit(f"{path} was not trained with the base recipe: {differ}")
+            generator.use_checkpoint(path, problem)
+            train_s = math.nan
+        else:
+            generator.train(problem, dataset, settings, Path(out))
+            train_s = time.perf_counter() - started
         model = generator.model(problem)
         scores = {name: score(problem, model, sampling, job["problems"], job["per_problem"])
                   for name, sampling in job["samplings"].items()}
@@ -155,7 +164,7 @@ def summary(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 values = np.array([r["scores"][sampling][name] for r in runs])
                 figures[name] = (float(values.mean()),
                                  float(values.std(ddof=1)) if len(values) > 1 else math.nan)
-            train = np.array([r["train_s"] for r in runs]) / 60
+            train = np.array([r["train_s"] for r in runs], float) / 60
             rows.append({"variant": label, "seeds": len(runs), "rows": runs[0]["rows"],
                          "train_min": float(train.mean()), **figures})
     return rows
@@ -178,7 +187,8 @@ def markdown(rows: list[dict[str, Any]], problem: str) -> str:
                  pm(r["goal_satisfied"], 1, 100)]
         if corner:
             cells.append(pm(r["right_corner"], 1, 100))
-        cells += [f"{r['train_min']:.1f}", f"{r['sample_ms_per_candidate'][0]:.2f}"]
+        train = "-" if math.isnan(r["train_min"]) else f"{r['train_min']:.1f}"
+        cells += [train, f"{r['sample_ms_per_candidate'][0]:.2f}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
@@ -195,6 +205,9 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--generator", default="ddpm")
     parser.add_argument("--json", metavar="FILE", help="write every result here")
+    parser.add_argument("--base-runs", metavar="PATTERN", help="checkpoints of the base recipe "
+                        "to score instead of training it, e.g. "
+                        "runs/tabletop-ddpm-seed{seed}/best.safetensors")
     parser.add_argument("--dataset", action="append", default=[], metavar="PxS=PATH",
                         help="another dataset a variant's 'data' may name, e.g. 4000x2=PATH")
     parser.add_argument("--extra", action="append", default=[], metavar="NAME=JSON",
@@ -220,7 +233,9 @@ def main() -> int:
                               for name, change in SAMPLING_VARIANTS.items()})
         jobs += [{"problem": args.problem, "variant": variant, "seed": seed, "recipe": recipe,
                   "datasets": datasets, "samplings": samplings, "problems": args.problems,
-                  "per_problem": args.per_problem} for seed in args.seeds]
+                  "per_problem": args.per_problem,
+                  "reuse": args.base_runs if variant == "base" else None}
+                 for seed in args.seeds]
     started = time.perf_counter()
     results = []
     with ProcessPoolExecutor(args.workers) as pool:
