@@ -29,21 +29,51 @@ class ConstrainedGenerator(DDPMGenerator):
 
     @classmethod
     def report_sections(cls, table1: list[dict[str, Any]]) -> list[str]:
-        """One line on whether the run shows the paper's claim: the constraint-aware model
-        beats the vanilla one on feasible ratio and on the 25% quantile of V before
-        refinement (nothing when the run lacks either)."""
+        """Whether the run shows the paper's claim: the constraint-aware model beats the
+        vanilla one on feasible ratio and on the 25% quantile of V before refinement (nothing
+        when the run lacks either). With two or more model seeds of each, the verdict comes
+        from the difference's 95% Welch interval across seeds, not from the pooled figures."""
+        from bench.reporting.tables import difference_ci
+
         rows = {r["generator"]: r for r in table1}
         ours, vanilla = cls.name, DDPMGenerator.name
         if ours not in rows or vanilla not in rows:
             return []
         c, d = rows[ours], rows[vanilla]
-        feasible = c["feasible_permille"] > d["feasible_permille"]
-        quantile = c["v_q25"] < d["v_q25"]
+        intervals = {}
+        for key in ("feasible_permille", "v_q25", "v_mean"):
+            a = list(c.get("by_model", {}).get(key, {}).values())
+            b = list(d.get("by_model", {}).get(key, {}).values())
+            intervals[key] = difference_ci(a, b)
+        if intervals["feasible_permille"] and intervals["v_q25"]:
+            feasible = intervals["feasible_permille"][1] > 0.0
+            quantile = intervals["v_q25"][2] < 0.0
+        else:
+            feasible = c["feasible_permille"] > d["feasible_permille"]
+            quantile = c["v_q25"] < d["v_q25"]
         verdict = "shown" if feasible and quantile else "NOT shown"
-        return [f"**Paper's effect {verdict} in this run**: {ours} vs {vanilla} feasible "
-                f"{c['feasible_permille']:.1f} vs {d['feasible_permille']:.1f} per mille, V 25% "
-                f"quantile {c['v_q25']:.2f} vs {d['v_q25']:.2f} (the paper: {ours} better on "
-                "both)."]
+        out = [f"**Paper's effect {verdict} in this run**: {ours} vs {vanilla} feasible "
+               f"{c['feasible_permille']:.1f} vs {d['feasible_permille']:.1f} per mille, V 25% "
+               f"quantile {c['v_q25']:.2f} vs {d['v_q25']:.2f} (the paper: {ours} better on "
+               "both)."]
+        if intervals["feasible_permille"]:
+            seeds = (len(c["by_model"]["feasible_permille"]),
+                     len(d["by_model"]["feasible_permille"]))
+            parts = []
+            for key, label, better in (("feasible_permille", "feasible per mille", 1.0),
+                                       ("v_q25", "V 25% quantile", -1.0),
+                                       ("v_mean", "V mean", -1.0)):
+                if intervals[key] is None:
+                    continue
+                diff, low, high = intervals[key]
+                if low * high > 0.0:  # the interval excludes 0
+                    word = ours + " better" if better * diff > 0 else ours + " worse"
+                else:
+                    word = "no difference beyond the seeds' spread"
+                parts.append(f"{label} {diff:+.3g} [{low:+.3g}, {high:+.3g}] ({word})")
+            out.append(f"{ours} minus {vanilla} across {seeds[0]} vs {seeds[1]} model seeds, "
+                       "mean difference [95% Welch interval]: " + "; ".join(parts) + ".")
+        return out
 
     @classmethod
     def figures(cls, problem: Problem, solutions: RefinedSolutions, folder: Path) -> list[Path]:

@@ -261,6 +261,39 @@ def test_leaderboard_states_whether_the_papers_effect_shows():
             [row("constrained", 5.0, 0.1), row("ddpm", 1.0, 0.2)]) == []
 
 
+def test_the_papers_effect_across_seeds_is_a_welch_interval():
+    """With 3 model seeds a side, the verdict follows the 95% Welch interval of the
+    difference (here checked against scipy's own Welch t-test), not the pooled figures."""
+    from scipy import stats
+
+    from bench.reporting.tables import difference_ci
+    from bench.running.registry import plugin_class
+
+    a, b = [60.0, 75.0, 70.0], [40.0, 65.0, 50.0]
+    diff, low, high = difference_ci(a, b)
+    test = stats.ttest_ind(a, b, equal_var=False)
+    ci = test.confidence_interval(0.95)
+    assert diff == pytest.approx(np.mean(a) - np.mean(b))
+    assert (low, high) == pytest.approx((ci.low, ci.high))
+    assert difference_ci([1.0], b) is None
+
+    def row(name, feasible, q25):
+        return {"generator": name, "feasible_permille": float(np.mean(feasible)),
+                "v_q25": float(np.mean(q25)),
+                "by_model": {"feasible_permille": dict(enumerate(feasible)),
+                             "v_q25": dict(enumerate(q25)), "v_mean": dict(enumerate(q25))}}
+
+    effect = plugin_class("generator", "constrained").report_sections
+    clear = effect([row("constrained", [60, 62, 61], [0.1, 0.11, 0.12]),
+                    row("ddpm", [40, 41, 42], [0.3, 0.31, 0.32])])
+    assert "effect shown" in clear[0] and "constrained better" in clear[1]
+    assert "3 vs 3 model seeds" in clear[1]
+    # pooled means favour constrained, but one seed of ddpm is as good: not shown
+    noisy = effect([row("constrained", [60, 20, 61], [0.1, 0.5, 0.12]),
+                    row("ddpm", [40, 55, 5], [0.3, 0.05, 0.32])])
+    assert "NOT shown" in noisy[0] and "beyond the seeds' spread" in noisy[1]
+
+
 def test_model_seeds_run_each_trained_model_and_a_model_free_generator_once(tmp_path):
     """--seeds 0 1 with a '{seed}' checkpoint: ddpm runs both models (Table 1's 'across
     models' column is filled for it), uniform, which has no model, runs once."""

@@ -127,6 +127,30 @@ def across_models(rows: Rows, metric: Callable[[Rows], float]) -> tuple[float, f
     return float(values.mean()), float(half)
 
 
+def by_model(rows: Rows, metric: Callable[[Rows], float]) -> dict[int, float]:
+    """``metric`` of each model seed's rows, by seed."""
+    return {int(m): metric(rows.where(rows.model_seed == m)) for m in np.unique(rows.model_seed)}
+
+
+def difference_ci(a: list[float], b: list[float]) -> tuple[float, float, float] | None:
+    """mean(a) - mean(b) and its 95% Welch interval (independent models on each side: the
+    variances need not agree, the degrees of freedom are Welch-Satterthwaite's); None unless
+    both sides have at least two values."""
+    from scipy import stats
+
+    a_, b_ = np.asarray(a, float), np.asarray(b, float)
+    if len(a_) < 2 or len(b_) < 2 or not (np.isfinite(a_).all() and np.isfinite(b_).all()):
+        return None
+    va, vb = a_.var(ddof=1) / len(a_), b_.var(ddof=1) / len(b_)
+    diff = float(a_.mean() - b_.mean())
+    se = math.sqrt(va + vb)
+    if se == 0.0:
+        return diff, diff, diff
+    dof = (va + vb) ** 2 / (va**2 / (len(a_) - 1) + vb**2 / (len(b_) - 1))
+    half = float(stats.t.ppf(0.975, dof)) * se
+    return diff, diff - half, diff + half
+
+
 def feasible_permille(tol: float) -> Callable[[Rows], float]:
     return lambda r: 1000.0 * float(np.mean(r.v_before < tol))
 
@@ -162,6 +186,12 @@ def table1(rows: Rows, generators: list[str], tol: float) -> list[dict[str, Any]
             "feasible_permille": feasible_permille(tol)(r),
             "feasible_ci": bootstrap_ci(r, feasible_permille(tol)),
             "feasible_models": across_models(r, feasible_permille(tol)),
+            "by_model": {
+                "feasible_permille": by_model(r, feasible_permille(tol)),
+                "v_q25": by_model(r, lambda m: float(np.quantile(
+                    np.where(np.isfinite(m.v_before), m.v_before, np.inf), 0.25))),
+                "v_mean": by_model(r, lambda m: _finite_stats(m.v_before)["mean"]),
+            },
             "sample_ms": _mean_or_nan(1e3 * r.sample_time_s),
         })
     out.sort(key=lambda d: (-d["feasible_permille"], d["v_q25"]))
