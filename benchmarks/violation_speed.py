@@ -4,9 +4,12 @@
 
 Prints milliseconds per batch and the speed-up of torch over the CasADi loop (the baseline),
 forward and forward+backward, float32 and float64, one thread. Where a shipped diffusion
-checkpoint exists, it also times one reverse step of that network at the same batch (its
-forward pass over 2 x batch rows: conditional and null, as classifier-free guidance runs it)
-and prints V forward+backward as a share of it: the cost of steering (``guided``) per step.
+checkpoint exists, it also times one reverse step of that network (its forward pass over the
+batch's rows: the default guidance weight 0 needs no null pass) and prints the cost of
+steering (``guided``) per step as a share of it: V with the gradient of V_margin from each
+backend of :mod:`generators.violation_gradient` (torch autograd, CasADi's mapped graph), at
+``--batch`` rows and at ``--small-batch`` rows (what ``bench run`` samples at once: K
+candidates of one problem).
 """
 
 from __future__ import annotations
@@ -23,12 +26,18 @@ from bench.running import registry
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--batch", type=int, default=1024)
+    parser.add_argument("--small-batch", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=20)
     args = parser.parse_args()
     torch.set_num_threads(1)
     print(f"{'problem':10s} {'what':28s} {'ms/batch':>9s} {'vs casadi':>9s}")
     for name in registry.names("problem"):
         _report(name, args.batch, args.repeats)
+    print(f"\n{'problem':10s} {'rows':>5s} {'network ms':>10s} {'torch V+grad':>13s} "
+          f"{'casadi V+grad':>14s}   (ms, and % of the network step)")
+    for name in registry.names("problem"):
+        for batch in (args.small_batch, args.batch):
+            _steering_cost(name, batch, args.repeats)
 
 
 def _report(name: str, batch: int, repeats: int) -> None:
@@ -51,11 +60,24 @@ def _report(name: str, batch: int, repeats: int) -> None:
         for what, ms in ((f"torch {label} forward", forward),
                          (f"torch {label} forward+backward", backward)):
             print(f"{name:10s} {what:28s} {ms:9.2f} {baseline / ms:9.2f}")
-        if dtype == torch.float32:
-            step = _network_step_ms(problem, batch, repeats)
-            if step is not None:
-                print(f"{name:10s} {'network step (2 x batch rows)':28s} {step:9.2f}   "
-                      f"V fwd+bwd = {100 * backward / step:.0f}% of it")
+
+
+def _steering_cost(name: str, batch: int, repeats: int) -> None:
+    from generators.violation_gradient import value_and_gradient
+
+    problem = registry.create_problem(name)
+    step = _network_step_ms(problem, batch, repeats)
+    if step is None:
+        return
+    rng = np.random.default_rng(0)
+    y = torch.as_tensor(problem.sample_params(rng, batch), dtype=torch.float32)
+    x = torch.as_tensor(rng.uniform(*problem.bounds(), size=(batch, problem.n)),
+                        dtype=torch.float32)
+    cells = []
+    for backend in ("torch", "casadi"):
+        ms = median_ms(lambda b=backend: value_and_gradient(problem, x, y, 1e-3, b), repeats)
+        cells.append(f"{ms:7.2f} {100 * ms / step:4.0f}%")
+    print(f"{name:10s} {batch:5d} {step:10.2f} {cells[0]:>13s} {cells[1]:>14s}")
 
 
 def _network_step_ms(problem, batch: int, repeats: int) -> float | None:
@@ -67,9 +89,9 @@ def _network_step_ms(problem, batch: int, repeats: int) -> float | None:
     if not path.is_file():
         return None
     model = DiffusionModel.from_checkpoint(path, torch.device("cpu"))
-    x = torch.randn(2 * batch, problem.n)
-    y = torch.rand(2 * batch, problem.k)
-    k = torch.full((2 * batch,), 250)
+    x = torch.randn(batch, problem.n)
+    y = torch.rand(batch, problem.k)
+    k = torch.full((batch,), 250)
     with torch.no_grad():
         return median_ms(lambda: model.network(x, k, y), repeats)
 

@@ -33,9 +33,14 @@ class _PolishFields(GeneratorSettings):
     polish_margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
                                  description="Polish aims each inequality this far inside.")
 
+    violation_backend: Literal["auto", "torch", "casadi"] = Field(
+        "auto", description="Who computes grad V for steering and polish: torch (batched "
+        "autograd, for big batches), casadi (the symbolic graph per row, for small ones; "
+        "about 100x faster at 10 rows), or auto (casadi up to 512 rows).")
+
     def polish_settings(self) -> PolishSettings:
         return PolishSettings(steps=self.polish_steps, lr=self.polish_lr,
-                              margin=self.polish_margin)
+                              margin=self.polish_margin, backend=self.violation_backend)
 
 
 class GuidedSettings(_PolishFields, DiffusionSettings):
@@ -110,7 +115,8 @@ class GuidedGenerator(Generator):
             return None
         return ConstraintSteering(problem=problem, step=s.guidance_step,
                                   k_start=s.guidance_start, inner_steps=s.guidance_inner_steps,
-                                  schedule=s.guidance_schedule, margin=s.guidance_margin)
+                                  schedule=s.guidance_schedule, margin=s.guidance_margin,
+                                  backend=s.violation_backend)
 
     def _sample(self, problem: Problem, y: np.ndarray, per_problem: int,
                 rng: np.random.Generator) -> np.ndarray:

@@ -16,10 +16,15 @@ ignores the objective, and its time counts as the generator's sampling time.
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bench.problem import Problem
+from generators.violation_gradient import margin_violation, value_and_gradient
+
+__all__ = ["PolishSettings", "margin_violation", "polish"]
 
 
 class PolishSettings(BaseModel):
@@ -33,15 +38,9 @@ class PolishSettings(BaseModel):
     margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
                           description="Aim each inequality this far inside its relaxed bound "
                           "(in the units of g), so polished candidates hold strictly.")
-
-
-def margin_violation(problem: Problem, x, y, margin: float):
-    """V_margin(x, y) per row (torch, differentiable): V with every inequality tightened."""
-    import torch
-
-    _, ineq, eq = problem.evaluate(x, y)
-    relax = problem.settings.violation_relax
-    return torch.relu(ineq - relax + margin).sum(dim=1) + eq.abs().sum(dim=1)
+    backend: Literal["auto", "torch", "casadi"] = Field(
+        "auto", description="Who computes grad V: torch (batched autograd, best for big "
+        "batches), casadi (the symbolic graph per row, best for small ones), or auto.")
 
 
 def polish(problem: Problem, x: np.ndarray, y: np.ndarray, settings: PolishSettings,
@@ -75,20 +74,16 @@ def _polish_batch(problem: Problem, x: np.ndarray, y: np.ndarray,
     optimiser = torch.optim.Adam([z], lr=settings.lr)
     best = start.clone()
     best_v = torch.full((len(x),), float("inf"))
-    relax = problem.settings.violation_relax
     for step in range(settings.steps + 1):
-        current = lower + z * span
-        _, ineq, eq = problem.evaluate(current, yt)
-        equality = eq.abs().sum(dim=1)
-        with torch.no_grad():  # V of the current iterate; keep each candidate's best
-            v = torch.relu(ineq - relax).sum(dim=1) + equality
-            better = v < best_v
-            best[better] = current[better]
-            best_v = torch.where(better, v, best_v)
+        current = (lower + z * span).detach()
+        v, grad = value_and_gradient(problem, current, yt, settings.margin, settings.backend)
+        better = v < best_v  # keep each candidate's best iterate
+        best[better] = current[better]
+        best_v = torch.where(better, v, best_v)
         if step == settings.steps:
             break
         optimiser.zero_grad(set_to_none=True)
-        (torch.relu(ineq - relax + settings.margin).sum(dim=1) + equality).sum().backward()
+        z.grad = grad * span  # d V_margin / d z
         optimiser.step()
         with torch.no_grad():
             z.clamp_(0.0, 1.0)

@@ -37,7 +37,8 @@ def test_guidance_step_zero_without_polish_is_the_base_model(problem, y, sampler
                                   base.sample(problem, y, 3, seed=7))
 
 
-def test_one_steering_step_lowers_v_and_its_gradient_is_v_s(problem, y):
+@pytest.mark.parametrize("backend", ["torch", "casadi"])
+def test_one_steering_step_lowers_v_and_its_gradient_is_v_s(problem, y, backend):
     model = DiffusionModel.from_checkpoint(PINNED, torch.device("cpu"))
     normaliser = model.normaliser
     rng = np.random.default_rng(0)
@@ -45,7 +46,7 @@ def test_one_steering_step_lowers_v_and_its_gradient_is_v_s(problem, y):
     yy = np.repeat(y[:2], 3, axis=0)
     x0 = torch.as_tensor(normaliser.normalise_x(x), dtype=torch.float64).clamp(-1, 1)
     yt = torch.as_tensor(yy, dtype=torch.float64)
-    steering = ConstraintSteering(problem=problem, step=0.02, margin=0.0)
+    steering = ConstraintSteering(problem=problem, step=0.02, margin=0.0, backend=backend)
     grad = steering.gradient(x0, yt, normaliser)
 
     def v(z):
@@ -61,6 +62,23 @@ def test_one_steering_step_lowers_v_and_its_gradient_is_v_s(problem, y):
     moved = steering.move(x0, yt, normaliser, eta=0.02)
     assert torch.all(v(moved) < v(x0))
     assert float((moved - x0).pow(2).mean(dim=1).sqrt().max()) <= 0.02 + 1e-9
+
+
+@pytest.mark.parametrize("name", ["tabletop", "twocar"])
+def test_both_backends_give_the_same_v_and_gradient(name):
+    """CasADi's symbolic V (the refiners' graph) and torch's batched V, with the margin."""
+    from generators.violation_gradient import value_and_gradient
+
+    problem = create_problem(name)
+    rng = np.random.default_rng(3)
+    x = torch.as_tensor(rng.uniform(*problem.bounds(), size=(8, problem.n)))
+    y = torch.as_tensor(seeds.held_out_params(problem, 0, 8))
+    v_t, g_t = value_and_gradient(problem, x, y, 1e-3, "torch")
+    v_c, g_c = value_and_gradient(problem, x, y, 1e-3, "casadi")
+    assert v_c.dtype == g_c.dtype == torch.float64
+    np.testing.assert_allclose(v_c, v_t, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(v_t, problem.violation(x.numpy(), y.numpy()), rtol=1e-9)
+    np.testing.assert_allclose(g_c, g_t, rtol=1e-7, atol=1e-7 * float(g_t.abs().max()))
 
 
 @pytest.mark.parametrize("sampler", ["ddpm", "ddim", "dpm"])

@@ -29,7 +29,7 @@ from bench.problem import Problem
 from generators.diffusion.normaliser import MinMaxNormaliser
 from generators.diffusion.schedule import NoiseSchedule
 from generators.diffusion.settings import ScheduleSettings
-from generators.polish import margin_violation
+from generators.violation_gradient import Backend, value_and_gradient
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,7 @@ class ConstraintSteering:
     inner_steps: int = 1
     schedule: Literal["constant", "alphabar"] = "constant"
     margin: float = 1e-3
+    backend: Backend = "auto"  # who computes grad V (generators.violation_gradient)
 
     def for_rows(self, y: np.ndarray, normaliser: MinMaxNormaliser,
                  schedule: ScheduleSettings) -> Callable[[torch.Tensor, int], torch.Tensor | None]:
@@ -72,7 +73,9 @@ class ConstraintSteering:
                  normaliser: MinMaxNormaliser) -> torch.Tensor:
         """d V_margin(unnormalise(x0), y) / d x0, per row."""
         with torch.enable_grad():
-            x = x0.detach().requires_grad_(True)
-            value = margin_violation(self.problem, normaliser.unnormalise_x(x), y, self.margin)
-            (grad,) = torch.autograd.grad(value.sum(), x)
+            x0 = x0.detach().requires_grad_(True)
+            x = normaliser.unnormalise_x(x0)
+            _, grad_x = value_and_gradient(self.problem, x.detach(), y, self.margin,
+                                           self.backend)
+            (grad,) = torch.autograd.grad(x, x0, grad_outputs=grad_x)  # chain rule
         return torch.nan_to_num(grad)

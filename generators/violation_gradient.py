@@ -1,0 +1,94 @@
+"""V and the gradient of V_margin for a batch of candidates, for steering and polishing.
+
+Two backends compute the same numbers:
+
+* ``torch``: the problem's batched torch V and autograd. Its cost barely depends on the batch
+  (a few dozen small tensor operations per rollout step), so it wins on big batches;
+* ``casadi``: the problem's symbolic V (:meth:`bench.problem.Problem.symbolic`, the graph the
+  refiners solve) with its exact gradient, mapped over the batch. It costs a fixed amount per
+  row, so it wins on the small batches ``bench run`` samples (K candidates of one problem at a
+  time): at 10 rows, 0.3 ms (tabletop) and 0.5 ms (two-car) against 30-40 ms for torch; about
+  even near 1,000 rows (``python benchmarks/violation_speed.py``).
+
+``auto`` takes CasADi up to :data:`CASADI_MAX_ROWS` rows and torch above.
+
+V_margin is V with every inequality tightened by ``margin``:
+sum_i max(0, g_i - relax + margin) + sum_j |h_j|. The value returned beside the gradient is V
+itself (margin 0), which callers use to keep each candidate's best iterate.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any, Literal
+
+import numpy as np
+import torch
+
+from bench.problem import Problem
+
+Backend = Literal["auto", "torch", "casadi"]
+# Above this many rows, torch's batched V is as fast as CasADi's per-row graph (measured on
+# the 2-core development machine: even near 1,000 rows on both problems).
+CASADI_MAX_ROWS = 512
+
+
+def margin_violation(problem: Problem, x: Any, y: Any, margin: float) -> Any:
+    """V_margin(x, y) per row (torch, differentiable)."""
+    _, ineq, eq = problem.evaluate(x, y)
+    relax = problem.settings.violation_relax
+    return torch.relu(ineq - relax + margin).sum(dim=1) + eq.abs().sum(dim=1)
+
+
+def choose(backend: Backend, rows: int) -> Literal["torch", "casadi"]:
+    if backend == "auto":
+        return "casadi" if rows <= CASADI_MAX_ROWS else "torch"
+    return backend
+
+
+def value_and_gradient(problem: Problem, x: torch.Tensor, y: torch.Tensor, margin: float,
+                       backend: Backend = "auto") -> tuple[torch.Tensor, torch.Tensor]:
+    """(V (B,), d V_margin / d x (B, n)) at ``x`` (B, n) for parameters ``y`` (B, k), as
+    tensors of x's dtype and device, with no graph attached. Non-finite gradient entries
+    are 0."""
+    if choose(backend, len(x)) == "casadi":
+        v, grad = _casadi(problem, x.detach().cpu().double().numpy(),
+                          y.detach().cpu().double().numpy(), margin)
+        return (torch.as_tensor(v, dtype=x.dtype, device=x.device),
+                torch.nan_to_num(torch.as_tensor(grad, dtype=x.dtype, device=x.device)))
+    with torch.enable_grad():
+        xg = x.detach().requires_grad_(True)
+        _, ineq, eq = problem.evaluate(xg, y.to(x.dtype))
+        relax = problem.settings.violation_relax
+        equality = eq.abs().sum(dim=1)
+        value = torch.relu(ineq - relax + margin).sum(dim=1) + equality
+        (grad,) = torch.autograd.grad(value.sum(), xg)
+    with torch.no_grad():
+        v = torch.relu(ineq.detach() - relax).sum(dim=1) + equality.detach()
+    return v, torch.nan_to_num(grad)
+
+
+def _casadi(problem: Problem, x: np.ndarray, y: np.ndarray,
+            margin: float) -> tuple[np.ndarray, np.ndarray]:
+    function = _mapped(_function(problem, float(margin)), len(x))
+    v, grad = function(x.T, y.T)
+    return np.asarray(v).reshape(-1), np.asarray(grad).T
+
+
+@lru_cache(maxsize=32)
+def _function(problem: Problem, margin: float) -> Any:
+    """CasADi function (x, y) -> (V, grad V_margin) of one problem instance (problems are
+    cached per settings by the registry, so this cache keys on the object)."""
+    import casadi as ca
+
+    nlp = problem.symbolic()
+    relax = problem.settings.violation_relax
+    equality = ca.sum1(ca.fabs(nlp.eq))
+    value = ca.sum1(ca.fmax(nlp.ineq - relax, 0)) + equality
+    tightened = ca.sum1(ca.fmax(nlp.ineq - relax + margin, 0)) + equality
+    return ca.Function("V_and_grad", [nlp.w, nlp.y], [value, ca.gradient(tightened, nlp.w)])
+
+
+@lru_cache(maxsize=64)
+def _mapped(function: Any, rows: int) -> Any:
+    return function.map(rows, "serial")
