@@ -96,7 +96,12 @@ class DDPMGenerator(TrainableGenerator):
         from bench.errors import BenchError
 
         try:
-            self.model(problem)
+            model = self.model(problem)
+            # Build the sampler once: it imports diffusers (seconds), which is set-up, not
+            # the first instance's sampling time.
+            from generators.diffusion.schedule import sampling_scheduler
+
+            sampling_scheduler(model.schedule, self.settings)
         except BenchError as err:
             return str(err)
         return None

@@ -186,6 +186,9 @@ def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.nda
             return stored, seconds
     out = np.empty((config.problems, config.per_problem, problem.n))
     seconds = np.empty(config.problems)
+    # Set-up is not sampling: a generator loads its model (and imports) here, untimed, so the
+    # first instance's time is comparable with the others'.
+    generator.ready(problem)
     for i in range(config.problems):
         # one seed per (instance, generator, seed): any instance's candidates can be redrawn
         seed = seeds.derived_seed(i, name, config.seed, model_seed)

@@ -45,6 +45,10 @@ def chunk_seed(seed: int, chunk: int) -> int:
     return int(state[0]) << 31 ^ int(state[1])
 
 
+# Up to this many rows, sampling runs on one thread unless DiffusionSettings.threads says.
+SMALL_BATCH_ROWS = 256
+
+
 @dataclass
 class DiffusionModel:
     """eps_theta (the EMA weights) with the statistics and schedule it was trained with."""
@@ -101,6 +105,8 @@ class DiffusionModel:
         threads = torch.get_num_threads()
         if sampling.threads is not None:
             torch.set_num_threads(sampling.threads)
+        elif len(rows) <= SMALL_BATCH_ROWS:
+            torch.set_num_threads(1)
         try:
             out = []
             for chunk, start in enumerate(range(0, len(rows), sampling.batch_size)):

@@ -247,6 +247,7 @@ class DiffusionSettings(GeneratorSettings):
         "this many rows in one forward pass).")
     device: Device = "auto"
     threads: int | None = Field(
-        None, ge=1, description="torch CPU threads while sampling (None: torch's own setting). "
-        "On a machine shared with other work, 1 avoids the large slow-down of "
-        "oversubscribed OpenMP threads.")
+        None, ge=1, le=1024, description="torch CPU threads while sampling. None: one thread "
+        "for up to 256 rows (bench run samples K candidates of one problem at a time, where "
+        "more threads only synchronise: 10 candidates took 0.09 s on one thread and 1.7-10 s "
+        "on two on a busy 2-core machine), torch's own setting for bigger batches.")
