@@ -53,6 +53,8 @@ def main() -> int:
     parser.add_argument("--polish", type=int, nargs="+", default=[0, 10, 30])
     parser.add_argument("--samplers", nargs="+", default=list(SAMPLERS), choices=SAMPLERS)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
+                        help="another setting of guided for every row, e.g. polish_lr=0.05")
     args = parser.parse_args()
 
     import torch
@@ -64,13 +66,19 @@ def main() -> int:
     torch.set_num_threads(args.threads)
     problem = create_problem(args.problem)
     y = seeds.params(problem, VALIDATION_STREAM, 0, range(args.problems))
+    import json
+
     common = {"base": args.base, **({"checkpoint": args.checkpoint} if args.checkpoint else {})}
+    for item in args.set:
+        key, _, value = item.partition("=")
+        common[key] = json.loads(value)
     guided = plugin_class("generator", "guided")
     base = measure(problem, guided({**common, **SAMPLERS["ddim-50"], "guidance_step": 0.0}),
                    y, args.per_problem)
     print(f"{problem.name}: {args.problems} validation problems x {args.per_problem}; base "
           f"{args.base} DDIM-50 alone: {base['ms_per_candidate']:.2f} ms per candidate, "
-          f"feasible {base['feasible_permille']:.1f} per mille\n")
+          f"feasible {base['feasible_permille']:.1f} per mille"
+          + (f"; with {', '.join(args.set)}" if args.set else "") + "\n")
     header = ["sampler", "eta", "polish steps", "feasible (per mille)", "V 25%", "V median",
               "V 75%", "ms / candidate", "x base DDIM-50"]
     print("| " + " | ".join(header) + " |\n|" + "---|" * len(header))

@@ -44,13 +44,15 @@ class _PolishFields(GeneratorSettings):
 
 
 class GuidedSettings(_PolishFields, DiffusionSettings):
+    polish_steps: int = Field(100, ge=0, le=100_000, description="Projected Adam steps on V "
+                              "after sampling (generators.polish); 0: none.")
     base: str = Field("constrained", description="The diffusion generator whose model is "
                       "steered (its shipped checkpoint unless `checkpoint` is set).")
     sampler: Literal["ddpm", "ddim", "dpm"] = Field("ddim", description="Reverse process "
                                                      "of the base model (DDIM by default).")
     steps: int | None = Field(50, ge=1, description="Reverse steps; None = K.")
     guidance_step: float = Field(
-        0.05, ge=0.0, le=2.0, allow_inf_nan=False, description="eta: each steering step "
+        0.3, ge=0.0, le=2.0, allow_inf_nan=False, description="eta: each steering step "
         "moves the predicted x_0 by this much (root-mean-square, in the model's [-1, 1] "
         "units) down the gradient of V; 0 samples the base model unchanged.")
     guidance_schedule: Literal["constant", "alphabar"] = Field(
