@@ -1,5 +1,11 @@
 """Atomic files: every file trajbench writes goes through a temporary sibling and a rename, so
-a killed process leaves the old file or the new one, never half of one."""
+a killed process leaves the old file or the new one, never half of one.
+
+A file or folder that cannot be written (a missing or read-only place, a folder where a file
+should be, a full disk) is one :class:`~bench.errors.OutputError` naming it; commands check
+their output places up front (:func:`check_new_folder`, :func:`check_output_file`) so that
+happens before any work.
+"""
 
 from __future__ import annotations
 
@@ -8,6 +14,66 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+
+from bench.errors import OutputError
+
+
+@contextlib.contextmanager
+def _writing(path: Path) -> Iterator[None]:
+    """An OSError while writing ``path`` as one OutputError naming it."""
+    try:
+        yield
+    except OSError as err:
+        raise OutputError(f"cannot write {path}: {err.strerror or err}") from None
+
+
+def make_folder(path: Path) -> Path:
+    """``path`` and its parents, made if missing; one OutputError if that cannot be done."""
+    with _writing(path):
+        path.mkdir(parents=True, exist_ok=True)
+    if not path.is_dir():
+        raise OutputError(f"cannot write {path}: it exists and is not a folder")
+    return path
+
+
+def _probe(folder: Path, target: Path) -> None:
+    """Whether a file can be made in ``folder`` (tried, not guessed: permissions do not tell
+    for root, or on read-only file systems)."""
+    import tempfile
+
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".trajbench-probe-", dir=folder))
+    except OSError as err:
+        raise OutputError(f"cannot write {target}: no file can be made in {folder} "
+                          f"({err.strerror or err})") from None
+
+
+def check_new_folder(path: Path, flag: str) -> None:
+    """``path`` (a folder to be made, or one that exists) can be written: the nearest place
+    that exists above it is a writable folder."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise OutputError(f"{flag}: {path} is a file, not a folder")
+    probe = path
+    while not probe.exists():
+        if probe.parent == probe:
+            break
+        probe = probe.parent
+    if not probe.is_dir():
+        raise OutputError(f"{flag}: cannot make {path}: {probe} is a file, not a folder")
+    _probe(probe, path)
+
+
+def check_output_file(path: Path, flag: str) -> None:
+    """``path`` can be written as a file: its folder exists and is writable, and it is not a
+    folder itself."""
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"{flag}: {path} is a folder; give a file name")
+    folder = path.resolve().parent
+    if not folder.is_dir():
+        raise OutputError(f"{flag}: folder {path.parent} does not exist")
+    _probe(folder, path)
 
 
 def temp_sibling(path: Path) -> Path:
@@ -37,37 +103,47 @@ def _temp(path: Path) -> Iterator[Path]:
 def write_temp(path: Path, data: bytes) -> Path:
     """Write ``data`` to a synced temporary sibling of ``path`` and return it (not renamed:
     callers replacing several files together rename them at the end)."""
-    with _temp(path) as tmp, open(tmp, "wb") as fh:
+    with _writing(path), _temp(path) as tmp, open(tmp, "wb") as fh:
         fh.write(data)
         fh.flush()
         os.fsync(fh.fileno())
     return tmp
 
 
+def replace(tmp: Path, path: Path) -> None:
+    """Rename ``tmp`` over ``path`` (one OutputError if ``path`` is a folder, say)."""
+    with _writing(path):
+        try:
+            os.replace(tmp, path)
+        except OSError:
+            tmp.unlink(missing_ok=True)
+            raise
+
+
 def write_atomic(path: Path, data: bytes) -> None:
     """Write ``data`` to ``path`` through a temporary file and a rename."""
-    os.replace(write_temp(path, data), path)
+    replace(write_temp(path, data), path)
 
 
 def write_table_atomic(path: Path, table: Any) -> None:
     """Write a pyarrow table to ``path`` as parquet, atomically."""
     import pyarrow.parquet as pq
 
-    with _temp(path) as tmp:
+    with _writing(path), _temp(path) as tmp:
         pq.write_table(table, tmp)
         _fsync(tmp)
-    os.replace(tmp, path)
+    replace(tmp, path)
 
 
 def save_npy_atomic(path: Path, array: Any) -> None:
     """``numpy.save`` to ``path``, atomically."""
     import numpy as np
 
-    with _temp(path) as tmp, open(tmp, "wb") as fh:
+    with _writing(path), _temp(path) as tmp, open(tmp, "wb") as fh:
         np.save(fh, array, allow_pickle=False)
         fh.flush()
         os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    replace(tmp, path)
 
 
 def save_figure_atomic(fig: Any, path: Path) -> Path:
@@ -76,7 +152,14 @@ def save_figure_atomic(fig: Any, path: Path) -> Path:
     import matplotlib.pyplot as plt
 
     tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=120, bbox_inches="tight")
-    plt.close(fig)
-    tmp.replace(path)
+    try:
+        with _writing(path):
+            try:
+                fig.savefig(tmp, dpi=120, bbox_inches="tight")
+            except BaseException:
+                tmp.unlink(missing_ok=True)
+                raise
+    finally:
+        plt.close(fig)
+    replace(tmp, path)
     return path

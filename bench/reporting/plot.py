@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench.generator import RefinedSolutions
-from bench.io import save_figure_atomic
+from bench.io import make_folder, save_figure_atomic
 from bench.problem import Problem, Scene
 from bench.running.columns import to_matrix
 
@@ -97,7 +97,7 @@ def plot_run(run_dir: Path, report: RunReport | None = None) -> list[Path]:
     report = report or run_report(run_dir)
     problem, table = report.problem, report.table
     folder = run_dir / "plots"
-    folder.mkdir(exist_ok=True)
+    make_folder(folder)
     columns = {c: table[c].to_numpy(zero_copy_only=False)
                for c in ("model_seed", "instance", "generator", "refiner", "sample", "v_before",
                          "success")}

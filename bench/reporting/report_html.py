@@ -20,7 +20,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from bench.io import write_atomic
+from bench.io import make_folder, write_atomic
 from bench.reporting.instance_view import instances, plot_instance
 from bench.reporting.plot import plot_run
 from bench.reporting.profile_plot import plot_profiles
@@ -255,7 +255,7 @@ def write_page(report: RunReport, target: Path, figures: Sequence[Path] | None =
         drawn = [(item.label, plot_instance(report, item, Path(folder) / f"instance-{j}.png"))
                  for j, item in enumerate(chosen)]
         page = render_page(report, figures, drawn, sections, generated_by)
-    target.parent.mkdir(parents=True, exist_ok=True)
+    make_folder(target.parent)
     write_atomic(target, page.encode())
     return target
 
