@@ -23,15 +23,16 @@ from typing import Any, ClassVar
 import numpy as np
 from pydantic import BaseModel, ConfigDict, ValidationError
 
-from bench.errors import ConfigError, ShapeError
+from bench.errors import BenchError, ConfigError, PluginError, ShapeError, first_line
 from bench.problem import Problem
 from bench.settings import coerce_settings, describe_fields, validation_message
 
 
 class GeneratorSettings(BaseModel):
-    """Settings every generator has; a generator subclasses this with its own."""
+    """Settings every generator has; a generator subclasses this with its own. No setting
+    takes NaN or an infinity (a subclass inherits that)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 @dataclass(frozen=True)
@@ -121,16 +122,32 @@ class Generator(abc.ABC):
             raise ShapeError(f"{problem.name}: y must have shape (m, {problem.k}), got {y.shape}")
         if per_problem < 1:
             raise ShapeError(f"per_problem must be at least 1, got {per_problem}")
-        x = self._sample(problem, y, per_problem, np.random.default_rng(seed))
+        try:
+            x = self._sample(problem, y, per_problem, np.random.default_rng(seed))
+        except BenchError:  # a user's mistake the plugin found (a device, a checkpoint)
+            raise
+        except (Exception, SystemExit) as err:  # a plugin's failure is one line naming it
+            raise PluginError(f"generator '{self.name}' failed while sampling: "
+                              f"{first_line(err)}") from err
         expected = (len(y), per_problem, problem.n)
-        if x.shape != expected:
-            raise RuntimeError(f"generator '{self.name}' returned {x.shape}, expected {expected}")
-        return x
+        if not isinstance(x, (np.ndarray, list, tuple)):
+            raise PluginError(f"generator '{self.name}' returned {type(x).__name__}, not an "
+                              f"array of shape {expected}")
+        try:
+            array = np.asarray(x, dtype=float)
+        except (TypeError, ValueError):
+            raise PluginError(f"generator '{self.name}' returned {type(x).__name__}, not an "
+                              f"array of numbers of shape {expected}") from None
+        if array.shape != expected:
+            raise PluginError(f"generator '{self.name}' returned shape {array.shape}, "
+                              f"expected {expected}")
+        return array
 
     @abc.abstractmethod
     def _sample(self, problem: Problem, y: np.ndarray, per_problem: int,
                 rng: np.random.Generator) -> np.ndarray:
         """The candidates, shape (m, per_problem, n)."""
+
 
 
 @dataclass(frozen=True)

@@ -17,24 +17,30 @@ import math
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, get_args
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from bench.errors import BenchError, ConfigError, PluginError, first_line
 from bench.problem import Problem
 from bench.settings import coerce_settings, describe_fields
 
 Status = Literal["converged", "infeasible", "max_iter", "time_limit", "diverged", "error"]
+STATUSES: tuple[str, ...] = get_args(Status)
 
 
 class RefinerSettings(BaseModel):
-    """Settings every refiner has; a refiner subclasses this with its own."""
+    """Settings every refiner has; a refiner subclasses this with its own. No setting takes
+    NaN or an infinity (a subclass inherits that): an infinite time limit would leave a hung
+    solve no end, and a manifest stores it as null."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    max_iter: int = Field(1000, ge=1, description="Iteration limit of one solve.")
-    time_limit_s: float = Field(10.0, gt=0.0, description="Wall-time limit of one solve.")
+    # solvers keep iteration counts in 32-bit integers
+    max_iter: int = Field(1000, ge=1, le=2**31 - 1, description="Iteration limit of one solve.")
+    time_limit_s: float = Field(10.0, gt=0.0, le=1e6,
+                                description="Wall-time limit of one solve (at most 10^6 s).")
 
 
 @dataclass
@@ -113,6 +119,28 @@ class Refiner(abc.ABC):
             self._prepared[key] = (problem, built, time.perf_counter() - start)
         return self._prepared[key][2]
 
+    def check_solver(self, problem: Problem, built: Any) -> str | None:
+        """Why the solver ``built`` for ``problem`` cannot run as configured (e.g. an option or
+        a linear solver the solver refuses), or None. :meth:`preflight` calls it once, in the
+        main process, so such a mistake is one line before any worker starts; by default
+        nothing is checked."""
+        return None
+
+    def preflight(self, problem: Problem) -> None:
+        """Build the solver for ``problem`` here and now and check it (:meth:`check_solver`):
+        a refiner that cannot build or refuses its settings is one error naming it, before
+        any work starts. The build is kept, so a solve in this process reuses it."""
+        try:
+            self.prepare(problem)
+            reason = self.check_solver(problem, self._prepared[id(problem)][1])
+        except BenchError:
+            raise
+        except (Exception, SystemExit) as err:  # a plugin's build can fail in any way
+            raise PluginError(f"refiner '{self.name}' failed to build its solver for "
+                              f"'{problem.name}': {first_line(err)}") from err
+        if reason:
+            raise ConfigError(f"refiner '{self.name}' cannot run: {reason}")
+
     def refine(self, problem: Problem, y: Any, x0: Any) -> RefineResult:
         """Refine x0 for P_y. Bad input (wrong length, NaN) gives status ``error``, not a crash."""
         x0 = np.asarray(x0, dtype=float).reshape(-1)
@@ -122,14 +150,28 @@ class Refiner(abc.ABC):
             return self._failed(x0, problem_error)
         setup = self.prepare(problem)
         outcome = self.solve(problem, self._prepared[id(problem)][1], y, x0)
-        x = np.asarray(outcome.x, dtype=float).reshape(-1)
+        if not isinstance(outcome, SolverOutcome):
+            return self._failed(x0, f"solve returned {type(outcome).__name__}, not a "
+                                "SolverOutcome")
+        if outcome.status not in STATUSES:
+            return self._failed(x0, f"solver status {outcome.status!r} is not one of "
+                                f"{', '.join(STATUSES)}", outcome)
+        try:
+            x = np.asarray(outcome.x, dtype=float).reshape(-1)
+        except (TypeError, ValueError) as err:
+            return self._failed(x0, f"solver returned an x that is not an array of numbers "
+                                f"({err})", outcome)
         if x.shape != (problem.n,):
             return self._failed(x0, f"solver returned x of shape {x.shape}, not ({problem.n},)",
                                 outcome)
+        status, message = outcome.status, outcome.message
+        if status == "converged" and not np.all(np.isfinite(x)):
+            # the solver's word against its own x: an x with NaN or inf solves nothing
+            status, message = "error", f"non-finite x reported as converged ({message})"
         objective, violation = _check(problem, x, y)
-        success = outcome.status == "converged" and violation < problem.settings.feasibility_tol
+        success = status == "converged" and violation < problem.settings.feasibility_tol
         return RefineResult(
-            x=x, status=outcome.status, success=bool(success), message=outcome.message,
+            x=x, status=status, success=bool(success), message=message,
             solve_time_s=outcome.solve_time_s, setup_time_s=setup,
             iterations=outcome.iterations, objective=objective, violation=violation,
         )
@@ -147,6 +189,7 @@ class Refiner(abc.ABC):
         """Name, description and settings with their defaults (``bench describe-refiner``)."""
         return {"name": self.name, "description": self.description,
                 "settings": describe_fields(self.Settings, self.settings), "skip": self.skip()}
+
 
 
 def _input_error(problem: Problem, y: np.ndarray, x0: np.ndarray) -> str:

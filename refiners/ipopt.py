@@ -8,14 +8,20 @@ problem's own x.
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import sys
+import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
+from bench.errors import ConfigError
 from bench.nlp import SymbolicNLP, Transcription
 from bench.problem import Problem
 from bench.refiner import Refiner, RefinerSettings, SolverOutcome, Status
@@ -70,6 +76,19 @@ class IpoptSettings(RefinerSettings):
         default_factory=dict, description="Further IPOPT options, e.g. {'mu_init': 1e-2}."
     )
 
+    @field_validator("options")
+    @classmethod
+    def _plain_values(cls, options: dict[str, Any]) -> dict[str, Any]:
+        # IPOPT takes strings, integers and finite reals; whether it knows a name is asked of
+        # IPOPT itself when the solver is built (IpoptRefiner.build)
+        for key, value in options.items():
+            if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+                raise ValueError(f"IPOPT option {key!r} must be a string or a number, "
+                                 f"got {value!r}")
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ValueError(f"IPOPT option {key!r} must be finite, got {value!r}")
+        return options
+
 
 @dataclass
 class _Built:
@@ -110,14 +129,33 @@ class IpoptRefiner(Refiner):
 
         nlp = problem.nlp(self.settings.transcription)
         n_ineq, n_eq = nlp.ineq.shape[0], nlp.eq.shape[0]
-        solver = ca.nlpsol(
-            f"ipopt_{problem.name}", "ipopt",
-            {"x": nlp.w, "p": nlp.y, "f": nlp.objective, "g": ca.vertcat(nlp.ineq, nlp.eq)},
-            {"ipopt": self.ipopt_options(), "print_time": False, "error_on_fail": False},
-        )
+        solver = _nlpsol(f"ipopt_{problem.name}",
+                         {"x": nlp.w, "p": nlp.y, "f": nlp.objective,
+                          "g": ca.vertcat(nlp.ineq, nlp.eq)}, self.ipopt_options())
         lbg = np.concatenate([np.full(n_ineq, -np.inf), np.zeros(n_eq)])
         ubg = np.zeros(n_ineq + n_eq)
         return _Built(solver=solver, nlp=nlp, lbg=lbg, ubg=ubg)
+
+    def check_solver(self, problem: Problem, built: _Built) -> str | None:
+        """IPOPT takes some options at build time and refuses others only when it solves (a
+        linear solver this build cannot load, e.g. linear_solver=ma57 without HSL, is
+        return status Invalid_Option on every solve). One solve of a two-variable NLP with
+        the same options finds those in milliseconds."""
+        import casadi as ca
+
+        w, p = ca.SX.sym("w", 2), ca.SX.sym("p")
+        probe = _nlpsol("ipopt_probe", {"x": w, "p": p, "f": (w[0] - p) ** 2 + w[1] ** 2,
+                                        "g": w[0] + w[1]}, self.ipopt_options())
+        with _captured_output() as output:
+            probe(x0=[1.0, 1.0], p=0.5, lbg=-np.inf, ubg=0.0)
+        status = str(probe.stats().get("return_status", ""))
+        if status == "Invalid_Option":
+            said = _ipopt_says(output())
+            return ("IPOPT refuses its options (return status Invalid_Option"
+                    + (f": {said}" if said else "; is the linear solver "
+                       f"'{self.settings.linear_solver}' available in this IPOPT build?")
+                    + ")")
+        return None
 
     def solve(self, problem: Problem, built: _Built, y: np.ndarray,
               x0: np.ndarray) -> SolverOutcome:
@@ -141,6 +179,72 @@ class IpoptRefiner(Refiner):
         return SolverOutcome(x=x, status=status, message=message,
                              iterations=int(stats.get("iter_count", 0)),
                              solve_time_s=_solver_time(stats, elapsed))
+
+
+def _nlpsol(name: str, nlp: dict[str, Any], ipopt_options: dict[str, Any]) -> Any:
+    """``casadi.nlpsol`` for IPOPT; options IPOPT refuses are one ConfigError (IPOPT prints
+    the option's documentation on stdout, which is captured for the one line)."""
+    import casadi as ca
+
+    with _captured_output() as output:
+        try:
+            return ca.nlpsol(name, "ipopt", nlp, {"ipopt": ipopt_options, "print_time": False,
+                                                  "error_on_fail": False})
+        except RuntimeError as err:
+            text = str(err)
+            if "IPOPT option" not in text and "Invalid options" not in text and (
+                    "type mismatch" not in text):
+                raise
+            said = _ipopt_says(output()) or text.strip().splitlines()[-1].split(": ", 1)[-1]
+            if said == "type mismatch":
+                said = "an option's value has the wrong type (type mismatch)"
+            raise ConfigError(f"IPOPT refuses its options: {said}") from None
+
+
+def _ipopt_says(text: str) -> str:
+    """IPOPT's own account of a refused option: its first line that names one."""
+    for line in text.splitlines():
+        line = line.strip()
+        if line.startswith(("Setting:", "Exception", "Tried to obtain", "No such")):
+            return line.removesuffix(" Check the option documentation.")
+    return ""
+
+
+@contextlib.contextmanager
+def _captured_output() -> Iterator[Any]:
+    """What the C++ solver writes on file descriptor 1 inside the block, kept from the
+    terminal; yields a function that returns what was written so far."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # no real stdout (replaced by a caller)
+        yield lambda: ""
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    kept: list[str] = []  # what was written, once the block is left
+    with tempfile.TemporaryFile() as sink:
+
+        def written() -> str:
+            if kept:
+                return kept[0]
+            _flush_c_stdio()
+            sink.seek(0)
+            return sink.read().decode(errors="replace")
+
+        os.dup2(sink.fileno(), fd)
+        try:
+            yield written
+        finally:
+            kept.append(written())
+            os.dup2(saved, fd)
+            os.close(saved)
+
+
+def _flush_c_stdio() -> None:
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
 
 
 def _solver_time(stats: dict[str, Any], elapsed: float) -> float:

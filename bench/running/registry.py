@@ -94,7 +94,9 @@ def plugin_class(kind: str, name: str) -> Any:
     ep = registered[name]
     try:
         obj = ep.load()
-    except Exception as err:  # a plugin's import can fail in any way; report, do not crash
+    except KeyboardInterrupt:
+        raise
+    except BaseException as err:  # any failure, sys.exit() on import included: report it
         status, reason = _describe_failure(err)
         raise PluginLoadError(f"{kind} '{name}' is {status}: {reason}", status=status) from None
     _check_kind(kind, name, obj)

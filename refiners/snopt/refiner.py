@@ -164,6 +164,24 @@ class SnoptRefiner(Refiner):
         weakref.finalize(built, _remove, print_file)
         return built
 
+    def check_solver(self, problem: Problem, built: _Built) -> str | None:
+        """SNOPT refuses an option it does not know only when it solves ("Error setting Snopt
+        ... parameter"): one solve of a two-variable program with the same options finds
+        that before any worker starts."""
+        from pydrake.solvers import MathematicalProgram
+
+        prog = MathematicalProgram()
+        w = prog.NewContinuousVariables(2, "w")
+        prog.AddQuadraticCost((w[0] - 1.0) ** 2 + w[1] ** 2)
+        prog.AddLinearConstraint(w[0] + w[1] <= 3.0)
+        try:
+            built.solver.Solve(prog, np.zeros(2), _solver_options(built, _MIN_MINOR_BUDGET))
+        except RuntimeError as err:
+            return f"SNOPT refuses its options: {_first_line(err)}"
+        finally:
+            _remove(built.print_file)
+        return None
+
     # ---- solve ------------------------------------------------------------------------------
     def solve(self, problem: Problem, built: _Built, y: np.ndarray,
               x0: np.ndarray) -> SolverOutcome:
