@@ -167,6 +167,14 @@ def _finite_stats(values: np.ndarray) -> dict[str, float]:
             "q25": float(np.quantile(finite, 0.25)), "median": float(np.median(finite))}
 
 
+def _quantile_with_inf(values: np.ndarray, q: float) -> float:
+    """The q-quantile, a non-finite value counted as +inf (a quantile between two of them is
+    inf, not numpy's inf - inf = NaN with a warning)."""
+    with np.errstate(invalid="ignore"):
+        value = float(np.quantile(np.where(np.isfinite(values), values, np.inf), q))
+    return math.inf if math.isnan(value) else value
+
+
 def table1(rows: Rows, generators: list[str], tol: float) -> list[dict[str, Any]]:
     """Violation before refinement, per generator (the identity refiner's rows)."""
     out = []
@@ -182,7 +190,7 @@ def table1(rows: Rows, generators: list[str], tol: float) -> list[dict[str, Any]
             "generator": name, "samples": len(r), "nonfinite": nonfinite,
             "v_mean": stats["mean"] if nonfinite == 0 else math.inf,
             "v_std": stats["std"] if nonfinite == 0 else math.nan,
-            "v_q25": float(np.quantile(np.where(np.isfinite(v), v, np.inf), 0.25)),
+            "v_q25": _quantile_with_inf(v, 0.25),
             "feasible_permille": feasible_permille(tol)(r),
             "feasible_ci": bootstrap_ci(r, feasible_permille(tol)),
             "feasible_models": across_models(r, feasible_permille(tol)),

@@ -23,33 +23,41 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from bench import seeds
 from bench.errors import BenchError, ConfigError
-from bench.io import write_atomic, write_table_atomic
+from bench.io import check_new_folder, make_folder, write_atomic, write_table_atomic
 from bench.running.columns import fixed_size_list, to_matrix
-from bench.running.execution import ExecutionSettings, run_bounded, worker_objects
+from bench.running.execution import ExecutionSettings, worker_objects
+from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
 from bench.running.provenance import library_versions
+from bench.running.supervision import SETUP, Skip, open_workers
+from bench.running.tasks import call_limit, failure_row, guarded_refine, set_up
+from bench.settings import validation_message
 
 FORMAT_VERSION = 1
 METADATA = "metadata.json"
 
 
 class GenerationSpec(BaseModel):
-    """Everything that determines a dataset's rows; a resume must match it exactly."""
+    """Everything that determines a dataset's rows; a resume must match it exactly. No number
+    is NaN or infinite, and the seed is not negative (numpy's SeedSequence takes none)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     problem: str
     problem_settings: dict[str, Any]
     refiner: str
     refiner_settings: dict[str, Any]
-    seed: int
+    seed: int = Field(ge=0)
     problems: int = Field(ge=1)
     starts: int = Field(ge=1)
     problems_per_shard: int = Field(ge=1)
     max_final_time: float | None = Field(
-        None, description="Drop successful solutions with a final time above this "
+        None, gt=0.0, description="Drop successful solutions with a final time above this "
         "(Problem.final_time; the two-car paper preset sets the authors' 12); dropped rows stay "
         "in the shards with kept = false."
     )
+    time_limit_grace_s: float = Field(
+        5.0, ge=0.0, le=1e6, description="A solve running this long past its refiner's own "
+        "time limit is stopped and kept as a time_limit row.")
 
 
 class DatasetMeta(BaseModel):
@@ -69,32 +77,59 @@ class DatasetMeta(BaseModel):
 
 
 # ---- the worker side ----------------------------------------------------------------------
-def solve_shard(spec_json: str, first: int, last: int) -> dict[str, np.ndarray]:
-    """Solve every start of instances first..last-1 of the training stream (a worker task)."""
+ROW_KEYS = ("problem_index", "start", "y", "x", "status", "success", "kept", "objective",
+            "violation", "solve_time_s", "iterations")
+
+
+def solve_shard(spec_json: str, first: int, last: int,
+                skip: Skip | None = None) -> dict[str, np.ndarray]:
+    """Solve every start of instances first..last-1 of the training stream (a worker task).
+
+    Every solve becomes a row: a refiner that raises is an ``error`` row, one that runs past
+    its time limit (plus the grace) a ``time_limit`` row, and the dataset goes on. ``skip``:
+    solves not to run again (see :mod:`bench.running.supervision`)."""
+    from bench.running.registry import create_problem
+
     spec = GenerationSpec.model_validate_json(spec_json)
-    problem, refiner = worker_objects(spec.problem, spec.problem_settings, spec.refiner,
-                                      spec.refiner_settings)
+    skip = skip or {}
+    built, failed = set_up(skip, lambda: worker_objects(
+        spec.problem, spec.problem_settings, spec.refiner, spec.refiner_settings))
+    # the instances and starts do not depend on the refiner: drawn even if it cannot build
+    problem = built[0] if built is not None else create_problem(spec.problem,
+                                                                spec.problem_settings)
     lower, upper = problem.bounds()
     indices = list(range(first, last))
     ys = seeds.params(problem, seeds.TRAIN, spec.seed, indices)
-    rows: dict[str, list[Any]] = {key: [] for key in (
-        "problem_index", "start", "y", "x", "status", "success", "kept", "objective",
-        "violation", "solve_time_s", "iterations")}
+    rows: dict[str, list[Any]] = {key: [] for key in ROW_KEYS}
     for index, y in zip(indices, ys, strict=True):
         for start in range(spec.starts):
             rng = np.random.default_rng(seeds.start_seed(seeds.TRAIN, spec.seed, index, start))
-            result = refiner.refine(problem, y, rng.uniform(lower, upper))
-            kept = result.success and (spec.max_final_time is None
-                                       or problem.final_time(result.x) <= spec.max_final_time)
+            x0 = rng.uniform(lower, upper)
+            if built is None:
+                status = skip[SETUP][0] if SETUP in skip else "error"
+                row = failure_row(status, str(failed), x0)
+            else:
+                refiner = built[1]
+                row = guarded_refine(refiner, problem, y, x0,
+                                     call_limit(refiner, spec.time_limit_grace_s),
+                                     f"{index}:{start}", skip)
+            kept = bool(row["success"]) and (
+                spec.max_final_time is None
+                or _final_time(problem, row["x"]) <= spec.max_final_time)
             for key, value in (("problem_index", index), ("start", start), ("y", y),
-                               ("x", result.x), ("status", result.status),
-                               ("success", result.success), ("kept", kept),
-                               ("objective", result.objective),
-                               ("violation", result.violation),
-                               ("solve_time_s", result.solve_time_s),
-                               ("iterations", result.iterations)):
+                               ("x", row["x"]), ("status", row["status"]),
+                               ("success", bool(row["success"])), ("kept", kept),
+                               ("objective", float(row["objective"])),
+                               ("violation", float(row["v_after"])),
+                               ("solve_time_s", float(row["solve_time_s"])),
+                               ("iterations", int(row["iterations"]))):
                 rows[key].append(value)
     return {key: np.asarray(value) for key, value in rows.items()}
+
+
+def _final_time(problem: Any, x: np.ndarray) -> float:
+    value = problem.final_time(x)
+    return math.inf if value is None or not math.isfinite(value) else float(value)
 
 
 def _to_table(columns: dict[str, np.ndarray]) -> Any:
@@ -120,7 +155,7 @@ def read_meta(path: Path) -> DatasetMeta:
     if not file.is_file():
         raise BenchError(f"{path} is not a trajbench dataset (no {METADATA})")
     try:
-        return DatasetMeta.model_validate_json(file.read_text())
+        return DatasetMeta.model_validate_json(file.read_bytes())
     except (ValidationError, ValueError) as err:
         raise BenchError(f"{file} is corrupt: {str(err).splitlines()[0]}") from None
 
@@ -133,54 +168,108 @@ class Progress:
     successes: int = 0
 
 
-def prepare(spec: GenerationSpec, out: Path, resume: bool = False) -> DatasetMeta:
-    """Check names, settings and the output directory; create it (or open it to resume)."""
+def check(spec: GenerationSpec, out: Path, resume: bool = False) -> DatasetMeta | None:
+    """Check names, settings, the refiner's solver (built once here, so a refused option is
+    one line before any worker starts), the size and the output directory, writing nothing;
+    returns the dataset's metadata when resuming one, else None."""
     from bench.running.registry import create_problem, plugin_class
 
     problem = create_problem(spec.problem, spec.problem_settings)
     if spec.max_final_time is not None and problem.final_time(problem.bounds()[0]) is None:
         raise ConfigError(f"problem '{problem.name}' has no final time, so max_final_time "
                           "does not apply")
-    refiner_cls = plugin_class("refiner", spec.refiner)
-    refiner_cls(spec.refiner_settings or None)
-    reason = refiner_cls.skip()
+    refiner = plugin_class("refiner", spec.refiner)(spec.refiner_settings or None)
+    reason = refiner.skip()
     if reason:
         raise BenchError(f"refiner '{spec.refiner}' is not installed: {reason}")
-    return _open_directory(spec, out, resume)
+    row_bytes = FLOAT_BYTES * (problem.n + problem.k) + ROW_OVERHEAD_BYTES
+    require_memory(spec.problems * spec.starts * row_bytes,
+                   f"a dataset of {spec.problems} problems x {spec.starts} starts")
+    meta = _existing(spec, out, resume)
+    refiner.preflight(problem)
+    return meta
+
+
+def prepare(spec: GenerationSpec, out: Path, resume: bool = False) -> DatasetMeta:
+    """:func:`check`, then create the output directory (or open it to resume)."""
+    return check(spec, out, resume) or _create(spec, out)
 
 
 def generate(spec: GenerationSpec, out: Path, execution: ExecutionSettings,
              resume: bool = False,
              on_progress: Callable[[int, int, Progress], None] | None = None,
-             meta: DatasetMeta | None = None) -> DatasetMeta:
+             meta: DatasetMeta | None = None,
+             on_start: Callable[[DatasetMeta], None] | None = None,
+             on_warning: Callable[[str], None] | None = None) -> DatasetMeta:
     """Make (or, with ``resume``, finish) the dataset ``spec`` in directory ``out``.
 
-    ``meta`` is what :func:`prepare` returned, when the caller checked the directory first.
+    ``meta`` is what :func:`prepare` returned, when the caller checked the directory first;
+    otherwise everything is checked here before anything is written (a Dask scheduler
+    reached first). ``on_start`` is called once the directory is ready, before any solve.
     """
-    meta = meta or prepare(spec, out, resume)
-    done = {p.name for p in out.glob("shard-*.parquet")}
-    todo = [r for r in shard_ranges(spec) if shard_name(*r) not in done]
-    total = spec.problems * spec.starts
-    progress = Progress()
-    already = total - sum((b - a) * spec.starts for a, b in todo)
-    if on_progress:
-        on_progress(already, total, progress)
-    spec_json = spec.model_dump_json()
-
-    def write_shard(shard: tuple[int, int], columns: dict[str, np.ndarray]) -> None:
-        write_table_atomic(out / shard_name(*shard), _to_table(columns))
-        progress.solves += len(columns["status"])
-        progress.successes += int(columns["success"].sum())
+    warn = on_warning or (lambda message: None)
+    checked = meta if meta is not None else check(spec, out, resume)
+    with open_workers(execution) as workers:
+        meta = checked or _create(spec, out)
+        if on_start:
+            on_start(meta)
+        _drop_unreadable_shards(out, spec, warn)
+        done = {p.name for p in out.glob("shard-*.parquet")}
+        todo = [r for r in shard_ranges(spec) if shard_name(*r) not in done]
+        total = spec.problems * spec.starts
+        progress = Progress()
+        already = total - sum((b - a) * spec.starts for a, b in todo)
         if on_progress:
-            on_progress(already + progress.solves, total, progress)
+            on_progress(already, total, progress)
+        spec_json = spec.model_dump_json()
 
-    if todo:
-        run_bounded(execution, todo, lambda shard: (solve_shard, (spec_json, *shard)),
-                    write_shard)
+        def write_shard(shard: tuple[int, int], columns: dict[str, np.ndarray]) -> None:
+            write_table_atomic(out / shard_name(*shard), _to_table(columns))
+            progress.solves += len(columns["status"])
+            progress.successes += int(columns["success"].sum())
+            if on_progress:
+                on_progress(already + progress.solves, total, progress)
+
+        if todo:
+            workers.run(todo, lambda shard, skip: (solve_shard, (spec_json, *shard, skip)),
+                        write_shard, margin=spec.time_limit_grace_s)
     return _finish(meta, out)
 
 
-def _open_directory(spec: GenerationSpec, out: Path, resume: bool) -> DatasetMeta:
+def _drop_unreadable_shards(out: Path, spec: GenerationSpec, warn: Callable[[str], None]) -> None:
+    """A shard that does not read back whole (damaged after it was written) is not finished
+    work: it is removed, with a warning, and solved again."""
+    for first, last in shard_ranges(spec):
+        file = out / shard_name(first, last)
+        if not file.exists():
+            continue
+        reason = _shard_problem(file, (last - first) * spec.starts)
+        if reason:
+            warn(f"shard {file} is unreadable ({reason}); solving it again")
+            file.unlink()
+
+
+def _shard_problem(file: Path, rows: int | None = None) -> str:
+    """Why shard ``file`` is not a whole shard ("" if it is): unreadable, columns missing,
+    or (with ``rows``) the wrong number of rows."""
+    import pyarrow.parquet as pq
+
+    try:
+        metadata = pq.read_metadata(file)
+        names = set(pq.read_schema(file).names)
+    except Exception as err:  # pyarrow raises several kinds on a damaged file
+        return str(err).splitlines()[0] if str(err) else type(err).__name__
+    missing = [key for key in ROW_KEYS if key not in names]
+    if missing:
+        return f"columns {', '.join(missing)} missing"
+    if rows is not None and metadata.num_rows != rows:
+        return f"{metadata.num_rows} rows, not {rows}"
+    return ""
+
+
+def _existing(spec: GenerationSpec, out: Path, resume: bool) -> DatasetMeta | None:
+    """The metadata of the dataset in ``out`` to resume, or None for a new one there; one
+    clear error for a directory that cannot be either."""
     if (out / METADATA).exists():
         meta = read_meta(out)
         if not resume:
@@ -192,9 +281,16 @@ def _open_directory(spec: GenerationSpec, out: Path, resume: bool) -> DatasetMet
             raise BenchError(f"{out} was made with other settings ({', '.join(diff)} differ); "
                              "--resume needs exactly the same ones")
         return meta
+    if out.exists() and not out.is_dir():
+        raise BenchError(f"--out: {out} is a file, not a folder")
     if out.exists() and any(out.iterdir()):
         raise BenchError(f"{out} exists and is not a trajbench dataset; choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
+    check_new_folder(out, "--out")
+    return None
+
+
+def _create(spec: GenerationSpec, out: Path) -> DatasetMeta:
+    make_folder(out)
     meta = DatasetMeta(spec=spec, versions=library_versions(),
                        created=datetime.now(timezone.utc).isoformat(timespec="seconds"))
     write_atomic(out / METADATA, meta.model_dump_json(indent=2).encode())
@@ -221,13 +317,21 @@ def read_rows(path: Path, meta: DatasetMeta | None = None) -> Any:
     meta = meta or read_meta(path)
     tables = []
     for file in sorted(path.glob("shard-*.parquet")):
-        try:
-            tables.append(pq.read_table(file))
-        except (OSError, pa.ArrowInvalid) as err:
-            raise BenchError(f"shard {file} is corrupt: {err}") from None
+        reason = _shard_problem(file)
+        if not reason:
+            try:
+                tables.append(pq.read_table(file, columns=list(ROW_KEYS)))
+            except Exception as err:  # pyarrow raises several kinds on a damaged file
+                reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        if reason:
+            raise BenchError(f"shard {file} is corrupt: {reason}")
     if not tables:
         raise BenchError(f"{path} has no shards yet")
-    table = pa.concat_tables(tables)
+    try:
+        table = pa.concat_tables(tables)
+    except pa.ArrowInvalid as err:  # shards whose columns do not agree (one edited)
+        raise BenchError(f"{path}: shards disagree on their columns: "
+                         f"{str(err).splitlines()[0]}") from None
     return table.sort_by([("problem_index", "ascending"), ("start", "ascending")])
 
 
@@ -268,16 +372,35 @@ def load_dataset(path: str | Path, problem: Any | None = None) -> Dataset:
     table = table.filter(table["kept"])
     if table.num_rows == 0:
         raise BenchError(f"{path} has no kept solutions")
-    n = len(table["x"][0])
-    k = len(table["y"][0])
+    n, k = _width(table, "x", path), _width(table, "y", path)
+    if problem is not None and (n, k) != (problem.n, problem.k):
+        raise BenchError(f"{path} holds x of width {n} and y of width {k}; problem "
+                         f"'{problem.name}' with these settings has n = {problem.n}, "
+                         f"k = {problem.k}")
     return Dataset(meta=meta, x=to_matrix(table["x"], n), y=to_matrix(table["y"], k),
                    problem_index=table["problem_index"].to_numpy(),
                    objective=table["objective"].to_numpy(),
                    solve_time_s=table["solve_time_s"].to_numpy())
 
 
+def _width(table: Any, column: str, path: Path) -> int:
+    """The one length of every vector in ``column``; one clear error for ragged rows."""
+    import pyarrow.compute as pc
+
+    lengths = pc.list_value_length(table[column])
+    low, high = pc.min(lengths).as_py(), pc.max(lengths).as_py()
+    if low != high:
+        raise BenchError(f"{path} is corrupt: column {column} holds vectors of {low} to "
+                         f"{high} values")
+    return int(low)
+
+
 def _settings_of(problem: Any, meta: DatasetMeta) -> dict[str, Any]:
-    return type(problem.settings)(**meta.spec.problem_settings).model_dump(mode="json")
+    try:
+        return type(problem.settings)(**meta.spec.problem_settings).model_dump(mode="json")
+    except ValidationError as err:
+        raise BenchError(f"the dataset's problem settings are not valid for "
+                         f"'{problem.name}': {validation_message(err)}") from None
 
 
 def summary(path: Path) -> dict[str, Any]:

@@ -12,9 +12,10 @@ from __future__ import annotations
 import contextlib
 import os
 import sys
-from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
-from typing import Any, TypeVar
+import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -61,14 +62,60 @@ def _init_worker() -> None:
     _undo_fixed_malloc_thresholds()
 
 
-def _init_pool_worker() -> None:
-    """A pool worker: as :func:`_init_worker`, and deaf to Ctrl-C, which the terminal sends to
-    the whole process group: the parent catches it and stops its workers itself, so a user
-    sees one line, not a traceback from every worker."""
+def _init_pool_worker(parent_pid: int, then: Callable[..., None] | None = None,
+                      then_args: tuple[Any, ...] = ()) -> None:
+    """A pool worker: as :func:`_init_worker`; deaf to Ctrl-C, which the terminal sends to
+    the whole process group (the parent catches it and stops its workers itself, so a user
+    sees one line, not a traceback from every worker); dead when its parent dies; then
+    ``then(*then_args)`` (the supervisor's hook, :mod:`bench.running.supervision`)."""
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    die_with_parent(parent_pid, deathsig=True)
     _init_worker()
+    if then is not None:
+        then(*then_args)
+
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+_WATCH_PARENT_EVERY_S = 1.0
+
+
+def die_with_parent(parent_pid: int | None = None, deathsig: bool = False) -> None:
+    """End this worker process when its parent does, so a ``kill -9`` of ``bench data`` or
+    ``bench run`` leaves no worker (and so no resource tracker, which lives until the last
+    worker holding its pipe is gone) running for good.
+
+    ``deathsig``: on Linux the kernel sends SIGKILL when the parent dies (prctl
+    PR_SET_PDEATHSIG), which also ends a worker stuck in C code; that signal comes when the
+    parent *thread* that started the process ends, so only a caller that knows its workers
+    were started by a long-lived thread asks for it (the pool: the main thread). Otherwise,
+    and where prctl is missing, a daemon thread polls the parent's pid each second."""
+    import signal
+    import threading
+
+    parent = os.getppid() if parent_pid is None else parent_pid
+    armed = False
+    if deathsig and sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            armed = ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG,
+                                                             signal.SIGKILL) == 0
+        except (OSError, AttributeError):
+            armed = False
+    if os.getppid() != parent:  # the parent died before the signal was armed
+        os._exit(1)
+    if armed:
+        return
+
+    def watch() -> None:
+        while True:
+            time.sleep(_WATCH_PARENT_EVERY_S)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="trajbench-watch-parent", daemon=True).start()
 
 
 # glibc mallopt parameters
@@ -101,13 +148,30 @@ def executor(settings: ExecutionSettings) -> Iterator[Executor]:
         with _dask_executor(settings) as ex:
             yield ex
         return
+    pool = new_pool(settings.workers)
+    try:
+        yield pool
+    except BaseException:
+        # Interrupted (Ctrl-C, SIGTERM) or a task failed: what is in flight is lost anyway (a
+        # task's result is kept only once written), so stop the workers now rather than wait
+        # minutes for their current tasks.
+        stop_pool(pool)
+        raise
+    pool.shutdown(wait=True, cancel_futures=True)
+
+
+def new_pool(workers: int, then: Callable[..., None] | None = None,
+             then_args: tuple[Any, ...] = ()) -> ProcessPoolExecutor:
+    """A process pool of ``workers`` spawned processes (started as tasks come); each worker
+    calls ``then(*then_args)`` once it is set up."""
+    import multiprocessing
+
     # Children inherit the environment, so BLAS reads one thread before numpy is imported.
     saved = {key: os.environ.get(key) for key in SINGLE_THREAD_ENV}
     os.environ.update(SINGLE_THREAD_ENV)
     try:
-        import multiprocessing
-
-        pool = ProcessPoolExecutor(max_workers=settings.workers, initializer=_init_pool_worker,
+        return ProcessPoolExecutor(max_workers=workers, initializer=_init_pool_worker,
+                                   initargs=(os.getpid(), then, then_args),
                                    mp_context=multiprocessing.get_context("spawn"))
     finally:
         for key, value in saved.items():
@@ -115,26 +179,28 @@ def executor(settings: ExecutionSettings) -> Iterator[Executor]:
                 os.environ.pop(key, None)
             else:
                 os.environ[key] = value
-    try:
-        yield pool
-    except BaseException:
-        # Interrupted (Ctrl-C, SIGTERM) or a task failed: what is in flight is lost anyway (a
-        # task's result is kept only once written), so stop the workers now rather than wait
-        # minutes for their current tasks.
-        _terminate(pool)
-        raise
-    pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _terminate(pool: ProcessPoolExecutor) -> None:
-    processes = list(getattr(pool, "_processes", {}).values())  # no public API before 3.14
-    for process in processes:
+def pool_processes(pool: ProcessPoolExecutor) -> dict[int, Any]:
+    """The pool's worker processes by pid (no public API before Python 3.14)."""
+    return dict(getattr(pool, "_processes", None) or {})
+
+
+def stop_pool(pool: ProcessPoolExecutor, processes: dict[int, Any] | None = None) -> None:
+    """Stop the pool's workers now: SIGTERM, then SIGKILL for any that lives on (a plugin
+    stuck in C code with its signals blocked); then wait for the pool's manager thread
+    (:func:`_join_manager`)."""
+    processes = pool_processes(pool) if processes is None else processes
+    for process in processes.values():
         with contextlib.suppress(Exception):
             process.terminate()
     pool.shutdown(wait=False, cancel_futures=True)
-    for process in processes:
+    for process in processes.values():
         with contextlib.suppress(Exception):
-            process.join(5)
+            process.join(2)
+            if process.is_alive():
+                process.kill()
+                process.join(5)
     _join_manager(pool)
 
 
@@ -175,6 +241,8 @@ def _dask_executor(settings: ExecutionSettings) -> Iterator[Executor]:
         raise BenchError(f"cannot reach the Dask scheduler {settings.scheduler}: {err}") from None
     try:
         client.run(_init_worker)
+        if cluster is not None:  # workers this process started end with it
+            client.run(die_with_parent)
         client.run(_pause_profiler)
         try:
             yield client.get_executor(pure=False)
@@ -213,32 +281,6 @@ def _resume_profiler(dask_worker: Any) -> list[str]:
         dask_worker.periodic_callbacks[name].start()
     dask_worker._trajbench_paused_profiler = []
     return paused
-
-
-Key = TypeVar("Key")
-Result = TypeVar("Result")
-
-
-def run_bounded(settings: ExecutionSettings, keys: Iterable[Key],
-                task: Callable[[Key], tuple[Callable[..., Result], tuple[Any, ...]]],
-                on_result: Callable[[Key, Result], None]) -> None:
-    """Run ``fn(*args)`` for ``(fn, args) = task(key)`` of every key on the executor of
-    ``settings`` and hand each result to ``on_result(key, result)`` as it finishes.
-
-    A bounded number of tasks is kept in flight (twice the workers), so finished work is
-    written early and a killed run loses at most what was in flight."""
-    with executor(settings) as ex:
-        pending: dict[Future, Key] = {}
-        queue = list(keys)
-        limit = 2 * max(settings.workers, settings.dask_local or 0, 2)
-        while queue or pending:
-            while queue and len(pending) < limit:
-                key = queue.pop(0)
-                fn, args = task(key)
-                pending[ex.submit(fn, *args)] = key
-            finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
-            for future in finished:
-                on_result(pending.pop(future), future.result())
 
 
 _WORKER_CACHE: dict[str, tuple[Any, Any]] = {}

@@ -15,8 +15,11 @@ refinement per constraint family (``v_before:FAMILY``, summing to ``v_before``).
 
 from __future__ import annotations
 
+import contextlib
+import json
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -25,15 +28,30 @@ import numpy as np
 from pydantic import ValidationError
 
 from bench import seeds
-from bench.errors import BenchError
+from bench.errors import (
+    BenchError,
+    ConfigError,
+    PluginError,
+    PluginLoadError,
+    UnknownPluginError,
+    first_line,
+)
 from bench.generator import Generator
-from bench.io import save_npy_atomic, write_atomic, write_table_atomic
+from bench.io import (
+    check_new_folder,
+    make_folder,
+    save_npy_atomic,
+    write_atomic,
+    write_table_atomic,
+)
 from bench.problem import Problem
-from bench.running.columns import fixed_size_list
+from bench.running.columns import fixed_size_list, to_matrix
 from bench.running.config import MANIFEST, RESULTS, Manifest, RunConfig, run_refiners
-from bench.running.execution import ExecutionSettings, run_bounded
+from bench.running.execution import ExecutionSettings
+from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
 from bench.running.provenance import git_commit, library_versions, machine_info
-from bench.running.tasks import RefineJob, refine_part
+from bench.running.supervision import Skip, open_workers
+from bench.running.tasks import RefineJob, failed_part, refine_part
 
 PartKey = tuple[int, str, str, int]  # (model seed, generator, refiner, instance)
 
@@ -50,9 +68,21 @@ def _time_file(run_dir: Path, model_seed: int, generator: str) -> Path:
     return run_dir / "candidates" / f"s{model_seed}-{generator}-seconds.npy"
 
 
+def _failure_file(run_dir: Path, model_seed: int, generator: str) -> Path:
+    return run_dir / "candidates" / f"s{model_seed}-{generator}-failures.json"
+
+
+# what a part file must hold to count as finished
+PART_COLUMNS = {"model_seed", "instance", "generator", "refiner", "sample", "status", "x0", "x"}
+
+
 def _generators(config: RunConfig,
                 problem: Problem) -> tuple[dict[str, list[Generator]], dict[str, str]]:
-    """Generator objects per name (one per model seed) and the reasons for those skipped."""
+    """Generator objects per name (one per model seed) and the reasons for those skipped.
+
+    A generator named with ``--generator`` that is not ready or broken is an error; with
+    none named, every registered generator is tried and one that is not ready, or broken
+    (does not import, or fails to start), is skipped with its reason."""
     from bench.running.registry import names, plugin_class
 
     explicit = config.generators is not None
@@ -60,28 +90,72 @@ def _generators(config: RunConfig,
     ready: dict[str, list[Generator]] = {}
     skipped: dict[str, str] = {}
     for name in wanted:
-        configured = plugin_class("generator", name)(config.generator_settings.get(name) or None)
-        per_seed = []
-        # a generator without models (per_model_seed False) runs for the first seed only
-        model_seeds = config.model_seeds if configured.per_model_seed else config.model_seeds[:1]
-        for model_seed in model_seeds:
-            generator = configured.for_model_seed(model_seed)
-            reason = generator.ready(problem)
-            if reason:
-                if explicit:
-                    raise BenchError(f"generator '{name}' is not ready: {reason}")
-                skipped[name] = reason
-                break
-            per_seed.append(generator)
-        if name not in skipped:
-            ready[name] = per_seed
+        try:
+            per_seed, reason = _generator_seeds(plugin_class("generator", name), name, config,
+                                                problem)
+        except PluginLoadError as err:
+            if explicit:
+                raise
+            per_seed, reason = [], str(err)
+        if reason:
+            if explicit:
+                raise BenchError(f"generator '{name}' is not ready: {reason}")
+            skipped[name] = reason
+            continue
+        ready[name] = per_seed
     if not ready:
         raise BenchError("no generator is ready: " + "; ".join(f"{k}: {v}"
                                                                for k, v in skipped.items()))
     return ready, skipped
 
 
-def _check_refiners(config: RunConfig) -> dict[str, dict[str, Any]]:
+def _generator_seeds(cls: type[Generator], name: str, config: RunConfig,
+                     problem: Problem) -> tuple[list[Generator], str | None]:
+    """The generator of each model seed, or why it is not ready."""
+    configured = cls(config.generator_settings.get(name) or None)
+    per_seed = []
+    # a generator without models (per_model_seed False) runs for the first seed only
+    model_seeds = config.model_seeds if configured.per_model_seed else config.model_seeds[:1]
+    for model_seed in model_seeds:
+        try:
+            generator = configured.for_model_seed(model_seed)
+            reason = generator.ready(problem)
+        except BenchError:
+            raise
+        except Exception as err:  # a plugin's failure, reported as the reason
+            raise PluginLoadError(f"generator '{name}' is broken: "
+                                  f"{first_line(err)}") from err
+        if reason:
+            return [], reason
+        per_seed.append(generator)
+    return per_seed, None
+
+
+
+def _check_named_settings(config: RunConfig) -> None:
+    """Settings given for a plugin by name (``--generator-set NAME.KEY=VALUE``) must name a
+    registered plugin that the run uses: a misspelt name would otherwise leave the plugin on
+    its defaults without a word."""
+    from bench.running.registry import names, plugin_class
+
+    for kind, flag, settings, used in (
+            ("generator", "--generator-set", config.generator_settings, config.generators),
+            ("refiner", "--refiner-set", config.refiner_settings, config.refiners)):
+        for name in settings:
+            if name not in names(kind):
+                try:
+                    plugin_class(kind, name)
+                except UnknownPluginError as err:
+                    raise UnknownPluginError(f"{flag} {name}.KEY: {err}") from None
+            if used is not None and name not in used:
+                raise ConfigError(f"{flag} sets {kind} '{name}', which this run does not use "
+                                  f"({kind}s: {', '.join(used)})")
+
+
+def _check_refiners(config: RunConfig, problem: Problem) -> dict[str, dict[str, Any]]:
+    """Each refiner's settings, after building its solver once here (:meth:`Refiner.
+    preflight`): an unknown option or a solver that cannot be built is one line before any
+    worker starts or any folder is made."""
     from bench.running.registry import plugin_class
 
     settings = {}
@@ -90,24 +164,54 @@ def _check_refiners(config: RunConfig) -> dict[str, dict[str, Any]]:
         reason = refiner.skip()
         if reason:
             raise BenchError(f"refiner '{name}' is not installed: {reason}")
+        refiner.preflight(problem)
         settings[name] = refiner.settings.model_dump(mode="json")
     return settings
+
+
+def _check_size(config: RunConfig, problem: Problem, generators: int) -> None:
+    """Refuse a run whose candidates and merged rows cannot fit in memory."""
+    refiners = len(config.refiners or [])
+    per_row = FLOAT_BYTES * (2 * problem.n + problem.k) + ROW_OVERHEAD_BYTES
+    candidates = config.problems * config.per_problem * generators * FLOAT_BYTES * problem.n
+    rows = config.problems * config.per_problem * generators * refiners * per_row
+    require_memory(candidates + rows, f"a run of {config.problems} problems x "
+                   f"{config.per_problem} samples x {generators} generators (and model seeds)")
+
+
+def read_manifest(run_dir: Path) -> Manifest:
+    """The manifest of run ``run_dir``; one clear error if it is missing or corrupt."""
+    file = run_dir / MANIFEST
+    if not file.is_file():
+        raise BenchError(f"{run_dir} is not a benchmark run (no {MANIFEST})")
+    try:
+        return Manifest.model_validate_json(file.read_bytes())
+    except (ValidationError, ValueError) as err:
+        raise BenchError(f"{file} is corrupt: {str(err).splitlines()[0]}") from None
 
 
 def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
         resume_dir: Path | None = None,
         on_progress: Callable[[int, int], None] | None = None,
-        on_start: Callable[[Manifest, Path], None] | None = None) -> Path:
-    """Run (or resume) the benchmark; returns the run directory."""
+        on_start: Callable[[Manifest, Path], None] | None = None,
+        on_warning: Callable[[str], None] | None = None) -> Path:
+    """Run (or resume) the benchmark; returns the run directory.
+
+    Everything a user can get wrong is checked before a folder is made or a worker starts:
+    names, settings, sizes, each refiner's solver (built once here), the output folder, and
+    the Dask scheduler (reached first)."""
     from bench.running.registry import create_problem
 
+    warn = on_warning or (lambda message: None)
     config = config.model_copy(update={"refiners": run_refiners(config.refiners)})
     problem = create_problem(config.problem, config.problem_settings)
-    refiner_settings = _check_refiners(config)
+    _check_named_settings(config)
     generators, skipped = _generators(config, problem)
+    _check_size(config, problem, sum(len(per_seed) for per_seed in generators.values()))
+    refiner_settings = _check_refiners(config, problem)
     if resume_dir is not None:
         run_dir = resume_dir
-        manifest = Manifest.model_validate_json((run_dir / MANIFEST).read_text())
+        manifest = read_manifest(run_dir)
     else:
         run_id = config.run_id or (datetime.now().strftime("%Y%m%d-%H%M%S")
                                    + f"-{problem.name}")
@@ -115,53 +219,26 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
         if run_dir.exists():
             raise BenchError(f"run folder {run_dir} exists; pass --resume {run_dir} or "
                              "another --run-id")
-        (run_dir / "parts").mkdir(parents=True)
-        (run_dir / "candidates").mkdir()
+        check_new_folder(run_dir, "--out")
         manifest = Manifest(config=config, run_id=run_id, command=command,
                             generators=list(generators), skipped_generators=skipped,
                             versions=library_versions(), machine=machine_info(),
                             git_commit=git_commit(),
                             started=datetime.now(timezone.utc).isoformat(timespec="seconds"))
-        write_atomic(run_dir / MANIFEST, manifest.model_dump_json(indent=2).encode())
-    if on_start:
-        on_start(manifest, run_dir)
-    started = time.perf_counter()
-    y = seeds.held_out_params(problem, config.seed, config.problems)
-    drawn = {(ms, name): _candidates(run_dir, problem, gen, y, config, ms, name)
-             for name, per_seed in generators.items()
-             for ms, gen in zip(config.model_seeds, per_seed, strict=False)}
-    candidates = {key: x for key, (x, _) in drawn.items()}
-    sample_seconds = {key: seconds for key, (_, seconds) in drawn.items()}
-    keys: list[PartKey] = [(ms, name, refiner, i) for (ms, name) in candidates
-                           for refiner in config.refiners or [] for i in range(config.problems)]
-    todo = [k for k in keys if not (run_dir / "parts" / _part_name(*k)).exists()]
-    total = len(keys) * config.per_problem
-    done = (len(keys) - len(todo)) * config.per_problem
-    if on_progress:
-        on_progress(done, total)
-    problem_settings = problem.settings.model_dump(mode="json")
-
-    def task(key: PartKey) -> tuple[Callable[..., dict[str, Any]], tuple[Any, ...]]:
-        ms, name, refiner, i = key
-        job = RefineJob(problem=problem.name, problem_settings=problem_settings,
-                        refiner=refiner, refiner_settings=refiner_settings[refiner],
-                        grace=config.time_limit_grace_s, instance=i, generator=name,
-                        seed=config.seed, model_seed=ms)
-        return refine_part, (job, y[i], candidates[ms, name][i])
-
-    def write_part(key: PartKey, result: dict[str, Any]) -> None:
-        nonlocal done
-        ms, name, _, i = key
-        table = _part_table(run_dir.name, problem, key, y[i], candidates[ms, name][i],
-                            result["rows"], sample_seconds[ms, name][i] / config.per_problem)
-        write_table_atomic(run_dir / "parts" / _part_name(*key), table)
-        done += config.per_problem
-        if on_progress:
-            on_progress(done, total)
-
-    if todo:
-        run_bounded(execution, todo, task, write_part)
-    rows = _merge(run_dir, keys)
+    with open_workers(execution) as workers:
+        if resume_dir is None:
+            make_folder(run_dir / "parts")
+            make_folder(run_dir / "candidates")
+            write_atomic(run_dir / MANIFEST, manifest.model_dump_json(indent=2).encode())
+        else:
+            make_folder(run_dir / "parts")
+            make_folder(run_dir / "candidates")
+        if on_start:
+            on_start(manifest, run_dir)
+        started = time.perf_counter()
+        _run_parts(run_dir, config, problem, generators, refiner_settings, workers,
+                   on_progress, warn)
+    rows = _merge(run_dir, _all_keys(config, generators))
     manifest.finished = datetime.now(timezone.utc).isoformat(timespec="seconds")
     manifest.rows = rows
     manifest.wall_s = manifest.wall_s + (time.perf_counter() - started)
@@ -169,35 +246,166 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
     return run_dir
 
 
-def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.ndarray,
-                config: RunConfig, model_seed: int,
-                name: str) -> tuple[np.ndarray, np.ndarray]:
-    """K candidates per instance, (M, K, n), and the seconds each instance's K took, (M,);
-    sampled once and kept with the run (a run from before the timing was kept has NaN).
+def _all_keys(config: RunConfig, generators: dict[str, list[Generator]]) -> list[PartKey]:
+    return [(ms, name, refiner, i) for name, per_seed in generators.items()
+            for ms in config.model_seeds[:len(per_seed)]
+            for refiner in config.refiners or [] for i in range(config.problems)]
 
-    ``Generator.sample`` checks the shape of what a plugin returns."""
+
+def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
+               generators: dict[str, list[Generator]], refiner_settings: dict[str, Any],
+               workers: Any, on_progress: Callable[[int, int], None] | None,
+               warn: Callable[[str], None]) -> None:
+    """Draw (or read back) every generator's candidates, then refine every part not yet on
+    disk: on the workers, or here for an instance whose generator failed (its rows say so)."""
+    y = seeds.held_out_params(problem, config.seed, config.problems)
+    keys = _all_keys(config, generators)
+    _drop_unreadable_parts(run_dir, keys, config.per_problem, warn)
+    drawn = {(ms, name): _candidates(run_dir, problem, gen, y, config, ms, name, keys, warn)
+             for name, per_seed in generators.items()
+             for ms, gen in zip(config.model_seeds, per_seed, strict=False)}
+    todo = [k for k in keys if not (run_dir / "parts" / _part_name(*k)).exists()]
+    total = len(keys) * config.per_problem
+    done = (len(keys) - len(todo)) * config.per_problem
+    if on_progress:
+        on_progress(done, total)
+    problem_settings = problem.settings.model_dump(mode="json")
+
+    def job(key: PartKey) -> RefineJob:
+        ms, name, refiner, i = key
+        return RefineJob(problem=problem.name, problem_settings=problem_settings,
+                         refiner=refiner, refiner_settings=refiner_settings[refiner],
+                         grace=config.time_limit_grace_s, instance=i, generator=name,
+                         seed=config.seed, model_seed=ms)
+
+    def task(key: PartKey, skip: Skip) -> tuple[Callable[..., dict[str, Any]], tuple[Any, ...]]:
+        ms, name, _, i = key
+        return refine_part, (job(key), y[i], drawn[ms, name].x[i], skip)
+
+    def write_part(key: PartKey, result: dict[str, Any]) -> None:
+        nonlocal done
+        ms, name, _, i = key
+        table = _part_table(run_dir.name, problem, key, y[i], drawn[ms, name].x[i],
+                            result["rows"], drawn[ms, name].seconds[i] / config.per_problem)
+        write_table_atomic(run_dir / "parts" / _part_name(*key), table)
+        done += config.per_problem
+        if on_progress:
+            on_progress(done, total)
+
+    for key in [k for k in todo if k[3] in drawn[k[0], k[1]].failures]:
+        ms, name, _, i = key
+        write_part(key, failed_part(job(key), drawn[ms, name].x[i],
+                                    drawn[ms, name].failures[i]))
+    todo = [k for k in todo if k[3] not in drawn[k[0], k[1]].failures]
+    if todo:
+        workers.run(todo, task, write_part, margin=config.time_limit_grace_s)
+
+
+def _drop_unreadable_parts(run_dir: Path, keys: list[PartKey], per_problem: int,
+                           warn: Callable[[str], None]) -> None:
+    """A part file that does not read back whole (damaged after it was written) is not
+    finished work: it is removed, with a warning, and refined again."""
+    import pyarrow.parquet as pq
+
+    for key in keys:
+        file = run_dir / "parts" / _part_name(*key)
+        if not file.exists():
+            continue
+        try:
+            rows = pq.read_metadata(file).num_rows
+            names = set(pq.read_schema(file).names)
+            reason = "" if rows == per_problem and PART_COLUMNS <= names else (
+                f"{rows} rows, columns {sorted(PART_COLUMNS - names)} missing")
+        except Exception as err:  # pyarrow raises several kinds on a damaged file
+            reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        if reason:
+            warn(f"{file} is unreadable ({reason}); refining that part again")
+            file.unlink()
+
+
+@dataclass
+class _Drawn:
+    """A generator's candidates for every instance, (M, K, n); the seconds each instance's K
+    took, (M,); and the instances where the generator failed, with its message."""
+
+    x: np.ndarray
+    seconds: np.ndarray
+    failures: dict[int, str]
+
+
+def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.ndarray,
+                config: RunConfig, model_seed: int, name: str, keys: list[PartKey],
+                warn: Callable[[str], None]) -> _Drawn:
+    """K candidates per instance, sampled once and kept with the run (a run from before the
+    timing was kept has NaN seconds). An instance where the generator fails (raises, or
+    returns the wrong shape or type: ``Generator.sample`` checks) has NaN candidates and its
+    failure kept beside them, so its rows say what went wrong and the run goes on."""
     file, time_file = _candidate_file(run_dir, model_seed, name), _time_file(run_dir,
                                                                               model_seed, name)
+    failure_file = _failure_file(run_dir, model_seed, name)
+    shape = (config.problems, config.per_problem, problem.n)
     if file.exists():
-        stored = np.load(file, allow_pickle=False)
-        if stored.shape == (config.problems, config.per_problem, problem.n):
-            seconds = (np.load(time_file, allow_pickle=False) if time_file.exists()
-                       else np.full(config.problems, np.nan))
-            return stored, seconds
-    out = np.empty((config.problems, config.per_problem, problem.n))
+        stored = _read_candidates(file, shape, time_file, failure_file, warn)
+        if stored is not None:
+            return stored
+    out = np.empty(shape)
     seconds = np.empty(config.problems)
+    failures: dict[int, str] = {}
     # Set-up is not sampling: a generator loads its model (and imports) here, untimed, so the
-    # first instance's time is comparable with the others'.
-    generator.ready(problem)
+    # first instance's time is comparable with the others'. Whether it is ready was asked
+    # in _generators (a broken one skipped or refused there): this call is only the warm-up.
+    with contextlib.suppress(Exception):
+        generator.ready(problem)
     for i in range(config.problems):
         # one seed per (instance, generator, seed): any instance's candidates can be redrawn
         seed = seeds.derived_seed(i, name, config.seed, model_seed)
         started = time.perf_counter()
-        out[i] = generator.sample(problem, y[i:i + 1], config.per_problem, seed)[0]
+        try:
+            out[i] = generator.sample(problem, y[i:i + 1], config.per_problem, seed)[0]
+        except PluginError as err:
+            out[i] = np.nan
+            failures[i] = str(err)
         seconds[i] = time.perf_counter() - started
+    _drop_parts_drawn_otherwise(run_dir, model_seed, name, out, keys, warn)
     save_npy_atomic(time_file, seconds)
+    write_atomic(failure_file, json.dumps({str(i): m for i, m in failures.items()}).encode())
     save_npy_atomic(file, out)
-    return out, seconds
+    return _Drawn(out, seconds, failures)
+
+
+def _read_candidates(file: Path, shape: tuple[int, ...], time_file: Path, failure_file: Path,
+                     warn: Callable[[str], None]) -> _Drawn | None:
+    """Candidates stored by an earlier (interrupted) run, or None to draw them again."""
+    try:
+        stored = np.load(file, allow_pickle=False)
+        seconds = (np.load(time_file, allow_pickle=False) if time_file.exists()
+                   else np.full(shape[0], np.nan))
+        failures = ({int(i): str(m) for i, m in json.loads(failure_file.read_bytes()).items()}
+                    if failure_file.exists() else {})
+    except (OSError, ValueError, EOFError, AttributeError) as err:
+        warn(f"{file.parent} holds unreadable candidates ({str(err).splitlines()[0]}); "
+             "drawing them again")
+        return None
+    if stored.shape != shape or seconds.shape != shape[:1]:
+        return None
+    return _Drawn(stored, seconds, failures)
+
+
+def _drop_parts_drawn_otherwise(run_dir: Path, model_seed: int, name: str, x: np.ndarray,
+                                keys: list[PartKey], warn: Callable[[str], None]) -> None:
+    """Candidates drawn again on a resume: finished parts whose starts are not the new
+    candidates (a generator that does not draw the same twice) are refined again."""
+    import pyarrow.parquet as pq
+
+    for key in keys:
+        file = run_dir / "parts" / _part_name(*key)
+        if key[:2] != (model_seed, name) or not file.exists():
+            continue
+        x0 = to_matrix(pq.read_table(file, columns=["x0"])["x0"], x.shape[2])
+        if not np.array_equal(x0, x[key[3]], equal_nan=True):
+            warn(f"{file.name} was refined from other candidates than those drawn again; "
+                 "refining it again")
+            file.unlink()
 
 
 def _part_table(run_id: str, problem: Problem, key: PartKey, y: np.ndarray,
@@ -208,13 +416,14 @@ def _part_table(run_id: str, problem: Problem, key: PartKey, y: np.ndarray,
     model_seed, generator, refiner, instance = key
     n = candidates.shape[1]
     count = len(rows)
+    v_before = problem.violation(np.asarray(candidates, float), y)
     families = problem.violation_by_family(candidates, np.tile(y, (count, 1)))
     columns = {
         "run_id": [run_id] * count, "problem": [problem.name] * count,
         "model_seed": [model_seed] * count, "instance": [instance] * count,
         "generator": [generator] * count, "refiner": [refiner] * count,
         "sample": [r["sample"] for r in rows], "row_seed": [r["row_seed"] for r in rows],
-        "v_before": [r["v_before"] for r in rows],
+        "v_before": [float(v_before[r["sample"]]) for r in rows],
         "status": [r["status"] for r in rows], "success": [bool(r["success"]) for r in rows],
         "message": [str(r["message"]) for r in rows],
         "solve_time_s": [float(r["solve_time_s"]) for r in rows],
@@ -249,12 +458,7 @@ def read_results(run_dir: Path) -> tuple[Manifest, Any]:
     """(manifest, rows) of a finished run; one clear error otherwise."""
     import pyarrow.parquet as pq
 
-    if not (run_dir / MANIFEST).is_file():
-        raise BenchError(f"{run_dir} is not a benchmark run (no {MANIFEST})")
-    try:
-        manifest = Manifest.model_validate_json((run_dir / MANIFEST).read_text())
-    except (ValidationError, ValueError) as err:
-        raise BenchError(f"{run_dir / MANIFEST} is corrupt: {str(err).splitlines()[0]}") from None
+    manifest = read_manifest(run_dir)
     if not (run_dir / RESULTS).is_file():
         raise BenchError(f"{run_dir} has not finished; resume it with --resume {run_dir}")
     try:
