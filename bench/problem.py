@@ -46,9 +46,10 @@ if TYPE_CHECKING:
 
 
 class ProblemSettings(BaseModel):
-    """Settings every problem has; a problem subclasses this with its own."""
+    """Settings every problem has; a problem subclasses this with its own. No setting takes
+    NaN or an infinity (a subclass inherits that)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     violation_relax: float = Field(
         1e-3,

@@ -5,10 +5,64 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections.abc import Sequence
 from typing import Any
 
 from bench.errors import ConfigError
+
+
+def seed(text: str) -> int:
+    """An argparse type: a seed, a whole number >= 0 (numpy's SeedSequence takes no other)."""
+    value = _whole(text, "a seed")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"a seed is a whole number >= 0, got {text}")
+    return value
+
+
+def count(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
+    value = _whole(text, "a count")
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text}")
+    return value
+
+
+def count_or_zero(text: str) -> int:
+    """An argparse type: a whole number >= 0."""
+    value = _whole(text, "a count")
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text}")
+    return value
+
+
+def positive_number(text: str) -> float:
+    """An argparse type: a finite number > 0 (no NaN, no infinity)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
+    return value
+
+
+def finite_number(text: str) -> float:
+    """An argparse type: a finite number (no NaN, no infinity)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text}")
+    return value
+
+
+def _whole(text: str, what: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{what} is a whole number, got {text!r}") from None
 
 
 def parse_settings(pairs: Sequence[str]) -> dict[str, Any]:
@@ -53,9 +107,10 @@ def nested(values: dict[str, Any]) -> dict[str, Any]:
 
 def add_execution_args(parser: argparse.ArgumentParser) -> None:
     group = parser.add_argument_group("where the solves run")
-    group.add_argument("--workers", type=int, help="local processes (default: CPU count)")
+    group.add_argument("--workers", type=count, help="local processes (default: CPU count)")
     group.add_argument("--scheduler", metavar="ADDRESS", help="a running Dask scheduler")
-    group.add_argument("--dask-local", type=int, metavar="N", help="start a Dask LocalCluster")
+    group.add_argument("--dask-local", type=count, metavar="N",
+                       help="start a Dask LocalCluster")
 
 
 def execution_settings(args: argparse.Namespace) -> Any:

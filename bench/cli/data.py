@@ -11,9 +11,12 @@ from typing import Any
 from bench.cli import render
 from bench.cli.arguments import (
     add_execution_args,
+    count,
     execution_settings,
     parse_settings,
+    positive_number,
     refiner_or_default,
+    seed,
 )
 from bench.errors import ConfigError
 
@@ -25,20 +28,20 @@ def register(sub: Any) -> None:
     p_data.add_argument("action", nargs="?", help="'info' to summarise a dataset")
     p_data.add_argument("path", nargs="?", help="dataset directory (with 'info')")
     p_data.add_argument("--problem")
-    p_data.add_argument("--problems", type=int, help="problem instances (default: the problem's "
-                        "'default' preset, else 100)")
-    p_data.add_argument("--starts", type=int, help="uniform starts per instance (default: the "
-                        "problem's 'default' preset, else 10)")
-    p_data.add_argument("--seed", type=int, default=0, help="seed of the training stream")
+    p_data.add_argument("--problems", type=count, help="problem instances (default: the "
+                        "problem's 'default' preset, else 100)")
+    p_data.add_argument("--starts", type=count, help="uniform starts per instance (default: "
+                        "the problem's 'default' preset, else 10)")
+    p_data.add_argument("--seed", type=seed, default=0, help="seed of the training stream")
     p_data.add_argument("--refiner", help="default: the refiner that declares itself the "
                         "default")
     p_data.add_argument("--out", help="dataset directory (default data/PROBLEM-seedS)")
     p_data.add_argument("--resume", action="store_true", help="finish an interrupted dataset")
     p_data.add_argument("--preset", help="a size the problem declares (Problem.presets), "
                         "e.g. paper: the paper's scale")
-    p_data.add_argument("--max-final-time", type=float,
+    p_data.add_argument("--max-final-time", type=positive_number,
                         help="drop solutions with t above this (authors: 12 for two-car)")
-    p_data.add_argument("--problems-per-shard", type=int, default=4)
+    p_data.add_argument("--problems-per-shard", type=count, default=4)
     p_data.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a problem setting")
     p_data.add_argument("--refiner-set", action="append", default=[], metavar="KEY=VALUE",
@@ -56,8 +59,11 @@ def cmd_data(args: argparse.Namespace) -> int:
         raise ConfigError("usage: bench data --problem NAME ... or bench data info PATH")
     if not args.problem:
         raise ConfigError("bench data needs --problem (see 'bench list')")
+    from pydantic import ValidationError
+
     from bench.running import data
     from bench.running.registry import create_problem, plugin_class
+    from bench.settings import validation_message
 
     problem = create_problem(args.problem, parse_settings(args.set))
     refiner = plugin_class("refiner", refiner_or_default(args.refiner))(
@@ -65,7 +71,9 @@ def cmd_data(args: argparse.Namespace) -> int:
     sizes = {**DEFAULT_SIZES, **problem.presets.get("default", {})}
     if args.preset:
         if args.preset not in problem.presets:
-            raise ConfigError(f"no preset '{args.preset}' for problem '{problem.name}'")
+            known = ", ".join(problem.presets) or "it declares no preset"
+            raise ConfigError(f"no preset '{args.preset}' for problem '{problem.name}' "
+                              f"({known})")
         sizes.update(problem.presets[args.preset])
     for key in sizes:
         if getattr(args, key) is not None:
@@ -75,26 +83,35 @@ def cmd_data(args: argparse.Namespace) -> int:
             problem=problem.name, problem_settings=problem.settings.model_dump(mode="json"),
             refiner=refiner.name, refiner_settings=refiner.settings.model_dump(mode="json"),
             seed=args.seed, problems_per_shard=args.problems_per_shard, **sizes)
-    except Exception as err:  # pydantic's ValidationError
-        raise ConfigError(f"invalid dataset settings: {err}") from None
+    except ValidationError as err:
+        raise ConfigError(f"invalid dataset settings: {validation_message(err)}") from None
     out = Path(args.out or f"data/{problem.name}-seed{args.seed}")
     execution = execution_settings(args)
-    meta = data.prepare(spec, out, resume=args.resume)
     console = render.console(stderr=True)
-    console.print(f"{problem.name}: {spec.problems} problems x {spec.starts} starts with "
-                  f"{refiner.name} on a {execution.label} -> {out}")
+    bar = render.progress_bar(console, "solving", "rate")
+    task = bar.add_task("solve", total=spec.problems * spec.starts, rate="")
     started = time.perf_counter()
-    with render.progress_bar(console, "solving", "rate") as bar:
-        task = bar.add_task("solve", total=spec.problems * spec.starts, rate="")
 
-        def on_progress(done: int, total: int, progress: data.Progress) -> None:
-            elapsed = max(time.perf_counter() - started, 1e-9)
-            share = progress.successes / progress.solves if progress.solves else 0.0
-            bar.update(task, completed=done,
-                       rate=f"{progress.solves / elapsed:.1f} solves/s, {share:.0%} succeeded")
+    def on_start(meta: data.DatasetMeta) -> None:
+        # called once names, settings, the solver and the directory are checked
+        console.print(f"{problem.name}: {spec.problems} problems x {spec.starts} starts with "
+                      f"{refiner.name} on a {execution.label} -> {out}")
+        bar.start()
 
-        meta = data.generate(spec, out, execution, resume=args.resume,
-                             on_progress=on_progress, meta=meta)
+    def on_progress(done: int, total: int, progress: data.Progress) -> None:
+        elapsed = max(time.perf_counter() - started, 1e-9)
+        share = progress.successes / progress.solves if progress.solves else 0.0
+        bar.update(task, completed=done,
+                   rate=f"{progress.solves / elapsed:.1f} solves/s, {share:.0%} succeeded")
+
+    def on_warning(message: str) -> None:
+        console.print(f"warning: {message}", markup=False, highlight=False)
+
+    try:
+        meta = data.generate(spec, out, execution, resume=args.resume, on_progress=on_progress,
+                             on_start=on_start, on_warning=on_warning)
+    finally:
+        bar.stop()
     console.print(f"{out}: {meta.rows} solves, {meta.kept} kept, statuses {meta.status_counts}")
     return 0
 

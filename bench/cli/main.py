@@ -1,14 +1,18 @@
 """The ``bench`` command line.
 
-Errors a user can cause (an unknown name, invalid settings, a bad file) print one line on
-stderr and exit with code 2; anything else is our bug and stays a traceback.
+Errors a user can cause (an unknown name, invalid settings, a bad file, a plugin that fails)
+print one line on stderr and exit with code 2; anything else is our bug and stays a
+traceback. ``BENCH_TRACEBACK=1`` prints the traceback behind a one-line error as well (a
+plugin's own exception, for its author).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
+import traceback
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
@@ -57,7 +61,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return args.func(args)
     except BenchError as err:
-        sys.stderr.write(f"bench: error: {err}\n")
+        if os.environ.get("BENCH_TRACEBACK"):
+            traceback.print_exception(err)
+        sys.stderr.write(f"bench: error: {_one_line(str(err))}\n")
         return EXIT_USER_ERROR
     except KeyboardInterrupt:
         hint = getattr(args, "resume_hint", None)
@@ -67,6 +73,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
+
+
+def _one_line(message: str) -> str:
+    """A message as one line (a plugin's exception text may hold several)."""
+    return " ".join(part.strip() for part in message.splitlines() if part.strip())
 
 
 def _terminate_as_interrupt() -> Any:

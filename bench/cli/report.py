@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from bench.cli.arguments import count_or_zero
 from bench.errors import ConfigError
 
 
@@ -16,7 +17,7 @@ def register(sub: Any) -> None:
     p.add_argument("run", nargs="+", help="run folders, e.g. results/20261213-101500-PROBLEM")
     p.add_argument("--out", default="reports",
                    help="folder for the pages: one RUN-ID.html per run (default reports)")
-    p.add_argument("--instances", type=int, default=10, metavar="N",
+    p.add_argument("--instances", type=count_or_zero, default=10, metavar="N",
                    help="instances drawn for the per-instance view (default 10; 0: all)")
     p.add_argument("--replot", action="store_true",
                    help="draw the run's figures afresh instead of reusing its plots/ folder")
@@ -24,10 +25,12 @@ def register(sub: Any) -> None:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
+    from bench.io import check_new_folder
     from bench.reporting.report_html import write_reports
 
     if args.instances < 0:
         raise ConfigError(f"--instances must be 0 (all) or more, got {args.instances}")
+    check_new_folder(Path(args.out), "--out")
     command = "bench " + " ".join(sys.argv[1:]) if sys.argv[1:] else "bench report"
     for file in write_reports([Path(r) for r in args.run], Path(args.out),
                               instance_count=args.instances or None, replot=args.replot,

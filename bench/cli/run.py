@@ -10,9 +10,11 @@ from typing import Any
 from bench.cli import render
 from bench.cli.arguments import (
     add_execution_args,
+    count,
     execution_settings,
     named_settings,
     parse_settings,
+    seed,
 )
 from bench.errors import BenchError, ConfigError
 
@@ -25,10 +27,11 @@ def register_run(sub: Any) -> None:
     p_run.add_argument("--refiner", nargs="+", action="extend",
                        help="refiners (default: every refiner that declares itself a default; "
                             "the identity refiner is always run)")
-    p_run.add_argument("--problems", type=int, help="held-out problems M (default 10)")
-    p_run.add_argument("--per-problem", type=int, help="candidates K per problem (default 10)")
-    p_run.add_argument("--seed", type=int, help="held-out stream and sampling seed (default 0)")
-    p_run.add_argument("--seeds", type=int, nargs="+", help="model seeds (one model each)")
+    p_run.add_argument("--problems", type=count, help="held-out problems M (default 10)")
+    p_run.add_argument("--per-problem", type=count,
+                       help="candidates K per problem (default 10)")
+    p_run.add_argument("--seed", type=seed, help="held-out stream and sampling seed (default 0)")
+    p_run.add_argument("--seeds", type=seed, nargs="+", help="model seeds (one model each)")
     p_run.add_argument("--config", help="TOML or YAML file with any of these options")
     p_run.add_argument("--resume", metavar="RUN", help="finish the run in folder RUN")
     p_run.add_argument("--out", help="folder of runs (default results)")
@@ -59,18 +62,20 @@ def register_reports(sub: Any) -> None:
     p_lead.set_defaults(func=cmd_leaderboard)
 
 
+# RunConfig fields as the options that set them, for messages
+OPTION_OF = {"problem": "--problem", "generators": "--generator", "refiners": "--refiner",
+             "problems": "--problems", "per_problem": "--per-problem", "seed": "--seed",
+             "seeds": "--seeds", "out": "--out", "run_id": "--run-id",
+             "problem_settings": "--set", "generator_settings": "--generator-set",
+             "refiner_settings": "--refiner-set"}
+
+
 def _config(args: argparse.Namespace) -> tuple[Any, Path | None]:
     """The run's config (and folder, to resume one) from the options and a config file."""
     from bench.running import config as run_config
+    from bench.running.runner import read_manifest
 
     values: dict[str, Any] = run_config.load_config_file(args.config) if args.config else {}
-    if args.resume:
-        run_dir = Path(args.resume)
-        if not (run_dir / run_config.MANIFEST).is_file():
-            raise ConfigError(f"--resume: {run_dir} is not a benchmark run (no manifest.json)")
-        stored = run_config.Manifest.model_validate_json(
-            (run_dir / run_config.MANIFEST).read_text())
-        return stored.config, run_dir
     cli = {"problem": args.problem, "generators": args.generator, "refiners": args.refiner,
            "problems": args.problems, "per_problem": args.per_problem, "seed": args.seed,
            "seeds": args.seeds, "out": args.out, "run_id": args.run_id}
@@ -82,9 +87,40 @@ def _config(args: argparse.Namespace) -> tuple[Any, Path | None]:
                              ("refiner_settings", "--refiner-set", args.refiner_set)):
         for name, settings in named_settings(pairs, flag).items():
             values.setdefault(key, {}).setdefault(name, {}).update(settings)
+    if args.resume:
+        run_dir = Path(args.resume)
+        stored = read_manifest(run_dir).config
+        _refuse_other_options(run_dir, stored, values)
+        return stored, run_dir
     if "problem" not in values:
         raise ConfigError("bench run needs --problem (or 'problem' in --config)")
     return run_config.make_config(values), None
+
+
+def _refuse_other_options(run_dir: Path, stored: Any, values: dict[str, Any]) -> None:
+    """``--resume RUN`` continues RUN as it was started: options (or a config file) that
+    say otherwise are refused, naming each one, as ``bench data --resume`` does. Options
+    repeating the stored values are fine; where the solves run (--workers, ...) may change."""
+    from bench.running import config as run_config
+
+    if not values:
+        return
+    given = run_config.make_config({**stored.model_dump(), **values})
+    differ = [f"{OPTION_OF.get(key, key)} {_shown(getattr(given, key))} (the run has "
+              f"{_shown(getattr(stored, key))})"
+              for key in type(stored).model_fields
+              if key in values and getattr(given, key) != getattr(stored, key)]
+    if differ:
+        raise ConfigError(f"--resume {run_dir}: the run was started with other options: "
+                          f"{'; '.join(differ)}; resume with the same ones or none")
+
+
+def _shown(value: Any) -> str:
+    import json
+
+    if isinstance(value, list):
+        return ",".join(str(v) for v in value)
+    return json.dumps(value) if isinstance(value, dict) else str(value)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -110,9 +146,12 @@ def cmd_run(args: argparse.Namespace) -> int:
     def on_progress(done: int, total: int) -> None:
         bar.update(task, completed=done, total=total)
 
+    def on_warning(message: str) -> None:
+        console.print(f"warning: {message}", markup=False, highlight=False)
+
     try:
         run_dir = runner.run(config, execution, command=command, resume_dir=run_dir,
-                             on_progress=on_progress, on_start=on_start)
+                             on_progress=on_progress, on_start=on_start, on_warning=on_warning)
     finally:
         bar.stop()
     _report(run_dir, plots=not args.no_plots)
@@ -165,8 +204,11 @@ def _training_figures(run: Path) -> list[Path]:
 
 
 def cmd_leaderboard(args: argparse.Namespace) -> int:
+    from bench.io import check_new_folder
     from bench.reporting.leaderboard import write_leaderboards
 
-    for file in write_leaderboards(Path(args.results), Path(args.out), runs=args.run):
+    check_new_folder(Path(args.out), "--out")
+    for file in write_leaderboards(Path(args.results), Path(args.out), runs=args.run,
+                                   on_warning=lambda m: print(f"warning: {m}", file=sys.stderr)):
         print(file)
     return 0

@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 
 from bench.cli import render
-from bench.cli.arguments import parse_settings
-from bench.errors import BenchError, ConfigError
+from bench.cli.arguments import count, finite_number, parse_settings, seed
+from bench.errors import BenchError, ConfigError, PluginError
 
 # Options that set the generator setting of the same name (shortcuts for --generator-set).
 SETTING_OPTIONS = ("checkpoint", "sampler", "steps", "guidance_weight", "device")
@@ -29,15 +29,16 @@ def register(sub: Any) -> None:
     p_sample.add_argument("--checkpoint", metavar="PATH",
                           help="a .safetensors checkpoint or a run directory (default: the "
                                "shipped one)")
-    p_sample.add_argument("--problems", type=int, default=5, help="held-out problems")
-    p_sample.add_argument("--per-problem", type=int, default=10, help="candidates per problem")
-    p_sample.add_argument("--seed", type=int, default=0,
+    p_sample.add_argument("--problems", type=count, default=5, help="held-out problems")
+    p_sample.add_argument("--per-problem", type=count, default=10,
+                          help="candidates per problem")
+    p_sample.add_argument("--seed", type=seed, default=0,
                           help="draws the held-out problems and the samples")
     p_sample.add_argument("--out", metavar="FILE", help="write samples to FILE (.npz or "
                                                        ".parquet)")
     p_sample.add_argument("--sampler", help="the generator's sampler, e.g. ddim")
-    p_sample.add_argument("--steps", type=int, help="reverse steps (default: all K)")
-    p_sample.add_argument("--guidance-weight", type=float,
+    p_sample.add_argument("--steps", type=count, help="reverse steps (default: all K)")
+    p_sample.add_argument("--guidance-weight", type=finite_number,
                           help="w of (w + 1) eps(y) - w eps(null); 0 = conditional model")
     p_sample.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p_sample.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
@@ -50,6 +51,8 @@ def register(sub: Any) -> None:
 
 def cmd_sample(args: argparse.Namespace) -> int:
     from bench import seeds
+    from bench.io import check_output_file
+    from bench.running.limits import FLOAT_BYTES, require_memory
     from bench.running.registry import create_problem, plugin_class
 
     if args.problems < 1 or args.per_problem < 1:
@@ -64,13 +67,22 @@ def cmd_sample(args: argparse.Namespace) -> int:
     if args.checkpoint and not problem_settings:
         problem_settings = generator.trained_problem_settings(args.problem) or {}
     problem = create_problem(args.problem, problem_settings or None)
-    reason = generator.ready(problem)
+    try:
+        reason = generator.ready(problem)
+    except BenchError:
+        raise
+    except Exception as err:  # a plugin's failure is one line naming it
+        raise PluginError(f"generator '{generator.name}' is broken: {type(err).__name__}: "
+                          f"{err}") from err
     if reason:
         raise BenchError(reason)
-    if args.out and not Path(args.out).resolve().parent.is_dir():
-        raise BenchError(f"--out: folder {Path(args.out).parent} does not exist")
     if args.out and Path(args.out).suffix not in (".npz", ".parquet"):
         raise ConfigError(f"--out must end in .npz or .parquet, got '{args.out}'")
+    if args.out:
+        check_output_file(Path(args.out), "--out")
+    # x, and V of every candidate, with y repeated per candidate
+    require_memory(args.problems * args.per_problem * FLOAT_BYTES * (2 * problem.n + problem.k),
+                   f"{args.problems} problems x {args.per_problem} samples")
     y = seeds.held_out_params(problem, args.seed, args.problems)
     started = time.perf_counter()
     x = generator.sample(problem, y, args.per_problem, seed=args.seed)

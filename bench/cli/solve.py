@@ -8,13 +8,13 @@ from pathlib import Path
 from typing import Any
 
 from bench.cli import render
-from bench.cli.arguments import parse_settings, refiner_or_default
+from bench.cli.arguments import parse_settings, refiner_or_default, seed
 
 
 def register(sub: Any) -> None:
     p_solve = sub.add_parser("solve", help="refine one start on one seeded problem instance")
     p_solve.add_argument("--problem", required=True)
-    p_solve.add_argument("--seed", type=int, default=0, help="draws the instance and the start")
+    p_solve.add_argument("--seed", type=seed, default=0, help="draws the instance and the start")
     p_solve.add_argument("--refiner", help="default: the refiner that declares itself the "
                          "default")
     p_solve.add_argument("--init", help="generator giving the start (default: the generator "
@@ -30,7 +30,8 @@ def register(sub: Any) -> None:
 
 def cmd_solve(args: argparse.Namespace) -> int:
     from bench import seeds
-    from bench.errors import BenchError
+    from bench.errors import BenchError, PluginError
+    from bench.io import check_output_file
     from bench.running.registry import create_problem, default_name, plugin_class
 
     problem = create_problem(args.problem, parse_settings(args.set))
@@ -41,11 +42,18 @@ def cmd_solve(args: argparse.Namespace) -> int:
         raise BenchError(f"refiner '{refiner_name}' is not installed: {reason}")
     init = args.init or default_name("generator", "--init")
     generator = plugin_class("generator", init)()
-    if args.plot and not Path(args.plot).resolve().parent.is_dir():
-        raise BenchError(f"--plot: folder {Path(args.plot).parent} does not exist")
+    if args.plot:
+        check_output_file(Path(args.plot), "--plot")
+    refiner.preflight(problem)
     y = seeds.held_out_params(problem, args.seed, 1)
     x0 = generator.sample(problem, y, 1, seed=args.seed)[0, 0]
-    result = refiner.refine(problem, y[0], x0)
+    try:
+        result = refiner.refine(problem, y[0], x0)
+    except BenchError:
+        raise
+    except Exception as err:  # a plugin's failure is one line naming it
+        raise PluginError(f"refiner '{refiner.name}' failed while solving: "
+                          f"{type(err).__name__}: {err}") from err
     report = {
         "problem": problem.name, "seed": args.seed, "init": init, "refiner": refiner.name,
         "y": y[0].tolist(), "x0": x0.tolist(), "x": result.x.tolist(),

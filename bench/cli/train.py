@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.cli import render
-from bench.cli.arguments import nested, parse_settings
+from bench.cli.arguments import count, nested, parse_settings, seed
 from bench.errors import BenchError
 
 
@@ -23,10 +23,10 @@ def register(sub: Any) -> None:
                          help="a trainable generator (see 'bench list')")
     p_train.add_argument("--data", required=True, metavar="PATH",
                          help="dataset directory made by 'bench data'")
-    p_train.add_argument("--epochs", type=int, help="epochs to train to (for the diffusion "
+    p_train.add_argument("--epochs", type=count, help="epochs to train to (for the diffusion "
                          "generators: instead of their step budget)")
     p_train.add_argument("--device", choices=["auto", "cpu", "cuda"], help="default auto")
-    p_train.add_argument("--seed", type=int, help="seeds split, weights and noise (default 0)")
+    p_train.add_argument("--seed", type=seed, help="seeds split, weights and noise (default 0)")
     p_train.add_argument("--out", metavar="DIR",
                          help="run directory (default runs/PROBLEM-GENERATOR-seedS)")
     p_train.add_argument("--resume", action="store_true",
@@ -63,6 +63,7 @@ def _is_trainable(name: str, base: type) -> bool:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from bench.io import check_new_folder
     from bench.running import data
     from bench.running.registry import create_problem
 
@@ -86,6 +87,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             values[key] = getattr(args, key)
     settings = cls.train_settings(values)
     out = Path(args.out or f"runs/{problem.name}-{cls.name}-seed{settings.seed}")
+    check_new_folder(out, "--out")
     dataset = data.load_dataset(path, problem)
     generator = cls()
     command = shlex.join(["bench", *sys.argv[1:]])

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -15,9 +15,10 @@ RESULTS = "results.parquet"
 
 
 class RunConfig(BaseModel):
-    """Everything a run needs; a TOML/YAML config file holds the same fields."""
+    """Everything a run needs; a TOML/YAML config file holds the same fields. No number is NaN
+    or infinite, and seeds are not negative (numpy's SeedSequence takes none)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     problem: str
     problem_settings: dict[str, Any] = Field(default_factory=dict)
@@ -30,13 +31,13 @@ class RunConfig(BaseModel):
     refiner_settings: dict[str, dict[str, Any]] = Field(default_factory=dict)
     problems: int = Field(10, ge=1, description="Held-out instances M.")
     per_problem: int = Field(10, ge=1, description="Candidates K per instance and generator.")
-    seed: int = Field(0, description="Seed of the held-out stream and of sampling.")
-    seeds: list[int] | None = Field(
+    seed: int = Field(0, ge=0, description="Seed of the held-out stream and of sampling.")
+    seeds: list[Annotated[int, Field(ge=0)]] | None = Field(
         None, description="Model seeds: one trained model per seed (each generator picks the "
         "model of a seed itself, Generator.for_model_seed); confidence intervals then run "
         "across models.")
     time_limit_grace_s: float = Field(
-        5.0, ge=0.0, description="A refine call running this long past its refiner's own "
+        5.0, ge=0.0, le=1e6, description="A refine call running this long past its refiner's own "
         "time limit is stopped and recorded as time_limit.")
     out: str = Field("results", description="Folder that holds one folder per run.")
     run_id: str | None = None
@@ -76,9 +77,17 @@ def run_refiners(requested: list[str] | None) -> list[str]:
 def load_config_file(path: str) -> dict[str, Any]:
     """A TOML or YAML config file as a dict (validated later by RunConfig)."""
     file = Path(path)
+    if file.is_dir():
+        raise ConfigError(f"config file {path} is a folder, not a file")
     if not file.is_file():
         raise ConfigError(f"config file {path} does not exist")
-    text = file.read_text()
+    try:
+        text = file.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError(f"{path} is not UTF-8 text (byte {err.start}); config files are "
+                          "TOML or YAML") from None
+    except OSError as err:
+        raise ConfigError(f"cannot read config file {path}: {err.strerror or err}") from None
     try:
         if file.suffix == ".toml":
             import tomllib
