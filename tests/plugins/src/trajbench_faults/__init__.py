@@ -1,0 +1,1 @@
+"""Deliberately faulty trajbench plugins (tests only): every class misbehaves in one way."""
