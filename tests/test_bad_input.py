@@ -96,15 +96,13 @@ def corrupt(tmp_path: Path, dataset: Path, checkpoint: Path,
         return target
 
     def checkpoint_with(edit: Callable[[dict], None], rehash: bool) -> Path:
-        from generators.diffusion.checkpoint import CheckpointMeta
-
         target = tmp_path / "ckpt" / checkpoint.name
         target.parent.mkdir()
         shutil.copyfile(checkpoint, target)
         meta = json.loads(checkpoint.with_suffix(".json").read_text())
         edit(meta)
         if rehash:  # past the checksum, so the check under test is the one that speaks
-            meta["meta_sha256"] = CheckpointMeta.model_construct(**meta).content_digest()
+            meta["meta_sha256"] = metadata_digest(meta)
         target.with_suffix(".json").write_text(json.dumps(meta))
         return target
 
@@ -157,6 +155,22 @@ def corrupt(tmp_path: Path, dataset: Path, checkpoint: Path,
 
 
 math_nan = float("nan")
+
+
+def metadata_digest(meta: dict) -> str:
+    """The checksum a checkpoint's metadata carries (CheckpointMeta.content_digest), from its
+    JSON as written: without its two checksums, keys sorted."""
+    import hashlib
+
+    content = {k: v for k, v in meta.items() if k not in ("weights_sha256", "meta_sha256")}
+    return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
+
+
+def test_the_corrupt_checkpoints_are_rehashed_as_trajbench_would(checkpoint: Path) -> None:
+    """So a corrupt checkpoint with rehash=True is refused for its normaliser, not its
+    checksum."""
+    meta = json.loads(checkpoint.with_suffix(".json").read_text())
+    assert metadata_digest(meta) == meta["meta_sha256"]
 
 
 # ---- the corpus: (id, arguments, words the line must hold) ------------------------------------

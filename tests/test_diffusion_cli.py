@@ -130,7 +130,7 @@ def test_non_finite_or_absurd_training_and_sampling_settings_are_one_line(run_di
     line = one_line_error(bench("sample", "--problem", "tabletop", "--generator", "ddpm",
                                 "--checkpoint", str(run_dir / "best.safetensors"),
                                 "--guidance-weight", "nan"))
-    assert "guidance_weight" in line
+    assert "--guidance-weight" in line and "finite" in line  # refused by the option's type
 
 
 def tiny_dataset_dir_for(run_dir: Path) -> Path:
