@@ -13,7 +13,7 @@ def test_describe_generator_lists_sampling_and_training_settings():
     assert result.returncode == 0, result.stderr
     info = json.loads(result.stdout)
     assert info["name"] == "ddpm" and info["trainable"]
-    assert info["settings"]["sampler"]["default"] == "ddim"
+    assert info["settings"]["sampler"]["default"] == "ddpm"
     assert info["train_presets"]["paper"]["schedule"] == {"prediction_type": "epsilon"}
     assert "prediction_type" in info["train_settings"]["schedule"]["default"]
     text = run_bench("describe-generator", "guided", "--problem", "tabletop")

@@ -3,11 +3,11 @@
 The defaults are a recipe that learns on a CPU, chosen by measurement (README, "Recipe"):
 x_0 prediction, a budget of 6,000 steps at batch 256, Adam at 1e-3 with a 200-step warm-up and
 cosine decay, a small MLP U-Net (widths 256/256, 1.49M parameters for n = 161; a 3 MB checkpoint
-with float16 weights, so trained models ship with the package), and sampling with DDIM-50 and
-no classifier-free guidance (w = 0). The authors' runs (REFERENCE-FACTS.md) differ: epsilon
-prediction, lr 8e-5 constant, batch 512, 200 epochs, their 1-D U-Net (:func:`paper_network`),
-DDPM-500 with w = 4; ``bench train --preset paper`` trains that way, and the sampling settings
-say how to sample that way.
+with float16 weights, so trained models ship with the package), and sampling with the paper's
+500 ancestral DDPM steps without classifier-free guidance (w = 0). The authors' runs
+(REFERENCE-FACTS.md) differ: epsilon prediction, lr 8e-5 constant, batch 512, 200 epochs, their
+1-D U-Net (:func:`paper_network`), DDPM-500 with w = 4; ``bench train --preset paper`` trains
+that way, and ``guidance_weight=4`` samples that way.
 """
 
 from __future__ import annotations
@@ -226,10 +226,12 @@ class DiffusionSettings(GeneratorSettings):
         None, description="None: what the checkpoint records. Set, it states what the "
         "checkpoint must be; a checkpoint of another prediction type is refused.")
     sampler: Literal["ddpm", "ddim", "dpm"] = Field(
-        "ddim", description="Reverse process: DDIM (default, with `steps` 50: as good as the "
-        "paper's 500 ancestral steps at a tenth of the cost, README 'Recipe'), ancestral "
-        "DDPM (the paper), or DPM-Solver++ (2M), all on the model's own noise schedule.")
-    steps: int | None = Field(50, ge=1, le=100_000, description="Reverse steps; None = K "
+        "ddpm", description="Reverse process: ancestral DDPM (default, the paper's; the "
+        "hybrid loss trains its one-step posterior sample, and the constraint-aware model's "
+        "feasible ratio drops to 0 under DDIM-50, README 'Recipe'), DDIM (with `steps` 50 a "
+        "tenth of the cost, as good for the vanilla model), or DPM-Solver++ (2M), all on the "
+        "model's own noise schedule.")
+    steps: int | None = Field(None, ge=1, le=100_000, description="Reverse steps; None = K "
                               "(the paper: 500).")
     guidance_weight: float = Field(
         0.0, ge=-100.0, le=100.0,
