@@ -72,12 +72,20 @@ class SymbolicNLP:
 class LiftedNLP(SymbolicNLP):
     """The multiple-shooting NLP: w = (x, s_1, ..., s_N), dynamics as equalities h = 0.
 
-    ``lift`` rolls a candidate's controls out to a consistent w (zero defects);
-    ``project`` returns the problem's own x from a w.
+    ``eq`` holds the problem's own equalities first (``n_problem_eq`` rows, the same as the
+    single-shooting NLP's, in the same order), then the dynamics defects. ``lift`` rolls a
+    candidate's controls out to a consistent w (zero defects); ``project`` returns the
+    problem's own x from a w.
     """
 
     n_x: int = 0
     rollout_fn: Any = None
+    n_problem_eq: int = 0
+
+    @property
+    def n_defects(self) -> int:
+        """Rows of ``eq`` that are dynamics defects (after the problem's own equalities)."""
+        return int(self.eq.shape[0]) - self.n_problem_eq
 
     @property
     def lifted(self) -> bool:

@@ -1,47 +1,76 @@
-"""Optimal-control structure shared by the paper's problems.
+"""Optimal-control problems: the structure the built-in problems share, for any plugin.
 
-A free-final-time optimal-control problem over N steps with zero-order-hold controls:
+An optimal-control problem over N steps with zero-order-hold controls:
 
-    x = (t, u^1, ..., u^N)                      the paper's decision vector
-    s_0 = s0(y),   s_{i+1} = F(s_i, u^{i+1}, t/N)   (RK4 or explicit Euler on ds/dt = f(s, u))
-    min J = t      s.t.  c(s_i; y) <= 0 at every node i = 0..N,  c_N(s_N; y) <= 0
+    x = (t, u^1, ..., u^N)   free final time, t in [t_min, t_max]  (the paper's x)
+    x = (u^1, ..., u^N)      fixed final time T (``settings.final_time``); t = T
+    s_0 = s0(y),   s_i = F(s_{i-1}, u^i; y, t/N)       F: RK4 (or Euler) on ds/dt = f(s, u; y)
+    min  J = phi(t, s_N; y) + integral_0^t L(s, u; y) dt
+    s.t. c(s_i; y) <= 0   at every node i = 0..N      (path inequalities, the start included)
+         e(s_i; y) = 0    at every node i = 1..N      (path equalities; s_0 is given)
+         c_N(s_N; y) <= 0,  e_N(s_N; y) = 0           (terminal inequalities and equalities)
 
-A subclass gives the state and control names, s0, f, the path and terminal constraints and
-the bounds; this class derives from them the flat NLP of eq. (1) in the paper's x (single
-shooting, what the generators produce and V scores), the torch rollout, and a lifted
-multiple-shooting NLP whose states are decision variables (sparse; what refiners solve
-fastest). Both transcriptions use the same step function F, so V and the NLP agree.
+Each u^i has ``nu`` components (step-major: x = (..., u^i_1, ..., u^i_nu, u^(i+1)_1, ...)),
+held over step i, which lasts dt = t / N. By default phi = t and L = 0 (minimum time, the
+paper's J); a subclass overrides :meth:`OptimalControlProblem.terminal_cost` and
+:meth:`OptimalControlProblem.running_cost` for another objective. The running cost is
+integrated along each step by the same rule as the state (RK4: the quadrature
+dt/6 (L_1 + 2 L_2 + 2 L_3 + L_4) over RK4's stage states, i.e. L as an extra state), so
+sum u^2 dt is exact for zero-order-hold controls.
+
+A subclass gives the state and control names (and units), s0, f, the bounds of u and
+whichever constraints it has; this class derives from them
+
+* the flat NLP of eq. (1) in the problem's x (single shooting: what generators produce and V
+  scores), evaluated by CasADi and by batched torch from one definition;
+* the torch rollout (states at nodes 0..N);
+* the multiple-shooting NLP, which is :meth:`Problem.expressions` itself evaluated with the
+  states s_1..s_N as decision variables and the dynamics as equalities (see
+  :meth:`OptimalControlProblem.multiple_shooting`): every objective term and constraint the
+  problem has, equalities included, is in both transcriptions by construction.
 """
 
 from __future__ import annotations
 
 import abc
-from collections.abc import Sequence
+import inspect
+import warnings
+from collections.abc import Callable, Sequence
 from functools import cached_property
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, NamedTuple
 
 import numpy as np
 from pydantic import Field, model_validator
 
-from bench.backend import Ops, casadi_ops
+from bench import shooting
+from bench.backend import Ops
 from bench.nlp import LiftedNLP, SymbolicNLP, Transcription
 from bench.problem import ConstraintGroup, Problem, ProblemSettings, Scene, XBlock
 
-__all__ = ["LiftedNLP", "OCPSettings", "OptimalControlProblem", "Scene", "State"]
+__all__ = ["ConstraintInfo", "LiftedNLP", "OCPSettings", "OptimalControlProblem", "Scene",
+           "State"]
 
-State = list[Any]
+State = shooting.State
 
 
 class OCPSettings(ProblemSettings):
-    """Settings of an optimal-control problem: horizon, final-time bounds, integrator."""
+    """Settings of an optimal-control problem: horizon, final time, integrator.
+
+    ``final_time`` set: the final time is fixed at that value and x = (u^1, ..., u^N);
+    ``t_min`` and ``t_max`` are then not used. ``final_time`` None (the default): the final
+    time is the first entry of x, boxed by ``t_min < t_max``.
+    """
 
     horizon: int = Field(..., ge=1, le=10_000, description="Number of control steps N.")
-    t_min: float = Field(..., gt=0.0, description="Lower bound of the final time t.")
-    t_max: float = Field(..., gt=0.0, description="Upper bound of the final time t.")
+    final_time: float | None = Field(
+        None, gt=0.0, description="Fixed final time T (x = (u^1, ..., u^N)); None: free final "
+        "time t, the first entry of x, in [t_min, t_max].")
+    t_min: float | None = Field(None, gt=0.0, description="Lower bound of a free final time t.")
+    t_max: float | None = Field(None, gt=0.0, description="Upper bound of a free final time t.")
     integrator: Literal["rk4", "euler"] = Field(
         "rk4",
         description="Step F: classical RK4 on the state with zero-order-hold controls, or "
-        "explicit Euler; dt = t / N.",
+        "explicit Euler; dt = t / N. The running cost is integrated by the same rule.",
     )
 
     @model_validator(mode="after")
@@ -50,6 +79,13 @@ class OCPSettings(ProblemSettings):
         # new default keeps the rule.
         if self.horizon < 1:
             raise ValueError(f"horizon must be at least 1, got {self.horizon}")
+        if self.final_time is not None:
+            if self.final_time <= 0:
+                raise ValueError(f"final_time must be positive, got {self.final_time}")
+            return self
+        if self.t_min is None or self.t_max is None:
+            raise ValueError("a free final time needs t_min and t_max (or set final_time for "
+                             "a fixed one)")
         if self.t_min <= 0:
             raise ValueError(f"t_min must be positive, got {self.t_min}")
         if self.t_min >= self.t_max:
@@ -57,13 +93,41 @@ class OCPSettings(ProblemSettings):
         return self
 
 
+class ConstraintInfo(NamedTuple):
+    """How ``bench describe`` and the tables name one path or terminal constraint.
+
+    A plain tuple ``(name, formula)`` or ``(name, formula, family)`` means the same.
+    ``family`` (default: the name) groups constraints in the tables; ``relax`` (default: the
+    problem's ``violation_relax``) is the relaxation V applies to this constraint.
+    """
+
+    name: str
+    formula: str
+    family: str = ""
+    relax: float | None = None
+
+
 class OptimalControlProblem(Problem):
-    """Base of free-final-time optimal-control problems with zero-order-hold controls."""
+    """Base of optimal-control problems with zero-order-hold controls (see the module).
+
+    Attributes:
+        state_names, control_names: names of the components of s and u, in order.
+        state_units, control_units: their units, e.g. ``("m", "rad")`` (empty: none given);
+            plots label their axes with them.
+        time_unit: the unit of t (e.g. ``"s"``; empty: none given).
+    """
 
     state_names: ClassVar[tuple[str, ...]]
     control_names: ClassVar[tuple[str, ...]]
+    state_units: ClassVar[tuple[str, ...]] = ()
+    control_units: ClassVar[tuple[str, ...]] = ()
+    time_unit: ClassVar[str] = ""
     Settings: ClassVar[type[OCPSettings]] = OCPSettings
     settings: OCPSettings
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        _adapt_legacy_methods(cls)
 
     # ---- what a subclass provides -------------------------------------------------------
     @abc.abstractmethod
@@ -71,46 +135,97 @@ class OptimalControlProblem(Problem):
         """s_0 as a function of the parameters."""
 
     @abc.abstractmethod
-    def dynamics(self, s: Sequence[Any], u: Sequence[Any], ops: Ops) -> State:
-        """The continuous-time right-hand side ds/dt = f(s, u)."""
+    def dynamics(self, s: Sequence[Any], u: Sequence[Any], y: Sequence[Any], ops: Ops) -> State:
+        """The continuous-time right-hand side ds/dt = f(s, u; y).
+
+        (The older form ``dynamics(s, u, ops)``, without y, is still accepted.)
+        """
 
     @abc.abstractmethod
     def control_bounds(self) -> tuple[list[float], list[float]]:
         """Box bounds (lower, upper) of one control vector u^i."""
 
-    @abc.abstractmethod
     def path_inequalities(self, s: Sequence[Any], y: Sequence[Any], ops: Ops) -> list[Any]:
-        """c(s; y) <= 0, imposed at every node 0..N (the start included)."""
+        """c(s; y) <= 0, imposed at every node 0..N (the start included); none by default.
 
-    @abc.abstractmethod
+        With torch each state component is ``(B, N+1)`` (all nodes at once) and each
+        parameter ``(B, 1)``; with CasADi both are scalars (called once per node).
+        """
+        return []
+
     def terminal_inequalities(self, s: Sequence[Any], y: Sequence[Any], ops: Ops) -> list[Any]:
-        """c_N(s_N; y) <= 0, imposed at the final node."""
+        """c_N(s_N; y) <= 0, imposed at the final node, one scalar per item; none by default."""
+        return []
 
-    @abc.abstractmethod
+    def path_equalities(self, s: Sequence[Any], y: Sequence[Any], ops: Ops) -> list[Any]:
+        """e(s; y) = 0, imposed at every node 1..N (s_0 = s0(y) is no decision, so it is
+        left out); none by default. Shapes as :meth:`path_inequalities`, with N nodes."""
+        return []
+
+    def terminal_equalities(self, s: Sequence[Any], y: Sequence[Any], ops: Ops) -> list[Any]:
+        """e_N(s_N; y) = 0 at the final node, one scalar per item; none by default."""
+        return []
+
     def path_constraint_info(self) -> list[tuple[str, ...]]:
-        """(name, formula in words) of each path inequality, in order; a third entry names
-        the family the tables group it under (default: its name)."""
+        """A :class:`ConstraintInfo` (or ``(name, formula[, family])``) per path inequality."""
+        return []
 
-    @abc.abstractmethod
     def terminal_constraint_info(self) -> list[tuple[str, ...]]:
-        """(name, formula in words[, family]) of each terminal inequality, in order."""
+        """A :class:`ConstraintInfo` per terminal inequality, in order."""
+        return []
 
-    def cost(self, t: Any, s_final: Sequence[Any], y: Sequence[Any], ops: Ops) -> Any:
-        """J; minimum final time unless a subclass says otherwise."""
+    def path_equality_info(self) -> list[tuple[str, ...]]:
+        """A :class:`ConstraintInfo` per path equality, in order."""
+        return []
+
+    def terminal_equality_info(self) -> list[tuple[str, ...]]:
+        """A :class:`ConstraintInfo` per terminal equality, in order."""
+        return []
+
+    def terminal_cost(self, t: Any, s_final: Sequence[Any], y: Sequence[Any], ops: Ops) -> Any:
+        """phi(t, s_N; y), the terminal part of J; by default t (minimum final time).
+
+        A problem whose J is a running cost alone (minimum effort) returns 0 here.
+        """
         return t
 
-    def scene(self, y: np.ndarray) -> Scene:
-        """The instance as a picture; by default one body at state indices (0, 1)."""
-        return Scene(bodies=[(0, 1)])
+    def running_cost(self, s: Sequence[Any], u: Sequence[Any], y: Sequence[Any],
+                     ops: Ops) -> Any:
+        """L(s, u; y), integrated over [0, t] into J (none unless a subclass overrides it).
 
-    def final_time(self, x: np.ndarray) -> float:
-        """t, the first entry of x."""
-        return float(np.asarray(x).reshape(-1)[0])
+        Components are scalars with CasADi and ``(B,)`` tensors with torch.
+        """
+        return 0.0
 
     def cost_formula(self) -> str:
-        return "J = t (minimum final time)"
+        """J in words, for ``bench describe``."""
+        if not self.has_running_cost and (type(self).terminal_cost
+                                          is OptimalControlProblem.terminal_cost):
+            return "J = t (minimum final time)"
+        return "J = phi(t, s_N; y) + integral of L(s, u; y) dt (see the problem's docstring)"
 
-    # ---- dimensions and layout ----------------------------------------------------------
+    def scene(self, y: np.ndarray) -> Scene | None:
+        """The instance as a planar picture, or None (the default): plots then draw the
+        states and controls against time only."""
+        return None
+
+    # ---- final time, dimensions and layout ------------------------------------------------
+    @property
+    def fixed_final_time(self) -> bool:
+        """Whether the final time is fixed (``settings.final_time``) rather than in x."""
+        return self.settings.final_time is not None
+
+    def final_time(self, x: np.ndarray) -> float:
+        """t of candidate x: the first entry of x, or the fixed final time."""
+        if self.fixed_final_time:
+            return float(self.settings.final_time)
+        return float(np.asarray(x).reshape(-1)[0])
+
+    @property
+    def has_running_cost(self) -> bool:
+        """Whether J has an integral term (the subclass overrides :meth:`running_cost`)."""
+        return type(self).running_cost is not OptimalControlProblem.running_cost
+
     @property
     def horizon(self) -> int:
         """Number of control steps N (nodes 0..N)."""
@@ -124,139 +239,129 @@ class OptimalControlProblem(Problem):
     def nu(self) -> int:
         return len(self.control_names)
 
+    @property
+    def _u_start(self) -> int:
+        """Index of u^1_1 in x: 0 with a fixed final time, 1 after t otherwise."""
+        return 0 if self.fixed_final_time else 1
+
     def x_layout(self) -> list[XBlock]:
         lower, upper = self.control_bounds()
         s = self.settings
-        return [
-            XBlock(name="t", start=0, size=1, shape=(1,), components=["t"],
-                   lower=[s.t_min], upper=[s.t_max], description="final time"),
-            XBlock(name="u", start=1, size=self.horizon * self.nu,
-                   shape=(self.horizon, self.nu), components=list(self.control_names),
-                   lower=list(lower), upper=list(upper),
-                   description="controls, step-major: u^1, ..., u^N, each held for t/N"),
-        ]
+        controls = XBlock(
+            name="u", start=self._u_start, size=self.horizon * self.nu,
+            shape=(self.horizon, self.nu), components=list(self.control_names),
+            lower=list(lower), upper=list(upper),
+            description="controls, step-major: u^1, ..., u^N, each held for t/N")
+        if self.fixed_final_time:
+            return [controls]
+        return [XBlock(name="t", start=0, size=1, shape=(1,), components=["t"],
+                       lower=[s.t_min], upper=[s.t_max], description="final time"), controls]
 
     def constraint_groups(self) -> list[ConstraintGroup]:
-        """Path groups then terminal groups, from the ``*_constraint_info`` entries (each
-        ``(name, formula)`` or ``(name, formula, family)``)."""
-        nodes = self.horizon + 1
-        path = [ConstraintGroup(name=info[0], kind="ineq", count=nodes,
-                                where=f"every node 0..{self.horizon}", formula=info[1],
-                                family=info[2] if len(info) > 2 else "")
-                for info in self.path_constraint_info()]
-        terminal = [ConstraintGroup(name=info[0], kind="ineq", count=1,
-                                    where=f"final node {self.horizon}", formula=info[1],
-                                    family=info[2] if len(info) > 2 else "")
-                    for info in self.terminal_constraint_info()]
-        return path + terminal
+        """Path then terminal inequalities, path then terminal equalities, from the
+        ``*_info`` entries (each a :class:`ConstraintInfo` or a plain tuple)."""
+        n = self.horizon
+        layout = [("ineq", self.path_constraint_info(), n + 1, f"every node 0..{n}"),
+                  ("ineq", self.terminal_constraint_info(), 1, f"final node {n}"),
+                  ("eq", self.path_equality_info(), n, f"every node 1..{n}"),
+                  ("eq", self.terminal_equality_info(), 1, f"final node {n}")]
+        out = []
+        for kind, infos, count, where in layout:
+            for raw in infos:
+                info = ConstraintInfo(*raw)
+                out.append(ConstraintGroup(name=info.name, kind=kind, count=count, where=where,
+                                           formula=info.formula, family=info.family,
+                                           relax=info.relax))
+        return out
 
     # ---- the step function F --------------------------------------------------------------
-    def step(self, s: Sequence[Any], u: Sequence[Any], dt: Any, ops: Ops) -> State:
-        """s_{i+1} = F(s_i, u_i, dt) with u held constant over the step."""
-        f = self.dynamics
-        if self.settings.integrator == "euler":
-            return [si + dt * ki for si, ki in zip(s, f(s, u, ops), strict=True)]
-        k1 = f(s, u, ops)
-        k2 = f([si + dt / 2 * ki for si, ki in zip(s, k1, strict=True)], u, ops)
-        k3 = f([si + dt / 2 * ki for si, ki in zip(s, k2, strict=True)], u, ops)
-        k4 = f([si + dt * ki for si, ki in zip(s, k3, strict=True)], u, ops)
-        return [si + dt / 6 * (a + 2 * b + 2 * c + d)
-                for si, a, b, c, d in zip(s, k1, k2, k3, k4, strict=True)]
+    def step(self, s: Sequence[Any], u: Sequence[Any], y: Sequence[Any], dt: Any,
+             ops: Ops) -> State:
+        """s_{i+1} = F(s_i, u^{i+1}; y, dt) with u held constant over the step."""
+        return self._integrate(s, u, y, dt, ops, with_cost=False)[0]
+
+    def _advance(self, s: Sequence[Any], u: Sequence[Any], y: Sequence[Any], dt: Any,
+                 ops: Ops, with_cost: bool) -> tuple[State, Any]:
+        """(s_{i+1}, the running cost's integral over the step or None)."""
+        if type(self).step is OptimalControlProblem.step:
+            return self._integrate(s, u, y, dt, ops, with_cost)
+        # A subclass's own step: its states, and the running cost by the trapezoidal rule
+        # over the step's two ends (it has no stages we can see).
+        nxt = self.step(s, u, y, dt, ops)
+        if not with_cost:
+            return nxt, None
+        ends = self.running_cost(s, u, y, ops) + self.running_cost(nxt, u, y, ops)
+        return nxt, dt / 2 * ends
+
+    def _integrate(self, s: Sequence[Any], u: Sequence[Any], y: Sequence[Any], dt: Any,
+                   ops: Ops, with_cost: bool) -> tuple[State, Any]:
+        """The built-in F (RK4 or Euler) and the running cost's quadrature by the same rule
+        (:func:`bench.shooting.integrate`)."""
+        return shooting.integrate(self, s, u, y, dt, ops, with_cost)
 
     def _split(self, x: Sequence[Any]) -> tuple[Any, list[list[Any]]]:
-        nu = self.nu
-        controls = [list(x[1 + i * nu: 1 + (i + 1) * nu]) for i in range(self.horizon)]
-        return x[0], controls
+        """(t, [u^1, ..., u^N]) of x given as components."""
+        nu, first = self.nu, self._u_start
+        controls = [list(x[first + i * nu: first + (i + 1) * nu]) for i in range(self.horizon)]
+        t = self.settings.final_time if self.fixed_final_time else x[0]
+        return t, controls
 
-    def _simulate(self, x: Sequence[Any], y: Sequence[Any], ops: Ops) -> tuple[Any, list[State]]:
-        """(t, states at nodes 0..N) of the candidate x, in components."""
+    def _simulate(self, x: Sequence[Any], y: Sequence[Any],
+                  ops: Ops) -> tuple[Any, list[State], list[Any]]:
+        """(t, states at nodes 0..N, running cost of each step) of the candidate x.
+
+        While the multiple-shooting NLP is being built, the states s_1..s_N are its decision
+        variables instead of the rollout (see :meth:`multiple_shooting`).
+        """
         t, controls = self._split(x)
+        lifting = shooting.active_lifting(self)
+        if lifting is not None and not ops.batched:
+            initial = self.initial_state(y, ops)
+            return t, [initial, *lifting.states], list(lifting.costs)
         dt = t / self.horizon
-        nodes = [self._broadcast_initial(self.initial_state(y, ops), t, ops)]
+        nodes = [self._broadcast_initial(self.initial_state(y, ops), x[0], ops)]
+        costs = []
         for u in controls:
-            nodes.append(self.step(nodes[-1], u, dt, ops))
-        return t, nodes
+            nxt, cost = self._advance(nodes[-1], u, y, dt, ops, self.has_running_cost)
+            nodes.append(nxt)
+            costs.append(cost)
+        return t, nodes, costs
 
     # ---- the flat NLP of eq. (1) --------------------------------------------------------
     def expressions(
         self, x: Sequence[Any], y: Sequence[Any], ops: Ops
     ) -> tuple[Any, list[Any], list[Any]]:
-        t, nodes = self._simulate(x, y, ops)
-        ineq = self._path_items(nodes, y, ops) + self.terminal_inequalities(nodes[-1], y, ops)
-        return self.cost(t, nodes[-1], y, ops), ineq, []
+        """J, g and h of the optimal-control problem (see the module docstring for which
+        constraint sits at which node)."""
+        t, nodes, costs = self._simulate(x, y, ops)
+        final = nodes[-1]
+        ineq = (shooting.path_items(self, nodes, y, ops, self.path_inequalities)
+                + list(self.terminal_inequalities(final, y, ops)))
+        eq = (shooting.path_items(self, nodes[1:], y, ops, self.path_equalities)
+              + list(self.terminal_equalities(final, y, ops)))
+        objective = self.terminal_cost(t, final, y, ops)
+        if self.has_running_cost:
+            objective = objective + shooting.total(costs)
+        return objective, ineq, eq
 
     # ---- the batched torch path ------------------------------------------------------------
-    # The same mathematics as ``_simulate``/``expressions``, with the state held as one
-    # (B, nx) tensor between steps, so a step costs a few tensor operations instead of a few
-    # per state component (measured 2-3x faster V on the built-in problems; see
-    # benchmarks/violation_speed.py). A subclass that overrides ``step`` or ``expressions``
-    # keeps its own component-wise path.
+    # A subclass that overrides ``step`` or ``expressions`` keeps its own component-wise path
+    # (Problem._evaluate_torch); otherwise V runs on one (B, nx) state tensor per step.
 
     def _vectorised(self) -> bool:
         cls = type(self)
         return (cls.step is OptimalControlProblem.step
                 and cls.expressions is OptimalControlProblem.expressions)
 
-    def _field(self, s: Any, u: list[Any], ops: Ops) -> Any:
-        """f(s, u) for s (B, nx) and u's components (B,), as a (B, nx) tensor."""
-        import torch
-
-        out = self.dynamics(list(s.unbind(dim=1)), u, ops)
-        return torch.stack([c if torch.is_tensor(c) and c.shape == s.shape[:1]
-                            else torch.as_tensor(c, dtype=s.dtype, device=s.device)
-                            .expand(s.shape[0]) for c in out], dim=1)
-
-    def _rollout_tensor(self, x: Any, y: Any) -> tuple[Any, Any]:
-        """(t (B,), states (B, N+1, nx)) of candidates x (B, n) for parameters y (B, k)."""
-        import torch
-
-        from bench.backend import torch_ops
-
-        ops = torch_ops()
-        batch = x.shape[0]
-        t = x[:, 0]
-        controls = x[:, 1:].reshape(batch, self.horizon, self.nu)
-        s = torch.stack(self._broadcast_initial(self.initial_state(list(y.unbind(dim=1)), ops),
-                                                t, ops), dim=1)
-        dt = (t / self.horizon).unsqueeze(1)
-        euler = self.settings.integrator == "euler"
-        half, sixth = dt / 2, dt / 6
-        nodes = [s]
-        for i in range(self.horizon):
-            u = list(controls[:, i].unbind(dim=1))
-            k1 = self._field(s, u, ops)
-            if euler:
-                s = torch.addcmul(s, dt, k1)
-            else:
-                k2 = self._field(torch.addcmul(s, half, k1), u, ops)
-                k3 = self._field(torch.addcmul(s, half, k2), u, ops)
-                k4 = self._field(torch.addcmul(s, dt, k3), u, ops)
-                s = torch.addcmul(s, sixth, torch.add(k1 + k4, k2 + k3, alpha=2))
-            nodes.append(s)
-        return t, torch.stack(nodes, dim=1)
+    def _rollout_tensor(self, x: Any, y: Any) -> tuple[Any, Any, Any]:
+        """(t (B,), states (B, N+1, nx), running cost (B,) or None): see
+        :func:`bench.shooting.batched_rollout`."""
+        return shooting.batched_rollout(self, x, y)
 
     def _evaluate_torch(self, x: Any, y: Any) -> tuple[Any, Any, Any]:
         if not self._vectorised():
             return super()._evaluate_torch(x, y)
-        import torch
-
-        from bench.backend import torch_expand, torch_ops
-
-        ops = torch_ops()
-        batch = x.shape[0]
-        t, states = self._rollout_tensor(x, y)
-        ys = list(y.unbind(dim=1))
-        per_node = list(states.unbind(dim=2))                      # each (B, N+1)
-        final = list(states[:, -1].unbind(dim=1))                  # each (B,)
-        path = self.path_inequalities(per_node, [yi.unsqueeze(1) for yi in ys], ops)
-        shape = per_node[0].shape
-        columns = [torch.broadcast_to(torch.as_tensor(item, dtype=x.dtype, device=x.device),
-                                      shape) for item in path]
-        columns += [torch_expand(item, batch, x).unsqueeze(1)
-                    for item in self.terminal_inequalities(final, ys, ops)]
-        ineq = torch.cat(columns, dim=1) if columns else x.new_zeros((batch, 0))
-        objective = torch_expand(self.cost(t, final, ys, ops), batch, x)
-        return objective, ineq, x.new_zeros((batch, 0))
+        return shooting.batched_evaluate(self, x, y)
 
     def _broadcast_initial(self, s0: State, like: Any, ops: Ops) -> State:
         if not ops.batched:
@@ -265,22 +370,6 @@ class OptimalControlProblem(Problem):
 
         return [torch.as_tensor(c, dtype=like.dtype, device=like.device).expand_as(like)
                 for c in s0]
-
-    def _path_items(self, nodes: list[State], y: Sequence[Any], ops: Ops) -> list[Any]:
-        """Each path inequality at every node, as one item per constraint (node order)."""
-        if ops.batched:
-            import torch
-
-            stacked = [torch.stack([node[c] for node in nodes], dim=1) for c in range(self.nx)]
-            batch, count = stacked[0].shape
-            per_node_y = [yi.unsqueeze(1) for yi in y]
-            items = self.path_inequalities(stacked, per_node_y, ops)
-            return [torch.broadcast_to(torch.as_tensor(item, dtype=stacked[0].dtype),
-                                       (batch, count)) for item in items]
-        import casadi as ca
-
-        per_node = [self.path_inequalities(node, y, ops) for node in nodes]
-        return [ca.vertcat(*column) for column in zip(*per_node, strict=True)]
 
     # ---- rollout ------------------------------------------------------------------------
     def rollout(self, x: Any, y: Any) -> Any:
@@ -291,64 +380,43 @@ class OptimalControlProblem(Problem):
 
         as_numpy = isinstance(x, np.ndarray)
         xt, yt = self._check_batch(x, y)
-        if self.step.__func__ is OptimalControlProblem.step:
-            _, states = self._rollout_tensor(xt, yt)
+        if type(self).step is OptimalControlProblem.step:
+            states = self._rollout_tensor(xt, yt)[1]
         else:
             ops = torch_ops()
-            _, nodes = self._simulate(list(xt.unbind(dim=1)), list(yt.unbind(dim=1)), ops)
+            _, nodes, _ = self._simulate(list(xt.unbind(dim=1)), list(yt.unbind(dim=1)), ops)
             states = torch.stack([torch.stack(node, dim=1) for node in nodes], dim=1)
         return states.detach().numpy() if as_numpy else states
 
+    def node_times(self, x: np.ndarray) -> np.ndarray:
+        """t_i = i t / N of nodes 0..N for candidate x, shape (N+1,)."""
+        return np.linspace(0.0, self.final_time(x), self.horizon + 1)
+
+    def controls(self, x: np.ndarray) -> np.ndarray:
+        """The controls of candidate x as (N, nu): row i is u^(i+1), held over step i+1."""
+        return np.asarray(x, float).reshape(-1)[self._u_start:].reshape(self.horizon, self.nu)
+
     # ---- the lifted (multiple-shooting) NLP ---------------------------------------------
     def nlp(self, transcription: Transcription = "single_shooting") -> SymbolicNLP:
-        """The lifted NLP for ``multiple_shooting``, the paper's x for ``single_shooting``."""
+        """The lifted NLP for ``multiple_shooting``, the problem's x for ``single_shooting``."""
         if transcription == "multiple_shooting":
             return self.multiple_shooting()
         return self.symbolic()
 
     def multiple_shooting(self) -> LiftedNLP:
-        """The same NLP with the states s_1..s_N lifted into the decision vector."""
+        """The same NLP with the states s_1..s_N lifted into the decision vector.
+
+        w = (x, s_1, ..., s_N); h = (the problem's own equalities, then the defects
+        s_i - F(s_{i-1}, u^i; y, dt) of every step). J, g and the problem's equalities are
+        :meth:`expressions` itself, evaluated with the lifted states standing for the
+        rollout, so whatever a problem returns there (a subclass that overrides
+        ``expressions`` and adds items included) is kept; only the rollout is replaced.
+        """
         return self._multiple_shooting
 
     @cached_property
     def _multiple_shooting(self) -> LiftedNLP:
-        import casadi as ca
-
-        ops = casadi_ops()
-        n, nx, horizon = self.n, self.nx, self.horizon
-        x = ca.SX.sym("x", n)
-        states = ca.SX.sym("s", horizon * nx)
-        y = ca.SX.sym("y", self.k)
-        ys = [y[j] for j in range(self.k)]
-        t, controls = self._split([x[i] for i in range(n)])
-        nodes = [self.initial_state(ys, ops)] + [
-            [states[i * nx + c] for c in range(nx)] for i in range(horizon)
-        ]
-        dt = t / horizon
-        defects = []
-        for i, u in enumerate(controls):
-            stepped = self.step(nodes[i], u, dt, ops)
-            defects.extend(nodes[i + 1][c] - stepped[c] for c in range(nx))
-        ineq = self._path_items(nodes, ys, ops) + self.terminal_inequalities(nodes[-1], ys, ops)
-        lower, upper = self.bounds()
-        single = self.symbolic()
-        _, rolled = self._simulate([single.w[i] for i in range(n)],
-                                   [single.y[j] for j in range(self.k)], ops)
-        rollout_fn = ca.Function(
-            "rollout", [single.w, single.y],
-            [ca.vertcat(*[ca.vertcat(*node) for node in rolled[1:]])],
-        )
-        return LiftedNLP(
-            w=ca.vertcat(x, states),
-            y=y,
-            objective=ca.SX(self.cost(t, nodes[-1], ys, ops)),
-            ineq=ca.vertcat(*ineq),
-            eq=ca.vertcat(*defects),
-            lower=np.concatenate([lower, np.full(horizon * nx, -np.inf)]),
-            upper=np.concatenate([upper, np.full(horizon * nx, np.inf)]),
-            n_x=n,
-            rollout_fn=rollout_fn,
-        )
+        return shooting.lifted_nlp(self)
 
     # ---- description ----------------------------------------------------------------------
     def integrator_description(self) -> str:
@@ -356,24 +424,88 @@ class OptimalControlProblem(Problem):
         return (f"{name[self.settings.integrator]}, zero-order-hold controls, "
                 f"dt = t / {self.horizon}")
 
+    def final_time_description(self) -> str:
+        s = self.settings
+        if self.fixed_final_time:
+            return f"fixed, t = {s.final_time:g}{_unit(self.time_unit)}; x = (u^1, ..., u^N)"
+        return (f"free, t in [{s.t_min:g}, {s.t_max:g}]{_unit(self.time_unit)}; "
+                "x = (t, u^1, ..., u^N)")
+
+    def state_labels(self) -> list[str]:
+        """``name [unit]`` of each state component, for plots."""
+        return _labels(self.state_names, self.state_units)
+
+    def control_labels(self) -> list[str]:
+        """``name [unit]`` of each control component, for plots."""
+        return _labels(self.control_names, self.control_units)
+
+    def time_label(self) -> str:
+        return f"t [{self.time_unit}]" if self.time_unit else "t"
+
     def describe(self) -> dict[str, Any]:
         info = super().describe()
         info["integrator"] = self.integrator_description()
         info["horizon"] = self.horizon
+        info["final_time"] = self.final_time_description()
         info["states"] = list(self.state_names)
         info["controls"] = list(self.control_names)
+        info["state_units"] = list(self.state_units) or [""] * self.nx
+        info["control_units"] = list(self.control_units) or [""] * self.nu
+        info["time_unit"] = self.time_unit
         return info
 
     def formulas(self) -> dict[str, str]:
+        relax = self.settings.violation_relax
+        own = {g.relax for g in self.constraint_groups() if g.relax is not None}
+        relaxation = f"{relax:g}" + (" unless a constraint group sets its own" if own else "")
         return {
             "objective": self.cost_formula(),
-            "dynamics": f"s_(i+1) = F(s_i, u^(i+1), t/N), {self.integrator_description()}",
-            "constraints": "path inequalities at every node 0..N (the start included), "
-            "terminal inequalities at node N; see the constraint groups",
+            "final time": self.final_time_description(),
+            "dynamics": f"s_i = F(s_(i-1), u^i; y, t/N), {self.integrator_description()}",
+            "constraints": "path inequalities at every node 0..N (the start included), path "
+            "equalities at nodes 1..N, terminal inequalities and equalities at node N; see the "
+            "constraint groups",
             "violation": (
-                f"V = sum over all inequalities of max(0, g - {self.settings.violation_relax:g})"
-                f"; feasible when V < {self.settings.feasibility_tol:g}. Control and time "
-                "bounds are box bounds of x, not part of V."
+                f"V = sum of max(0, g - r) over the inequalities + sum of max(0, |h| - r) over "
+                f"the equalities, r = {relaxation}; feasible when V < "
+                f"{self.settings.feasibility_tol:g}. Control and time bounds are box bounds of "
+                "x, not part of V."
             ),
         }
 
+
+def _unit(unit: str) -> str:
+    return f" {unit}" if unit else ""
+
+
+def _labels(names: Sequence[str], units: Sequence[str]) -> list[str]:
+    units = list(units) or [""] * len(names)
+    return [f"{name} [{unit}]" if unit else name for name, unit in zip(names, units,
+                                                                       strict=True)]
+
+
+def _positional(fn: Callable[..., Any]) -> int:
+    """Number of positional parameters of a method, self excluded."""
+    params = list(inspect.signature(fn).parameters.values())[1:]
+    return sum(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) for p in params)
+
+
+def _adapt_legacy_methods(cls: type) -> None:
+    """Accept two forms plugins written before issue 14 use: ``dynamics(s, u, ops)`` (no y)
+    and ``cost(t, s_final, y, ops)`` (now :meth:`terminal_cost`)."""
+    dynamics = cls.__dict__.get("dynamics")
+    if callable(dynamics) and not getattr(dynamics, "__isabstractmethod__", False) \
+            and _positional(dynamics) == 3:
+        warnings.warn(f"{cls.__name__}.dynamics(s, u, ops) is the old form; write "
+                      "dynamics(s, u, y, ops)", DeprecationWarning, stacklevel=3)
+
+        def adapted(self: Any, s: Any, u: Any, y: Any, ops: Ops, _old: Any = dynamics) -> Any:
+            return _old(self, s, u, ops)
+
+        adapted.__doc__ = dynamics.__doc__
+        cls.dynamics = adapted
+    cost = cls.__dict__.get("cost")
+    if callable(cost) and "terminal_cost" not in cls.__dict__:
+        warnings.warn(f"{cls.__name__}.cost is the old name of terminal_cost",
+                      DeprecationWarning, stacklevel=3)
+        cls.terminal_cost = cost

@@ -54,8 +54,9 @@ class ProblemSettings(BaseModel):
     violation_relax: float = Field(
         1e-3,
         ge=0.0,
-        description="V sums max(0, g_i - violation_relax): the authors' relaxation of each "
-        "inequality (Sec. 3.3 as run in their code).",
+        description="V sums max(0, g_i - violation_relax) and max(0, |h_j| - violation_relax): "
+        "the authors' relaxation of each inequality (Sec. 3.3 as run in their code), applied "
+        "to equalities alike; a constraint group may set its own (ConstraintGroup.relax).",
     )
     feasibility_tol: float = Field(
         1e-3, gt=0.0, description="A candidate is feasible when V(x, y) < feasibility_tol."
@@ -93,7 +94,9 @@ class ConstraintGroup(BaseModel):
     """A named group of constraints, as ``bench describe`` prints it.
 
     ``family`` gathers groups for the tables (e.g. one group per obstacle, all in the family
-    ``obstacles``); it defaults to the group's own name.
+    ``obstacles``); it defaults to the group's own name. ``relax`` is the
+    relaxation V applies to this group's rows (see :meth:`Problem.violation`); None means
+    the problem's ``violation_relax`` setting.
     """
 
     name: str
@@ -102,6 +105,7 @@ class ConstraintGroup(BaseModel):
     where: str
     formula: str
     family: str = ""
+    relax: float | None = Field(None, ge=0.0)
 
     @model_validator(mode="after")
     def _family_defaults_to_name(self) -> ConstraintGroup:
@@ -264,8 +268,12 @@ class Problem(abc.ABC):
         import casadi as ca
 
         nlp = self.symbolic()
-        relax = self.settings.violation_relax
-        value = ca.sum1(ca.fmax(nlp.ineq - relax, 0)) + ca.sum1(ca.fabs(nlp.eq))
+        relax_ineq, relax_eq = self.relaxations()
+        value = ca.SX(0)
+        if relax_ineq.size:
+            value += ca.sum1(ca.fmax(nlp.ineq - ca.DM(relax_ineq), 0))
+        if relax_eq.size:
+            value += ca.sum1(ca.fmax(ca.fabs(nlp.eq) - ca.DM(relax_eq), 0))
         return ca.Function("V", [nlp.w, nlp.y], [value])
 
     def violation_casadi(self, x: np.ndarray, y: np.ndarray) -> float:
@@ -299,18 +307,22 @@ class Problem(abc.ABC):
         return self.evaluate(x, y)[2]
 
     def violation(self, x: Any, y: Any) -> Any:
-        """V(x, y) = sum_i max(0, g_i - relax) + sum_j |h_j| (Sec. 3.3), shape (B,).
+        """V(x, y) = sum_i max(0, g_i - r_i) + sum_j max(0, |h_j| - r_j) (Sec. 3.3), shape (B,).
 
-        The relaxation (``settings.violation_relax``, 1e-3) is the authors'; with it a
-        solution of the NLP (g <= 0, h = 0) has V = 0 exactly, and V is in the units of their
-        figures. A candidate with a non-finite entry has V = +inf (counted infeasible).
+        The relaxation r (``settings.violation_relax``, 1e-3, unless a constraint group sets
+        its own ``relax``) is the authors'; with it a solution of the NLP (g <= 0, h = 0) has
+        V = 0 exactly, and V is in the units of their figures. Equalities are relaxed like
+        inequalities: V = 0 means every g_i <= r_i and every |h_j| <= r_j. A candidate with a
+        non-finite entry has V = +inf (counted infeasible).
         """
         import torch
 
         as_numpy = isinstance(x, np.ndarray)
         xt, yt = self._check_batch(x, y)
         _, ineq, eq = self._evaluate_torch(xt, yt)
-        value = torch.relu(ineq - self.settings.violation_relax).sum(dim=1) + eq.abs().sum(dim=1)
+        relax_ineq, relax_eq = self._torch_relaxations(xt)
+        value = (torch.relu(ineq - relax_ineq).sum(dim=1)
+                 + torch.relu(eq.abs() - relax_eq).sum(dim=1))
         finite = torch.isfinite(xt).all(dim=1) & torch.isfinite(yt).all(dim=1)
         value = torch.where(finite & ~torch.isnan(value), value, torch.full_like(value, math.inf))
         return value.detach().numpy() if as_numpy else value
@@ -318,6 +330,32 @@ class Problem(abc.ABC):
     def is_feasible(self, x: Any, y: Any) -> Any:
         """V(x, y) < feasibility_tol, shape (B,)."""
         return self.violation(x, y) < self.settings.feasibility_tol
+
+    def relaxations(self) -> tuple[np.ndarray, np.ndarray]:
+        """The relaxation r of every row of g (l,) and of h (m,) in V, from the groups."""
+        return self._relaxations
+
+    @cached_property
+    def _relaxations(self) -> tuple[np.ndarray, np.ndarray]:
+        default = self.settings.violation_relax
+        out: dict[str, list[float]] = {"ineq": [], "eq": []}
+        for group in self.constraint_groups():
+            value = default if group.relax is None else group.relax
+            out[group.kind] += [value] * group.count
+        return np.asarray(out["ineq"], float), np.asarray(out["eq"], float)
+
+    def _torch_relaxations(self, like: torch.Tensor) -> tuple[Any, Any]:
+        """:meth:`relaxations` for torch: one number where every row shares it (the common
+        case, as cheap as before), else a row vector of ``like``'s dtype and device."""
+        import torch
+
+        out = []
+        for values in self.relaxations():
+            if values.size == 0 or np.all(values == values[0]):
+                out.append(float(values[0]) if values.size else 0.0)
+            else:
+                out.append(torch.as_tensor(values, dtype=like.dtype, device=like.device))
+        return out[0], out[1]
 
     def constraint_families(self) -> list[str]:
         """The families of :meth:`constraint_groups`, in order of first appearance."""
@@ -333,8 +371,9 @@ class Problem(abc.ABC):
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
         _, ineq, eq = self.evaluate(x, y)
-        parts = {"ineq": np.maximum(ineq - self.settings.violation_relax, 0.0),
-                 "eq": np.abs(eq)}
+        relax_ineq, relax_eq = self.relaxations()
+        parts = {"ineq": np.maximum(ineq - relax_ineq, 0.0),
+                 "eq": np.maximum(np.abs(eq) - relax_eq, 0.0)}
         start = {"ineq": 0, "eq": 0}
         out = {family: np.zeros(len(x)) for family in self.constraint_families()}
         for group in self.constraint_groups():

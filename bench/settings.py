@@ -15,7 +15,7 @@ def coerce_settings(model: type[BaseModel], settings: Any, kind: str, name: str)
     """``settings`` (None, a mapping, or an instance) as a validated ``model``; one clear
     ConfigError naming the plugin otherwise. Shared by problems, generators and refiners."""
     if settings is None:
-        return model()
+        settings = {}
     if isinstance(settings, Mapping):
         try:
             return model(**settings)

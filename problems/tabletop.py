@@ -116,7 +116,8 @@ class Tabletop(OptimalControlProblem):
     def initial_state(self, y: Sequence[Any], ops: Ops) -> list[Any]:
         return list(self.settings.start)
 
-    def dynamics(self, s: Sequence[Any], u: Sequence[Any], ops: Ops) -> list[Any]:
+    def dynamics(self, s: Sequence[Any], u: Sequence[Any], y: Sequence[Any],
+                 ops: Ops) -> list[Any]:
         """Single integrator: dp_x/dt = u_x, dp_y/dt = u_y."""
         return [u[0], u[1]]
 

@@ -97,7 +97,8 @@ class TwoCar(OptimalControlProblem):
         (x1, y1), (x2, y2) = self.settings.starts
         return [x1, y1, 0.0, 0.0, x2, y2, 0.0, 0.0]
 
-    def dynamics(self, s: Sequence[Any], u: Sequence[Any], ops: Ops) -> list[Any]:
+    def dynamics(self, s: Sequence[Any], u: Sequence[Any], y: Sequence[Any],
+                 ops: Ops) -> list[Any]:
         """Unicycle per car: dp_x = v cos(theta), dp_y = v sin(theta), dv = a, dtheta = omega."""
         out = []
         for car in range(N_CARS):

@@ -228,9 +228,9 @@ def test_a_subclass_that_overrides_step_keeps_its_own_step():
     calls = []
 
     class Counted(TwoCar):
-        def step(self, s, u, dt, ops):
+        def step(self, s, u, y, dt, ops):
             calls.append(1)
-            return super().step(s, u, dt, ops)
+            return super().step(s, u, y, dt, ops)
 
     problem, reference = Counted(), TwoCar()
     assert not problem._vectorised()

@@ -62,12 +62,11 @@ def cmd_data(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from bench.running import data
-    from bench.running.registry import create_problem, plugin_class
+    from bench.running.registry import create, create_problem
     from bench.settings import validation_message
 
     problem = create_problem(args.problem, parse_settings(args.set))
-    refiner = plugin_class("refiner", refiner_or_default(args.refiner))(
-        parse_settings(args.refiner_set) or None)
+    refiner = create("refiner", refiner_or_default(args.refiner), parse_settings(args.refiner_set))
     sizes = {**DEFAULT_SIZES, **problem.presets.get("default", {})}
     if args.preset:
         if args.preset not in problem.presets:

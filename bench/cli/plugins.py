@@ -53,10 +53,24 @@ def cmd_list(args: argparse.Namespace) -> int:
     return 0
 
 
-def cmd_describe(args: argparse.Namespace) -> int:
-    from bench.running.registry import create_problem
+def _described(kind: str, name: str, plugin: Any) -> dict[str, Any]:
+    """``plugin.describe()``; a plugin whose own code fails there is broken, in one line."""
+    from bench.errors import BenchError, PluginLoadError
 
-    info = create_problem(args.problem, parse_settings(args.set)).describe()
+    try:
+        return plugin.describe()
+    except BenchError:
+        raise
+    except Exception as err:  # the plugin's code, not ours: `bench list` says broken too
+        raise PluginLoadError(f"{kind} '{name}' is broken: describe() failed: "
+                              f"{type(err).__name__}: {err}") from None
+
+
+def cmd_describe(args: argparse.Namespace) -> int:
+    from bench.running.registry import create
+
+    problem = create("problem", args.problem, parse_settings(args.set))
+    info = _described("problem", args.problem, problem)
     if args.json:
         print(json.dumps(info, indent=2))
         return 0
@@ -78,9 +92,10 @@ def cmd_describe_generator(args: argparse.Namespace) -> int:
 
 
 def cmd_describe_refiner(args: argparse.Namespace) -> int:
-    from bench.running.registry import plugin_class
+    from bench.running.registry import create
 
-    info = plugin_class("refiner", args.refiner)(parse_settings(args.set) or None).describe()
+    refiner = create("refiner", args.refiner, parse_settings(args.set))
+    info = _described("refiner", args.refiner, refiner)
     if args.json:
         print(json.dumps(info, indent=2, default=str))
         return 0

@@ -45,6 +45,13 @@ def _table(title: str, columns: tuple[str, ...], **options: Any) -> Any:
     return table
 
 
+def _plain(text: Any) -> str:
+    """Text from a plugin shown as it is: rich would read ``[extra]`` in an install hint as markup."""
+    from rich.markup import escape
+
+    return escape(str(text))
+
+
 def print_plugins(infos: dict[str, list[Any]], groups: dict[str, str]) -> None:
     """``bench list``: one table per kind of plugin."""
     out = console()
@@ -54,8 +61,8 @@ def print_plugins(infos: dict[str, list[Any]], groups: dict[str, str]) -> None:
         for info in rows:
             style = {"ok": "green", "broken": "red"}.get(info.status, "yellow")
             text = info.description if info.status == "ok" else info.reason
-            table.add_row(info.name, f"[{style}]{info.status}[/]",
-                          f"{info.distribution} {info.version}", text)
+            table.add_row(_plain(info.name), f"[{style}]{info.status}[/]",
+                          _plain(f"{info.distribution} {info.version}"), _plain(text))
         if not rows:
             table.add_row("-", "-", "-", "none registered")
         out.print(table)
@@ -64,19 +71,19 @@ def print_plugins(infos: dict[str, list[Any]], groups: dict[str, str]) -> None:
 def print_refiner(info: dict[str, Any]) -> None:
     """``bench describe-refiner``: its description, whether it can run, its settings."""
     out = console()
-    out.print(f"[bold]{info['name']}[/]: {info['description']}")
+    out.print(f"[bold]{_plain(info['name'])}[/]: {_plain(info['description'])}")
     if info["skip"]:
-        out.print(f"[yellow]not installed[/]: {info['skip']}")
+        out.print(f"[yellow]not installed[/]: {_plain(info['skip'])}")
     out.print(_settings_table("settings", info["settings"]))
 
 
 def print_generator(info: dict[str, Any]) -> None:
     """``bench describe-generator``: its description, readiness, settings (and training's)."""
     out = console()
-    out.print(f"[bold]{info['name']}[/]: {info['description']}")
+    out.print(f"[bold]{_plain(info['name'])}[/]: {_plain(info['description'])}")
     if "ready" in info:
         state = "[green]ready[/]" if info["ready"] is None else f"[yellow]not ready[/]: " \
-            f"{info['ready']}"
+            f"{_plain(info['ready'])}"
         out.print(f"for {info['problem']}: {state}")
     out.print(_settings_table("sampling settings (--generator-set NAME.KEY=VALUE)",
                               info["settings"]))
@@ -90,42 +97,54 @@ def print_generator(info: dict[str, Any]) -> None:
 def _settings_table(title: str, settings: dict[str, Any]) -> Any:
     table = _table(title, ("setting", "value", "default", "meaning"))
     for key, field in settings.items():
-        table.add_row(key, str(field["value"]), str(field["default"]), field["description"])
+        table.add_row(_plain(key), _plain(field["value"]), _plain(field["default"]),
+                      _plain(field["description"]))
     return table
 
 
 def print_problem(info: dict[str, Any]) -> None:
     """``bench describe``: layout of x, parameters, constraints, formulation, settings."""
     out = console()
-    out.print(f"[bold]{info['name']}[/]: {info['description']}")
+    out.print(f"[bold]{_plain(info['name'])}[/]: {_plain(info['description'])}")
     out.print(f"n = {info['n']} decision variables, k = {info['k']} parameters, "
               f"horizon N = {info['horizon']}")
-    out.print(f"integrator: {info['integrator']}")
+    out.print(f"integrator: {_plain(info['integrator'])}")
+    if info.get("final_time"):
+        out.print(f"final time: {_plain(info['final_time'])}")
+    for what, names, units in (("states s", "states", "state_units"),
+                               ("controls u", "controls", "control_units")):
+        if info.get(names):
+            shown = [f"{n} [{u}]" if u else n
+                     for n, u in zip(info[names], info.get(units) or [""] * len(info[names]),
+                                     strict=True)]
+            out.print(f"{what}: " + _plain(", ".join(shown)))
     layout = _table("layout of x", ("block", "indices", "shape", "components", "lower",
                                     "upper", "meaning"))
     for b in info["x_layout"]:
-        layout.add_row(b["name"], f"{b['start']}..{b['start'] + b['size'] - 1}",
-                       "x".join(map(str, b["shape"])), ", ".join(b["components"]),
+        layout.add_row(_plain(b["name"]), f"{b['start']}..{b['start'] + b['size'] - 1}",
+                       "x".join(map(str, b["shape"])), _plain(", ".join(b["components"])),
                        ", ".join(f"{v:g}" for v in b["lower"]),
-                       ", ".join(f"{v:g}" for v in b["upper"]), b["description"])
+                       ", ".join(f"{v:g}" for v in b["upper"]), _plain(b["description"]))
     out.print(layout)
     params = _table("parameters y (sampler ranges)", ("index", "name", "low", "high",
                                                       "meaning"))
     for j, p in enumerate(info["params"]):
-        params.add_row(str(j), p["name"], f"{p['low']:g}", f"{p['high']:g}", p["description"])
+        params.add_row(str(j), _plain(p["name"]), f"{p['low']:g}", f"{p['high']:g}",
+                       _plain(p["description"]))
     out.print(params)
     cons = info["constraints"]
     table = _table(f"constraints: {cons['n_ineq']} inequalities g <= 0, "
                    f"{cons['n_eq']} equalities h = 0", ("name", "kind", "count", "where",
-                                                        "formula"))
+                                                        "formula", "family"))
     for g in cons["groups"]:
-        table.add_row(g["name"], g["kind"], str(g["count"]), g["where"], g["formula"])
+        table.add_row(_plain(g["name"]), g["kind"], str(g["count"]), _plain(g["where"]),
+                      _plain(g["formula"]), _plain(g["family"]))
     out.print(table)
     formulas = _table("formulation in words", ("what", "formula"), show_header=False)
     for what, text in info["formulas"].items():
-        formulas.add_row(what, text)
+        formulas.add_row(_plain(what), _plain(text))
     out.print(formulas)
-    out.print("settings: " + ", ".join(f"{k}={v}" for k, v in info["settings"].items()))
+    out.print("settings: " + _plain(", ".join(f"{k}={v}" for k, v in info["settings"].items())))
 
 
 def print_dataset(info: dict[str, Any]) -> None:

@@ -53,16 +53,16 @@ def cmd_sample(args: argparse.Namespace) -> int:
     from bench import seeds
     from bench.io import check_output_file
     from bench.running.limits import FLOAT_BYTES, require_memory
-    from bench.running.registry import create_problem, plugin_class
+    from bench.running.registry import create, create_problem, plugin_class
 
     if args.problems < 1 or args.per_problem < 1:
         raise ConfigError("--problems and --per-problem must be at least 1")
-    cls = plugin_class("generator", args.generator)
+    plugin_class("generator", args.generator)  # an unknown name before its settings
     values = parse_settings(args.generator_set)
     for key in SETTING_OPTIONS:
         if getattr(args, key) is not None:
             values[key] = getattr(args, key)
-    generator = cls(values or None)
+    generator = create("generator", args.generator, values)
     problem_settings = parse_settings(args.set)
     if args.checkpoint and not problem_settings:
         problem_settings = generator.trained_problem_settings(args.problem) or {}

@@ -32,16 +32,16 @@ def cmd_solve(args: argparse.Namespace) -> int:
     from bench import seeds
     from bench.errors import BenchError, PluginError
     from bench.io import check_output_file
-    from bench.running.registry import create_problem, default_name, plugin_class
+    from bench.running.registry import create, create_problem, default_name
 
     problem = create_problem(args.problem, parse_settings(args.set))
     refiner_name = refiner_or_default(args.refiner)
-    refiner = plugin_class("refiner", refiner_name)(parse_settings(args.refiner_set) or None)
+    refiner = create("refiner", refiner_name, parse_settings(args.refiner_set))
     reason = refiner.skip()
     if reason:
         raise BenchError(f"refiner '{refiner_name}' is not installed: {reason}")
     init = args.init or default_name("generator", "--init")
-    generator = plugin_class("generator", init)()
+    generator = create("generator", init)
     if args.plot:
         check_output_file(Path(args.plot), "--plot")
     refiner.preflight(problem)

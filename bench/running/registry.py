@@ -104,11 +104,29 @@ def plugin_class(kind: str, name: str) -> Any:
 
 
 def _check_kind(kind: str, name: str, obj: Any) -> None:
+    """A class of the right base that can be built: no abstract method left, settings that
+    validate with their defaults. Anything else is ``broken``, with the reason."""
     base = _base_class(kind)
     if base is not None and not (isinstance(obj, type) and issubclass(obj, base)):
         raise PluginLoadError(
             f"{kind} '{name}' is broken: {obj!r} is not a subclass of {base.__name__}"
         )
+    missing = sorted(getattr(obj, "__abstractmethods__", ()))
+    if missing:
+        raise PluginLoadError(f"{kind} '{name}' is broken: {obj.__name__} does not implement "
+                              f"{', '.join(missing)}")
+    settings = getattr(obj, "Settings", None)
+    if settings is not None:
+        from pydantic import ValidationError
+
+        from bench.settings import validation_message
+
+        try:
+            settings()
+        except ValidationError as err:
+            raise PluginLoadError(f"{kind} '{name}' is broken: its settings "
+                                  f"({settings.__name__}) have no valid defaults: "
+                                  f"{validation_message(err)}") from None
 
 
 def _base_class(kind: str) -> type | None:
@@ -144,6 +162,11 @@ def describe_all(kind: str) -> list[PluginInfo]:
             out.append(PluginInfo(**common, status="not installed", description=description,
                                   reason=f"{kind} '{name}' is not installed: {reason}"))
             continue
+        problem = build_error(kind, name, obj)
+        if problem:
+            out.append(PluginInfo(**common, status="broken", description=description,
+                                  reason=problem))
+            continue
         out.append(PluginInfo(**common, status="ok", description=description))
     for ep in shadowed:
         winner = registered[ep.name]
@@ -154,6 +177,35 @@ def describe_all(kind: str) -> list[PluginInfo]:
     return out
 
 
+def build_error(kind: str, name: str, cls: Any) -> str:
+    """Why ``cls`` cannot be built with its default settings ("" when it can): an instance is
+    made, and a problem's or a refiner's description drawn, as ``bench describe`` would."""
+    try:
+        instance = cls()
+        if kind in ("problem", "refiner"):
+            instance.describe()
+    except Exception as err:  # a plugin's own code can fail in any way; report it
+        return f"{kind} '{name}' is broken: cannot be built with its default settings: " \
+               f"{type(err).__name__}: {err}"
+    return ""
+
+
+def create(kind: str, name: str, settings: Mapping[str, Any] | None = None) -> Any:
+    """An instance of the registered plugin ``name`` with validated settings. Settings a user
+    gave that do not validate are a ConfigError; a plugin that fails to build otherwise is
+    ``broken`` (PluginLoadError), never a traceback."""
+    from bench.errors import BenchError
+
+    cls = plugin_class(kind, name)
+    try:
+        return cls(settings or None)
+    except BenchError:
+        raise
+    except Exception as err:  # the plugin's own __init__ failed
+        raise PluginLoadError(f"{kind} '{name}' is broken: cannot be built: "
+                              f"{type(err).__name__}: {err}") from None
+
+
 def _common(kind: str, ep: EntryPoint) -> dict[str, str]:
     version = ep.dist.version if ep.dist is not None else "?"
     return dict(kind=kind, name=ep.name, target=ep.value, distribution=_dist_name(ep),
@@ -162,7 +214,7 @@ def _common(kind: str, ep: EntryPoint) -> dict[str, str]:
 
 def create_problem(name: str, settings: Mapping[str, Any] | None = None) -> Problem:
     """An instance of the registered problem ``name`` with validated settings."""
-    return plugin_class("problem", name)(settings)
+    return create("problem", name, settings)
 
 
 def declaring(kind: str, flag: str, inherited: bool = False) -> list[str]:

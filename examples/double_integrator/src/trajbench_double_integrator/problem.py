@@ -127,7 +127,8 @@ class DoubleIntegrator(OptimalControlProblem):
         sx, sy = self.settings.start
         return [sx, sy, 0.0, 0.0]
 
-    def dynamics(self, s: Sequence[Any], u: Sequence[Any], ops: Ops) -> list[Any]:
+    def dynamics(self, s: Sequence[Any], u: Sequence[Any], y: Sequence[Any],
+                 ops: Ops) -> list[Any]:
         """Double integrator: dp_x/dt = v_x, dp_y/dt = v_y, dv_x/dt = a_x, dv_y/dt = a_y."""
         return [s[2], s[3], u[0], u[1]]
 
