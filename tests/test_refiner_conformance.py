@@ -10,7 +10,7 @@ import pytest
 
 from bench.running import registry
 from tests.conftest import seeded_instance
-from tests.kkt import kkt_report
+from bench.conformance.kkt import kkt_report
 
 PROBLEMS = ("tabletop", "twocar")
 # Seeded instances; from uniform starts about 60% of tabletop instances converge (the paper's

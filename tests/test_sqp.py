@@ -9,7 +9,7 @@ import pytest
 from bench.running import registry
 from refiners.sqp import CvxpyQp, OsqpQp, SqpRefiner, evaluate
 from tests.conftest import seeded_instance
-from tests.kkt import kkt_report
+from bench.conformance.kkt import kkt_report
 
 
 @pytest.fixture(scope="module")

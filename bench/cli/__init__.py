@@ -1,7 +1,7 @@
 """The ``bench`` command line: one module per group of commands (:mod:`.plugins`,
-:mod:`.solve`, :mod:`.data`, :mod:`.run`, :mod:`.train`, :mod:`.sample`), rich rendering apart
-(:mod:`.render`), command-line values made settings in :mod:`.arguments`, all assembled by
-:mod:`.main`. The console script is ``bench.cli:main``.
+:mod:`.solve`, :mod:`.data`, :mod:`.run`, :mod:`.train`, :mod:`.sample`, :mod:`.check`), rich
+rendering apart (:mod:`.render`), command-line values made settings in :mod:`.arguments`, all
+assembled by :mod:`.main`. The console script is ``bench.cli:main``.
 """
 
 from __future__ import annotations

@@ -16,7 +16,7 @@ import traceback
 from collections.abc import Sequence
 from typing import Any, NoReturn
 
-from bench.cli import data, plugins, report, run, sample, solve, train
+from bench.cli import check, data, plugins, report, run, sample, solve, train
 from bench.errors import BenchError
 
 EXIT_USER_ERROR = 2
@@ -43,6 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     sample.register(sub)
     run.register_reports(sub)  # plot, leaderboard
     report.register(sub)
+    check.register(sub)
     return parser
 
 

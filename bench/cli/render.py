@@ -46,7 +46,8 @@ def _table(title: str, columns: tuple[str, ...], **options: Any) -> Any:
 
 
 def _plain(text: Any) -> str:
-    """Text from a plugin shown as it is: rich would read ``[extra]`` in an install hint as markup."""
+    """Text from a plugin shown as it is (rich would take an install hint's ``[extra]`` for
+    markup)."""
     from rich.markup import escape
 
     return escape(str(text))
@@ -145,6 +146,24 @@ def print_problem(info: dict[str, Any]) -> None:
         formulas.add_row(_plain(what), _plain(text))
     out.print(formulas)
     out.print("settings: " + _plain(", ".join(f"{k}={v}" for k, v in info["settings"].items())))
+
+
+def print_check_reports(reports: list[Any]) -> None:
+    """``bench check``: per plugin, every check's outcome and, for one that did not pass, why."""
+    out = console()
+    styles = {"passed": "green", "failed": "red", "error": "red", "skipped": "yellow"}
+    for report in reports:
+        on = f" (on {report.tested_on})" if report.tested_on else ""
+        table = _table(f"bench check: {report.kind} '{report.name}'{on}",
+                       ("check", "result", "seconds", "what it checks / why not"))
+        for r in report.results:
+            why = r.doc if r.outcome == "passed" else r.message
+            table.add_row(r.check, f"[{styles[r.outcome]}]{r.outcome}[/]", f"{r.seconds:.2f}",
+                          _plain(why))
+        out.print(table)
+        counts = ", ".join(f"{v} {k}" for k, v in report.counts().items() if v)
+        verdict = "[green]conforms[/]" if report.ok else "[red]does not conform[/]"
+        out.print(f"{report.kind} '{_plain(report.name)}': {verdict} ({counts})")
 
 
 def print_dataset(info: dict[str, Any]) -> None:

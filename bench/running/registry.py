@@ -99,11 +99,11 @@ def plugin_class(kind: str, name: str) -> Any:
     except BaseException as err:  # any failure, sys.exit() on import included: report it
         status, reason = _describe_failure(err)
         raise PluginLoadError(f"{kind} '{name}' is {status}: {reason}", status=status) from None
-    _check_kind(kind, name, obj)
+    check_buildable(kind, name, obj)
     return obj
 
 
-def _check_kind(kind: str, name: str, obj: Any) -> None:
+def check_buildable(kind: str, name: str, obj: Any) -> None:
     """A class of the right base that can be built: no abstract method left, settings that
     validate with their defaults. Anything else is ``broken``, with the reason."""
     base = _base_class(kind)

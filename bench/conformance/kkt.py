@@ -11,6 +11,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import nnls
 
+from bench.problem import Problem
+
 
 @dataclass(frozen=True)
 class KKTReport:
@@ -22,7 +24,8 @@ class KKTReport:
         return self.primal <= primal_tol and self.stationarity <= dual_tol
 
 
-def kkt_report(problem, x: np.ndarray, y: np.ndarray, active_tol: float = 1e-3) -> KKTReport:
+def kkt_report(problem: Problem, x: np.ndarray, y: np.ndarray,
+               active_tol: float = 1e-3) -> KKTReport:
     """An epsilon-KKT check: multipliers >= 0 on constraints within ``active_tol`` of active.
 
     Interior-point solutions keep active constraints slightly inside (g ~ -1e-4 with a small

@@ -1,0 +1,336 @@
+"""The checks every problem must pass: one definition, two backends that agree, a V of the
+documented form, transcriptions that are the same NLP, clear errors on bad input."""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.conformance.core import Skip, check
+from bench.errors import ShapeError
+from bench.problem import Problem
+
+TOL = 1e-9  # CasADi against torch in float64, and one transcription against the other
+
+
+@dataclass
+class ProblemSubject:
+    """A problem under test: how to build it (with other settings too) and how hard to try."""
+
+    name: str
+    make: Callable[[Mapping[str, Any] | None], Problem]
+    registered: bool = True
+    draws: int = 3  # seeded random draws in the checks that sample candidates
+
+    @cached_property
+    def problem(self) -> Problem:
+        return self.make(None)
+
+
+def candidates(problem: Problem, rng: np.random.Generator, m: int,
+               spread: float = 1.0) -> np.ndarray:
+    """Random points in (and, with spread > 1, around) the box bounds."""
+    lower, upper = problem.bounds()
+    mid, half = (lower + upper) / 2, (upper - lower) / 2 * spread
+    return rng.uniform(mid - half, mid + half, size=(m, problem.n))
+
+
+def _close(actual: Any, expected: Any, what: str, tol: float = TOL) -> None:
+    actual, expected = np.asarray(actual, float), np.asarray(expected, float)
+    assert actual.shape == expected.shape, f"{what}: shape {actual.shape} != {expected.shape}"
+    gap = np.abs(actual - expected)
+    bound = tol + tol * np.abs(expected)
+    bad = ~(gap <= bound)
+    if bad.any():
+        i = np.unravel_index(int(np.argmax(np.where(bad, gap, -1))), gap.shape)
+        raise AssertionError(f"{what}: {int(bad.sum())} of {gap.size} entries differ by more "
+                             f"than {tol:g} (relative); the worst at {tuple(map(int, i))}: "
+                             f"{actual[i]!r} against {expected[i]!r}")
+
+
+def _is_ocp(problem: Problem) -> bool:
+    from bench.ocp import OptimalControlProblem
+
+    return isinstance(problem, OptimalControlProblem)
+
+
+@check("problem")
+def check_dimensions(subject: ProblemSubject) -> None:
+    """x's layout, the bounds, y and the constraint groups agree with the NLP's sizes."""
+    problem = subject.problem
+    layout = problem.x_layout()
+    starts = list(np.cumsum([0] + [b.size for b in layout])[:-1])
+    assert [b.start for b in layout] == starts, f"x_layout blocks are not contiguous: " \
+        f"starts {[b.start for b in layout]}, expected {starts}"
+    for b in layout:
+        assert int(np.prod(b.shape)) == b.size, f"block {b.name}: shape {b.shape} has " \
+            f"{int(np.prod(b.shape))} entries, size says {b.size}"
+    lower, upper = problem.bounds()
+    assert lower.shape == upper.shape == (problem.n,), f"bounds have shapes {lower.shape}, " \
+        f"{upper.shape}; expected ({problem.n},)"
+    assert np.all(np.isfinite(lower)) and np.all(np.isfinite(upper)), \
+        "box bounds must be finite (uniform sampling and the generators' scaling need them)"
+    assert np.all(lower < upper), f"lower < upper fails at {np.flatnonzero(lower >= upper)}"
+    assert problem.k == len(problem.param_space()) >= 0
+    nlp = problem.symbolic()
+    assert nlp.w.shape == (problem.n, 1), f"symbolic x is {nlp.w.shape}, n = {problem.n}"
+    assert nlp.y.shape == (problem.k, 1), f"symbolic y is {nlp.y.shape}, k = {problem.k}"
+    assert nlp.ineq.shape[0] == problem.n_ineq, f"expressions() gives {nlp.ineq.shape[0]} " \
+        f"inequalities, constraint_groups() count {problem.n_ineq}"
+    assert nlp.eq.shape[0] == problem.n_eq, f"expressions() gives {nlp.eq.shape[0]} " \
+        f"equalities, constraint_groups() count {problem.n_eq}"
+    relax_g, relax_h = problem.relaxations()
+    assert relax_g.shape == (problem.n_ineq,) and relax_h.shape == (problem.n_eq,)
+
+
+@check("problem")
+def check_sampler(subject: ProblemSubject) -> None:
+    """sample_params is seeded, has shape (m, k), is finite and stays in param_space."""
+    problem = subject.problem
+    a = problem.sample_params(np.random.default_rng(7), 12)
+    b = problem.sample_params(np.random.default_rng(7), 12)
+    c = problem.sample_params(np.random.default_rng(8), 12)
+    assert a.shape == (12, problem.k), f"sample_params(rng, 12) has shape {a.shape}"
+    assert np.all(np.isfinite(a)), "sample_params drew non-finite values"
+    assert np.array_equal(a, b), "the same seed drew different parameters"
+    assert problem.k == 0 or not np.array_equal(a, c), "different seeds drew the same y"
+    for j, spec in enumerate(problem.param_space()):
+        outside = (a[:, j] < spec.low) | (a[:, j] > spec.high)
+        assert not outside.any(), f"y[{j}] ({spec.name}) leaves [{spec.low}, {spec.high}]: " \
+            f"{a[outside, j][:3]}"
+
+
+@check("problem")
+def check_casadi_matches_torch(subject: ProblemSubject) -> None:
+    """J, g, h and V agree between CasADi and batched torch (float64) to 1e-9."""
+    problem = subject.problem
+    f = problem.symbolic().functions
+    for seed in range(subject.draws):
+        rng = np.random.default_rng(100 + seed)
+        y = problem.sample_params(rng, 3)
+        x = candidates(problem, rng, 3, spread=(0.5, 1.0, 1.5)[seed % 3])
+        objective, ineq, eq = problem.evaluate(x, y)
+        violation = problem.violation(x, y)
+        for i in range(len(x)):
+            where = f"seed {seed}, candidate {i}"
+            _close(objective[i], float(f["objective"](x[i], y[i])), f"J ({where})")
+            _close(ineq[i], np.asarray(f["ineq"](x[i], y[i])).ravel(), f"g ({where})")
+            _close(eq[i], np.asarray(f["eq"](x[i], y[i])).ravel(), f"h ({where})")
+            _close(violation[i], problem.violation_casadi(x[i], y[i]), f"V ({where})")
+
+
+@check("problem")
+def check_violation_formula(subject: ProblemSubject) -> None:
+    """V = sum max(0, g - r) + sum max(0, |h| - r), V >= 0, and its families add up to V."""
+    problem = subject.problem
+    rng = np.random.default_rng(3)
+    y = problem.sample_params(rng, 6)
+    x = candidates(problem, rng, 6, spread=1.5)
+    _, ineq, eq = problem.evaluate(x, y)
+    relax_g, relax_h = problem.relaxations()
+    expected = (np.maximum(ineq - relax_g, 0).sum(1)
+                + np.maximum(np.abs(eq) - relax_h, 0).sum(1))
+    violation = problem.violation(x, y)
+    _close(violation, expected, "V against its formula", tol=1e-12)
+    assert np.all(violation >= 0), "V is negative"
+    by_family = problem.violation_by_family(x, y)
+    assert list(by_family) == problem.constraint_families()
+    _close(sum(by_family.values()), violation, "the families' V against V")
+    x[0, -1] = np.nan
+    by_family = problem.violation_by_family(x, y)
+    assert all(np.isinf(v[0]) for v in by_family.values()), \
+        "a non-finite candidate must be +inf in every family"
+
+
+@check("problem")
+def check_gradient(subject: ProblemSubject) -> None:
+    """torch's gradient of V matches finite differences (away from the kinks of max)."""
+    import torch
+
+    problem = subject.problem
+    rng = np.random.default_rng(1)
+    y = torch.tensor(problem.sample_params(rng, 2))
+    x = torch.tensor(candidates(problem, rng, 2, spread=0.8))
+    relax_g, relax_h = (torch.tensor(r) for r in problem.relaxations())
+    gaps = [(problem.inequalities(x, y) - relax_g).abs().flatten(),
+            (problem.equalities(x, y).abs() - relax_h).abs().flatten(),
+            problem.equalities(x, y).abs().flatten()]
+    gap = torch.cat(gaps).min() if sum(g.numel() for g in gaps) else torch.tensor(1.0)
+    if gap <= 1e-4:
+        raise Skip("the random test points lie on a kink of max(0, .)")
+    x.requires_grad_(True)
+    ok = torch.autograd.gradcheck(lambda z: problem.violation(z, y), (x,), eps=1e-6,
+                                  atol=1e-5, rtol=1e-4, fast_mode=True, raise_exception=False)
+    assert ok, "torch's gradient of V disagrees with finite differences"
+
+
+@check("problem")
+def check_float32(subject: ProblemSubject) -> None:
+    """V in float32 stays float32 and matches float64 to 1e-3 (relative)."""
+    import torch
+
+    problem = subject.problem
+    rng = np.random.default_rng(2)
+    y = problem.sample_params(rng, 8)
+    x = candidates(problem, rng, 8)
+    v64 = problem.violation(torch.tensor(x), torch.tensor(y))
+    v32 = problem.violation(torch.tensor(x, dtype=torch.float32),
+                            torch.tensor(y, dtype=torch.float32))
+    assert v32.dtype == torch.float32, f"float32 in gave {v32.dtype} out"
+    _close(v32.numpy(), v64.numpy(), "V in float32 against float64", tol=1e-3)
+
+
+@check("problem")
+def check_non_finite(subject: ProblemSubject) -> None:
+    """A candidate with NaN or inf has V = +inf and is infeasible, in torch and CasADi."""
+    problem = subject.problem
+    rng = np.random.default_rng(3)
+    y = problem.sample_params(rng, 3)
+    x = candidates(problem, rng, 3)
+    x[0, problem.n // 2] = np.nan
+    x[1, 0] = np.inf
+    v = problem.violation(x, y)
+    assert v[0] == math.inf and v[1] == math.inf, f"V of NaN / inf candidates: {v[:2]}"
+    assert np.isfinite(v[2]), f"V of a finite candidate is {v[2]}"
+    assert not problem.is_feasible(x, y)[:2].any()
+    assert problem.violation_casadi(x[0], y[0]) == math.inf
+
+
+@check("problem")
+def check_shapes(subject: ProblemSubject) -> None:
+    """Wrong shapes raise ShapeError naming the expected shape; one y broadcasts."""
+    problem = subject.problem
+    rng = np.random.default_rng(4)
+    y = problem.sample_params(rng, 2)
+    x = candidates(problem, rng, 2)
+    for bad_x, bad_y, what in ((x[:, :-1], y, "x one entry short"),
+                               (x, y[:, :-1] if problem.k else np.ones((2, 1)), "y wrong k"),
+                               (x, np.vstack([y, y]), "y of another batch")):
+        try:
+            problem.violation(bad_x, bad_y)
+        except ShapeError:
+            continue
+        raise AssertionError(f"violation() accepted {what}")
+    try:
+        problem.violation_casadi(x[0, :-1], y[0])
+    except ShapeError:
+        pass
+    else:
+        raise AssertionError("violation_casadi() accepted x one entry short")
+    _close(problem.violation(x, y[0]), problem.violation(x, np.vstack([y[0], y[0]])),
+           "V with one y against the same y repeated")
+
+
+@check("problem")
+def check_transcriptions(subject: ProblemSubject) -> None:
+    """Each transcription maps x to w and back; a lifted one has the same J (the problem's own
+    objective), the same g, every equality h and zero defects at the lifted start."""
+    problem = subject.problem
+    rng = np.random.default_rng(5)
+    y = problem.sample_params(rng, 2)
+    x = candidates(problem, rng, 2)
+    objective, ineq, eq = problem.evaluate(x, y)
+    for transcription in ("single_shooting", "multiple_shooting"):
+        nlp = problem.nlp(transcription)
+        f = nlp.functions
+        for i in range(len(x)):
+            w = nlp.lift(x[i], y[i])
+            where = f"{transcription}, candidate {i}"
+            assert w.shape == (nlp.w.shape[0],), f"{where}: lift gave {w.shape}"
+            assert nlp.lower.shape == nlp.upper.shape == w.shape, f"{where}: bounds' shapes"
+            assert nlp.lifted == (w.size > problem.n), f"{where}: lifted says {nlp.lifted}"
+            _close(nlp.project(w), x[i], f"{where}: project(lift(x))", tol=0)
+            _close(float(f["objective"](w, y[i])), objective[i],
+                   f"{where}: the NLP's J against the problem's objective")
+            _close(np.asarray(f["ineq"](w, y[i])).ravel(), ineq[i], f"{where}: g")
+            h = np.asarray(f["eq"](w, y[i])).ravel()
+            own = getattr(nlp, "n_problem_eq", h.size)
+            assert own == problem.n_eq, f"{where}: the NLP keeps {own} of the problem's " \
+                f"{problem.n_eq} equalities"
+            _close(h[:own], eq[i], f"{where}: the problem's equalities h")
+            defects = np.abs(h[own:]).max(initial=0.0)
+            assert defects < 1e-9 * max(1.0, np.abs(w).max()), \
+                f"{where}: the lifted start has dynamics defects up to {defects:.3g}"
+
+
+@check("problem")
+def check_rollout(subject: ProblemSubject) -> None:
+    """An optimal-control problem's rollout: shape (B, N+1, nx), the start s0(y), and the
+    batched torch path equal to the component-wise one and to CasADi, for both integrators."""
+    import torch
+
+    from bench.ocp import OptimalControlProblem
+
+    if not _is_ocp(subject.problem):
+        raise Skip("not an optimal-control problem")
+    for integrator in ("rk4", "euler"):
+        problem = subject.make({"integrator": integrator})
+        assert isinstance(problem, OptimalControlProblem)
+        rng = np.random.default_rng(11)
+        y = problem.sample_params(rng, 3)
+        x = candidates(problem, rng, 3)
+        states = problem.rollout(x, y)
+        assert states.shape == (3, problem.horizon + 1, problem.nx), \
+            f"rollout has shape {states.shape}"
+        xt, yt = torch.tensor(x), torch.tensor(y)
+        fast = problem._evaluate_torch(xt, yt)
+        slow = Problem._evaluate_torch(problem, xt, yt)
+        for a, b, what in zip(fast, slow, ("J", "g", "h"), strict=True):
+            _close(a.numpy(), b.numpy(), f"{integrator}: batched {what} against "
+                   "component-wise", tol=1e-11)
+        lifted = problem.nlp("multiple_shooting")
+        for i in range(len(x)):
+            _close(lifted.lift(x[i], y[i])[problem.n:], states[i, 1:].reshape(-1),
+                   f"{integrator}: CasADi's rollout against torch's", tol=1e-10)
+
+
+@check("problem")
+def check_describe(subject: ProblemSubject) -> None:
+    """describe() has the documented keys, agrees with n and k and is plain JSON."""
+    problem = subject.problem
+    info = problem.describe()
+    missing = {"name", "description", "n", "k", "x_layout", "params", "constraints",
+               "integrator", "horizon", "bounds", "formulas", "settings"} - set(info)
+    assert not missing, f"describe() lacks {sorted(missing)}"
+    assert info["n"] == problem.n and info["k"] == problem.k
+    assert sum(b["size"] for b in info["x_layout"]) == problem.n
+    json.dumps(info)
+    if _is_ocp(problem):
+        for names, units in (("states", "state_units"), ("controls", "control_units")):
+            assert len(info[units]) == len(info[names]), \
+                f"{len(info[units])} {units} for {len(info[names])} {names}"
+
+
+@check("problem")
+def check_registered(subject: ProblemSubject) -> None:
+    """It is registered under its own name and has a one-line description."""
+    if not subject.registered:
+        raise Skip("checked from its class, not through an entry point")
+    problem = subject.problem
+    assert problem.name == subject.name, f"registered as '{subject.name}', name says " \
+        f"'{problem.name}'"
+    assert problem.description, "no description for bench list"
+
+
+@check("problem")
+def check_plot(subject: ProblemSubject) -> None:
+    """plot_trajectories draws a candidate of the problem (states and controls against time
+    for an optimal-control problem) into a PNG."""
+    from bench.reporting.plot import plot_trajectories
+
+    problem = subject.problem
+    rng = np.random.default_rng(12)
+    y = problem.sample_params(rng, 1)[0]
+    x = candidates(problem, rng, 1)[0]
+    with tempfile.TemporaryDirectory() as folder:
+        path = plot_trajectories(problem, y, [("sample", x)], Path(folder) / "check.png")
+        data = path.read_bytes()
+    assert data[:4] == b"\x89PNG", "plot_trajectories did not write a PNG"
