@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bench.conformance.kkt import kkt_report
 from bench.running import registry
 from tests.conftest import seeded_instance
-from bench.conformance.kkt import kkt_report
 
 PROBLEMS = ("tabletop", "twocar")
 # Seeded instances; from uniform starts about 60% of tabletop instances converge (the paper's

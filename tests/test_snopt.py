@@ -15,10 +15,10 @@ import textwrap
 import numpy as np
 import pytest
 
+from bench.conformance.kkt import kkt_report
 from bench.running import registry
 from refiners.snopt import NOT_INSTALLED, SnoptRefiner, message_of, status_of
 from tests.conftest import REPO, seeded_instance
-from bench.conformance.kkt import kkt_report
 
 SKIP_REASON = SnoptRefiner.skip()
 needs_pydrake = pytest.mark.skipif(SKIP_REASON is not None, reason=f"snopt: {SKIP_REASON}")
