@@ -116,9 +116,12 @@ class ConstraintGroup(BaseModel):
 
 @dataclass(frozen=True)
 class Scene:
-    """What a plot of one instance draws: obstacles and goals as discs, the moving bodies.
+    """What a planar plot of one instance draws: obstacles and goals as discs, the moving
+    bodies' paths.
 
-    ``bodies`` gives, for each body, the state indices of its (x, y) position.
+    ``bodies`` gives, for each body, the state indices of its (horizontal, vertical)
+    coordinates; ``labels`` the two axes' labels (default: those states' names and units);
+    ``note`` a few words under the title (e.g. that the picture is a projection).
     """
 
     bodies: list[tuple[int, int]]
@@ -126,6 +129,8 @@ class Scene:
     obstacles: list[tuple[float, float, float]] = field(default_factory=list)
     goals: list[tuple[float, float, float]] = field(default_factory=list)
     limits: tuple[float, float, float, float] | None = None
+    labels: tuple[str, str] | None = None
+    note: str = ""
 
 
 class Problem(abc.ABC):
