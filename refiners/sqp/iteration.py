@@ -3,6 +3,7 @@ KKT residuals and the Armijo line search."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -65,18 +66,38 @@ def _clip(m: Model, w: np.ndarray) -> np.ndarray:
 
 
 def _line_search(m: Model, pt: Point, d: np.ndarray, nu: tuple[float, float],
-                 y: np.ndarray, s: SqpSettings) -> tuple[float, np.ndarray, bool]:
+                 y: np.ndarray, s: SqpSettings,
+                 correct: Callable[[np.ndarray, np.ndarray], np.ndarray | None] | None = None,
+                 ) -> tuple[float, np.ndarray, bool]:
     """Armijo on phi = f + nu_h |h|_1 + nu_g |g+|_1: phi(w + a d) <= phi(w) + armijo a D,
-    D the change of the linear model, grad f'd + viol_lin(d) - viol(w) (weighted)."""
+    D the change of the linear model, grad f'd + viol_lin(d) - viol(w) (weighted).
+
+    When the full step fails and ``correct`` is given, a second-order correction is tried
+    first: ``correct(g(w + d), h(w + d))`` is the step of the same QP with its constraints
+    shifted by what the linearisation missed at w + d (Nocedal and Wright, Sec. 18.3), and
+    w + that step is taken if it passes the same test. Without it the l1 merit function
+    rejects full steps near a solution of a problem with curved equalities (the Maratos
+    effect: on the cart-pole, SQP zig-zagged between alpha = 1 and 1/8 for hundreds of
+    iterations).
+    """
     viol0 = _violation(pt.g, pt.h, nu)
     slope = min(float(pt.grad @ d) + _linear_violation(m, pt, d, nu) - viol0, 0.0)
     phi0 = pt.f + viol0
     alpha = 1.0
-    for _ in range(s.max_backtracks):
+    for attempt in range(s.max_backtracks):
         trial = _clip(m, pt.w + alpha * d)
         f, g, h = m.values(trial, y)
         phi = float(f[0]) + _violation(g, h, nu)
         if np.isfinite(phi) and phi <= phi0 + s.armijo * alpha * slope:
             return alpha, trial, True
+        if attempt == 0 and correct is not None and np.all(np.isfinite(g)) \
+                and np.all(np.isfinite(h)):
+            corrected = correct(g, h)
+            if corrected is not None:
+                second = _clip(m, pt.w + corrected)
+                f2, g2, h2 = m.values(second, y)
+                phi2 = float(f2[0]) + _violation(g2, h2, nu)
+                if np.isfinite(phi2) and phi2 <= phi0 + s.armijo * slope:
+                    return 1.0, second, True
         alpha *= s.backtrack
     return alpha, _clip(m, pt.w + alpha * d), False

@@ -3,8 +3,10 @@ proximal term and the termination tests."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +39,7 @@ class Built:
     qp: OsqpQp | CvxpyQp
     elastic: OsqpQp | CvxpyQp
     inertia: InertiaCorrection
+    augment: float = 0.0  # the last rho of rho A_W'A_W that made H positive definite
 
 
 @dataclass
@@ -99,20 +102,42 @@ class SqpRefiner(Refiner):
 
     def convex_hessian(self, built: Built, pt: Point, y: np.ndarray, lam: np.ndarray,
                        residual: float) -> np.ndarray:
-        """triu(H + rho A_W'A_W) made positive definite: inertia-corrected or Gershgorin."""
+        """triu(H + rho A_W'A_W) made positive definite: inertia-corrected or Gershgorin.
+
+        Near a KKT point (residual below exact_below) the equality rows' rho climbs a ladder
+        (x augment_growth, from a tenth of the last one that worked, up to augment_max) until
+        H + rho A_W'A_W is positive definite with no shift; only if none is, a shift delta I
+        is added at the ladder's foot. A large enough rho exists whenever the reduced Hessian
+        is positive definite (Finsler's lemma) and leaves the QP's solution unchanged, while a shift
+        damps every step: on the cart-pole a fixed rho = 100 needed delta = 1 to 6 at the
+        optimum, where the objective's own curvature is 2 dt = 0.1, so the steps shrank ~30x
+        and SQP crept for ~900 iterations; with the ladder it takes ~10.
+        """
         m, s = built.model, self.settings
         weights = np.zeros(m.A.shape[0])
-        inertia = residual < s.exact_below
-        if inertia:
-            active = np.abs(lam) > 1e-8
-            active[:m.n_eq] = True
-            weights[active] = s.augment
+        if residual >= s.exact_below:
+            return convexify(m.P, m.hess(pt.w, y, lam[:m.n_con], weights)[0], s.hessian_floor)
+        # Predicted-active inequality rows keep the smallest rho: a row that leaves the
+        # active set in this QP would be held back by a large one.
+        weights[np.flatnonzero(np.abs(lam) > 1e-8)] = s.augment
+        foot = max(s.augment, built.augment / s.augment_growth)
+        rho = foot
+        while True:
+            weights[:m.n_eq] = rho
+            exact = m.hess(pt.w, y, lam[:m.n_con], weights)[0]
+            trial = exact.copy()
+            trial[m.diag] += s.hessian_floor
+            if built.inertia.positive_definite(trial):
+                built.augment, built.inertia.last = rho, 0.0
+                return trial
+            if rho >= s.augment_max or s.augment_growth == 1.0:
+                break
+            rho = min(rho * s.augment_growth, s.augment_max)
+        weights[:m.n_eq] = foot
         exact = m.hess(pt.w, y, lam[:m.n_con], weights)[0]
-        if inertia:
-            out = built.inertia(exact, s.hessian_floor)
-            if out is not None:
-                return out
-        return convexify(m.P, exact, s.hessian_floor)
+        built.augment = foot
+        out = built.inertia(exact, s.hessian_floor)
+        return out if out is not None else convexify(m.P, exact, s.hessian_floor)
 
     def step(self, built: Built, pt: Point, qp: Qp, st: State) -> tuple[QpResult, bool]:
         """Solve the QP; if its linearisation is inconsistent (or its multipliers exceed
@@ -132,6 +157,24 @@ class SqpRefiner(Refiner):
             st.nu_e = min(10.0 * st.nu_e, s.penalty_max)
         return res, True
 
+    def correction(self, built: Built, pt: Point, qp: Qp, res: QpResult,
+                   st: State) -> Callable[[np.ndarray, np.ndarray], np.ndarray | None]:
+        """The second-order correction of step d: the same QP (H, grad f, A) with the
+        constraints' values replaced by c(w + d) - A d, which the line search calls when the
+        full step fails (see :func:`refiners.sqp.iteration._line_search`)."""
+        m = built.model
+
+        def correct(g_trial: np.ndarray, h_trial: np.ndarray) -> np.ndarray | None:
+            ad = m.jac.mv(pt.Ax, res.d)
+            lower, upper = qp.lower.copy(), qp.upper.copy()
+            lower[:m.n_eq] = upper[:m.n_eq] = ad[:m.n_eq] - h_trial
+            upper[m.n_eq:m.n_con] = ad[m.n_eq:m.n_con] - g_trial
+            shifted = dataclasses.replace(qp, lower=lower, upper=upper, warm=(res.d, res.lam))
+            out = built.qp.solve(shifted)
+            st.qp_iterations += out.iterations
+            return out.d if out.status == "solved" else None
+        return correct
+
     def start(self, problem: Problem, built: Built, y: np.ndarray,
               x0: np.ndarray) -> State:
         """w = lift(clip(x0), y), no multipliers; the QP solvers back to their defaults."""
@@ -139,6 +182,7 @@ class SqpRefiner(Refiner):
         built.qp.reset()
         built.elastic.reset()
         built.inertia.last = 0.0
+        built.augment = s.augment
         return State(w=_clip(m, m.lift(problem.clip(x0), y)), lam=np.zeros(m.A.shape[0]),
                       d=np.zeros(m.n), nu=1.0, nu_e=s.elastic_penalty, mu=s.prox_init,
                       eps_cap=s.qp_eps_max,
@@ -194,7 +238,9 @@ class SqpRefiner(Refiner):
             lam_max = 1.1 * np.abs(res.lam[rows]).max(initial=0.0)
             st.nu = max(lam_max, 0.5 * (st.nu + lam_max))
             nu = (st.nu, max(st.nu, st.nu_e) if relaxed else st.nu)
-            alpha, st.w, ok = _line_search(m, pt, res.d, nu, y, s)
+            correct = (self.correction(built, pt, qp, res, st)
+                       if s.second_order_correction and not relaxed else None)
+            alpha, st.w, ok = _line_search(m, pt, res.d, nu, y, s, correct)
             if LOG.isEnabledFor(logging.DEBUG):
                 LOG.debug("it %d f %.6g %s nu %.1e,%.1e mu %.0e eps %.0e qp %s/%d%s alpha %.1e",
                           it, pt.f, note, *nu, st.mu, eps, res.status, res.iterations,
@@ -206,5 +252,6 @@ class SqpRefiner(Refiner):
             st.eps_cap = s.qp_eps_max if alpha == 1.0 else max(eps / 10, s.qp_eps_min)
             st.mu = min(st.mu * 10, s.prox_max) if alpha < 0.5 else st.mu
             st.mu = max(st.mu / 10, s.prox_min) if alpha == 1.0 else st.mu
-            st.prev, st.lam, st.d = pt, res.lam, (1.0 - alpha) * res.d
+            st.prev, st.d = pt, (1.0 - alpha) * res.d
+            st.lam = st.lam + alpha * (res.lam - st.lam)
         raise AssertionError("unreachable")

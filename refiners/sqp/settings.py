@@ -26,9 +26,15 @@ class SqpSettings(RefinerSettings):
     inertia_decrease: float = Field(1 / 3, gt=0.0, le=1.0, description="After delta = 0 "
                                     "fails, the first shift tried is this x the last one.")
     inertia_min: float = Field(1e-4, gt=0.0, description="Smallest non-zero shift tried.")
-    augment: float = Field(100.0, ge=0.0, description="rho of rho A_W'A_W, A_W the equality "
-                           "and predicted-active rows: leaves the QP's solution unchanged but "
-                           "makes H convex where only the reduced Hessian is.")
+    augment: float = Field(100.0, ge=0.0, description="Smallest rho of rho A_W'A_W, A_W the "
+                           "equality and predicted-active rows: leaves the QP's solution "
+                           "unchanged but makes H convex where only the reduced Hessian is.")
+    augment_growth: float = Field(10.0, ge=1.0, description="rho grows by this factor until "
+                                  "H + rho A_W'A_W is positive definite (1: rho fixed at "
+                                  "augment, the shift delta does the rest).")
+    augment_max: float = Field(1e6, gt=0.0, description="Largest rho tried before a shift "
+                               "delta I is added instead (a larger rho makes the QP "
+                               "ill-conditioned for OSQP).")
     qp_backend: Literal["osqp", "cvxpy"] = Field(
         "osqp", description="QP solver: OSQP's own API (set up once, updated in place), or the "
         "same QP through cvxpy with OSQP underneath (rebuilt per QP; for cross-checking).")
@@ -49,6 +55,10 @@ class SqpSettings(RefinerSettings):
                                    "elastic QP; x10 while it makes no linearised progress.")
     penalty_max: float = Field(1e6, gt=0.0, description="Largest nu_e; multipliers above it "
                                "mark a nearly inconsistent QP, solved elastically instead.")
+    second_order_correction: bool = Field(
+        True, description="When a full step fails the merit test, try the second-order "
+        "correction (the QP again with the constraints shifted by their values at w + d) "
+        "before backtracking: full steps near a solution despite curved equalities.")
     armijo: float = Field(1e-4, gt=0.0, lt=0.5, description="Sufficient-decrease constant.")
     backtrack: float = Field(0.5, gt=0.0, lt=1.0, description="Step shrink per backtrack.")
     max_backtracks: int = Field(20, ge=1, description="Backtracks before a step counts failed.")
