@@ -325,9 +325,7 @@ class Problem(abc.ABC):
         as_numpy = isinstance(x, np.ndarray)
         xt, yt = self._check_batch(x, y)
         _, ineq, eq = self._evaluate_torch(xt, yt)
-        relax_ineq, relax_eq = self._torch_relaxations(xt)
-        value = (torch.relu(ineq - relax_ineq).sum(dim=1)
-                 + torch.relu(eq.abs() - relax_eq).sum(dim=1))
+        value = self.violation_of(ineq, eq)
         finite = torch.isfinite(xt).all(dim=1) & torch.isfinite(yt).all(dim=1)
         value = torch.where(finite & ~torch.isnan(value), value, torch.full_like(value, math.inf))
         return value.detach().numpy() if as_numpy else value
@@ -335,6 +333,16 @@ class Problem(abc.ABC):
     def is_feasible(self, x: Any, y: Any) -> Any:
         """V(x, y) < feasibility_tol, shape (B,)."""
         return self.violation(x, y) < self.settings.feasibility_tol
+
+    def violation_of(self, ineq: Any, eq: Any, margin: float = 0.0) -> Any:
+        """V from g (B, l) and h (B, m) already evaluated (torch, no checks): the formula of
+        :meth:`violation`, for callers that evaluate g and h themselves (a compiled V, say).
+        ``margin`` > 0 aims inside each relaxed bound: every r becomes r - margin."""
+        import torch
+
+        relax_ineq, relax_eq = self._torch_relaxations(ineq)
+        return (torch.relu(ineq - relax_ineq + margin).sum(dim=1)
+                + torch.relu(eq.abs() - relax_eq + margin).sum(dim=1))
 
     def relaxations(self) -> tuple[np.ndarray, np.ndarray]:
         """The relaxation r of every row of g (l,) and of h (m,) in V, from the groups."""

@@ -225,5 +225,5 @@ class Quadrotor(OptimalControlProblem):
 
     def terminal_constraint_info(self) -> list[tuple[str, ...]]:
         st = self.settings
-        return [ConstraintInfo("goal", f"|p_N - ({st.goal_x:g} + d, d, d)|^2 - {st.goal_radius:g}^2 <= 0",
-                               "goal", st.goal_relax)]
+        formula = f"|p_N - ({st.goal_x:g} + d, d, d)|^2 - {st.goal_radius:g}^2 <= 0"
+        return [ConstraintInfo("goal", formula, "goal", st.goal_relax)]
