@@ -40,6 +40,7 @@ class Built:
     elastic: OsqpQp | CvxpyQp
     inertia: InertiaCorrection
     augment: float = 0.0  # the last rho of rho A_W'A_W that made H positive definite
+    shifts: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])  # foot, top
 
 
 @dataclass
@@ -104,39 +105,55 @@ class SqpRefiner(Refiner):
                        residual: float) -> np.ndarray:
         """triu(H + rho A_W'A_W) made positive definite: inertia-corrected or Gershgorin.
 
-        Near a KKT point (residual below exact_below) the equality rows' rho climbs a ladder
-        (x augment_growth, from a tenth of the last one that worked, up to augment_max) until
-        H + rho A_W'A_W is positive definite with no shift; only if none is, a shift delta I
-        is added at the ladder's foot. A large enough rho exists whenever the reduced Hessian
-        is positive definite (Finsler's lemma) and leaves the QP's solution unchanged, while a shift
-        damps every step: on the cart-pole a fixed rho = 100 needed delta = 1 to 6 at the
-        optimum, where the objective's own curvature is 2 dt = 0.1, so the steps shrank ~30x
-        and SQP crept for ~900 iterations; with the ladder it takes ~10.
+        Near a KKT point (residual below exact_below): H + rho A_W'A_W + delta I with rho =
+        augment and the smallest delta the LDL' inertia allows (as IPOPT). When that delta
+        is above shift_tolerance, the shift would damp every step, so the equality rows'
+        rho climbs instead (x augment_growth, from a tenth of the last rung that worked, up
+        to augment_max) until no shift is needed, or the smallest shift at the top is
+        taken. A large enough rho exists whenever the reduced Hessian is positive definite
+        (Finsler's lemma) and leaves the QP's solution unchanged. Measured on the cart-pole
+        (uniform starts, 10 seeded instances): rho = 100 needed delta = 1 to 6 where the
+        objective's own curvature is 2 dt = 0.1, the steps shrank ~30x and 0/10 solves
+        converged in 1,000 iterations; climbing to 1e4 (shifting there when it must),
+        10/10. On two-car the shift at rho = 100 is 1e-4 or none, and a rho of 1e4 made
+        OSQP take 5x more iterations, hence the tolerance.
         """
         m, s = built.model, self.settings
         weights = np.zeros(m.A.shape[0])
         if residual >= s.exact_below:
             return convexify(m.P, m.hess(pt.w, y, lam[:m.n_con], weights)[0], s.hessian_floor)
-        # Predicted-active inequality rows keep the smallest rho: a row that leaves the
-        # active set in this QP would be held back by a large one.
+        # Predicted-active inequality rows keep rho = augment: a row that leaves the active
+        # set in this QP would be held back by a larger one.
         weights[np.flatnonzero(np.abs(lam) > 1e-8)] = s.augment
-        foot = max(s.augment, built.augment / s.augment_growth)
-        rho = foot
+        weights[:m.n_eq] = s.augment
+        exact = m.hess(pt.w, y, lam[:m.n_con], weights)[0]
+        # Each level keeps its own last shift: the search starts from a third of it.
+        built.inertia.last = built.shifts[0]
+        out = built.inertia(exact, s.hessian_floor)
+        built.shifts[0] = built.inertia.last
+        if (out is not None and built.inertia.last <= s.shift_tolerance) \
+                or s.augment_max <= s.augment:
+            built.augment = s.augment
+            return out if out is not None else convexify(m.P, exact, s.hessian_floor)
+        rho = min(max(s.augment * s.augment_growth, built.augment / s.augment_growth),
+                  s.augment_max)
         while True:
             weights[:m.n_eq] = rho
             exact = m.hess(pt.w, y, lam[:m.n_con], weights)[0]
             trial = exact.copy()
             trial[m.diag] += s.hessian_floor
             if built.inertia.positive_definite(trial):
-                built.augment, built.inertia.last = rho, 0.0
+                built.augment, built.shifts[1] = rho, 0.0
                 return trial
-            if rho >= s.augment_max or s.augment_growth == 1.0:
+            if rho >= s.augment_max:
                 break
             rho = min(rho * s.augment_growth, s.augment_max)
-        weights[:m.n_eq] = foot
-        exact = m.hess(pt.w, y, lam[:m.n_con], weights)[0]
-        built.augment = foot
-        out = built.inertia(exact, s.hessian_floor)
+        built.augment = rho
+        built.inertia.last = built.shifts[1]
+        top = built.inertia(exact, s.hessian_floor)
+        built.shifts[1] = built.inertia.last
+        if top is not None:
+            return top
         return out if out is not None else convexify(m.P, exact, s.hessian_floor)
 
     def step(self, built: Built, pt: Point, qp: Qp, st: State) -> tuple[QpResult, bool]:
@@ -182,7 +199,7 @@ class SqpRefiner(Refiner):
         built.qp.reset()
         built.elastic.reset()
         built.inertia.last = 0.0
-        built.augment = s.augment
+        built.augment, built.shifts = s.augment, [0.0, 0.0]
         return State(w=_clip(m, m.lift(problem.clip(x0), y)), lam=np.zeros(m.A.shape[0]),
                       d=np.zeros(m.n), nu=1.0, nu_e=s.elastic_penalty, mu=s.prox_init,
                       eps_cap=s.qp_eps_max,

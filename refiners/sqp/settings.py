@@ -29,12 +29,15 @@ class SqpSettings(RefinerSettings):
     augment: float = Field(100.0, ge=0.0, description="Smallest rho of rho A_W'A_W, A_W the "
                            "equality and predicted-active rows: leaves the QP's solution "
                            "unchanged but makes H convex where only the reduced Hessian is.")
-    augment_growth: float = Field(10.0, ge=1.0, description="rho grows by this factor until "
-                                  "H + rho A_W'A_W is positive definite (1: rho fixed at "
-                                  "augment, the shift delta does the rest).")
-    augment_max: float = Field(1e6, gt=0.0, description="Largest rho tried before a shift "
-                               "delta I is added instead (a larger rho makes the QP "
-                               "ill-conditioned for OSQP).")
+    shift_tolerance: float = Field(1e-2, ge=0.0, description="The largest shift delta taken "
+                                   "at rho = augment; a larger one would damp the steps, so "
+                                   "the equality rows' rho climbs instead (see augment_max).")
+    augment_growth: float = Field(10.0, gt=1.0, description="rho's factor per rung of the "
+                                  "climb.")
+    augment_max: float = Field(1e4, gt=0.0, description="Top of rho's climb, where the "
+                               "smallest shift is taken if one is still needed (a larger rho "
+                               "makes the QP ill-conditioned for OSQP; augment_max <= augment: "
+                               "no climb).")
     qp_backend: Literal["osqp", "cvxpy"] = Field(
         "osqp", description="QP solver: OSQP's own API (set up once, updated in place), or the "
         "same QP through cvxpy with OSQP underneath (rebuilt per QP; for cross-checking).")
