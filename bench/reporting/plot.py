@@ -1,12 +1,16 @@
-"""Trajectory pictures (the paper's Fig. 1), the ECDF of V per generator, the profiles, and the
-figures plugins add (:meth:`bench.generator.Generator.figures`, e.g. the diffusion plugin's mu_GT).
+"""Trajectory pictures (the paper's Fig. 1), states and controls against time, the ECDF of V
+per generator, the profiles, and the figures plugins add
+(:meth:`bench.generator.Generator.figures`, e.g. the diffusion plugin's mu_GT).
 
-A problem without a :meth:`~bench.problem.Problem.scene` is drawn as its decision vector
-(each candidate's x over its index) instead of as paths in the plane.
+An optimal-control problem is drawn as its states and controls against time, each axis
+labelled with the problem's names and units, plus its planar scene where it gives one
+(:meth:`~bench.problem.Problem.scene`); any other problem as its decision vector (each
+candidate's x over its index).
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -21,6 +25,8 @@ from bench.running.columns import to_matrix
 if TYPE_CHECKING:
     from bench.reporting.report import RunReport
 
+PANEL = (3.0, 2.1)  # inches per state or control panel
+
 
 def _pyplot() -> Any:
     import matplotlib
@@ -29,6 +35,12 @@ def _pyplot() -> Any:
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _is_ocp(problem: Problem) -> bool:
+    from bench.ocp import OptimalControlProblem
+
+    return isinstance(problem, OptimalControlProblem)
 
 
 def _draw_scene(ax: Any, scene: Scene) -> None:
@@ -40,7 +52,7 @@ def _draw_scene(ax: Any, scene: Scene) -> None:
         ax.add_patch(Circle((gx, gy), max(r, 0.05), color="tab:green", alpha=0.6))
 
 
-def _frame(ax: Any, scene: Scene | None) -> None:
+def _frame(ax: Any, problem: Problem, scene: Scene | None) -> None:
     if scene is None:
         ax.set_xlabel("index in x")
         return
@@ -48,6 +60,15 @@ def _frame(ax: Any, scene: Scene | None) -> None:
         ax.set_xlim(scene.limits[:2])
         ax.set_ylim(scene.limits[2:])
     ax.set_aspect("equal")
+    labels = scene.labels
+    if labels is None and _is_ocp(problem) and scene.bodies:
+        names = problem.state_labels()  # type: ignore[attr-defined]
+        labels = (names[scene.bodies[0][0]], names[scene.bodies[0][1]])
+    if labels:
+        ax.set_xlabel(labels[0])
+        ax.set_ylabel(labels[1])
+    if scene.note:
+        ax.set_title(scene.note, fontsize=8)
 
 
 def _paths(ax: Any, problem: Problem, scene: Scene | None, x: np.ndarray, y: np.ndarray,
@@ -62,28 +83,80 @@ def _paths(ax: Any, problem: Problem, scene: Scene | None, x: np.ndarray, y: np.
             ax.plot(states[:, ix], states[:, iy], **style)
 
 
+def _time_axes(fig: Any, grid: Any, problem: Any, first_row: int, columns: int) -> list[Any]:
+    """One axis per state, then one per control, filling ``grid`` from ``first_row``."""
+    labels = problem.state_labels() + problem.control_labels()
+    axes = []
+    for k, label in enumerate(labels):
+        ax = fig.add_subplot(grid[first_row + k // columns, k % columns])
+        ax.set_ylabel(label, fontsize=8)
+        ax.set_xlabel(problem.time_label(), fontsize=8)
+        ax.tick_params(labelsize=7)
+        axes.append(ax)
+    return axes
+
+
+def _time_series(axes: list[Any], problem: Any, x: np.ndarray, y: np.ndarray,
+                 **style: Any) -> None:
+    """States at the nodes and zero-order-hold controls of each candidate of x (B, n)."""
+    states = problem.rollout(np.atleast_2d(x), y)
+    label = style.pop("label", None)
+    for row, (candidate, path) in enumerate(zip(np.atleast_2d(x), states, strict=True)):
+        times = problem.node_times(candidate)
+        controls = problem.controls(candidate)
+        shown = label if row == 0 else None
+        for c in range(problem.nx):
+            axes[c].plot(times, path[:, c], label=shown, **style)
+        for c in range(problem.nu):
+            held = np.append(controls[:, c], controls[-1, c])
+            axes[problem.nx + c].step(times, held, where="post", label=shown, **style)
+
+
 def plot_trajectories(problem: Problem, y: np.ndarray, candidates: Sequence[tuple[str, np.ndarray]],
                       path: str | Path, title: str = "") -> Path:
-    """Draw the instance y and the rolled-out path of each (label, x); write a PNG atomically."""
+    """Draw the instance y and each (label, x): for an optimal-control problem its states and
+    controls against time (and its paths in the problem's scene, if it gives one); for any
+    other problem x over its index. Writes a PNG atomically."""
     plt = _pyplot()
+    y = np.asarray(y, float)
     scene = problem.scene(y)
-    fig, ax = plt.subplots(figsize=(5, 5))
-    if scene is not None:
-        _draw_scene(ax, scene)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    if not _is_ocp(problem):
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for i, (label, x) in enumerate(candidates):
+            ax.plot(np.arange(problem.n), np.asarray(x, float), "-o", ms=2,
+                    color=colours[i % len(colours)], label=label, alpha=0.9)
+        _frame(ax, problem, None)
+        ax.set_title(title or problem.name)
+        ax.legend(loc="best", fontsize=8)
+        return save_figure_atomic(fig, Path(path))
+    panels = problem.nx + problem.nu  # type: ignore[attr-defined]
+    columns = min(4, panels)
+    rows = math.ceil(panels / columns)
+    scene_rows = 2 if scene is not None else 0
+    fig = plt.figure(figsize=(PANEL[0] * columns, PANEL[1] * (rows + scene_rows) + 0.6),
+                     layout="constrained")
+    grid = fig.add_gridspec(rows + scene_rows, columns)
+    axes = _time_axes(fig, grid, problem, scene_rows, columns)
+    scene_ax = None
+    if scene is not None:
+        scene_ax = fig.add_subplot(grid[:scene_rows, :])
+        _draw_scene(scene_ax, scene)
     for i, (label, x) in enumerate(candidates):
-        x = np.asarray(x, float)[None]
+        x = np.asarray(x, float)
         colour = colours[i % len(colours)]
-        if scene is None:
-            ax.plot(np.arange(problem.n), x[0], "-o", ms=2, color=colour, label=label, alpha=0.9)
-            continue
-        states = problem.rollout(x, np.asarray(y, float))[0]
-        for b, (ix, iy) in enumerate(scene.bodies):
-            ax.plot(states[:, ix], states[:, iy], "-o", ms=2, color=colour,
-                    label=label if b == 0 else None, alpha=0.9)
-    _frame(ax, scene)
-    ax.set_title(title or problem.name)
-    ax.legend(loc="best", fontsize=8)
+        _time_series(axes, problem, x, y, color=colour, lw=1.2, alpha=0.9, label=label)
+        if scene_ax is not None:
+            states = problem.rollout(x[None], y)[0]
+            for b, (ix, iy) in enumerate(scene.bodies):  # type: ignore[union-attr]
+                scene_ax.plot(states[:, ix], states[:, iy], "-o", ms=2, color=colour,
+                              label=label if b == 0 else None, alpha=0.9)
+    if scene_ax is not None:
+        _frame(scene_ax, problem, scene)
+        scene_ax.legend(loc="best", fontsize=8)
+    else:
+        axes[0].legend(loc="best", fontsize=7)
+    fig.suptitle(title or problem.name)
     return save_figure_atomic(fig, Path(path))
 
 
@@ -107,14 +180,18 @@ def plot_run(run_dir: Path, report: RunReport | None = None) -> list[Path]:
     y = to_matrix(table["y"], problem.k)
     first = (columns["model_seed"] == columns["model_seed"][0]) & (columns["instance"] == 0)
     solved = columns["success"] & ~columns["raw"]
-    files = [
-        _trajectories(problem, report.manifest.generators, columns, first, x0, x, y,
-                      folder / "trajectories.png"),
-        _violation_ecdf(report.manifest.generators, columns, report.tol,
-                        folder / "violation_ecdf.png"),
-    ]
-    profiles = plot_profiles(report.rows, report.manifest.generators,
-                             report.manifest.config.refiners or [], folder / "profiles.png")
+    generators = report.manifest.generators
+    files = []
+    if not _is_ocp(problem) or problem.scene(y[np.flatnonzero(first)[0]]) is not None:
+        files.append(_trajectories(problem, generators, columns, first, x0, x, y,
+                                   folder / "trajectories.png"))
+    if _is_ocp(problem):
+        files.append(_states_and_controls(problem, generators, columns, first, x0, x, y,
+                                          folder / "states_controls.png"))
+    files.append(_violation_ecdf(generators, columns, report.tol,
+                                 folder / "violation_ecdf.png"))
+    profiles = plot_profiles(report.rows, generators, report.manifest.config.refiners or [],
+                             folder / "profiles.png")
     if profiles is not None:
         files.append(profiles)
     for path in _plugin_figures(problem, RefinedSolutions(x=x[solved], y=y[solved]), folder):
@@ -157,8 +234,42 @@ def _trajectories(problem: Problem, generators: list[str], columns: dict[str, np
         solved = [i for i in np.flatnonzero(refined) if columns["success"][i]][:5]
         if solved:
             _paths(ax, problem, scene, x[solved], y0, color="tab:orange", lw=1.5)
-        _frame(ax, scene)
+        _frame(ax, problem, scene)
         ax.set_title(f"{name}: samples (blue), refined (orange)", fontsize=9)
+    return save_figure_atomic(fig, path)
+
+
+def _states_and_controls(problem: Any, generators: list[str], columns: dict[str, np.ndarray],
+                         first: np.ndarray, x0: np.ndarray, x: np.ndarray, y: np.ndarray,
+                         path: Path) -> Path:
+    """One column per generator, one row per state and control, against time: up to five of
+    its samples of the first held-out problem (blue) and their successful refinements
+    (orange)."""
+    plt = _pyplot()
+    labels = problem.state_labels() + problem.control_labels()
+    fig, grid = plt.subplots(len(labels), len(generators), squeeze=False, sharex="row",
+                             figsize=(PANEL[0] * len(generators), 1.5 * len(labels) + 0.6),
+                             layout="constrained")
+    for col, name in enumerate(generators):
+        axes = list(grid[:, col])
+        raw = np.flatnonzero(first & (columns["generator"] == name) & columns["raw"])
+        refined = first & (columns["generator"] == name) & ~columns["raw"]
+        axes[0].set_title(name, fontsize=9)
+        for row, (ax, label) in enumerate(zip(axes, labels, strict=True)):
+            ax.tick_params(labelsize=7)
+            if col == 0:
+                ax.set_ylabel(label, fontsize=8)
+            if row == len(labels) - 1:
+                ax.set_xlabel(problem.time_label(), fontsize=8)
+        if raw.size == 0:
+            continue
+        y0 = y[raw[0]]
+        _time_series(axes, problem, x0[raw[:5]], y0, color="tab:blue", alpha=0.5, lw=0.8)
+        solved = [i for i in np.flatnonzero(refined) if columns["success"][i]][:5]
+        if solved:
+            _time_series(axes, problem, x[solved], y0, color="tab:orange", lw=1.2)
+    fig.suptitle(f"{problem.name}: states and controls of the first held-out problem, samples "
+                 "(blue) and refined (orange)", fontsize=9)
     return save_figure_atomic(fig, path)
 
 
