@@ -4,7 +4,8 @@
   imports no built-in plugin and writes none of their names; defaults, presets, comparisons
   and figures belong to the plugins (class attributes and hooks).
 * bench/ is in wings that only import downward: the plugin-facing base modules, then
-  ``bench.running``, ``bench.reporting``, ``bench.cli``; there is no import cycle.
+  ``bench.running``, ``bench.reporting``, ``bench.conformance`` (the shipped checks, which
+  build plugins through the registry and draw plots), ``bench.cli``; there is no import cycle.
 * A refiner reaches an NLP only through ``Problem.nlp(transcription)``; generators and
   refiners do not import each other.
 """
@@ -23,7 +24,7 @@ from tests.conftest import REPO
 
 PLUGIN_PACKAGES = {"problems", "generators", "refiners"}
 BUILTIN_NAMES = ("none", "ipopt", "sqp", "snopt", "uniform", "ddpm", "constrained", "knn",
-                 "guided", "polished", "tabletop", "twocar")
+                 "guided", "polished", "tabletop", "twocar", "cartpole", "quadrotor")
 # Ordinary English words among them: banned as a whole string or quoted inside one, not as a
 # word of a sentence ("uniform starts", "none registered").
 ENGLISH_WORDS = {"none", "uniform", "constrained"}
@@ -32,7 +33,7 @@ ENGLISH_WORDS = {"none", "uniform", "constrained"}
 NOT_PLUGIN_NAMES = {("bench/running/provenance.py", "none")}
 
 # The wings, lowest first; a module imports only from its own wing or a lower one.
-WINGS = ["base", "bench.running", "bench.reporting", "bench.cli"]
+WINGS = ["base", "bench.running", "bench.reporting", "bench.conformance", "bench.cli"]
 # Old paths kept for plugins written against them: only re-exports, imported by nothing in
 # bench/ (they may import a wing, which is why they are listed).
 COMPAT = {"bench.data"}
@@ -230,7 +231,9 @@ def test_builtins_register_through_entry_points():
     pyproject = tomllib.loads((REPO / "pyproject.toml").read_text())
     groups = pyproject["project"]["entry-points"]
     assert groups["bench.problems"] == {"tabletop": "problems.tabletop:Tabletop",
-                                        "twocar": "problems.twocar:TwoCar"}
+                                        "twocar": "problems.twocar:TwoCar",
+                                        "cartpole": "problems.cartpole:CartPole",
+                                        "quadrotor": "problems.quadrotor:Quadrotor"}
     registered = {name for group in groups.values() for name in group}
     assert registered == set(BUILTIN_NAMES)
     assert pyproject["project"]["scripts"]["bench"] == "bench.cli:main"

@@ -1,225 +1,189 @@
-"""Checks every registered problem must pass (parametrised over `bench list`)."""
+"""Every registered problem passes the shipped conformance suite (bench.conformance, what
+`bench check` runs), check by check; plus what the optimal-control API promises beyond it."""
 
 from __future__ import annotations
 
-import math
+import warnings
+from functools import cache
 
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
-from hypothesis import strategies as st
 
-from bench.errors import ShapeError
+from bench.conformance import ReferenceTransfer, check_plugin, checks, run_check
+from bench.conformance.problems import ProblemSubject, candidates
+from bench.errors import ConfigError
 from bench.ocp import OptimalControlProblem
 from bench.running import registry
 
-SEEDS = st.integers(min_value=0, max_value=2**32 - 1)
+PROBLEM_CHECKS = checks("problem")
 
 
-def _candidates(problem, rng: np.random.Generator, m: int, spread: float = 1.0) -> np.ndarray:
-    """Random points in (and, with spread > 1, around) the box bounds."""
-    lower, upper = problem.bounds()
-    mid, half = (lower + upper) / 2, (upper - lower) / 2 * spread
-    return rng.uniform(mid - half, mid + half, size=(m, problem.n))
+@cache
+def _subject(name: str) -> ProblemSubject:
+    """One subject per problem for the whole session (its NLPs are built once)."""
+    cls = registry.plugin_class("problem", name)
+    return ProblemSubject(name=name, make=lambda extra: cls(extra or None), draws=2)
 
 
-def test_dimensions_are_consistent(problem):
-    nlp = problem.symbolic()
-    lower, upper = problem.bounds()
-    assert lower.shape == upper.shape == (problem.n,)
-    assert np.all(lower < upper)
-    assert nlp.w.shape == (problem.n, 1) and nlp.y.shape == (problem.k, 1)
-    assert nlp.ineq.shape[0] == problem.n_ineq
-    assert nlp.eq.shape[0] == problem.n_eq
-    assert [b.start for b in problem.x_layout()] == list(
-        np.cumsum([0] + [b.size for b in problem.x_layout()])[:-1]
-    )
+@pytest.mark.parametrize("check", PROBLEM_CHECKS, ids=lambda c: c.name)
+def test_problem_passes_the_shipped_check(problem_name, check):
+    result = run_check(check, _subject(problem_name))
+    if result.outcome == "skipped":
+        pytest.skip(result.message)
+    assert result.outcome == "passed", f"{check.name}: {result.message}"
 
 
-def test_violation_by_family_adds_up_to_v(problem):
-    """The families the tables split V by cover every constraint once and sum to V; a
-    non-finite candidate is +inf in every family."""
-    rng = np.random.default_rng(3)
-    y = problem.sample_params(rng, 6)
-    x = _candidates(problem, rng, 6, spread=1.5)
-    x[0, -1] = np.nan
-    by_family = problem.violation_by_family(x, y)
-    assert list(by_family) == problem.constraint_families()
-    assert set(problem.constraint_families()) == {g.family for g in problem.constraint_groups()}
-    total = sum(by_family.values())
-    assert np.all(np.isinf(total[0])) and all(np.isinf(v[0]) for v in by_family.values())
-    np.testing.assert_allclose(total[1:], problem.violation(x, y)[1:], rtol=1e-9, atol=1e-12)
+def test_the_reference_problem_passes_every_check_from_its_class():
+    report = check_plugin("problem", ReferenceTransfer)
+    assert report.ok, [(r.check, r.message) for r in report.results if r.outcome != "passed"]
+    assert {r.check for r in report.results if r.outcome == "skipped"} == {"registered"}
 
 
-def test_sampler_is_seeded_and_in_range(problem):
-    a = problem.sample_params(np.random.default_rng(7), 25)
-    b = problem.sample_params(np.random.default_rng(7), 25)
-    c = problem.sample_params(np.random.default_rng(8), 25)
-    assert a.shape == (25, problem.k)
-    np.testing.assert_array_equal(a, b)
-    assert not np.array_equal(a, c)
-    for j, spec in enumerate(problem.param_space()):
-        assert np.all((a[:, j] >= spec.low) & (a[:, j] <= spec.high)), spec.name
+# ---- an equality-constrained toy problem (the suite's reference problem) ---------------------
+@pytest.fixture(scope="module")
+def reference():
+    return ReferenceTransfer()
 
 
-@settings(max_examples=15, deadline=None)
-@given(seed=SEEDS, spread=st.sampled_from([0.5, 1.0, 1.5]))
-def test_casadi_and_torch_agree(problem_name, seed, spread):
-    problem = registry.create_problem(problem_name)
-    rng = np.random.default_rng(seed)
-    y = problem.sample_params(rng, 4)
-    x = _candidates(problem, rng, 4, spread)
-    objective, ineq, eq = problem.evaluate(x, y)
-    violation = problem.violation(x, y)
-    f = problem.symbolic().functions
-    for i in range(len(x)):
-        np.testing.assert_allclose(float(f["objective"](x[i], y[i])), objective[i],
-                                   rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(np.asarray(f["ineq"](x[i], y[i])).ravel(), ineq[i],
-                                   rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(np.asarray(f["eq"](x[i], y[i])).ravel(), eq[i],
-                                   rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(problem.violation_casadi(x[i], y[i]), violation[i],
-                                   rtol=1e-9, atol=1e-9)
+def test_reference_layout_fixed_final_time_and_equalities(reference):
+    """Fixed T: x = (u^1, ..., u^N) only; equalities at nodes 1..N and at the final node."""
+    assert reference.fixed_final_time and reference.n == reference.horizon * reference.nu
+    assert [b.name for b in reference.x_layout()] == ["u"]
+    assert reference.final_time(np.zeros(reference.n)) == 1.0
+    assert reference.n_eq == reference.horizon + 2
+    assert reference.n_ineq == 2 * (reference.horizon + 1)
+    assert "fixed" in reference.describe()["final_time"]
 
 
-def test_violation_is_relaxed_sum_of_inequalities(problem):
+def test_reference_torch_casadi_and_both_transcriptions_agree(reference):
+    """CasADi = torch to 1e-9 for J, g, h and V; multiple shooting keeps every equality and
+    has the same objective as the problem's own."""
     rng = np.random.default_rng(0)
-    y = problem.sample_params(rng, 8)
-    x = _candidates(problem, rng, 8)
-    _, ineq, eq = problem.evaluate(x, y)
-    relax = problem.settings.violation_relax
-    expected = np.maximum(ineq - relax, 0).sum(1) + np.abs(eq).sum(1)
-    np.testing.assert_allclose(problem.violation(x, y), expected, rtol=1e-12)
-
-
-def test_violation_gradcheck_away_from_kinks(problem):
-    rng = np.random.default_rng(1)
-    y = torch.tensor(problem.sample_params(rng, 2))
-    x = torch.tensor(_candidates(problem, rng, 2, spread=0.8))
-    gap = (problem.inequalities(x, y) - problem.settings.violation_relax).abs().min()
-    assert gap > 1e-4, "test points must lie away from the kinks of max(0, .)"
-    x.requires_grad_(True)
-    assert torch.autograd.gradcheck(lambda z: problem.violation(z, y), (x,), eps=1e-6,
-                                    atol=1e-5, rtol=1e-4, fast_mode=True)
-
-
-def test_float32_matches_float64(problem):
-    rng = np.random.default_rng(2)
-    y = problem.sample_params(rng, 16)
-    x = _candidates(problem, rng, 16)
-    v64 = problem.violation(torch.tensor(x), torch.tensor(y))
-    v32 = problem.violation(torch.tensor(x, dtype=torch.float32),
-                            torch.tensor(y, dtype=torch.float32))
-    assert v32.dtype == torch.float32
-    np.testing.assert_allclose(v32.numpy(), v64.numpy(), rtol=1e-3, atol=1e-3)
-
-
-def test_non_finite_sample_is_infeasible_not_a_crash(problem):
-    rng = np.random.default_rng(3)
-    y = problem.sample_params(rng, 3)
-    x = _candidates(problem, rng, 3)
-    x[0, problem.n // 2] = np.nan
-    x[1, 0] = np.inf
-    v = problem.violation(x, y)
-    assert v[0] == math.inf and v[1] == math.inf and np.isfinite(v[2])
-    assert not problem.is_feasible(x, y)[:2].any()
-    assert problem.violation_casadi(x[0], y[0]) == math.inf
-
-
-def test_wrong_shapes_raise_clear_errors(problem):
-    rng = np.random.default_rng(4)
-    y = problem.sample_params(rng, 2)
-    x = _candidates(problem, rng, 2)
-    with pytest.raises(ShapeError, match=rf"x must have shape \(B, {problem.n}\)"):
-        problem.violation(x[:, :-1], y)
-    with pytest.raises(ShapeError, match="y must have shape"):
-        problem.violation(x, y[:, :-1])
-    with pytest.raises(ShapeError, match="y must have shape"):
-        problem.violation(x, np.vstack([y, y]))
-    with pytest.raises(ShapeError):
-        problem.violation_casadi(x[0, :-1], y[0])
-    # one y for the whole batch broadcasts
-    np.testing.assert_allclose(problem.violation(x, y[0]),
-                               problem.violation(x, np.vstack([y[0], y[0]])))
-
-
-def test_multiple_shooting_is_the_same_nlp(problem):
-    if not isinstance(problem, OptimalControlProblem):
-        pytest.skip("not an optimal-control problem")
-    rng = np.random.default_rng(5)
-    y = problem.sample_params(rng, 3)
-    x = _candidates(problem, rng, 3)
-    lifted = problem.multiple_shooting()
-    _, ineq, _ = problem.evaluate(x, y)
-    states = problem.rollout(x, y)
-    f = lifted.functions
+    y = reference.sample_params(rng, 4)
+    x = candidates(reference, rng, 4)
+    objective, ineq, eq = reference.evaluate(x, y)
+    single, lifted = reference.nlp("single_shooting"), reference.nlp("multiple_shooting")
+    assert lifted.n_problem_eq == reference.n_eq == eq.shape[1]
     for i in range(len(x)):
+        fs, fl = single.functions, lifted.functions
         w = lifted.lift(x[i], y[i])
-        np.testing.assert_allclose(lifted.project(w), x[i])
-        np.testing.assert_allclose(w[problem.n:], states[i, 1:].reshape(-1), rtol=1e-10)
-        assert np.abs(np.asarray(f["eq"](w, y[i]))).max() < 1e-10
-        np.testing.assert_allclose(np.asarray(f["ineq"](w, y[i])).ravel(), ineq[i],
-                                   rtol=1e-9, atol=1e-9)
-        assert float(f["objective"](w, y[i])) == pytest.approx(x[i, 0])
+        np.testing.assert_allclose(float(fs["objective"](x[i], y[i])), objective[i], rtol=1e-9)
+        np.testing.assert_allclose(float(fl["objective"](w, y[i])), objective[i], rtol=1e-9)
+        np.testing.assert_allclose(np.ravel(fs["eq"](x[i], y[i])), eq[i], rtol=1e-9, atol=1e-9)
+        h = np.ravel(fl["eq"](w, y[i]))
+        np.testing.assert_allclose(h[:reference.n_eq], eq[i], rtol=1e-9, atol=1e-9)
+        assert np.abs(h[reference.n_eq:]).max() < 1e-12  # defects of the lifted start
+        np.testing.assert_allclose(np.ravel(fl["ineq"](w, y[i])), ineq[i], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(reference.violation_casadi(x[i], y[i]),
+                                   reference.violation(x[i:i + 1], y[i])[0], rtol=1e-9,
+                                   atol=1e-12)
 
 
-@pytest.mark.parametrize("transcription", ["single_shooting", "multiple_shooting"])
-def test_every_transcription_maps_x_to_w_and_back(problem, transcription):
-    """Problem.nlp is the only way a refiner reaches an NLP: its lift and project carry a
-    candidate into w and back unchanged, whichever transcription (single shooting: w = x)."""
+def test_running_cost_is_the_integral_of_u_squared(reference):
+    """J = sum_i |F^i|^2 dt exactly (zero-order hold, RK4 quadrature), torch and CasADi."""
+    rng = np.random.default_rng(1)
+    y = reference.sample_params(rng, 3)
+    x = candidates(reference, rng, 3)
+    dt = 1.0 / reference.horizon
+    expected = (x**2).sum(axis=1) * dt
+    np.testing.assert_allclose(reference.objective(x, y), expected, rtol=1e-12)
+    f = reference.symbolic().functions["objective"]
+    np.testing.assert_allclose([float(f(x[i], y[i])) for i in range(3)], expected, rtol=1e-12)
+
+
+def test_the_closed_form_optimum_is_feasible_and_stationary(reference):
+    from bench.conformance.kkt import kkt_report
+
+    y = reference.sample_params(np.random.default_rng(2), 1)[0]
+    x_star, j_star = reference.optimum(y)
+    assert reference.violation(x_star[None], y)[0] == 0.0
+    assert np.abs(reference.equalities(x_star[None], y)).max() < 1e-12
+    assert reference.objective(x_star[None], y)[0] == pytest.approx(j_star, rel=1e-12)
+    assert kkt_report(reference, x_star, y).ok()
+
+
+def test_equalities_are_relaxed_like_inequalities(reference):
+    """V has max(0, |h| - r): an equality off by less than r costs nothing, by more costs
+    the excess."""
+    y = reference.sample_params(np.random.default_rng(3), 1)[0]
+    x_star, _ = reference.optimum(y)
+    relax = reference.settings.violation_relax
+    # scale the optimum: p_x,N = d becomes (1 + e) d, so h_N = e d (the other rows stay 0)
+    for e, expected in ((0.5 * relax / y[0], 0.0), (3 * relax / y[0], 2 * relax)):
+        v = reference.violation((1 + e) * x_star[None], y)[0]
+        assert v == pytest.approx(expected, abs=1e-9)
+
+
+def test_an_override_of_expressions_keeps_its_equalities_in_multiple_shooting():
+    """A problem that adds an equality by overriding expressions() (issue 14, point 4): the
+    lifted NLP keeps it (it was silently dropped)."""
+
+    class Extra(ReferenceTransfer):
+        def expressions(self, x, y, ops):
+            objective, ineq, eq = super().expressions(x, y, ops)
+            return objective, ineq, [*eq, x[0] - x[1]]
+
+    problem = Extra()
+    lifted = problem.nlp("multiple_shooting")
+    assert lifted.n_problem_eq == problem.symbolic().eq.shape[0] == problem.n_eq + 1
+    x = candidates(problem, np.random.default_rng(4), 1)[0]
+    y = problem.sample_params(np.random.default_rng(4), 1)[0]
+    h = np.ravel(lifted.functions["eq"](lifted.lift(x, y), y))
+    assert h[lifted.n_problem_eq - 1] == pytest.approx(x[0] - x[1])
+
+
+def test_free_final_time_defaults_to_minimum_time():
+    """Without a running or terminal cost J = t, x[0] is t, and t_min < t_max is required."""
+
+    class Free(ReferenceTransfer):
+        terminal_cost = OptimalControlProblem.terminal_cost
+        running_cost = OptimalControlProblem.running_cost
+        cost_formula = OptimalControlProblem.cost_formula
+
+    problem = Free({"final_time": None, "t_min": 0.5, "t_max": 2.0})
+    assert not problem.fixed_final_time and problem.n == 1 + problem.horizon * problem.nu
+    x = candidates(problem, np.random.default_rng(5), 3)
+    y = problem.sample_params(np.random.default_rng(5), 3)
+    np.testing.assert_allclose(problem.objective(x, y), x[:, 0])
+    assert problem.cost_formula() == "J = t (minimum final time)"
+    with pytest.raises(ConfigError, match="t_min and t_max"):
+        Free({"final_time": None})
+
+
+def test_the_old_forms_of_dynamics_and_cost_still_work():
+    """Plugins written before issue 14: dynamics(s, u, ops) and cost(t, s, y, ops)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+
+        class Old(ReferenceTransfer):
+            def dynamics(self, s, u, ops):
+                return [s[2], s[3], u[0], u[1]]
+
+            def cost(self, t, s_final, y, ops):
+                return 2.0 * t
+
+    assert {str(w.message).split(" is ")[0] for w in caught} >= {"Old.dynamics(s, u, ops)",
+                                                                 "Old.cost"}
+    problem = Old()
     rng = np.random.default_rng(6)
-    y = problem.sample_params(rng, 1)[0]
-    x = _candidates(problem, rng, 1)[0]
-    nlp = problem.nlp(transcription)
-    w = nlp.lift(x, y)
-    assert w.shape == (nlp.w.shape[0],) and nlp.lower.shape == nlp.upper.shape == w.shape
-    assert nlp.lifted == (w.size > problem.n)
-    np.testing.assert_array_equal(nlp.project(w), x)
-    if not nlp.lifted:
-        assert nlp is problem.symbolic()
+    x, y = candidates(problem, rng, 2), problem.sample_params(rng, 2)
+    expected = 2.0 + (x**2).sum(axis=1) / problem.horizon
+    np.testing.assert_allclose(problem.objective(x, y), expected, rtol=1e-12)
 
 
-def test_describe_has_the_documented_keys(problem):
-    info = problem.describe()
-    for key in ("name", "n", "k", "x_layout", "integrator", "horizon", "bounds", "settings"):
-        assert key in info
-    assert info["n"] == problem.n and info["k"] == problem.k
-    assert sum(b["size"] for b in info["x_layout"]) == problem.n
-
-
-def test_registered_under_its_own_name(problem_name, problem):
-    assert problem.name == problem_name
-    assert problem.description
-    if isinstance(problem, OptimalControlProblem):
-        assert problem.nx == len(problem.state_names) > 0
-        assert problem.nu == len(problem.control_names) > 0
-
-
-@pytest.mark.parametrize("integrator", ["rk4", "euler"])
-def test_tensor_rollout_matches_component_path_and_casadi(problem_name, integrator):
-    """The batched (B, nx) rollout that V uses is the same mathematics as the component-wise
-    expressions CasADi sees, for either integrator."""
-    from bench.problem import Problem
-
-    base = registry.create_problem(problem_name)
-    if not isinstance(base, OptimalControlProblem):
-        pytest.skip("not an optimal-control problem")
-    problem = registry.create_problem(problem_name, {"integrator": integrator})
-    assert problem._vectorised()
-    rng = np.random.default_rng(11)
-    y = problem.sample_params(rng, 5)
-    x = _candidates(problem, rng, 5)
-    xt, yt = torch.tensor(x), torch.tensor(y)
-    fast = problem._evaluate_torch(xt, yt)
-    slow = Problem._evaluate_torch(problem, xt, yt)
-    for a, b in zip(fast, slow, strict=True):
-        np.testing.assert_allclose(a.numpy(), b.numpy(), rtol=1e-11, atol=1e-11)
-    ineq = problem.symbolic().functions["ineq"]
-    for i in range(len(x)):
-        np.testing.assert_allclose(np.asarray(ineq(x[i], y[i])).ravel(), fast[1][i].numpy(),
-                                   rtol=1e-9, atol=1e-9)
+def test_a_group_relaxation_is_used_by_v(problem_name):
+    """V relaxes each row by its group's own relax where one is set (the quadrotor's 0.02
+    goal, 0.01 obstacles), else by violation_relax."""
+    problem = _subject(problem_name).problem
+    relax_g, relax_h = problem.relaxations()
+    expected = []
+    for group in problem.constraint_groups():
+        value = problem.settings.violation_relax if group.relax is None else group.relax
+        expected.append((group.kind, np.full(group.count, value)))
+    for kind, relax in (("ineq", relax_g), ("eq", relax_h)):
+        parts = [v for k, v in expected if k == kind]
+        np.testing.assert_array_equal(relax, np.concatenate(parts) if parts else np.zeros(0))
 
 
 def test_a_subclass_that_overrides_step_keeps_its_own_step():
@@ -236,7 +200,14 @@ def test_a_subclass_that_overrides_step_keeps_its_own_step():
     assert not problem._vectorised()
     rng = np.random.default_rng(2)
     y = problem.sample_params(rng, 3)
-    x = _candidates(problem, rng, 3)
+    x = candidates(problem, rng, 3)
     np.testing.assert_allclose(problem.violation(x, y), reference.violation(x, y), rtol=1e-11)
     np.testing.assert_allclose(problem.rollout(x, y), reference.rollout(x, y), rtol=1e-11)
     assert len(calls) == 2 * problem.horizon
+
+
+def test_float32_torch_path_keeps_dtype_for_equalities(reference):
+    x = torch.tensor(candidates(reference, np.random.default_rng(7), 2), dtype=torch.float32)
+    y = torch.tensor(reference.sample_params(np.random.default_rng(7), 2), dtype=torch.float32)
+    assert reference.equalities(x, y).dtype == torch.float32
+    assert reference.violation(x, y).dtype == torch.float32

@@ -16,9 +16,9 @@ From Python, a plugin's own test suite can run them on a class before it is inst
     assert report.ok, report.to_dict()
 """
 
-from bench.conformance.core import Check, CheckResult, Report, Skip, checks, run_check
+from bench.conformance.core import Check, CheckResult, Report, Skip, run_check
 from bench.conformance.reference import ReferenceTransfer
-from bench.conformance.suite import check_plugin
+from bench.conformance.suite import check_plugin, checks
 
 __all__ = ["Check", "CheckResult", "ReferenceTransfer", "Report", "Skip", "check_plugin",
            "checks", "run_check"]

@@ -84,10 +84,9 @@ def check(kind: Kind) -> Callable[[Callable[[Any], None]], Callable[[Any], None]
     return register
 
 
-def checks(kind: Kind) -> list[Check]:
-    """The checks of ``kind``, in the order they run."""
-    from bench.conformance import generators, problems, refiners  # noqa: F401 (they register)
-
+def registered(kind: Kind) -> list[Check]:
+    """The checks of ``kind`` registered so far, in the order they run (the modules that
+    define them register on import; :func:`bench.conformance.suite.checks` imports them)."""
     return list(_CHECKS[kind])
 
 
@@ -108,11 +107,11 @@ def run_check(one: Check, subject: Any) -> CheckResult:
                        seconds=time.perf_counter() - start, doc=one.doc)
 
 
-def run_all(kind: Kind, subject: Any, only: Iterable[str] | None = None) -> list[CheckResult]:
-    """Every check of ``kind`` (or those named in ``only``) on ``subject``, in order."""
+def run_all(checks: Iterable[Check], subject: Any,
+            only: Iterable[str] | None = None) -> list[CheckResult]:
+    """Each of ``checks`` (or those named in ``only``) on ``subject``, in order."""
     wanted = set(only) if only else None
-    return [run_check(one, subject) for one in checks(kind)
-            if wanted is None or one.name in wanted]
+    return [run_check(one, subject) for one in checks if wanted is None or one.name in wanted]
 
 
 def _where(err: BaseException) -> str:

@@ -6,13 +6,18 @@ from __future__ import annotations
 from collections.abc import Iterable, Mapping
 from typing import Any
 
-from bench.conformance.core import CheckResult, Kind, Report, checks, run_all
+from bench.conformance.core import Check, CheckResult, Kind, Report, registered, run_all
 from bench.conformance.generators import GeneratorSubject
 from bench.conformance.problems import ProblemSubject
 from bench.conformance.reference import ReferenceTransfer
 from bench.conformance.refiners import RefinerSubject
 from bench.errors import BenchError
 from bench.problem import Problem
+
+
+def checks(kind: Kind) -> list[Check]:
+    """Every check of ``kind``, in the order they run."""
+    return registered(kind)
 
 
 def _loaded(kind: Kind, target: str | type) -> tuple[str, type]:
@@ -86,5 +91,5 @@ def check_plugin(kind: Kind, target: str | type, settings: Mapping[str, Any] | N
         return Report(kind=kind, name=str(label), tested_on=tested_on, results=results)
     results = [CheckResult(check="builds", outcome="passed",
                            doc="the plugin loads and builds with its default settings")]
-    results += run_all(kind, subject, only)
+    results += run_all(checks(kind), subject, only)
     return Report(kind=kind, name=name, tested_on=tested_on, results=results)

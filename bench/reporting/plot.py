@@ -114,9 +114,15 @@ def _time_series(axes: list[Any], problem: Any, x: np.ndarray, y: np.ndarray,
 
 def plot_trajectories(problem: Problem, y: np.ndarray, candidates: Sequence[tuple[str, np.ndarray]],
                       path: str | Path, title: str = "") -> Path:
-    """Draw the instance y and each (label, x): for an optimal-control problem its states and
+    """:func:`trajectory_figure` written to the PNG ``path`` atomically."""
+    return save_figure_atomic(trajectory_figure(problem, y, candidates, title), Path(path))
+
+
+def trajectory_figure(problem: Problem, y: np.ndarray,
+                      candidates: Sequence[tuple[str, np.ndarray]], title: str = "") -> Any:
+    """The instance y and each (label, x): for an optimal-control problem its states and
     controls against time (and its paths in the problem's scene, if it gives one); for any
-    other problem x over its index. Writes a PNG atomically."""
+    other problem x over its index. A matplotlib Figure."""
     plt = _pyplot()
     y = np.asarray(y, float)
     scene = problem.scene(y)
@@ -129,13 +135,13 @@ def plot_trajectories(problem: Problem, y: np.ndarray, candidates: Sequence[tupl
         _frame(ax, problem, None)
         ax.set_title(title or problem.name)
         ax.legend(loc="best", fontsize=8)
-        return save_figure_atomic(fig, Path(path))
+        return fig
     panels = problem.nx + problem.nu  # type: ignore[attr-defined]
     columns = min(4, panels)
     rows = math.ceil(panels / columns)
     scene_rows = 2 if scene is not None else 0
     fig = plt.figure(figsize=(PANEL[0] * columns, PANEL[1] * (rows + scene_rows) + 0.6),
-                     layout="constrained")
+                     layout="tight")
     grid = fig.add_gridspec(rows + scene_rows, columns)
     axes = _time_axes(fig, grid, problem, scene_rows, columns)
     scene_ax = None
@@ -157,7 +163,7 @@ def plot_trajectories(problem: Problem, y: np.ndarray, candidates: Sequence[tupl
     else:
         axes[0].legend(loc="best", fontsize=7)
     fig.suptitle(title or problem.name)
-    return save_figure_atomic(fig, Path(path))
+    return fig
 
 
 def plot_run(run_dir: Path, report: RunReport | None = None) -> list[Path]:
@@ -249,7 +255,7 @@ def _states_and_controls(problem: Any, generators: list[str], columns: dict[str,
     labels = problem.state_labels() + problem.control_labels()
     fig, grid = plt.subplots(len(labels), len(generators), squeeze=False, sharex="row",
                              figsize=(PANEL[0] * len(generators), 1.5 * len(labels) + 0.6),
-                             layout="constrained")
+                             layout="tight")
     for col, name in enumerate(generators):
         axes = list(grid[:, col])
         raw = np.flatnonzero(first & (columns["generator"] == name) & columns["raw"])
