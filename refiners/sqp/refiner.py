@@ -56,6 +56,7 @@ class State:
     eps_cap: float
     bfgs: BlockBfgs | None
     prev: Point | None = None
+    lam_qp: np.ndarray | None = None  # the last QP's multipliers
     qp_iterations: int = 0
     failures: int = 0
     residual: float = np.inf
@@ -226,6 +227,10 @@ class SqpRefiner(Refiner):
                 st.bfgs.update(pt.w - st.prev.w, m.jac.rmv(pt.Ax - st.prev.Ax, st.lam)
                                + pt.grad - st.prev.grad)
             primal, dual = _kkt(m, pt, st.lam)
+            if st.lam_qp is not None:  # the last QP's own multipliers, if they fit w better
+                dual_qp = _kkt(m, pt, st.lam_qp)[1]
+                if dual_qp < dual:
+                    st.lam, dual = st.lam_qp, dual_qp
             note = f"primal {primal:.1e}, dual {dual:.1e}"
             if it == 0 and primal <= s.tol_primal:  # a feasible start: trust it, small mu
                 st.mu = s.prox_min
@@ -270,5 +275,11 @@ class SqpRefiner(Refiner):
             st.mu = min(st.mu * 10, s.prox_max) if alpha < 0.5 else st.mu
             st.mu = max(st.mu / 10, s.prox_min) if alpha == 1.0 else st.mu
             st.prev, st.d = pt, (1.0 - alpha) * res.d
+            # Multipliers move with the step: taken whole after a short step, the QP's could
+            # be far off at w + alpha d and feed a bad H to the next QP (on the cart-pole SQP
+            # zig-zagged between alpha = 1 and 1/128 for hundreds of iterations). The QP's own
+            # are kept too, for the next KKT test (after a tiny step at a solution, they are
+            # the right ones).
             st.lam = st.lam + alpha * (res.lam - st.lam)
+            st.lam_qp = res.lam
         raise AssertionError("unreachable")
