@@ -29,11 +29,11 @@ def problem(problem_name: str):
 
 
 def run_bench(*args: str, env: dict[str, str] | None = None, python: str = sys.executable,
-              timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    """The real CLI in a subprocess, as a user would call it."""
+              timeout: float = 120, cwd: str | None = None) -> subprocess.CompletedProcess[str]:
+    """The real CLI in a subprocess, as a user would call it (from ``cwd`` if given)."""
     full_env = {**os.environ, **(env or {})}
     return subprocess.run([python, "-m", "bench", *args], capture_output=True, text=True,
-                          env=full_env, timeout=timeout, check=False)
+                          env=full_env, timeout=timeout, check=False, cwd=cwd)
 
 
 def seeded_instance(problem, seed: int):
