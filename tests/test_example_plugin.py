@@ -122,9 +122,22 @@ def test_example_plugin_is_described(venv_python: Path) -> None:
     assert info["bounds"]["a_x"] == [-1.0, 1.0] and info["bounds"]["a_y"] == [-1.0, 1.0]
 
 
-def test_example_plugin_passes_the_conformance_tests(venv_python: Path) -> None:
-    """The generic checks every problem must pass run on the plugin inside its venv."""
-    done = _run([str(venv_python), "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                 str(REPO / "tests" / "test_problem_conformance.py"), "-k", PROBLEM],
-                cwd=REPO)
-    assert " passed" in done.stdout and "failed" not in done.stdout, done.stdout
+@pytest.mark.parametrize("stop", ["near", "exact"])
+def test_example_plugin_passes_bench_check(venv_python: Path, stop: str) -> None:
+    """The shipped suite, run by `bench check` inside the venv from outside the repository
+    (no tests/ in reach), on the plugin as published and with its terminal equalities."""
+    done = _run([str(venv_python), "-m", "bench", "check", PROBLEM, "--set", f"stop={stop}",
+                 "--json"], cwd=venv_python.parent)
+    [report] = _json(done)
+    failed = [(r["check"], r["message"]) for r in report["results"]
+              if r["outcome"] not in ("passed", "skipped")]
+    assert report["ok"] and not failed, failed
+    assert {r["check"] for r in report["results"] if r["outcome"] == "passed"} >= {
+        "casadi_matches_torch", "transcriptions", "rollout", "plot", "registered"}
+
+
+def test_example_plugin_solves_with_exact_stop(venv_python: Path) -> None:
+    done = _run([str(venv_python), "-m", "bench", "solve", "--problem", PROBLEM, "--seed", "1",
+                 "--set", "stop=exact", "--json"], cwd=venv_python.parent)
+    result = _json(done)
+    assert result["success"], result["message"]

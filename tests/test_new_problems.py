@@ -159,3 +159,26 @@ def test_cartpole_describes_fixed_time_minimum_effort():
         ["terminal state"] * 4
     assert info["state_units"] == ["m", "rad", "m/s", "rad/s"]
     assert "u^2" in info["formulas"]["objective"]
+
+
+@pytest.mark.parametrize(("name", "scene"), [("cartpole", False), ("quadrotor", True),
+                                             ("tabletop", True)])
+def test_trajectory_figure_draws_states_and_controls_with_units(name, scene):
+    """States and controls against time, labelled from the problem; a planar scene only
+    where the problem gives one (the cart-pole has none: no q1-against-q2 picture)."""
+    from bench.reporting.plot import trajectory_figure
+
+    problem = registry.create_problem(name)
+    rng = np.random.default_rng(0)
+    y = problem.sample_params(rng, 1)[0]
+    figure = trajectory_figure(problem, y, [("start", rng.uniform(*problem.bounds()))])
+    labels = [ax.get_ylabel() for ax in figure.axes]
+    panels = problem.state_labels() + problem.control_labels()
+    assert labels[:len(panels)] == panels
+    assert len(figure.axes) == len(panels) + int(scene)
+    assert {ax.get_xlabel() for ax in figure.axes[:len(panels)]} == {problem.time_label()}
+    if name == "cartpole":
+        assert labels[:5] == ["q1 [m]", "q2 [rad]", "dq1 [m/s]", "dq2 [rad/s]", "u [N]"]
+        assert problem.time_label() == "t [s]"
+    if name == "quadrotor":
+        assert figure.axes[-1].get_xlabel() == "x [m]" and figure.axes[-1].get_ylabel() == "y [m]"

@@ -62,7 +62,7 @@ def test_uniform_starts_converge_to_kkt_points(problems, refiner_name, pname):
             continue
         successes += 1
         assert result.violation < problem.settings.feasibility_tol
-        assert result.objective == pytest.approx(result.x[0])
+        assert result.objective == pytest.approx(problem.objective(result.x[None], y)[0])
         report = kkt_report(problem, result.x, y)
         assert report.ok(), f"seed {seed}: {report}"
     assert successes >= len(SEEDS) // 2, f"{successes}/{len(SEEDS)} uniform starts succeeded"

@@ -51,7 +51,7 @@ def test_converges_from_a_seeded_uniform_start(problems, refiner, which):
     assert result.success and "INFO 1" in result.message
     assert result.x.shape == (problem.n,)
     assert result.violation < problem.settings.feasibility_tol
-    assert result.objective == pytest.approx(result.x[0])
+    assert result.objective == pytest.approx(problem.objective(result.x[None], y)[0])
     assert result.iterations > 0 and result.solve_time_s > 0 and result.setup_time_s > 0
     report = kkt_report(problem, result.x, y)
     assert report.ok(), report

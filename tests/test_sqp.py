@@ -39,7 +39,7 @@ def test_uniform_start_converges_to_a_kkt_point(problems, solutions, name):
     y, _, result = solutions[name]
     assert result.status == "converged", result.message
     assert result.success and result.violation < problem.settings.feasibility_tol
-    assert result.objective == pytest.approx(result.x[0])
+    assert result.objective == pytest.approx(problem.objective(result.x[None], y)[0])
     report = kkt_report(problem, result.x, y)
     assert report.ok(), report
 
@@ -169,3 +169,22 @@ def test_settings_are_validated():
         SqpRefiner({"qp_backend": "gurobi"})
     with pytest.raises(ConfigError):
         SqpRefiner({"no_such_setting": 1})
+
+
+def test_converges_on_the_cartpole_from_perturbed_optima():
+    """Issue 14: SQP used to stop at max_iter near the cart-pole's optimum (a shift delta ~ 1-6
+    damped every step, the l1 merit rejected full steps); now it converges in a few steps."""
+    problem = registry.create_problem("cartpole")
+    ipopt = registry.create("refiner", "ipopt")
+    sqp = SqpRefiner()
+    for seed in range(3):
+        rng = np.random.default_rng(200 + seed)
+        y = problem.sample_params(rng, 1)[0]
+        anchor = ipopt.refine(problem, y, rng.uniform(*problem.bounds()))
+        assert anchor.success
+        start = problem.clip(anchor.x + rng.normal(0.0, 0.05, problem.n))
+        result = sqp.refine(problem, y, start)
+        assert result.success, (seed, result.status, result.message)
+        assert result.iterations <= 30, result.iterations
+        assert result.objective == pytest.approx(anchor.objective, rel=1e-5)
+        assert kkt_report(problem, result.x, y).ok()

@@ -9,12 +9,16 @@ derives (x = (t, u^1, ..., u^N), controls held for t/N, RK4 on the state):
     min      J = t                                        (minimum final time)
     path     (rho + r_j)^2 - |p_i - c_j|^2 <= 0           j = 1..3, every node i = 0..N
     terminal |p_N - goal|^2 - goal_radius^2 <= 0          (reach the goal disc)
-             |v_N|^2 - final_speed^2 <= 0                 (arrive almost at rest)
+             |v_N|^2 - final_speed^2 <= 0                 (arrive almost at rest), or with
+             v_N = 0 (two equalities)                     ``stop=exact``: at rest
 
 with rho the body radius. The obstacle inequalities have the squared-distance form of the
 built-in tabletop problem (Li et al., Sec. 4.1). The parameters are the obstacles,
 y = (c1x, c1y, c2x, c2y, c3x, c3y, r1, r2, r3), drawn by the rejection rule of
 :func:`bench.sampling.obstacles_admissible`.
+
+Units are metres and seconds (``state_units``, ``control_units``, ``time_unit``), which the
+plots put on their axes; :meth:`DoubleIntegrator.scene` gives the planar picture.
 
 This module imports only from ``bench`` (the public API), never from trajbench's built-in
 ``problems`` package, as a plugin published outside the repository must.
@@ -23,13 +27,13 @@ This module imports only from ``bench`` (the public API), never from trajbench's
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import Field, model_validator
 
 from bench.backend import Ops
-from bench.ocp import OCPSettings, OptimalControlProblem
+from bench.ocp import ConstraintInfo, OCPSettings, OptimalControlProblem, Scene
 from bench.problem import ParamSpec
 from bench.sampling import draw_until_admissible
 
@@ -49,6 +53,10 @@ class DoubleIntegratorSettings(OCPSettings):
     body_radius: float = Field(0.2, ge=0.0, description="Radius rho of the moving body.")
     final_speed: float = Field(
         0.1, gt=0.0, description="Terminal bound |v_N|^2 - final_speed^2 <= 0."
+    )
+    stop: Literal["near", "exact"] = Field(
+        "near", description="'near': |v_N| <= final_speed (an inequality); 'exact': v_N = 0 "
+        "(two terminal equalities)."
     )
     obstacle_centre: tuple[float, float] = Field(
         (0.5, 3.5), description="Obstacle centres are U[low, high]^2."
@@ -82,7 +90,10 @@ class DoubleIntegrator(OptimalControlProblem):
     Settings = DoubleIntegratorSettings
     settings: DoubleIntegratorSettings
     state_names = ("p_x", "p_y", "v_x", "v_y")
+    state_units = ("m", "m", "m/s", "m/s")
     control_names = ("a_x", "a_y")
+    control_units = ("m/s^2", "m/s^2")
+    time_unit = "s"
 
     # y = (c1x, c1y, c2x, c2y, c3x, c3y, r1, r2, r3)
     @staticmethod
@@ -122,6 +133,13 @@ class DoubleIntegrator(OptimalControlProblem):
             out[row] = np.concatenate([centres.reshape(-1), radii])
         return out
 
+    def scene(self, y: np.ndarray) -> Scene:
+        """The plane: obstacles, the goal disc and the body's path."""
+        s = self.settings
+        obstacles = [(*self._centre(y, j), self._radius(y, j)) for j in range(N_OBSTACLES)]
+        return Scene(bodies=[(0, 1)], body_radius=s.body_radius, obstacles=obstacles,
+                     goals=[(*s.goal, s.goal_radius)], limits=(-0.5, 4.5, -0.5, 4.5))
+
     def initial_state(self, y: Sequence[Any], ops: Ops) -> list[Any]:
         """s_0 = (start_x, start_y, 0, 0): at rest at the fixed start."""
         sx, sy = self.settings.start
@@ -146,25 +164,38 @@ class DoubleIntegrator(OptimalControlProblem):
         return out
 
     def terminal_inequalities(self, s: Sequence[Any], y: Sequence[Any], ops: Ops) -> list[Any]:
-        """|p_N - goal|^2 - goal_radius^2 <= 0 and |v_N|^2 - final_speed^2 <= 0."""
+        """|p_N - goal|^2 - goal_radius^2 <= 0, and |v_N|^2 - final_speed^2 <= 0 unless the
+        stop is exact."""
         st = self.settings
         gx, gy = st.goal
-        return [
-            (s[0] - gx) ** 2 + (s[1] - gy) ** 2 - st.goal_radius**2,
-            s[2] ** 2 + s[3] ** 2 - st.final_speed**2,
-        ]
+        out = [(s[0] - gx) ** 2 + (s[1] - gy) ** 2 - st.goal_radius**2]
+        if st.stop == "near":
+            out.append(s[2] ** 2 + s[3] ** 2 - st.final_speed**2)
+        return out
 
-    def path_constraint_info(self) -> list[tuple[str, str]]:
+    def terminal_equalities(self, s: Sequence[Any], y: Sequence[Any], ops: Ops) -> list[Any]:
+        """v_N = 0 with ``stop=exact``."""
+        return [s[2], s[3]] if self.settings.stop == "exact" else []
+
+    def path_constraint_info(self) -> list[tuple[str, ...]]:
         rho = self.settings.body_radius
         return [
-            (f"obstacle {j + 1}", f"({rho:g} + r{j + 1})^2 - |p_i - c{j + 1}|^2 <= 0")
+            ConstraintInfo(f"obstacle {j + 1}",
+                           f"({rho:g} + r{j + 1})^2 - |p_i - c{j + 1}|^2 <= 0", "obstacles")
             for j in range(N_OBSTACLES)
         ]
 
-    def terminal_constraint_info(self) -> list[tuple[str, str]]:
+    def terminal_constraint_info(self) -> list[tuple[str, ...]]:
         st = self.settings
         gx, gy = st.goal
-        return [
-            ("goal", f"|p_N - ({gx:g}, {gy:g})|^2 - {st.goal_radius:g}^2 <= 0"),
-            ("final speed", f"|v_N|^2 - {st.final_speed:g}^2 <= 0"),
-        ]
+        out = [ConstraintInfo("goal", f"|p_N - ({gx:g}, {gy:g})|^2 - {st.goal_radius:g}^2 <= 0")]
+        if st.stop == "near":
+            out.append(ConstraintInfo("final speed", f"|v_N|^2 - {st.final_speed:g}^2 <= 0",
+                                      "final state"))
+        return out
+
+    def terminal_equality_info(self) -> list[tuple[str, ...]]:
+        if self.settings.stop != "exact":
+            return []
+        return [ConstraintInfo("stop x", "v_x,N = 0", "final state"),
+                ConstraintInfo("stop y", "v_y,N = 0", "final state")]
