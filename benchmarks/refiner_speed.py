@@ -1,7 +1,8 @@
 """Refiners from uniform and from perturbed optimal starts, with ratios to IPOPT (exact Hessian)
 measured in the same run, one process, one BLAS thread.
 
-    python benchmarks/refiner_speed.py [--starts 50] [--problem tabletop twocar] [--noise 0.05]
+    python benchmarks/refiner_speed.py [--starts 50] [--problem tabletop twocar cartpole
+        quadrotor] [--noise 0.05] [--variants ipopt-exact sqp ...]
 
 For each problem: instance s and uniform start s come from seed s (held-out stream); the
 perturbed optimal starts are IPOPT's solutions from those uniform starts with N(0, noise)
@@ -35,6 +36,12 @@ VARIANTS: dict[str, tuple[str, dict]] = {
 }
 
 
+def controls_block(problem) -> slice:
+    """Where the controls sit in x: after t for a free final time, all of x when T is fixed."""
+    block = next((b for b in problem.x_layout() if b.name == "u"), None)
+    return slice(block.start, block.start + block.size) if block else slice(0, problem.n)
+
+
 def _starts(problem, count: int, noise: float):
     lower, upper = problem.bounds()
     ipopt = registry.plugin_class("refiner", "ipopt")()
@@ -47,7 +54,8 @@ def _starts(problem, count: int, noise: float):
         solved = ipopt.refine(problem, y, x0)
         if solved.success:
             perturbed = solved.x.copy()
-            perturbed[1:] += noise * rng.standard_normal(problem.n - 1)
+            u = controls_block(problem)
+            perturbed[u] += noise * rng.standard_normal(u.stop - u.start)
             warm.append((y, np.clip(perturbed, lower, upper)))
     return uniform, warm
 
@@ -64,7 +72,8 @@ def _measure(refiner, problem, starts) -> dict[str, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--starts", type=int, default=50)
-    parser.add_argument("--problem", nargs="+", default=["tabletop", "twocar"])
+    parser.add_argument("--problem", nargs="+",
+                        default=["tabletop", "twocar", "cartpole", "quadrotor"])
     parser.add_argument("--noise", type=float, default=0.05)
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS))
     args = parser.parse_args()
