@@ -1,0 +1,66 @@
+#!/usr/bin/env bash
+# Remakes what leaderboards/cartpole.md and leaderboards/quadrotor.md were made from (issue 14):
+# datasets, both diffusion generators per problem, the leaderboard runs, the quadrotor's
+# raw-sample study, and the two pages. Nothing of it is committed except the pages and their
+# images: datasets land in data/, models in runs/, runs in results/ (all git-ignored).
+#
+# Sizes are modest, for a 2-core CPU machine shared with other jobs (README: measured times):
+#   cartpole   500 problems x 10 uniform starts (IPOPT), n = 40
+#   quadrotor  300 problems x 4 uniform starts (IPOPT), n = 241; the follow-up had 4,000 x 50
+# Training: the default recipe of generators/ at the commit this runs at, for STEPS optimiser
+# steps at batch 64 (TRAIN_SET adds settings, e.g. TRAIN_SET="lr_schedule=cosine").
+# Leaderboard runs: 20 held-out problems x 10 samples (the follow-up's test protocol), every
+# refiner; raw samples of 200 held-out problems x 10 (its raw-violation study).
+#
+#   bash examples/rebuild_new_problems.sh                 # everything
+#   PROBLEMS=cartpole STEPS=2000 bash examples/rebuild_new_problems.sh
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PROBLEMS=${PROBLEMS:-"cartpole quadrotor"}
+STEPS=${STEPS:-8000}
+WORKERS=${WORKERS:-1}
+TRAIN_SET=${TRAIN_SET:-}
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
+RUN="nice -n 10"
+
+declare -A SIZE=([cartpole]="--problems 500 --starts 10" [quadrotor]="--problems 300 --starts 4")
+
+for problem in $PROBLEMS; do
+  data="data/$problem-seed0"
+  if [ ! -f "$data/metadata.json" ]; then
+    # shellcheck disable=SC2086
+    $RUN bench data --problem "$problem" ${SIZE[$problem]} --seed 0 --out "$data" \
+      --workers "$WORKERS"
+  elif ! bench data info "$data" --json | grep -q '"complete": true'; then
+    $RUN bench data --problem "$problem" ${SIZE[$problem]} --seed 0 --out "$data" \
+      --workers "$WORKERS" --resume
+  fi
+  extra=()
+  for setting in $TRAIN_SET; do extra+=(--train-set "$setting"); done
+  for generator in ddpm constrained; do
+    out="runs/$problem-$generator-seed0"
+    if [ ! -f "$out/best.safetensors" ]; then
+      $RUN bench train --problem "$problem" --generator "$generator" --data "$data" --seed 0 \
+        --out "$out" --train-set "steps=$STEPS" --train-set batch_size=64 \
+        --train-set lr=1e-3 "${extra[@]}"
+    fi
+  done
+  checkpoints=(--generator-set "ddpm.checkpoint=runs/$problem-ddpm-seed0/best.safetensors"
+               --generator-set "constrained.checkpoint=runs/$problem-constrained-seed0/best.safetensors"
+               --generator-set "knn.data=$data")
+  rm -rf "results/leaderboard-$problem"
+  $RUN bench run --problem "$problem" --generator uniform knn ddpm constrained \
+    --refiner none ipopt sqp snopt --problems 20 --per-problem 10 --seed 0 \
+    --run-id "leaderboard-$problem" --workers "$WORKERS" "${checkpoints[@]}"
+  if [ "$problem" = quadrotor ]; then
+    for generator in uniform ddpm constrained; do
+      args=()
+      [ "$generator" != uniform ] && args=(--checkpoint "runs/$problem-$generator-seed0/best.safetensors")
+      $RUN bench sample --problem "$problem" --generator "$generator" "${args[@]}" \
+        --problems 200 --per-problem 10 --seed 0 --json > "results/raw-$problem-$generator.json"
+    done
+  fi
+done
+runs=()
+for problem in $PROBLEMS; do runs+=("results/leaderboard-$problem"); done
+bench leaderboard --run "${runs[@]}"
