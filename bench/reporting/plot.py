@@ -52,7 +52,7 @@ def _draw_scene(ax: Any, scene: Scene) -> None:
         ax.add_patch(Circle((gx, gy), max(r, 0.05), color="tab:green", alpha=0.6))
 
 
-def _frame(ax: Any, problem: Problem, scene: Scene | None) -> None:
+def _frame(ax: Any, scene: Scene | None, problem: Problem | None = None) -> None:
     if scene is None:
         ax.set_xlabel("index in x")
         return
@@ -61,7 +61,7 @@ def _frame(ax: Any, problem: Problem, scene: Scene | None) -> None:
         ax.set_ylim(scene.limits[2:])
     ax.set_aspect("equal")
     labels = scene.labels
-    if labels is None and _is_ocp(problem) and scene.bodies:
+    if labels is None and problem is not None and _is_ocp(problem) and scene.bodies:
         names = problem.state_labels()  # type: ignore[attr-defined]
         labels = (names[scene.bodies[0][0]], names[scene.bodies[0][1]])
     if labels:
@@ -132,7 +132,7 @@ def trajectory_figure(problem: Problem, y: np.ndarray,
         for i, (label, x) in enumerate(candidates):
             ax.plot(np.arange(problem.n), np.asarray(x, float), "-o", ms=2,
                     color=colours[i % len(colours)], label=label, alpha=0.9)
-        _frame(ax, problem, None)
+        _frame(ax, None, problem)
         ax.set_title(title or problem.name)
         ax.legend(loc="best", fontsize=8)
         return fig
@@ -158,7 +158,7 @@ def trajectory_figure(problem: Problem, y: np.ndarray,
                 scene_ax.plot(states[:, ix], states[:, iy], "-o", ms=2, color=colour,
                               label=label if b == 0 else None, alpha=0.9)
     if scene_ax is not None:
-        _frame(scene_ax, problem, scene)
+        _frame(scene_ax, scene, problem)
         scene_ax.legend(loc="best", fontsize=8)
     else:
         axes[0].legend(loc="best", fontsize=7)
@@ -240,7 +240,7 @@ def _trajectories(problem: Problem, generators: list[str], columns: dict[str, np
         solved = [i for i in np.flatnonzero(refined) if columns["success"][i]][:5]
         if solved:
             _paths(ax, problem, scene, x[solved], y0, color="tab:orange", lw=1.5)
-        _frame(ax, problem, scene)
+        _frame(ax, scene, problem)
         ax.set_title(f"{name}: samples (blue), refined (orange)", fontsize=9)
     return save_figure_atomic(fig, path)
 
