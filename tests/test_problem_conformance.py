@@ -70,11 +70,13 @@ def test_reference_torch_casadi_and_both_transcriptions_agree(reference):
         w = lifted.lift(x[i], y[i])
         np.testing.assert_allclose(float(fs["objective"](x[i], y[i])), objective[i], rtol=1e-9)
         np.testing.assert_allclose(float(fl["objective"](w, y[i])), objective[i], rtol=1e-9)
-        np.testing.assert_allclose(np.ravel(fs["eq"](x[i], y[i])), eq[i], rtol=1e-9, atol=1e-9)
-        h = np.ravel(fl["eq"](w, y[i]))
+        np.testing.assert_allclose(np.asarray(fs["eq"](x[i], y[i])).ravel(), eq[i], rtol=1e-9,
+                                   atol=1e-9)
+        h = np.asarray(fl["eq"](w, y[i])).ravel()
         np.testing.assert_allclose(h[:reference.n_eq], eq[i], rtol=1e-9, atol=1e-9)
         assert np.abs(h[reference.n_eq:]).max() < 1e-12  # defects of the lifted start
-        np.testing.assert_allclose(np.ravel(fl["ineq"](w, y[i])), ineq[i], rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(np.asarray(fl["ineq"](w, y[i])).ravel(), ineq[i], rtol=1e-9,
+                                   atol=1e-9)
         np.testing.assert_allclose(reference.violation_casadi(x[i], y[i]),
                                    reference.violation(x[i:i + 1], y[i])[0], rtol=1e-9,
                                    atol=1e-12)
@@ -129,7 +131,7 @@ def test_an_override_of_expressions_keeps_its_equalities_in_multiple_shooting():
     assert lifted.n_problem_eq == problem.symbolic().eq.shape[0] == problem.n_eq + 1
     x = candidates(problem, np.random.default_rng(4), 1)[0]
     y = problem.sample_params(np.random.default_rng(4), 1)[0]
-    h = np.ravel(lifted.functions["eq"](lifted.lift(x, y), y))
+    h = np.asarray(lifted.functions["eq"](lifted.lift(x, y), y)).ravel()
     assert h[lifted.n_problem_eq - 1] == pytest.approx(x[0] - x[1])
 
 
