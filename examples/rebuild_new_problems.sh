@@ -4,11 +4,12 @@
 # raw-sample study, and the two pages. Nothing of it is committed except the pages and their
 # images: datasets land in data/, models in runs/, runs in results/ (all git-ignored).
 #
-# Sizes are modest, for a 2-core CPU machine shared with other jobs (README: measured times):
+# Datasets: each problem's 'default' preset (what `bench data` makes without sizes), modest for a
+# 2-core CPU machine shared with other jobs:
 #   cartpole   500 problems x 10 uniform starts (IPOPT), n = 40
 #   quadrotor  300 problems x 4 uniform starts (IPOPT), n = 241; the follow-up had 4,000 x 50
 # Training: the default recipe of generators/ at the commit this runs at, for STEPS optimiser
-# steps at batch 64 (TRAIN_SET adds settings, e.g. TRAIN_SET="lr_schedule=cosine").
+# steps at batch 64 (TRAIN_SET adds settings, e.g. TRAIN_SET="warmup_steps=500").
 # Leaderboard runs: 20 held-out problems x 10 samples (the follow-up's test protocol), every
 # refiner; raw samples of 200 held-out problems x 10 (its raw-violation study).
 #
@@ -23,16 +24,13 @@ TRAIN_SET=${TRAIN_SET:-}
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1}
 RUN="nice -n 10"
 
-declare -A SIZE=([cartpole]="--problems 500 --starts 10" [quadrotor]="--problems 300 --starts 4")
-
 for problem in $PROBLEMS; do
   data="data/$problem-seed0"
   if [ ! -f "$data/metadata.json" ]; then
-    # shellcheck disable=SC2086
-    $RUN bench data --problem "$problem" ${SIZE[$problem]} --seed 0 --out "$data" \
+    $RUN bench data --problem "$problem" --seed 0 --out "$data" \
       --workers "$WORKERS"
   elif ! bench data info "$data" --json | grep -q '"complete": true'; then
-    $RUN bench data --problem "$problem" ${SIZE[$problem]} --seed 0 --out "$data" \
+    $RUN bench data --problem "$problem" --seed 0 --out "$data" \
       --workers "$WORKERS" --resume
   fi
   extra=()

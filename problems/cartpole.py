@@ -61,6 +61,8 @@ class CartPole(OptimalControlProblem):
     control_names = ("u",)
     control_units = ("N",)
     time_unit = "s"
+    # default: 500 problems x 10 uniform starts (what examples/rebuild_new_problems.sh trains on)
+    presets = {"default": {"problems": 500, "starts": 10}}
 
     def param_space(self) -> list[ParamSpec]:
         s = self.settings

@@ -92,7 +92,10 @@ class Quadrotor(OptimalControlProblem):
     control_units = ("rad", "rad", "m/s^2")
     time_unit = "s"
     # --preset paper: the follow-up's scale, 4,000 problems x 50 uniform starts (~179k kept).
-    presets = {"paper": {"problems": 4000, "starts": 50}}
+    # default: 300 problems x 4 (what examples/rebuild_new_problems.sh trains on; n = 241 solves
+    # are slow on a CPU)
+    presets = {"default": {"problems": 300, "starts": 4},
+               "paper": {"problems": 4000, "starts": 50}}
 
     # y = (c1x..c4x, c1y..c4y, c1z..c4z, r1..r4, d): the authors' condition order.
     @staticmethod
