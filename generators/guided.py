@@ -31,7 +31,7 @@ class _PolishFields(GeneratorSettings):
     polish_lr: float = Field(0.02, gt=0.0, le=1.0, allow_inf_nan=False,
                              description="Polish step, as a fraction of each entry's box span.")
     polish_margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
-                                 description="Polish aims each inequality this far inside.")
+                                 description="Polish aims each constraint this far inside.")
 
     violation_backend: Literal["auto", "torch", "casadi"] = Field(
         "auto", description="Who computes grad V for steering and polish: torch (batched "
@@ -62,7 +62,7 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
     guidance_inner_steps: int = Field(1, ge=1, le=100, description="Gradient steps per "
                                       "reverse step.")
     guidance_margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
-                                   description="Steer each inequality this far inside.")
+                                   description="Steer each constraint this far inside.")
 
 
 def _base_class(name: str) -> type:

@@ -3,15 +3,17 @@ kept in its box, batched in torch, for any generator's candidates.
 
 Each candidate x (with its problem parameters y) takes ``steps`` steps of projected Adam on
 
-    V_margin(x, y) = sum_i max(0, g_i(x; y) - relax + margin) + sum_j |h_j(x; y)|,
+    V_margin(x, y) = sum_i max(0, g_i(x; y) - r_i + margin)
+                     + sum_j max(0, |h_j(x; y)| - r_j + margin),
     lower <= x <= upper (clipped after every step),
 
-in box-span units (x = lower + z (upper - lower), Adam on z with learning rate ``lr``). The
-margin aims a little inside each relaxed bound: V itself is flat once a constraint holds, so
-descending V alone stalls on the boundary, where the smallest error makes the candidate
-infeasible again. Every candidate keeps the iterate with the lowest V of all it visited, its
-start included, so polishing never raises V. It is a cheap projection, not a solver: it
-ignores the objective, and its time counts as the generator's sampling time.
+with the problem's relaxations r (:meth:`bench.problem.Problem.relaxations`), in box-span units
+(x = lower + z (upper - lower), Adam on z with learning rate ``lr``). The margin aims a little
+inside each relaxed bound: V itself is flat once a constraint holds, so descending V alone
+stalls on the boundary, where the smallest error makes the candidate infeasible again. Every
+candidate keeps the iterate with the lowest V of all it visited, its start included, so
+polishing never raises V. It is a cheap projection, not a solver: it ignores the objective, and
+its time counts as the generator's sampling time.
 """
 
 from __future__ import annotations
@@ -36,8 +38,8 @@ class PolishSettings(BaseModel):
     lr: float = Field(0.02, gt=0.0, le=1.0, allow_inf_nan=False,
                       description="Adam's step, as a fraction of each entry's box span.")
     margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
-                          description="Aim each inequality this far inside its relaxed bound "
-                          "(in the units of g), so polished candidates hold strictly.")
+                          description="Aim each constraint this far inside its relaxed bound "
+                          "(in the units of g and h), so polished candidates hold strictly.")
     backend: Literal["auto", "torch", "casadi"] = Field(
         "auto", description="Who computes grad V: torch (batched autograd, best for big "
         "batches), casadi (the symbolic graph per row, best for small ones), or auto.")

@@ -12,9 +12,12 @@ Two backends compute the same numbers:
 
 ``auto`` takes CasADi up to :data:`CASADI_MAX_ROWS` rows and torch above.
 
-V_margin is V with every inequality tightened by ``margin``:
-sum_i max(0, g_i - relax + margin) + sum_j |h_j|. The value returned beside the gradient is V
-itself (margin 0), which callers use to keep each candidate's best iterate.
+V_margin is V with every relaxed bound tightened by ``margin``:
+sum_i max(0, g_i - r_i + margin) + sum_j max(0, |h_j| - r_j + margin), with the problem's own
+relaxations r (:meth:`bench.problem.Problem.relaxations`: ``violation_relax`` unless a
+constraint group sets its own); at margin = r an equality's term is |h_j|. The value returned
+beside the gradient is V itself (margin 0), which callers use to keep each candidate's best
+iterate.
 """
 
 from __future__ import annotations
@@ -36,8 +39,7 @@ CASADI_MAX_ROWS = 512
 def margin_violation(problem: Problem, x: Any, y: Any, margin: float) -> Any:
     """V_margin(x, y) per row (torch, differentiable)."""
     _, ineq, eq = problem.evaluate(x, y)
-    relax = problem.settings.violation_relax
-    return torch.relu(ineq - relax + margin).sum(dim=1) + eq.abs().sum(dim=1)
+    return problem.violation_of(ineq, eq, margin)
 
 
 def choose(backend: Backend, rows: int) -> Literal["torch", "casadi"]:
@@ -59,12 +61,10 @@ def value_and_gradient(problem: Problem, x: torch.Tensor, y: torch.Tensor, margi
     with torch.enable_grad():
         xg = x.detach().requires_grad_(True)
         _, ineq, eq = problem.evaluate(xg, y.to(x.dtype))
-        relax = problem.settings.violation_relax
-        equality = eq.abs().sum(dim=1)
-        value = torch.relu(ineq - relax + margin).sum(dim=1) + equality
+        value = problem.violation_of(ineq, eq, margin)
         (grad,) = torch.autograd.grad(value.sum(), xg)
     with torch.no_grad():
-        v = torch.relu(ineq.detach() - relax).sum(dim=1) + equality.detach()
+        v = problem.violation_of(ineq.detach(), eq.detach())
     return v, torch.nan_to_num(grad)
 
 
@@ -82,10 +82,17 @@ def _function(problem: Problem, margin: float) -> Any:
     import casadi as ca
 
     nlp = problem.symbolic()
-    relax = problem.settings.violation_relax
-    equality = ca.sum1(ca.fabs(nlp.eq))
-    value = ca.sum1(ca.fmax(nlp.ineq - relax, 0)) + equality
-    tightened = ca.sum1(ca.fmax(nlp.ineq - relax + margin, 0)) + equality
+    relax_ineq, relax_eq = (ca.DM(r) for r in problem.relaxations())
+
+    def relaxed(margin: float) -> Any:
+        value = ca.SX(0)
+        if nlp.ineq.numel():
+            value += ca.sum1(ca.fmax(nlp.ineq - relax_ineq + margin, 0))
+        if nlp.eq.numel():
+            value += ca.sum1(ca.fmax(ca.fabs(nlp.eq) - relax_eq + margin, 0))
+        return value
+
+    value, tightened = relaxed(0.0), relaxed(margin)
     return ca.Function("V_and_grad", [nlp.w, nlp.y], [value, ca.gradient(tightened, nlp.w)])
 
 

@@ -64,9 +64,11 @@ def test_one_steering_step_lowers_v_and_its_gradient_is_v_s(problem, y, backend)
     assert float((moved - x0).pow(2).mean(dim=1).sqrt().max()) <= 0.02 + 1e-9
 
 
-@pytest.mark.parametrize("name", ["tabletop", "twocar"])
+@pytest.mark.parametrize("name", ["tabletop", "twocar", "cartpole", "quadrotor"])
 def test_both_backends_give_the_same_v_and_gradient(name):
-    """CasADi's symbolic V (the refiners' graph) and torch's batched V, with the margin."""
+    """CasADi's symbolic V (the refiners' graph) and torch's batched V, with the margin, and
+    V is the problem's own: relaxed equalities (cart-pole) and per-group relaxations
+    (quadrotor) included."""
     from generators.violation_gradient import value_and_gradient
 
     problem = create_problem(name)

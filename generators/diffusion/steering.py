@@ -8,7 +8,8 @@ At every reverse step with k <= ``k_start``, the model's predicted x_0 (clamped 
     x_0 <- clamp(x_0 - eta_k * grad / rms(grad), -1, 1),
     grad = d V_margin(unnormalise(x_0), y) / d x_0,
 
-where V_margin is V with every inequality tightened by ``margin`` (as in :mod:`generators.polish`)
+where V_margin is V with every relaxed bound tightened by ``margin`` (as in
+:mod:`generators.polish`)
 and rms(grad) is each candidate's root-mean-square gradient entry, so eta_k is a move in the
 model's [-1, 1] units whatever V's scale, and a candidate that already holds is not moved. The
 step-size schedule is eta_k = ``step`` ("constant") or ``step * sqrt(alphabar_k)``

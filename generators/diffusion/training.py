@@ -190,11 +190,11 @@ class Trainer:
         self._compiled_violation = None
         if not (self.hybrid and getattr(self.settings, "compile_violation", False)):
             return
-        problem, relax = self.problem, self.problem.settings.violation_relax
+        problem = self.problem
 
         def core(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
             _, ineq, eq = problem._evaluate_torch(x, y)
-            return torch.relu(ineq - relax).sum(dim=1) + eq.abs().sum(dim=1)
+            return problem.violation_of(ineq, eq)
 
         self._compiled_violation = torch.compile(core, dynamic=True, backend=COMPILE_BACKEND)
 
