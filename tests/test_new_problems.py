@@ -150,6 +150,15 @@ def test_quadrotor_violation_uses_the_authors_relaxations():
     assert families["obstacles"][0] == pytest.approx(np.maximum(obstacles - 0.01, 0).sum())
 
 
+def test_a_report_states_the_relaxations_the_problem_uses():
+    """The provenance line gives V's r per family where groups set their own, else one r."""
+    from bench.reporting.report import relaxation
+
+    assert relaxation(registry.create_problem("quadrotor")) == "obstacles 0.01, goal 0.02"
+    assert relaxation(registry.create_problem("cartpole")) == "0.001"
+    assert relaxation(registry.create_problem("twocar", {"violation_relax": 0.01})) == "0.01"
+
+
 def test_cartpole_describes_fixed_time_minimum_effort():
     problem = registry.create_problem("cartpole")
     info = problem.describe()

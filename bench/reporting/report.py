@@ -66,11 +66,22 @@ def provenance(report: RunReport) -> list[str]:
         f"generators: {', '.join(manifest.generators)}"
         + "".join(f"; skipped {k} ({v})" for k, v in manifest.skipped_generators.items()),
         f"refiners: {', '.join(config.refiners or [])}; feasibility tolerance V < "
-        f"{problem.settings.feasibility_tol:g}, V relaxation {problem.settings.violation_relax:g}",
+        f"{problem.settings.feasibility_tol:g}, V relaxation {relaxation(problem)}",
         f"problem settings: `{json.dumps(problem.settings.model_dump(mode='json'))}`",
         f"refiner settings: `{json.dumps(config.refiner_settings)}`; generator settings: "
         f"`{json.dumps(config.generator_settings)}`",
     ]
+
+
+def relaxation(problem: Problem) -> str:
+    """V's relaxation r as one number, or per constraint family where groups set their own."""
+    default = problem.settings.violation_relax
+    by_family: dict[str, float] = {}
+    for group in problem.constraint_groups():
+        by_family.setdefault(group.family, default if group.relax is None else group.relax)
+    if len(set(by_family.values())) <= 1:
+        return f"{next(iter(by_family.values()), default):g}"
+    return ", ".join(f"{family} {value:g}" for family, value in by_family.items())
 
 
 def plugin_sections(report: RunReport) -> list[str]:
