@@ -10,8 +10,9 @@
 #   quadrotor  300 problems x 4 uniform starts (IPOPT), n = 241; the follow-up had 4,000 x 50
 # Training: the default recipe of generators/ at the commit this runs at, for STEPS optimiser
 # steps at batch 64 (TRAIN_SET adds settings, e.g. TRAIN_SET="warmup_steps=500").
-# Leaderboard runs: 20 held-out problems x 10 samples (the follow-up's test protocol), every
-# refiner; raw samples of 200 held-out problems x 10 (its raw-violation study).
+# Leaderboard runs: leaderboards/configs/PROBLEM.toml, 20 held-out problems x 10 samples (the
+# follow-up's test protocol), every refiner; raw samples of 200 held-out problems x 10 (its
+# raw-violation study).
 #
 #   bash examples/rebuild_new_problems.sh                 # everything
 #   PROBLEMS=cartpole STEPS=2000 bash examples/rebuild_new_problems.sh
@@ -43,13 +44,8 @@ for problem in $PROBLEMS; do
         --train-set lr=1e-3 "${extra[@]}"
     fi
   done
-  checkpoints=(--generator-set "ddpm.checkpoint=runs/$problem-ddpm-seed0/best.safetensors"
-               --generator-set "constrained.checkpoint=runs/$problem-constrained-seed0/best.safetensors"
-               --generator-set "knn.data=$data")
   rm -rf "results/leaderboard-$problem"
-  $RUN bench run --problem "$problem" --generator uniform knn ddpm constrained \
-    --refiner none ipopt sqp snopt --problems 20 --per-problem 10 --seed 0 \
-    --run-id "leaderboard-$problem" --workers "$WORKERS" "${checkpoints[@]}"
+  $RUN bench run --config "leaderboards/configs/$problem.toml" --workers "$WORKERS"
   if [ "$problem" = quadrotor ]; then
     for generator in uniform ddpm constrained; do
       args=()
