@@ -55,7 +55,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 def _described(kind: str, name: str, plugin: Any) -> dict[str, Any]:
     """``plugin.describe()``; a plugin whose own code fails there is broken, in one line."""
-    from bench.errors import BenchError, PluginLoadError
+    from bench.errors import BenchError, PluginLoadError, first_line
 
     try:
         return plugin.describe()
@@ -63,7 +63,7 @@ def _described(kind: str, name: str, plugin: Any) -> dict[str, Any]:
         raise
     except Exception as err:  # the plugin's code, not ours: `bench list` says broken too
         raise PluginLoadError(f"{kind} '{name}' is broken: describe() failed: "
-                              f"{type(err).__name__}: {err}") from None
+                              f"{first_line(err)}") from err
 
 
 def cmd_describe(args: argparse.Namespace) -> int:

@@ -185,8 +185,10 @@ def build_error(kind: str, name: str, cls: Any) -> str:
         if kind in ("problem", "refiner"):
             instance.describe()
     except Exception as err:  # a plugin's own code can fail in any way; report it
+        from bench.errors import first_line
+
         return f"{kind} '{name}' is broken: cannot be built with its default settings: " \
-               f"{type(err).__name__}: {err}"
+               f"{first_line(err)}"
     return ""
 
 
@@ -194,7 +196,7 @@ def create(kind: str, name: str, settings: Mapping[str, Any] | None = None) -> A
     """An instance of the registered plugin ``name`` with validated settings. Settings a user
     gave that do not validate are a ConfigError; a plugin that fails to build otherwise is
     ``broken`` (PluginLoadError), never a traceback."""
-    from bench.errors import BenchError
+    from bench.errors import BenchError, first_line
 
     cls = plugin_class(kind, name)
     try:
@@ -203,7 +205,7 @@ def create(kind: str, name: str, settings: Mapping[str, Any] | None = None) -> A
         raise
     except Exception as err:  # the plugin's own __init__ failed
         raise PluginLoadError(f"{kind} '{name}' is broken: cannot be built: "
-                              f"{type(err).__name__}: {err}") from None
+                              f"{first_line(err)}") from err
 
 
 def _common(kind: str, ep: EntryPoint) -> dict[str, str]:
