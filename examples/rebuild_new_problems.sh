@@ -16,6 +16,8 @@
 #
 #   bash examples/rebuild_new_problems.sh                 # everything
 #   PROBLEMS=cartpole STEPS=2000 bash examples/rebuild_new_problems.sh
+# Resumable: complete datasets are kept, interrupted ones and interrupted trainings continue
+# (with the same STEPS and TRAIN_SET; bench train refuses to resume under other settings).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PROBLEMS=${PROBLEMS:-"cartpole quadrotor"}
@@ -38,11 +40,13 @@ for problem in $PROBLEMS; do
   for setting in $TRAIN_SET; do extra+=(--train-set "$setting"); done
   for generator in ddpm constrained; do
     out="runs/$problem-$generator-seed0"
-    if [ ! -f "$out/best.safetensors" ]; then
-      $RUN bench train --problem "$problem" --generator "$generator" --data "$data" --seed 0 \
-        --out "$out" --train-set "steps=$STEPS" --train-set batch_size=64 \
-        --train-set lr=1e-3 "${extra[@]}"
-    fi
+    # an interrupted training continues (a finished one returns at once); its best.safetensors
+    # alone does not mean it finished
+    resume=()
+    [ -f "$out/last.safetensors" ] && resume=(--resume)
+    $RUN bench train --problem "$problem" --generator "$generator" --data "$data" --seed 0 \
+      --out "$out" --train-set "steps=$STEPS" --train-set batch_size=64 \
+      --train-set lr=1e-3 "${extra[@]}" "${resume[@]}"
   done
   rm -rf "results/leaderboard-$problem"
   $RUN bench run --config "leaderboards/configs/$problem.toml" --workers "$WORKERS"
