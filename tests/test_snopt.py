@@ -15,10 +15,10 @@ import textwrap
 import numpy as np
 import pytest
 
+from bench.conformance.kkt import kkt_report
 from bench.running import registry
 from refiners.snopt import NOT_INSTALLED, SnoptRefiner, message_of, status_of
 from tests.conftest import REPO, seeded_instance
-from tests.kkt import kkt_report
 
 SKIP_REASON = SnoptRefiner.skip()
 needs_pydrake = pytest.mark.skipif(SKIP_REASON is not None, reason=f"snopt: {SKIP_REASON}")
@@ -51,7 +51,7 @@ def test_converges_from_a_seeded_uniform_start(problems, refiner, which):
     assert result.success and "INFO 1" in result.message
     assert result.x.shape == (problem.n,)
     assert result.violation < problem.settings.feasibility_tol
-    assert result.objective == pytest.approx(result.x[0])
+    assert result.objective == pytest.approx(problem.objective(result.x[None], y)[0])
     assert result.iterations > 0 and result.solve_time_s > 0 and result.setup_time_s > 0
     report = kkt_report(problem, result.x, y)
     assert report.ok(), report

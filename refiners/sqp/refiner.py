@@ -3,8 +3,10 @@ proximal term and the termination tests."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +39,8 @@ class Built:
     qp: OsqpQp | CvxpyQp
     elastic: OsqpQp | CvxpyQp
     inertia: InertiaCorrection
+    augment: float = 0.0  # the last rho of rho A_W'A_W that made H positive definite
+    shifts: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])  # foot, top
 
 
 @dataclass
@@ -52,6 +56,7 @@ class State:
     eps_cap: float
     bfgs: BlockBfgs | None
     prev: Point | None = None
+    lam_qp: np.ndarray | None = None  # the last QP's multipliers
     qp_iterations: int = 0
     failures: int = 0
     residual: float = np.inf
@@ -99,20 +104,58 @@ class SqpRefiner(Refiner):
 
     def convex_hessian(self, built: Built, pt: Point, y: np.ndarray, lam: np.ndarray,
                        residual: float) -> np.ndarray:
-        """triu(H + rho A_W'A_W) made positive definite: inertia-corrected or Gershgorin."""
+        """triu(H + rho A_W'A_W) made positive definite: inertia-corrected or Gershgorin.
+
+        Near a KKT point (residual below exact_below): H + rho A_W'A_W + delta I with rho =
+        augment and the smallest delta the LDL' inertia allows (as IPOPT). When that delta
+        is above shift_tolerance, the shift would damp every step, so the equality rows'
+        rho climbs instead (x augment_growth, from a tenth of the last rung that worked, up
+        to augment_max) until no shift is needed, or the smallest shift at the top is
+        taken. A large enough rho exists whenever the reduced Hessian is positive definite
+        (Finsler's lemma) and leaves the QP's solution unchanged. Measured on the cart-pole
+        (uniform starts, 10 seeded instances): rho = 100 needed delta = 1 to 6 where the
+        objective's own curvature is 2 dt = 0.1, the steps shrank ~30x and 0/10 solves
+        converged in 1,000 iterations; climbing to 1e4 (shifting there when it must),
+        10/10. On two-car the shift at rho = 100 is 1e-4 or none, and a rho of 1e4 made
+        OSQP take 5x more iterations, hence the tolerance.
+        """
         m, s = built.model, self.settings
         weights = np.zeros(m.A.shape[0])
-        inertia = residual < s.exact_below
-        if inertia:
-            active = np.abs(lam) > 1e-8
-            active[:m.n_eq] = True
-            weights[active] = s.augment
+        if residual >= s.exact_below:
+            return convexify(m.P, m.hess(pt.w, y, lam[:m.n_con], weights)[0], s.hessian_floor)
+        # Predicted-active inequality rows keep rho = augment: a row that leaves the active
+        # set in this QP would be held back by a larger one.
+        weights[np.flatnonzero(np.abs(lam) > 1e-8)] = s.augment
+        weights[:m.n_eq] = s.augment
         exact = m.hess(pt.w, y, lam[:m.n_con], weights)[0]
-        if inertia:
-            out = built.inertia(exact, s.hessian_floor)
-            if out is not None:
-                return out
-        return convexify(m.P, exact, s.hessian_floor)
+        # Each level keeps its own last shift: the search starts from a third of it.
+        built.inertia.last = built.shifts[0]
+        out = built.inertia(exact, s.hessian_floor)
+        built.shifts[0] = built.inertia.last
+        if (out is not None and built.inertia.last <= s.shift_tolerance) \
+                or s.augment_max <= s.augment:
+            built.augment = s.augment
+            return out if out is not None else convexify(m.P, exact, s.hessian_floor)
+        rho = min(max(s.augment * s.augment_growth, built.augment / s.augment_growth),
+                  s.augment_max)
+        while True:
+            weights[:m.n_eq] = rho
+            exact = m.hess(pt.w, y, lam[:m.n_con], weights)[0]
+            trial = exact.copy()
+            trial[m.diag] += s.hessian_floor
+            if built.inertia.positive_definite(trial):
+                built.augment, built.shifts[1] = rho, 0.0
+                return trial
+            if rho >= s.augment_max:
+                break
+            rho = min(rho * s.augment_growth, s.augment_max)
+        built.augment = rho
+        built.inertia.last = built.shifts[1]
+        top = built.inertia(exact, s.hessian_floor)
+        built.shifts[1] = built.inertia.last
+        if top is not None:
+            return top
+        return out if out is not None else convexify(m.P, exact, s.hessian_floor)
 
     def step(self, built: Built, pt: Point, qp: Qp, st: State) -> tuple[QpResult, bool]:
         """Solve the QP; if its linearisation is inconsistent (or its multipliers exceed
@@ -132,6 +175,24 @@ class SqpRefiner(Refiner):
             st.nu_e = min(10.0 * st.nu_e, s.penalty_max)
         return res, True
 
+    def correction(self, built: Built, pt: Point, qp: Qp, res: QpResult,
+                   st: State) -> Callable[[np.ndarray, np.ndarray], np.ndarray | None]:
+        """The second-order correction of step d: the same QP (H, grad f, A) with the
+        constraints' values replaced by c(w + d) - A d, which the line search calls when the
+        full step fails (see :func:`refiners.sqp.iteration._line_search`)."""
+        m = built.model
+
+        def correct(g_trial: np.ndarray, h_trial: np.ndarray) -> np.ndarray | None:
+            ad = m.jac.mv(pt.Ax, res.d)
+            lower, upper = qp.lower.copy(), qp.upper.copy()
+            lower[:m.n_eq] = upper[:m.n_eq] = ad[:m.n_eq] - h_trial
+            upper[m.n_eq:m.n_con] = ad[m.n_eq:m.n_con] - g_trial
+            shifted = dataclasses.replace(qp, lower=lower, upper=upper, warm=(res.d, res.lam))
+            out = built.qp.solve(shifted)
+            st.qp_iterations += out.iterations
+            return out.d if out.status == "solved" else None
+        return correct
+
     def start(self, problem: Problem, built: Built, y: np.ndarray,
               x0: np.ndarray) -> State:
         """w = lift(clip(x0), y), no multipliers; the QP solvers back to their defaults."""
@@ -139,6 +200,7 @@ class SqpRefiner(Refiner):
         built.qp.reset()
         built.elastic.reset()
         built.inertia.last = 0.0
+        built.augment, built.shifts = s.augment, [0.0, 0.0]
         return State(w=_clip(m, m.lift(problem.clip(x0), y)), lam=np.zeros(m.A.shape[0]),
                       d=np.zeros(m.n), nu=1.0, nu_e=s.elastic_penalty, mu=s.prox_init,
                       eps_cap=s.qp_eps_max,
@@ -165,6 +227,10 @@ class SqpRefiner(Refiner):
                 st.bfgs.update(pt.w - st.prev.w, m.jac.rmv(pt.Ax - st.prev.Ax, st.lam)
                                + pt.grad - st.prev.grad)
             primal, dual = _kkt(m, pt, st.lam)
+            if st.lam_qp is not None:  # the last QP's own multipliers, if they fit w better
+                dual_qp = _kkt(m, pt, st.lam_qp)[1]
+                if dual_qp < dual:
+                    st.lam, dual = st.lam_qp, dual_qp
             note = f"primal {primal:.1e}, dual {dual:.1e}"
             if it == 0 and primal <= s.tol_primal:  # a feasible start: trust it, small mu
                 st.mu = s.prox_min
@@ -194,7 +260,9 @@ class SqpRefiner(Refiner):
             lam_max = 1.1 * np.abs(res.lam[rows]).max(initial=0.0)
             st.nu = max(lam_max, 0.5 * (st.nu + lam_max))
             nu = (st.nu, max(st.nu, st.nu_e) if relaxed else st.nu)
-            alpha, st.w, ok = _line_search(m, pt, res.d, nu, y, s)
+            correct = (self.correction(built, pt, qp, res, st)
+                       if s.second_order_correction and not relaxed else None)
+            alpha, st.w, ok = _line_search(m, pt, res.d, nu, y, s, correct)
             if LOG.isEnabledFor(logging.DEBUG):
                 LOG.debug("it %d f %.6g %s nu %.1e,%.1e mu %.0e eps %.0e qp %s/%d%s alpha %.1e",
                           it, pt.f, note, *nu, st.mu, eps, res.status, res.iterations,
@@ -206,5 +274,12 @@ class SqpRefiner(Refiner):
             st.eps_cap = s.qp_eps_max if alpha == 1.0 else max(eps / 10, s.qp_eps_min)
             st.mu = min(st.mu * 10, s.prox_max) if alpha < 0.5 else st.mu
             st.mu = max(st.mu / 10, s.prox_min) if alpha == 1.0 else st.mu
-            st.prev, st.lam, st.d = pt, res.lam, (1.0 - alpha) * res.d
+            st.prev, st.d = pt, (1.0 - alpha) * res.d
+            # Multipliers move with the step: taken whole after a short step, the QP's could
+            # be far off at w + alpha d and feed a bad H to the next QP (on the cart-pole SQP
+            # zig-zagged between alpha = 1 and 1/128 for hundreds of iterations). The QP's own
+            # are kept too, for the next KKT test (after a tiny step at a solution, they are
+            # the right ones).
+            st.lam = st.lam + alpha * (res.lam - st.lam)
+            st.lam_qp = res.lam
         raise AssertionError("unreachable")
