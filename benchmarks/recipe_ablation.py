@@ -51,7 +51,7 @@ TRAINING_VARIANTS: dict[str, dict[str, Any]] = {
 SAMPLING_VARIANTS: dict[str, dict[str, Any]] = {
     "guidance w = 1": {"guidance_weight": 1.0},
     "guidance w = 4 (authors' scale 5)": {"guidance_weight": 4.0},
-    "sampler DDPM-500 (the paper)": {"sampler": "ddpm", "steps": None},
+    "sampler DDIM-50": {"sampler": "ddim", "steps": 50},
 }
 
 
