@@ -51,10 +51,11 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
     sampler: Literal["ddpm", "ddim", "dpm"] = Field("ddim", description="Reverse process "
                                                      "of the base model (DDIM by default).")
     steps: int | None = Field(50, ge=1, description="Reverse steps; None = K.")
-    guidance_step: float = Field(
-        0.3, ge=0.0, le=2.0, allow_inf_nan=False, description="eta: each steering step "
+    guidance_step: float | None = Field(
+        None, ge=0.0, le=2.0, allow_inf_nan=False, description="eta: each steering step "
         "moves the predicted x_0 by this much (root-mean-square, in the model's [-1, 1] "
-        "units) down the gradient of V; 0 samples the base model unchanged.")
+        "units) down the gradient of V; 0 samples the base model unchanged; None: the "
+        "problem's tuned value (TUNED_STEP: tabletop 0.3, two-car 0.05), else 0.1.")
     guidance_schedule: Literal["constant", "alphabar"] = Field(
         "constant", description="eta_k = eta, or eta * sqrt(alphabar_k) (small at high noise).")
     guidance_start: int | None = Field(None, ge=1, description="Steer only at diffusion "
@@ -63,6 +64,14 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
                                       "reverse step.")
     guidance_margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
                                    description="Steer each constraint this far inside.")
+
+
+# eta per problem, chosen with benchmarks/guidance_tradeoff.py on the validation stream (never
+# the test problems), DDIM-50 and 100 polish steps, README "Sampling-time constraint handling":
+# tabletop needs a strong push (feasible 606 per mille at eta 0, 877 at 0.3 on the ddpm
+# model), two-car a light one (995 at 0, 975 at 0.05, 265 at 0.3: big steps break its rollout).
+TUNED_STEP = {"tabletop": 0.3, "twocar": 0.05}
+DEFAULT_STEP = 0.1
 
 
 def _base_class(name: str) -> type:
@@ -104,18 +113,26 @@ class GuidedGenerator(Generator):
     def trained_problem_settings(self, problem: str) -> dict[str, Any] | None:
         return self.base.trained_problem_settings(problem)
 
+    def step(self, problem: Problem) -> float:
+        """eta for ``problem``: the setting, else the problem's tuned value."""
+        if self.settings.guidance_step is not None:
+            return self.settings.guidance_step
+        return TUNED_STEP.get(problem.name, DEFAULT_STEP)
+
     def sampling_note(self) -> str:
         s = self.settings
-        return (f"{s.base} steered with eta {s.guidance_step:g} ({s.guidance_schedule}), "
+        eta = "tuned per problem" if s.guidance_step is None else f"{s.guidance_step:g}"
+        return (f"{s.base} steered with eta {eta} ({s.guidance_schedule}), "
                 f"{self.base.sampling_note()}, {s.polish_steps} polish steps")
 
     def steering(self, problem: Problem) -> Any:
         from generators.diffusion.steering import ConstraintSteering
 
         s = self.settings
-        if s.guidance_step == 0.0:
+        step = self.step(problem)
+        if step == 0.0:
             return None
-        return ConstraintSteering(problem=problem, step=s.guidance_step,
+        return ConstraintSteering(problem=problem, step=step,
                                   k_start=s.guidance_start, inner_steps=s.guidance_inner_steps,
                                   schedule=s.guidance_schedule, margin=s.guidance_margin,
                                   backend=s.violation_backend)
