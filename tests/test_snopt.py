@@ -323,3 +323,17 @@ def test_without_pydrake_bench_list_says_not_installed():
     assert entry["status"] == "not installed"
     assert entry["reason"] == f"refiner 'snopt' is not installed: {NOT_INSTALLED}"
     assert entry["description"]
+
+
+@needs_pydrake
+def test_an_interrupt_an_evaluator_saw_is_raised_even_if_snopt_returned():
+    """A callback's KeyboardInterrupt can end SNOPT's solve as a status rather than an
+    exception; the refiner raises it anyway (found as a rare failure of the Ctrl-C test)."""
+    from refiners.snopt.evaluators import _reraise_interrupt
+
+    _reraise_interrupt(None)
+    _reraise_interrupt(ValueError("an evaluator's own failure stays a row"))
+    wrapped = SystemError("in a C extension")
+    wrapped.__cause__ = KeyboardInterrupt()
+    with pytest.raises(KeyboardInterrupt):
+        _reraise_interrupt(wrapped)

@@ -124,6 +124,17 @@ def _block_evaluator(block: _Block, state: _State) -> Any:
     return evaluate
 
 
+def _reraise_interrupt(raised: BaseException | None) -> None:
+    """Raise a KeyboardInterrupt that an evaluator saw, even when SNOPT then returned
+    normally (a callback's failure can end the solve as a status, not an exception, so the
+    interrupt would be lost: Ctrl-C must stop the run)."""
+    chain = raised
+    while chain is not None:  # inside a C extension it can surface as a SystemError
+        if isinstance(chain, KeyboardInterrupt):
+            raise chain
+        chain = chain.__cause__ or chain.__context__
+
+
 def _reraise_foreign(error: BaseException, state: _State) -> None:
     """Raise what interrupted a callback from outside (Ctrl-C, a caller's SIGALRM handler).
 
@@ -133,11 +144,7 @@ def _reraise_foreign(error: BaseException, state: _State) -> None:
     KeyboardInterrupt is recognised there.
     """
     raised = state.raised
-    chain = raised
-    while chain is not None:  # inside a C extension it can surface as a SystemError
-        if isinstance(chain, KeyboardInterrupt):
-            raise chain
-        chain = chain.__cause__ or chain.__context__
+    _reraise_interrupt(raised)
     if raised is not None:
         raise raised
     if "KeyboardInterrupt" in str(error):

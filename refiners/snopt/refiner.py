@@ -23,6 +23,7 @@ from refiners.snopt.evaluators import (
     _block_evaluator,
     _constraint_blocks,
     _reraise_foreign,
+    _reraise_interrupt,
     _State,
 )
 from refiners.snopt.settings import SnoptSettings
@@ -203,6 +204,8 @@ class SnoptRefiner(Refiner):
         state.deadline = np.inf
         if error is not None and not state.timed_out:
             _reraise_foreign(error, state)
+        if error is None:
+            _reraise_interrupt(state.raised)
         majors, minors = _iteration_counts(built.print_file)
         if elapsed > 0.05 and minors > 0:
             built.minor_rate = max(built.minor_rate or 0.0, minors / elapsed)
