@@ -38,21 +38,22 @@ def count_or_zero(text: str) -> int:
 
 def positive_number(text: str) -> float:
     """An argparse type: a finite number > 0 (no NaN, no infinity)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    value = _number(text)
     if not math.isfinite(value) or value <= 0:
         raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text}")
     return value
 
 
-def finite_number(text: str) -> float:
-    """An argparse type: a finite number (no NaN, no infinity)."""
+def _number(text: str) -> float:
     try:
-        value = float(text)
+        return float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def finite_number(text: str) -> float:
+    """An argparse type: a finite number (no NaN, no infinity)."""
+    value = _number(text)
     if not math.isfinite(value):
         raise argparse.ArgumentTypeError(f"expected a finite number, got {text}")
     return value
