@@ -188,3 +188,34 @@ def test_converges_on_the_cartpole_from_perturbed_optima():
         assert result.iterations <= 30, result.iterations
         assert result.objective == pytest.approx(anchor.objective, rel=1e-5)
         assert kkt_report(problem, result.x, y).ok()
+
+
+def test_an_inconsistent_first_qp_on_the_cartpole_is_solved_elastically():
+    """Issue 14: from some uniform starts the cart-pole's linearised terminal equalities are out
+    of reach of the boxed controls, so the first QP is infeasible; its elastic form relaxed only
+    the inequalities, stayed infeasible and SQP stopped with 'error' at iteration 1 (4 of 50
+    held-out starts). The elastic QP now relaxes the equalities too (h + Jh d = p - q)."""
+    from bench import seeds
+    from refiners.sqp.qp import elastic
+
+    problem = registry.create_problem("cartpole")
+    y = seeds.held_out_params(problem, 1, 1)[0]
+    rng = np.random.default_rng(seeds.start_seed(seeds.TEST, 1, 0, 0))
+    x0 = rng.uniform(*problem.bounds())
+    refiner = SqpRefiner()
+    built = refiner.build(problem)
+    m = built.model
+    state = refiner.start(problem, built, y, x0)
+    point = evaluate(m, state.w, y)
+    qp = refiner.subproblem(built, point, y, state, 1e-3, 10.0)
+    assert built.qp.solve(qp).status == "infeasible"
+    relaxed = built.elastic.solve(elastic(m, qp, state.nu_e))
+    assert relaxed.status == "solved"
+    d, p, q = np.split(relaxed.d, [m.n, m.n + m.n_ineq])[0], *np.split(
+        relaxed.d[m.n + m.n_ineq:], 2)
+    assert min(p.min(), q.min()) >= -1e-6 and (p + q).max() > 1e-3  # some equality relaxed
+    ad = m.jac.mv(point.Ax, d)
+    assert np.abs(point.h + ad[:m.n_eq] - (p - q)).max() < 1e-3
+    result = refiner.refine(problem, y, x0)
+    assert result.status == "converged", result.message
+    assert kkt_report(problem, result.x, y).ok()

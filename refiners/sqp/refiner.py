@@ -255,11 +255,11 @@ class SqpRefiner(Refiner):
                 if dual_now <= s.tol_stationarity:
                     return outcome("converged", f"KKT point: primal {primal:.1e}, dual "
                                    f"{dual_now:.1e}", it + 1)
-            # Powell's rule: nu >= 1.1 |lam|_inf, may come down slowly
-            rows = slice(0, m.n_eq) if relaxed else slice(0, m.n_con)
-            lam_max = 1.1 * np.abs(res.lam[rows]).max(initial=0.0)
+            # Powell's rule: nu >= 1.1 |lam|_inf, may come down slowly (the elastic QP's
+            # multipliers are at most nu_e, which then weighs every constraint in the merit)
+            lam_max = 1.1 * np.abs(res.lam[:m.n_con]).max(initial=0.0)
             st.nu = max(lam_max, 0.5 * (st.nu + lam_max))
-            nu = (st.nu, max(st.nu, st.nu_e) if relaxed else st.nu)
+            nu = (max(st.nu, st.nu_e),) * 2 if relaxed else (st.nu, st.nu)
             correct = (self.correction(built, pt, qp, res, st)
                        if s.second_order_correction and not relaxed else None)
             alpha, st.w, ok = _line_search(m, pt, res.d, nu, y, s, correct)
