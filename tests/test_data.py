@@ -93,6 +93,25 @@ def test_resume_with_other_settings_is_refused(one_worker):
     assert len(result.stderr.strip().splitlines()) == 1
 
 
+def test_a_dataset_from_before_a_new_setting_still_resumes(one_worker, tmp_path):
+    """A dataset made before a problem or refiner gained a setting (the two-car's final_time,
+    added by the optimal-control API) records no value for it; resuming it under the new
+    setting's default is no difference, while a changed value still is."""
+    import shutil
+
+    out = tmp_path / "old"
+    shutil.copytree(one_worker, out)
+    meta = json.loads((out / "metadata.json").read_text())
+    del meta["spec"]["problem_settings"]["final_time"], meta["spec"]["refiner_settings"]["max_iter"]
+    (out / "metadata.json").write_text(json.dumps(meta))
+    again = data.generate(_spec(), out, ExecutionSettings(workers=1), resume=True)
+    assert again.complete and _rows(out) == _rows(one_worker)
+    with pytest.raises(BenchError, match="problem_settings differ"):
+        longer = {**_spec().problem_settings, "horizon": 21}
+        data.generate(_spec().model_copy(update={"problem_settings": longer}), out,
+                      ExecutionSettings(workers=1), resume=True)
+
+
 def test_info_reports_what_is_in_the_files(one_worker):
     result = run_bench("data", "info", str(one_worker), "--json")
     assert result.returncode == 0, result.stderr

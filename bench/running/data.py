@@ -185,7 +185,7 @@ def check(spec: GenerationSpec, out: Path, resume: bool = False) -> DatasetMeta 
     row_bytes = FLOAT_BYTES * (problem.n + problem.k) + ROW_OVERHEAD_BYTES
     require_memory(spec.problems * spec.starts * row_bytes,
                    f"a dataset of {spec.problems} problems x {spec.starts} starts")
-    meta = _existing(spec, out, resume)
+    meta = _existing(spec, out, resume, problem, refiner)
     refiner.preflight(problem)
     return meta
 
@@ -267,7 +267,8 @@ def _shard_problem(file: Path, rows: int | None = None) -> str:
     return ""
 
 
-def _existing(spec: GenerationSpec, out: Path, resume: bool) -> DatasetMeta | None:
+def _existing(spec: GenerationSpec, out: Path, resume: bool, problem: Any,
+              refiner: Any) -> DatasetMeta | None:
     """The metadata of the dataset in ``out`` to resume, or None for a new one there; one
     clear error for a directory that cannot be either."""
     if (out / METADATA).exists():
@@ -275,9 +276,12 @@ def _existing(spec: GenerationSpec, out: Path, resume: bool) -> DatasetMeta | No
         if not resume:
             raise BenchError(f"{out} already holds a dataset; pass --resume to finish it or "
                              "choose another --out")
-        if meta.spec != spec:
+        # Settings compared as the plugins read them: a setting added since the dataset was
+        # made, whose default is what the dataset used, is no difference.
+        made, asked = (spec_as_read(one, problem, refiner) for one in (meta.spec, spec))
+        if made != asked:
             diff = [key for key in GenerationSpec.model_fields
-                    if getattr(meta.spec, key) != getattr(spec, key)]
+                    if getattr(made, key) != getattr(asked, key)]
             raise BenchError(f"{out} was made with other settings ({', '.join(diff)} differ); "
                              "--resume needs exactly the same ones")
         return meta
@@ -287,6 +291,22 @@ def _existing(spec: GenerationSpec, out: Path, resume: bool) -> DatasetMeta | No
         raise BenchError(f"{out} exists and is not a trajbench dataset; choose another --out")
     check_new_folder(out, "--out")
     return None
+
+
+def spec_as_read(spec: GenerationSpec, problem: Any, refiner: Any) -> GenerationSpec:
+    """``spec`` with its problem and refiner settings parsed by the plugins' settings classes
+    (defaults of settings added since filled in); one clear error where they do not parse."""
+    if spec.problem != problem.name or spec.refiner != refiner.name:
+        return spec
+    parsed = {}
+    for key, kind, plugin in (("problem_settings", "problem", problem),
+                              ("refiner_settings", "refiner", refiner)):
+        try:
+            parsed[key] = type(plugin.settings)(**getattr(spec, key)).model_dump(mode="json")
+        except ValidationError as err:
+            raise BenchError(f"the dataset's {kind} settings are not valid for "
+                             f"'{plugin.name}': {validation_message(err)}") from None
+    return spec.model_copy(update=parsed)
 
 
 def _create(spec: GenerationSpec, out: Path) -> DatasetMeta:
