@@ -197,7 +197,10 @@ class DDPMGenerator(TrainableGenerator):
                          f"{held.v_median:.4g}, feasible {held.feasible_permille:.1f}‰; "
                          f"constraint families holding: {families}")
         notes.append(f"figures: bench plot {out}")
-        return TrainSummary(checkpoint=best, epochs=meta.epochs_done,
+        # the best checkpoint records the epochs done when it was kept; the run went on to the
+        # last checkpoint's
+        trained = checkpoint.read_meta(Path(out) / training.LAST).epochs_done
+        return TrainSummary(checkpoint=best, epochs=trained,
                             best_epoch=meta.best_epoch, validation_loss=meta.best_val_loss,
                             parameters=meta.parameters, notes=tuple(notes))
 

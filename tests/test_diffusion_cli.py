@@ -42,6 +42,12 @@ def run_dir(tmp_path_factory) -> Path:
     assert "best checkpoint:" in result.stderr and "L_diff" in result.stderr
     assert "L_vio" in result.stderr
     assert "held-out check of the kept model (3 validation problems" in result.stderr
+    # "epoch B of E": E is how far the run trained (the last checkpoint), not the epoch at which
+    # the kept one was written
+    last = json.loads((out / "last.json").read_text())
+    best = json.loads((out / "best.json").read_text())
+    assert f"(epoch {best['best_epoch']} of {last['epochs_done']}," in " ".join(
+        result.stderr.split())
     return out
 
 
