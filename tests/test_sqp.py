@@ -194,7 +194,7 @@ def test_an_inconsistent_first_qp_on_the_cartpole_is_solved_elastically():
     """Issue 14: from some uniform starts the cart-pole's linearised terminal equalities are out
     of reach of the boxed controls, so the first QP is infeasible; its elastic form relaxed only
     the inequalities, stayed infeasible and SQP stopped with 'error' at iteration 1 (4 of 50
-    held-out starts). The elastic QP now relaxes the equalities too (h + Jh d = p - q)."""
+    held-out starts). Such a QP is now solved with the equalities relaxed too (h + Jh d = p - q)."""
     from bench import seeds
     from refiners.sqp.qp import elastic
 
@@ -209,7 +209,10 @@ def test_an_inconsistent_first_qp_on_the_cartpole_is_solved_elastically():
     point = evaluate(m, state.w, y)
     qp = refiner.subproblem(built, point, y, state, 1e-3, 10.0)
     assert built.qp.solve(qp).status == "infeasible"
-    relaxed = built.elastic.solve(elastic(m, qp, state.nu_e))
+    assert built.elastic.solve(elastic(m, qp, state.nu_e)).status == "infeasible"
+    res, level = refiner.step(built, point, qp, state)
+    assert level == 2 and res.status == "solved"
+    relaxed = built.elastic_all.solve(elastic(m, qp, state.nu_e, equalities=True))
     assert relaxed.status == "solved"
     d, p, q = np.split(relaxed.d, [m.n, m.n + m.n_ineq])[0], *np.split(
         relaxed.d[m.n + m.n_ineq:], 2)

@@ -18,9 +18,10 @@ polishes; the polished solution is taken when its own QP KKT residual is below a
 the NLP's (the active set was found), else ADMM continues at eps / 10 and polishes again.
 Steps are globalised by Armijo backtracking on the l1 merit
 phi(w) = f + nu_h |h|_1 + nu_g |max(0, g)|_1 (Powell's penalty rule). A QP
-whose linearised constraints are inconsistent is replaced by its elastic version, every
-constraint relaxed (h + Jh d = p - q, g + Jg d <= v, v, p, q >= 0, cost + nu_e (sum v + sum p +
-sum q)), as SNOPT's elastic mode relaxes them.
+whose linearised constraints are inconsistent is replaced by its elastic version
+(g + Jg d <= v, v >= 0, cost + nu_e sum v), and where that is inconsistent too (equalities out
+of reach of the bounds), by one with every constraint relaxed (h + Jh d = p - q as well), as
+SNOPT's elastic mode relaxes them.
 
 The package in one job per module: :mod:`.settings` (the settings), :mod:`.model` (the
 compiled NLP and the QP's fixed sparsity), :mod:`.hessian` (convexification, inertia

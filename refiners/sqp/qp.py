@@ -169,48 +169,51 @@ class CvxpyQp:
         return QpResult(np.asarray(d.value), lam, status, iterations)
 
 
-def elastic_patterns(m: Model) -> tuple[sp.csc_matrix, sp.csc_matrix]:
-    """Patterns of the elastic QP in (d, v, p, q): every linearised constraint relaxed,
-    h + Jh d = p - q and g + Jg d <= v with v, p, q >= 0, P = [H 0; 0 0]. Rows
+def elastic_patterns(m: Model, equalities: bool = False) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+    """Patterns of the elastic QP in (d, v): rows [Jh 0; Jg -I; E 0; 0 I], P = [H 0; 0 0];
+    with ``equalities``, in (d, v, p, q): h + Jh d = p - q as well, rows
     [Jh 0 -I I; Jg -I 0 0; E 0 0 0; 0 I 0 0; 0 0 I 0; 0 0 0 I].
 
-    Equalities are relaxed too (SNOPT's elastic mode does the same): a problem's own equalities
-    (the cart-pole's terminal state) can be out of reach of a linearisation whose controls are
-    boxed, and such a QP stayed infeasible when only the inequalities had slacks. Column-major
-    storage puts A's and P's nonzeros first, so the elastic values are A.data followed by the
-    slack columns' (-1, 1) for v and p, (1, 1) for q, and P.data, with no re-indexing."""
-    k, e, rows = m.n_ineq, m.n_eq, m.A.shape[0]
+    Column-major storage puts A's and P's nonzeros first, so the elastic values are A.data
+    followed by the slack columns' (-1, 1) for v and p, (1, 1) for q (:func:`_slack_values`),
+    and P.data, with no re-indexing."""
+    k, rows = m.n_ineq, m.A.shape[0]
+    e = m.n_eq if equalities else 0
     slack_rows = np.concatenate([
-        np.column_stack([e + np.arange(k), rows + np.arange(k)]).reshape(-1),
+        np.column_stack([m.n_eq + np.arange(k), rows + np.arange(k)]).reshape(-1),
         np.column_stack([np.arange(e), rows + k + np.arange(e)]).reshape(-1),
         np.column_stack([np.arange(e), rows + k + e + np.arange(e)]).reshape(-1)])
     extra = k + 2 * e
-    slack = sp.csc_matrix((_elastic_values(k, e), slack_rows, 2 * np.arange(extra + 1)),
-                          shape=(rows + extra, extra))
+    slack = sp.csc_matrix((_slack_values(k, e), slack_rows.astype(np.int64),
+                           2 * np.arange(extra + 1)), shape=(rows + extra, extra))
     A = sp.hstack([sp.vstack([m.A, sp.csc_matrix((extra, m.n))]), slack], format="csc")
     P = sp.csc_matrix((m.P.data, m.P.indices, np.concatenate(
         [m.P.indptr, np.full(extra, m.P.nnz)])), shape=(m.n + extra, m.n + extra))
     return P, A
 
 
-def _elastic_values(k: int, e: int) -> np.ndarray:
-    """The slack columns' nonzeros, in storage order: v, then p, then q."""
+def _slack_values(k: int, e: int) -> np.ndarray:
+    """The slack columns' nonzeros, in storage order: k v columns, then e p and e q columns."""
     return np.concatenate([np.tile([-1.0, 1.0], k + e), np.ones(2 * e)])
 
 
-def elastic(m: Model, qp: Qp, nu: float) -> Qp:
-    """The elastic QP: cost + nu (sum v + sum p + sum q) subject to h + Jh d = p - q,
-    g + Jg d <= v, v, p, q >= 0 (always feasible). Its multipliers are at most nu in size."""
-    k, e = m.n_ineq, m.n_eq
+def elastic(m: Model, qp: Qp, nu: float, equalities: bool = False) -> Qp:
+    """The elastic QP: g + Jg d <= v, v >= 0, cost + nu sum v (always feasible unless the
+    linearised equalities and bounds are inconsistent); with ``equalities``, also
+    h + Jh d = p - q, p, q >= 0, cost + nu (sum p + sum q) (always feasible). Multipliers of
+    relaxed rows are at most nu in size."""
+    k = m.n_ineq
+    e = m.n_eq if equalities else 0
     extra = k + 2 * e
-    lam_h = np.clip(qp.warm[1][:e], -nu, nu)
-    lam_g = np.clip(qp.warm[1][e:m.n_con], 0.0, nu)
+    lam = qp.warm[1][:m.n_con].copy()
+    lam[:e] = np.clip(lam[:e], -nu, nu)
+    lam[m.n_eq:] = np.clip(lam[m.n_eq:], 0.0, nu)
+    lam_h = lam[:e]
     return Qp(qp.Px, np.concatenate([qp.q, np.full(extra, nu)]),
-              np.concatenate([qp.Ax, _elastic_values(k, e)]),
+              np.concatenate([qp.Ax, _slack_values(k, e)]),
               np.concatenate([qp.lower, np.zeros(extra)]),
               np.concatenate([qp.upper, np.full(extra, np.inf)]),
               (np.concatenate([qp.warm[0], np.zeros(extra)]),
-               np.concatenate([np.clip(qp.warm[1][:m.n_con], -nu, nu), qp.warm[1][m.n_con:],
-                               lam_g - nu, lam_h - nu, -lam_h - nu])),
+               np.concatenate([qp.warm[1], lam[m.n_eq:] - nu, lam_h - nu, -lam_h - nu])),
               qp.eps, qp.polish, qp.time_limit, qp.max_iter, qp.check_termination, qp.retries,
               qp.accept, qp.eps_min, qp.rescues)

@@ -39,6 +39,8 @@ class Built:
     qp: OsqpQp | CvxpyQp
     elastic: OsqpQp | CvxpyQp
     inertia: InertiaCorrection
+    backend: Callable[[sp.csc_matrix, sp.csc_matrix], OsqpQp | CvxpyQp] | None = None
+    elastic_all: OsqpQp | CvxpyQp | None = None  # equalities relaxed too; set up when needed
     augment: float = 0.0  # the last rho of rho A_W'A_W that made H positive definite
     shifts: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])  # foot, top
 
@@ -82,7 +84,7 @@ class SqpRefiner(Refiner):
             backend = CvxpyQp
         return Built(model, backend(model.P, model.A), backend(*elastic_patterns(model)),
                       InertiaCorrection(model.P, decrease=s.inertia_decrease,
-                                        delta_min=s.inertia_min))
+                                        delta_min=s.inertia_min), backend)
 
     def subproblem(self, built: Built, pt: Point, y: np.ndarray, st: State,
                    eps: float, time_limit: float) -> Qp:
@@ -157,23 +159,39 @@ class SqpRefiner(Refiner):
             return top
         return out if out is not None else convexify(m.P, exact, s.hessian_floor)
 
-    def step(self, built: Built, pt: Point, qp: Qp, st: State) -> tuple[QpResult, bool]:
+    def step(self, built: Built, pt: Point, qp: Qp, st: State) -> tuple[QpResult, int]:
         """Solve the QP; if its linearisation is inconsistent (or its multipliers exceed
-        penalty_max), solve the elastic QP instead. Returns (result, elastic?)."""
+        penalty_max), solve the elastic QP (inequalities relaxed) instead, and if that is
+        inconsistent too, the one with the equalities relaxed as well. Returns (result,
+        level): 0 the QP, 1 inequalities relaxed, 2 every constraint relaxed.
+
+        Level 2 is what SNOPT's elastic mode does: on the cart-pole, from 4 of 50 held-out
+        uniform starts, the linearised terminal equalities were out of reach of the boxed
+        controls and SQP stopped at iteration 1. It is the last resort because it is slower:
+        relaxing every equality whenever a QP was inconsistent took the quadrotor from ~30k to
+        ~300k OSQP iterations per solve (its 800 dynamics defects get slacks)."""
         m, s = built.model, self.settings
         if s.elastic == "fallback":
             res = built.qp.solve(qp)
             st.qp_iterations += res.iterations
             big = np.abs(res.lam[:m.n_con]).max(initial=0.0) > s.penalty_max
             if res.status != "infeasible" and not (big and res.status != "time_limit"):
-                return res, False
+                return res, 0
         res = built.elastic.solve(elastic(m, qp, st.nu_e))
         st.qp_iterations += res.iterations
+        level = 1
+        if res.status == "infeasible" and m.n_eq:
+            if built.elastic_all is None:
+                assert built.backend is not None
+                built.elastic_all = built.backend(*elastic_patterns(m, equalities=True))
+            res = built.elastic_all.solve(elastic(m, qp, st.nu_e, equalities=True))
+            st.qp_iterations += res.iterations
+            level = 2
         res.d, res.lam = res.d[:m.n], res.lam[:m.A.shape[0]]
         viol0 = _violation(pt.g, pt.h)
         if viol0 > s.tol_primal and _linear_violation(m, pt, res.d) > 0.99 * viol0:
             st.nu_e = min(10.0 * st.nu_e, s.penalty_max)
-        return res, True
+        return res, level
 
     def correction(self, built: Built, pt: Point, qp: Qp, res: QpResult,
                    st: State) -> Callable[[np.ndarray, np.ndarray], np.ndarray | None]:
@@ -199,6 +217,8 @@ class SqpRefiner(Refiner):
         s, m = self.settings, built.model
         built.qp.reset()
         built.elastic.reset()
+        if built.elastic_all is not None:
+            built.elastic_all.reset()
         built.inertia.last = 0.0
         built.augment, built.shifts = s.augment, [0.0, 0.0]
         return State(w=_clip(m, m.lift(problem.clip(x0), y)), lam=np.zeros(m.A.shape[0]),
@@ -245,7 +265,8 @@ class SqpRefiner(Refiner):
             eps = st.eps_cap if s.qp_eps_schedule == "loose_first" else float(
                 np.clip(s.qp_eps_factor * st.residual, s.qp_eps_min, st.eps_cap))
             qp = self.subproblem(built, pt, y, st, eps, remaining + 1e-3)
-            res, relaxed = self.step(built, pt, qp, st)
+            res, level = self.step(built, pt, qp, st)
+            relaxed = level > 0
             if res.status == "time_limit":
                 continue
             if res.status in ("infeasible", "failed"):
@@ -255,11 +276,13 @@ class SqpRefiner(Refiner):
                 if dual_now <= s.tol_stationarity:
                     return outcome("converged", f"KKT point: primal {primal:.1e}, dual "
                                    f"{dual_now:.1e}", it + 1)
-            # Powell's rule: nu >= 1.1 |lam|_inf, may come down slowly (the elastic QP's
-            # multipliers are at most nu_e, which then weighs every constraint in the merit)
-            lam_max = 1.1 * np.abs(res.lam[:m.n_con]).max(initial=0.0)
+            # Powell's rule: nu >= 1.1 |lam|_inf, may come down slowly; a relaxed row's
+            # multiplier is at most nu_e, which then weighs that family in the merit
+            rows = slice(0, m.n_eq) if level == 1 else slice(0, m.n_con)
+            lam_max = 1.1 * np.abs(res.lam[rows]).max(initial=0.0)
             st.nu = max(lam_max, 0.5 * (st.nu + lam_max))
-            nu = (max(st.nu, st.nu_e),) * 2 if relaxed else (st.nu, st.nu)
+            nu = {0: (st.nu, st.nu), 1: (st.nu, max(st.nu, st.nu_e)),
+                  2: (max(st.nu, st.nu_e),) * 2}[level]
             correct = (self.correction(built, pt, qp, res, st)
                        if s.second_order_correction and not relaxed else None)
             alpha, st.w, ok = _line_search(m, pt, res.d, nu, y, s, correct)

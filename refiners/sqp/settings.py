@@ -52,9 +52,9 @@ class SqpSettings(RefinerSettings):
     prox_min: float = Field(1e-4, gt=0.0, description="Smallest mu (mu / 10 after a full step).")
     prox_max: float = Field(1e6, gt=0.0, description="Largest mu (mu x 10 after a step < 1/2).")
     elastic: Literal["fallback", "always"] = Field(
-        "fallback", description="Solve the elastic QP (every constraint relaxed by slacks at "
-        "an l1 cost nu_e, always feasible) only when the QP is infeasible, or at every "
-        "iteration.")
+        "fallback", description="Solve the elastic QP (inequalities relaxed by slacks at an l1 "
+        "cost nu_e; the equalities too where that is still infeasible) only when the QP is "
+        "infeasible, or at every iteration.")
     elastic_penalty: float = Field(10.0, gt=0.0, description="Initial weight nu_e of the "
                                    "elastic QP; x10 while it makes no linearised progress.")
     penalty_max: float = Field(1e6, gt=0.0, description="Largest nu_e; multipliers above it "
