@@ -138,7 +138,8 @@ def test_started_at_its_solution_it_stays(problems, solutions):
     assert result.objective == pytest.approx(anchor.objective, rel=1e-6)
 
 
-@pytest.mark.parametrize("settings", [{"hessian": "bfgs"}, {"transcription": "single_shooting"}])
+@pytest.mark.parametrize("settings", [{"hessian": "bfgs"}, {"transcription": "single_shooting"},
+                                      {"elastic_equalities": "always"}])
 def test_other_settings_converge_from_a_perturbed_solution(problems, solutions, settings):
     problem = problems["tabletop"]
     y, _, anchor = solutions["tabletop"]
@@ -219,6 +220,7 @@ def test_an_inconsistent_first_qp_on_the_cartpole_is_solved_elastically():
     assert min(p.min(), q.min()) >= -1e-6 and (p + q).max() > 1e-3  # some equality relaxed
     ad = m.jac.mv(point.Ax, d)
     assert np.abs(point.h + ad[:m.n_eq] - (p - q)).max() < 1e-3
-    result = refiner.refine(problem, y, x0)
-    assert result.status == "converged", result.message
-    assert kkt_report(problem, result.x, y).ok()
+    for each in (refiner, SqpRefiner({"elastic_equalities": "always"})):
+        result = each.refine(problem, y, x0)
+        assert result.status == "converged", result.message
+        assert kkt_report(problem, result.x, y).ok()

@@ -163,7 +163,8 @@ class SqpRefiner(Refiner):
         """Solve the QP; if its linearisation is inconsistent (or its multipliers exceed
         penalty_max), solve the elastic QP (inequalities relaxed) instead, and if that is
         inconsistent too, the one with the equalities relaxed as well. Returns (result,
-        level): 0 the QP, 1 inequalities relaxed, 2 every constraint relaxed.
+        level): 0 the QP, 1 inequalities relaxed, 2 every constraint relaxed (at once with
+        ``elastic_equalities="always"``).
 
         Level 2 is what SNOPT's elastic mode does: on the cart-pole, from 4 of 50 held-out
         uniform starts, the linearised terminal equalities were out of reach of the boxed
@@ -177,10 +178,11 @@ class SqpRefiner(Refiner):
             big = np.abs(res.lam[:m.n_con]).max(initial=0.0) > s.penalty_max
             if res.status != "infeasible" and not (big and res.status != "time_limit"):
                 return res, 0
-        res = built.elastic.solve(elastic(m, qp, st.nu_e))
-        st.qp_iterations += res.iterations
-        level = 1
-        if res.status == "infeasible" and m.n_eq:
+        always, level = s.elastic_equalities == "always" and m.n_eq > 0, 1
+        if not always:
+            res = built.elastic.solve(elastic(m, qp, st.nu_e))
+            st.qp_iterations += res.iterations
+        if always or (res.status == "infeasible" and m.n_eq):
             if built.elastic_all is None:
                 assert built.backend is not None
                 built.elastic_all = built.backend(*elastic_patterns(m, equalities=True))
