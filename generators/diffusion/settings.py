@@ -149,10 +149,15 @@ class TrainSettings(_Frozen):
         "validation stream (disjoint from training and test problems) and record V mean, "
         "V by constraint group and the feasible ratio; 0 skips it.")
     held_out_samples: int = Field(4, ge=1, le=1000, description="Candidates per held-out problem.")
-    held_out_steps: int = Field(
-        50, ge=1, le=10_000,
-        description="The held-out check samples with DDIM and this many steps (the "
-        "other sampling settings at their defaults).")
+    held_out_sampler: Literal["ddpm", "ddim", "dpm"] = Field(
+        "ddpm", description="The sampler of the held-out check (the other sampling settings at "
+        "their defaults): the default sampler, so the check sees what `bench sample` draws. "
+        "Under DDIM-50 (the check before) the quadrotor's constrained model had 0 per mille "
+        "feasible and its goal held in 0% of samples, while DDPM-500 drew 81% feasible.")
+    held_out_steps: int | None = Field(
+        None, ge=1, le=10_000,
+        description="Reverse steps of the held-out check; None: all K (DDPM-500 of 16 x 4 "
+        "quadrotor samples: 6 s on the busy 2-core development machine).")
     select_best_by: Literal["val_loss", "held_out_violation"] = Field(
         "val_loss", description="Which checkpoint is kept as best: lowest validation loss "
         "(authors) or lowest mean V of the held-out samples.")

@@ -162,7 +162,10 @@ class Trainer:
                              f"{self.fingerprint})")
         free = {"epochs", "device", "checkpoint_every", "weights_dtype"}  # may change on resume
         ours = self.settings.model_dump(mode="json", exclude=free)
-        theirs = {k: v for k, v in meta.training.items() if k not in free}
+        try:  # as this version reads them: a setting added since takes its default
+            theirs = type(self.settings)(**meta.training).model_dump(mode="json", exclude=free)
+        except (TypeError, ValueError):  # pydantic's ValidationError is a ValueError
+            theirs = {k: v for k, v in meta.training.items() if k not in free}
         differ = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
         if differ:
             raise BenchError(f"cannot resume {self.out}: training settings differ "
@@ -367,7 +370,8 @@ class Trainer:
             return None
         model = DiffusionModel(self.ema, self.normaliser, self.settings.network,
                                self.settings.schedule)
-        sampling = DiffusionSettings(sampler="ddim", steps=self.settings.held_out_steps,
+        sampling = DiffusionSettings(sampler=self.settings.held_out_sampler,
+                                     steps=self.settings.held_out_steps,
                                      device=self.settings.device)
         was_training = self.ema.training
         self.ema.eval()
