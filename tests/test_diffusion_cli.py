@@ -87,6 +87,7 @@ def test_train_then_sample_writes_samples_and_a_summary(run_dir, tmp_path):
     assert info["settings"]["sampler"] == "ddim" and info["settings"]["steps"] == 10
     assert info["feasible_per_mille"] == pytest.approx(
         1e3 * float(np.mean(samples_violation(out) < 1e-3)))
+    assert info["median"] == pytest.approx(float(np.median(samples_violation(out))))
 
 
 def samples_violation(path: Path) -> np.ndarray:

@@ -112,11 +112,13 @@ def cmd_sample(args: argparse.Namespace) -> int:
 
 
 def violation_summary(violation: np.ndarray, tol: float) -> dict[str, float]:
-    """Mean, std, 25% quantile and feasible ratio (per mille, V < tol): the paper's Table 1."""
+    """Mean, std, 25% quantile and feasible ratio (per mille, V < tol): the paper's Table 1;
+    and the median, which the follow-up (DiffuSolve) reports beside the mean."""
     v = np.asarray(violation, dtype=float).reshape(-1)
     finite = v[np.isfinite(v)]
     return {"mean": float(np.mean(v)), "std": float(np.std(v)),
             "p25": float(np.quantile(finite, 0.25)) if finite.size else math.inf,
+            "median": float(np.median(v)) if v.size else math.inf,
             "feasible_per_mille": 1e3 * float(np.mean(v < tol))}
 
 
