@@ -9,10 +9,11 @@
 #   cartpole   500 problems x 10 uniform starts (IPOPT), n = 40
 #   quadrotor  300 problems x 4 uniform starts (IPOPT), n = 241; the follow-up had 4,000 x 50
 # Training: the default recipe of generators/ at the commit this runs at, for STEPS optimiser
-# steps at batch 64 (TRAIN_SET adds settings, e.g. TRAIN_SET="warmup_steps=500").
-# Leaderboard runs: leaderboards/configs/PROBLEM.toml, 20 held-out problems x 10 samples (the
-# follow-up's test protocol), every refiner; raw samples of 200 held-out problems x 10 (its
-# raw-violation study).
+# steps at batch 64 (TRAIN_SET adds settings, e.g. TRAIN_SET="warmup_steps=500"); measured here
+# with 2-4 jobs on the 2 cores: ddpm 3-4 min, constrained 16-19 min per problem.
+# Leaderboard runs: leaderboards/configs/PROBLEM.toml (cart-pole 20 held-out problems x 10
+# samples, the follow-up's test protocol; quadrotor 20 x 5), every generator x every refiner; raw
+# samples of 200 held-out quadrotor problems x 5 (the follow-up's raw-violation study drew 10).
 #
 #   bash examples/rebuild_new_problems.sh                 # everything
 #   PROBLEMS=cartpole STEPS=2000 bash examples/rebuild_new_problems.sh
@@ -55,7 +56,7 @@ for problem in $PROBLEMS; do
       args=()
       [ "$generator" != uniform ] && args=(--checkpoint "runs/$problem-$generator-seed0/best.safetensors")
       $RUN bench sample --problem "$problem" --generator "$generator" "${args[@]}" \
-        --problems 200 --per-problem 10 --seed 0 --json > "results/raw-$problem-$generator.json"
+        --problems 200 --per-problem 5 --seed 0 --json > "results/raw-$problem-$generator.json"
     done
   fi
 done
