@@ -206,6 +206,28 @@ def test_shipped_checkpoint_is_used_when_it_fits(problem, trained, monkeypatch, 
     assert "the shipped one does not fit" in other and "bench train" in other
 
 
+def test_a_run_from_before_a_new_training_setting_resumes(problem, dataset, tmp_path):
+    """A run whose stored training settings lack one added since (held_out_sampler) resumes
+    when the new setting's default applies; it was refused as 'training settings differ'."""
+    from generators.diffusion import checkpoint
+
+    settings = {**RUN, "network": TINY_NET, "epochs": 2, "checkpoint_every": 1,
+                "held_out_problems": 2, "held_out_steps": 3}
+    cls = plugin_class("generator", "ddpm")
+    out = tmp_path / "run"
+    cls(FAST).train(problem, dataset, cls.train_settings({**settings, "epochs": 1}), out)
+    meta = checkpoint.read_meta(out / "last.safetensors")
+    training = {k: v for k, v in meta.training.items() if k != "held_out_sampler"}
+    old = meta.model_copy(update={"training": training})
+    old = old.model_copy(update={"meta_sha256": old.content_digest()})
+    (out / "last.json").write_text(old.model_dump_json(indent=2))
+    cls(FAST).train(problem, dataset, cls.train_settings(settings), out, resume=True)
+    assert checkpoint.read_meta(out / "last.safetensors").epochs_done == 2
+    with pytest.raises(BenchError, match="training settings differ"):
+        cls(FAST).train(problem, dataset, cls.train_settings(
+            {**settings, "epochs": 3, "held_out_sampler": "ddim"}), out, resume=True)
+
+
 def test_resumed_run_equals_an_uninterrupted_one(problem, dataset, tmp_path):
     from safetensors.numpy import load_file
 
