@@ -45,17 +45,27 @@ class ConstrainedGenerator(DDPMGenerator):
             a = list(c.get("by_model", {}).get(key, {}).values())
             b = list(d.get("by_model", {}).get(key, {}).values())
             intervals[key] = difference_ci(a, b)
-        if intervals["feasible_permille"] and intervals["v_q25"]:
-            feasible = intervals["feasible_permille"][1] > 0.0
-            quantile = intervals["v_q25"][2] < 0.0
-        else:
-            feasible = c["feasible_permille"] > d["feasible_permille"]
-            quantile = c["v_q25"] < d["v_q25"]
-        verdict = "shown" if feasible and quantile else "NOT shown"
+        # each figure: better, tied, or neither (worse, or an interval that spans 0); a tie
+        # is what a V quantile gives once that share of both models' samples is feasible (V
+        # 25% quantile 0 for both), and it neither shows nor contradicts the claim
+        verdicts = []
+        for key, sign in (("feasible_permille", 1.0), ("v_q25", -1.0)):
+            if intervals["feasible_permille"] and intervals["v_q25"]:
+                diff, low, high = intervals[key]
+                better = low > 0.0 if sign > 0 else high < 0.0
+                tied = diff == low == high == 0.0
+            else:
+                diff = c[key] - d[key]
+                better, tied = sign * diff > 0.0, diff == 0.0
+            verdicts.append("better" if better else "tied" if tied else "neither")
+        shown = "neither" not in verdicts and "better" in verdicts
+        verdict = "shown" if shown else "NOT shown"
+        tie = (" (tied on the quantile: over a quarter of both models' samples are feasible)"
+               if verdicts[1] == "tied" else "")
         out = [f"**Paper's effect {verdict} in this run**: {ours} vs {vanilla} feasible "
                f"{c['feasible_permille']:.1f} vs {d['feasible_permille']:.1f} per mille, V 25% "
                f"quantile {c['v_q25']:.2f} vs {d['v_q25']:.2f} (the paper: {ours} better on "
-               "both)."]
+               f"both){tie}."]
         if intervals["feasible_permille"]:
             seeds = (len(c["by_model"]["feasible_permille"]),
                      len(d["by_model"]["feasible_permille"]))

@@ -255,6 +255,12 @@ def test_leaderboard_states_whether_the_papers_effect_shows():
     [shown] = effect([row("constrained", 5.0, 0.1), row("ddpm", 1.0, 0.2)])
     assert "effect shown" in shown and "constrained vs ddpm" in shown
     assert "NOT shown" in effect([row("constrained", 5.0, 0.3), row("ddpm", 1.0, 0.2)])[0]
+    # over a quarter feasible for both: the quantile ties at 0 and the feasible ratio decides
+    # (the quadrotor's leaderboard said NOT shown for 630 against 470 per mille)
+    [tied] = effect([row("constrained", 630.0, 0.0), row("ddpm", 470.0, 0.0)])
+    assert "effect shown" in tied and "tied on the quantile" in tied
+    assert "NOT shown" in effect([row("constrained", 400.0, 0.0), row("ddpm", 470.0, 0.0)])[0]
+    assert "NOT shown" in effect([row("constrained", 0.0, 0.0), row("ddpm", 0.0, 0.0)])[0]
     assert effect([row("uniform", 0.0, 30.0)]) == []
     for name in ("uniform", "ddpm"):  # only the constraint-aware model says anything
         assert plugin_class("generator", name).report_sections(
