@@ -199,7 +199,9 @@ def test_an_interrupted_run_stops_its_workers_and_says_how_to_resume(one_worker,
     and ``--resume`` completes the same rows."""
     psutil = pytest.importorskip("psutil")
     out = tmp_path / "ds"
-    args = ["data", "--problem", "tabletop", "--set", "horizon=20", "--problems", "6",
+    # 30 problems, so that the run cannot finish between its first shard and the signal on a
+    # busy machine (with 6 it once did, and exited 0); problems 0-5 are one_worker's
+    args = ["data", "--problem", "tabletop", "--set", "horizon=20", "--problems", "30",
             "--starts", "2", "--problems-per-shard", "1", "--workers", "2", "--out", str(out)]
     proc = subprocess.Popen([sys.executable, "-m", "bench", *args], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
@@ -218,7 +220,9 @@ def test_an_interrupted_run_stops_its_workers_and_says_how_to_resume(one_worker,
     assert "--resume" in err
     psutil.wait_procs(workers, timeout=10)
     assert not [w for w in workers if w.is_running() and w.status() != psutil.STATUS_ZOMBIE]
-    assert 1 <= len(list(out.glob("shard-*.parquet"))) < 6, "the signal should land part-way"
+    assert 1 <= len(list(out.glob("shard-*.parquet"))) < 30, "the signal should land part-way"
     resumed = run_bench(*args, "--resume")
     assert resumed.returncode == 0, resumed.stderr
-    assert _rows(out) == _rows(one_worker)
+    rows = _rows(out)
+    first = [i for i, index in enumerate(rows["problem_index"]) if index < 6]
+    assert {c: [v[i] for i in first] for c, v in rows.items()} == _rows(one_worker)
