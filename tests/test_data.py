@@ -191,6 +191,10 @@ def test_scheduler_address_run_pauses_the_worker_profiler_and_resumes_it():
         assert all(client.run(profiler_running).values())
 
 
+def _default_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
 def test_an_interrupted_run_stops_its_workers_and_says_how_to_resume(one_worker, tmp_path,
                                                                       signum):
@@ -199,12 +203,14 @@ def test_an_interrupted_run_stops_its_workers_and_says_how_to_resume(one_worker,
     and ``--resume`` completes the same rows."""
     psutil = pytest.importorskip("psutil")
     out = tmp_path / "ds"
-    # 30 problems, so that the run cannot finish between its first shard and the signal on a
-    # busy machine (with 6 it once did, and exited 0); problems 0-5 are one_worker's
-    args = ["data", "--problem", "tabletop", "--set", "horizon=20", "--problems", "30",
+    args = ["data", "--problem", "tabletop", "--set", "horizon=20", "--problems", "6",
             "--starts", "2", "--problems-per-shard", "1", "--workers", "2", "--out", str(out)]
+    # SIGINT at its default in the child, as in a terminal: a test run started in the
+    # background by a non-interactive shell inherits SIGINT ignored, and Python then keeps it
+    # ignored (the run finished and exited 0 in two clean-clone CI runs started that way)
     proc = subprocess.Popen([sys.executable, "-m", "bench", *args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=_default_sigint)
     deadline = time.monotonic() + 120
     while not list(out.glob("shard-*.parquet")) and time.monotonic() < deadline:
         time.sleep(0.05)
@@ -220,9 +226,7 @@ def test_an_interrupted_run_stops_its_workers_and_says_how_to_resume(one_worker,
     assert "--resume" in err
     psutil.wait_procs(workers, timeout=10)
     assert not [w for w in workers if w.is_running() and w.status() != psutil.STATUS_ZOMBIE]
-    assert 1 <= len(list(out.glob("shard-*.parquet"))) < 30, "the signal should land part-way"
+    assert 1 <= len(list(out.glob("shard-*.parquet"))) < 6, "the signal should land part-way"
     resumed = run_bench(*args, "--resume")
     assert resumed.returncode == 0, resumed.stderr
-    rows = _rows(out)
-    first = [i for i, index in enumerate(rows["problem_index"]) if index < 6]
-    assert {c: [v[i] for i in first] for c, v in rows.items()} == _rows(one_worker)
+    assert _rows(out) == _rows(one_worker)
