@@ -298,15 +298,18 @@ def spec_as_read(spec: GenerationSpec, problem: Any, refiner: Any) -> Generation
     (defaults of settings added since filled in); one clear error where they do not parse."""
     if spec.problem != problem.name or spec.refiner != refiner.name:
         return spec
-    parsed = {}
-    for key, kind, plugin in (("problem_settings", "problem", problem),
-                              ("refiner_settings", "refiner", refiner)):
-        try:
-            parsed[key] = type(plugin.settings)(**getattr(spec, key)).model_dump(mode="json")
-        except ValidationError as err:
-            raise BenchError(f"the dataset's {kind} settings are not valid for "
-                             f"'{plugin.name}': {validation_message(err)}") from None
-    return spec.model_copy(update=parsed)
+    return spec.model_copy(update={
+        "problem_settings": _parsed(problem, spec.problem_settings, "problem"),
+        "refiner_settings": _parsed(refiner, spec.refiner_settings, "refiner")})
+
+
+def _parsed(plugin: Any, values: dict[str, Any], kind: str) -> dict[str, Any]:
+    """A dataset's recorded settings as ``plugin``'s settings class reads them."""
+    try:
+        return type(plugin.settings)(**values).model_dump(mode="json")
+    except ValidationError as err:
+        raise BenchError(f"the dataset's {kind} settings are not valid for "
+                         f"'{plugin.name}': {validation_message(err)}") from None
 
 
 def _create(spec: GenerationSpec, out: Path) -> DatasetMeta:
@@ -385,7 +388,8 @@ def load_dataset(path: str | Path, problem: Any | None = None) -> Dataset:
         if meta.spec.problem != problem.name:
             raise BenchError(f"{path} holds a dataset of '{meta.spec.problem}', "
                              f"not '{problem.name}'")
-        if problem.settings.model_dump(mode="json") != _settings_of(problem, meta):
+        if problem.settings.model_dump(mode="json") != _parsed(
+                problem, meta.spec.problem_settings, "problem"):
             raise BenchError(f"{path} was made with other '{problem.name}' settings "
                              f"({meta.spec.problem_settings}); they must match")
     table = read_rows(path, meta)
@@ -413,14 +417,6 @@ def _width(table: Any, column: str, path: Path) -> int:
         raise BenchError(f"{path} is corrupt: column {column} holds vectors of {low} to "
                          f"{high} values")
     return int(low)
-
-
-def _settings_of(problem: Any, meta: DatasetMeta) -> dict[str, Any]:
-    try:
-        return type(problem.settings)(**meta.spec.problem_settings).model_dump(mode="json")
-    except ValidationError as err:
-        raise BenchError(f"the dataset's problem settings are not valid for "
-                         f"'{problem.name}': {validation_message(err)}") from None
 
 
 def summary(path: Path) -> dict[str, Any]:
