@@ -67,11 +67,17 @@ def casadi_ops() -> Ops:
     )
 
 
-@cache
+_TORCH_OPS: list[Ops] = []  # filled on first use; a plain list, which torch.compile traces
+# without the warnings it gives for functools caches
+
+
 def torch_ops() -> Ops:
+    """The torch operations, built once (importing torch only when first asked)."""
+    if _TORCH_OPS:
+        return _TORCH_OPS[0]
     import torch
 
-    return Ops(
+    _TORCH_OPS.append(Ops(
         name="torch",
         batched=True,
         sin=torch.sin,
@@ -85,7 +91,8 @@ def torch_ops() -> Ops:
         fabs=torch.abs,
         fmax=lambda a, b: torch.maximum(*torch.broadcast_tensors(*_tensors(a, b))),
         fmin=lambda a, b: torch.minimum(*torch.broadcast_tensors(*_tensors(a, b))),
-    )
+    ))
+    return _TORCH_OPS[0]
 
 
 def _tensors(a: Any, b: Any) -> tuple[Any, Any]:

@@ -151,7 +151,7 @@ def lifted_nlp(problem: Any) -> LiftedNLP:
 
 
 # ---- the batched torch path ----------------------------------------------------------------
-# The same mathematics as the component-wise simulation, with the state held as one (B, nx)
+# The same mathematics as the component-wise simulation, with the state held as one (nx, B)
 # tensor between steps, so a step costs a few tensor operations instead of a few per state
 # component (measured 2-3x faster V on the built-in problems; see
 # benchmarks/violation_speed.py).
@@ -168,37 +168,49 @@ def _column(value: Any, like: Any) -> Any:
 def batched_rollout(problem: Any, x: Any, y: Any) -> tuple[Any, Any, Any]:
     """(t (B,), states (B, N+1, nx), running cost (B,) or None) of candidates x (B, n) for
     parameters y (B, k)."""
+    t, states, running = _rollout_component_major(problem, x, y)
+    return t, states.permute(2, 0, 1), running
+
+
+def _rollout_component_major(problem: Any, x: Any, y: Any) -> tuple[Any, Any, Any]:
+    """:func:`batched_rollout` with the states as (N+1, nx, B).
+
+    Every quantity is held component-major, a state as (nx, B): each component the problem's
+    dynamics read is a contiguous row, so elementwise kernels run on contiguous memory and
+    torch.compile vectorises along the batch (with (B, nx) rows it emitted scalar loops over
+    strided loads: 2.5x slower compiled V + gradient on two-car at 1,024 rows)."""
     import torch
 
     ops = torch_ops()
     batch, horizon = x.shape[0], problem.horizon
+    columns = x.t().contiguous()                                 # (n, B)
     if problem.fixed_final_time:
         t = x.new_full((batch,), float(problem.settings.final_time))
     else:
-        t = x[:, 0]
-    controls = x[:, problem._u_start:].reshape(batch, horizon, problem.nu)
-    ys = list(y.unbind(dim=1))
+        t = columns[0]
+    controls = columns[problem._u_start:].reshape(horizon, problem.nu, batch)
+    ys = list(y.t().contiguous().unbind(dim=0))
 
     def field(s: Any, u: list[Any]) -> Any:
-        return torch.stack([_column(c, s) for c in problem.dynamics(list(s.unbind(dim=1)), u,
-                                                                     ys, ops)], dim=1)
+        return torch.stack([_column(c, t) for c in problem.dynamics(list(s.unbind(dim=0)), u,
+                                                                     ys, ops)], dim=0)
 
     def cost(s: Any, u: list[Any]) -> Any:
-        return _column(problem.running_cost(list(s.unbind(dim=1)), u, ys, ops), s)
+        return _column(problem.running_cost(list(s.unbind(dim=0)), u, ys, ops), t)
 
-    s = torch.stack(problem._broadcast_initial(problem.initial_state(ys, ops), t, ops), dim=1)
-    dt = (t / horizon).unsqueeze(1)
+    s = torch.stack(problem._broadcast_initial(problem.initial_state(ys, ops), t, ops), dim=0)
+    dt = (t / horizon).unsqueeze(0)
     half, sixth = dt / 2, dt / 6
     euler = problem.settings.integrator == "euler"
     with_cost = problem.has_running_cost
     running = x.new_zeros((batch,)) if with_cost else None
     nodes = [s]
     for i in range(horizon):
-        u = list(controls[:, i].unbind(dim=1))
+        u = list(controls[i].unbind(dim=0))
         k1 = field(s, u)
         if euler:
             if with_cost:
-                running = running + dt[:, 0] * cost(s, u)
+                running = running + dt[0] * cost(s, u)
             s = torch.addcmul(s, dt, k1)
         else:
             s2 = torch.addcmul(s, half, k1)
@@ -209,40 +221,41 @@ def batched_rollout(problem: Any, x: Any, y: Any) -> tuple[Any, Any, Any]:
             k4 = field(s4, u)
             if with_cost:
                 stages = cost(s, u) + cost(s4, u) + 2 * (cost(s2, u) + cost(s3, u))
-                running = running + sixth[:, 0] * stages
+                running = running + sixth[0] * stages
             s = torch.addcmul(s, sixth, torch.add(k1 + k4, k2 + k3, alpha=2))
         nodes.append(s)
-    return t, torch.stack(nodes, dim=1), running
+    return t, torch.stack(nodes, dim=0), running
 
 
 def batched_evaluate(problem: Any, x: Any, y: Any) -> tuple[Any, Any, Any]:
-    """(J (B,), g (B, l), h (B, m)) from :func:`batched_rollout`: the constraints of every
-    node in one call each, in the order of ``problem.expressions``."""
+    """(J (B,), g (B, l), h (B, m)) from the batched rollout: the constraints of every node in
+    one call each, in the order of ``problem.expressions``. The path constraints see each
+    state component as (nodes, B) and each parameter as (B,), component-major as the rollout
+    holds them; g and h are returned as (B, l) and (B, m) views of that layout."""
     import torch
 
     ops = torch_ops()
     batch = x.shape[0]
-    t, states, running = batched_rollout(problem, x, y)
-    ys = list(y.unbind(dim=1))
-    per_node_y = [yi.unsqueeze(1) for yi in ys]
-    final = list(states[:, -1].unbind(dim=1))                  # each (B,)
+    t, states, running = _rollout_component_major(problem, x, y)   # (N+1, nx, B)
+    ys = list(y.t().contiguous().unbind(dim=0))                     # each (B,)
+    final = list(states[-1].unbind(dim=0))                         # each (B,)
 
     def path(fn: Callable[..., list[Any]], nodes: Any) -> list[Any]:
-        per_node = list(nodes.unbind(dim=2))                   # each (B, nodes)
+        per_node = list(nodes.unbind(dim=1))                       # each (nodes, B)
         return [torch.broadcast_to(torch.as_tensor(item, dtype=x.dtype, device=x.device),
                                    per_node[0].shape)
-                for item in fn(per_node, per_node_y, ops)]
+                for item in fn(per_node, ys, ops)]
 
     def terminal(items: list[Any]) -> list[Any]:
-        return [torch_expand(item, batch, x).unsqueeze(1) for item in items]
+        return [torch_expand(item, batch, x).unsqueeze(0) for item in items]
 
     ineq = (path(problem.path_inequalities, states)
             + terminal(problem.terminal_inequalities(final, ys, ops)))
-    eq = (path(problem.path_equalities, states[:, 1:])
+    eq = (path(problem.path_equalities, states[1:])
           + terminal(problem.terminal_equalities(final, ys, ops)))
     objective = torch_expand(problem.terminal_cost(t, final, ys, ops), batch, x)
     if running is not None:
         objective = objective + running
     return (objective,
-            torch.cat(ineq, dim=1) if ineq else x.new_zeros((batch, 0)),
-            torch.cat(eq, dim=1) if eq else x.new_zeros((batch, 0)))
+            torch.cat(ineq, dim=0).t() if ineq else x.new_zeros((batch, 0)),
+            torch.cat(eq, dim=0).t() if eq else x.new_zeros((batch, 0)))

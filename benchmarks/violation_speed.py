@@ -1,6 +1,6 @@
 """Batched torch V against CasADi evaluated one candidate at a time, measured in one run.
 
-    python benchmarks/violation_speed.py [--batch 1024] [--repeats 20]
+    python benchmarks/violation_speed.py [--batch 1024] [--repeats 20] [--compiled]
 
 Prints milliseconds per batch and the speed-up of torch over the CasADi loop (the baseline),
 forward and forward+backward, float32 and float64, one thread. Where a shipped diffusion
@@ -9,12 +9,14 @@ batch's rows: the default guidance weight 0 needs no null pass) and prints the c
 steering (``guided``) per step as a share of it: V with the gradient of V_margin from each
 backend of :mod:`generators.violation_gradient` (torch autograd, CasADi's mapped graph), at
 ``--batch`` rows and at ``--small-batch`` rows (what ``bench run`` samples at once: K
-candidates of one problem).
+candidates of one problem). ``--compiled`` adds the ``compiled`` backend (torch.compile; its
+first call, timed apart, compiles for minutes with a cold cache).
 """
 
 from __future__ import annotations
 
 import argparse
+import time
 
 import numpy as np
 import torch
@@ -28,16 +30,23 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=1024)
     parser.add_argument("--small-batch", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--compiled", action="store_true",
+                        help="also time the compiled backend (minutes to compile)")
+    parser.add_argument("--problems", nargs="*", default=None,
+                        help="problems to time (default: every registered one)")
     args = parser.parse_args()
+    names = args.problems or registry.names("problem")
     torch.set_num_threads(1)
     print(f"{'problem':10s} {'what':28s} {'ms/batch':>9s} {'vs casadi':>9s}")
-    for name in registry.names("problem"):
+    for name in names:
         _report(name, args.batch, args.repeats)
-    print(f"\n{'problem':10s} {'rows':>5s} {'network ms':>10s} {'torch V+grad':>13s} "
-          f"{'casadi V+grad':>14s}   (ms, and % of the network step)")
-    for name in registry.names("problem"):
+    backends = ("torch", "casadi", *(("compiled",) if args.compiled else ()))
+    print(f"\n{'problem':10s} {'rows':>5s} {'network ms':>10s} "
+          + " ".join(f"{b + ' V+grad':>15s}" for b in backends)
+          + "   (ms, and % of the network step)")
+    for name in names:
         for batch in (args.small_batch, args.batch):
-            _steering_cost(name, batch, args.repeats)
+            _steering_cost(name, batch, args.repeats, backends)
 
 
 def _report(name: str, batch: int, repeats: int) -> None:
@@ -62,7 +71,7 @@ def _report(name: str, batch: int, repeats: int) -> None:
             print(f"{name:10s} {what:28s} {ms:9.2f} {baseline / ms:9.2f}")
 
 
-def _steering_cost(name: str, batch: int, repeats: int) -> None:
+def _steering_cost(name: str, batch: int, repeats: int, backends: tuple[str, ...]) -> None:
     from generators.violation_gradient import value_and_gradient
 
     problem = registry.create_problem(name)
@@ -74,10 +83,15 @@ def _steering_cost(name: str, batch: int, repeats: int) -> None:
     x = torch.as_tensor(rng.uniform(*problem.bounds(), size=(batch, problem.n)),
                         dtype=torch.float32)
     cells = []
-    for backend in ("torch", "casadi"):
+    for backend in backends:
+        if backend == "compiled":
+            started = time.perf_counter()
+            value_and_gradient(problem, x, y, 1e-3, backend)
+            print(f"{name:10s} {batch:5d} (compiled backend: first call "
+                  f"{time.perf_counter() - started:.1f} s)")
         ms = median_ms(lambda b=backend: value_and_gradient(problem, x, y, 1e-3, b), repeats)
         cells.append(f"{ms:7.2f} {100 * ms / step:4.0f}%")
-    print(f"{name:10s} {batch:5d} {step:10.2f} {cells[0]:>13s} {cells[1]:>14s}")
+    print(f"{name:10s} {batch:5d} {step:10.2f} " + " ".join(f"{c:>15s}" for c in cells))
 
 
 def _network_step_ms(problem, batch: int, repeats: int) -> float | None:

@@ -33,10 +33,12 @@ class _PolishFields(GeneratorSettings):
     polish_margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
                                  description="Polish aims each constraint this far inside.")
 
-    violation_backend: Literal["auto", "torch", "casadi"] = Field(
+    violation_backend: Literal["auto", "torch", "casadi", "compiled"] = Field(
         "auto", description="Who computes grad V for steering and polish: torch (batched "
         "autograd, for big batches), casadi (the symbolic graph per row, for small ones; "
-        "about 100x faster at 10 rows), or auto (casadi up to 512 rows).")
+        "about 100x faster at 10 rows), compiled (torch through torch.compile: fastest on "
+        "big batches after a compile of minutes, cached on disk), or auto (casadi up to "
+        "512 rows, torch above).")
 
     def polish_settings(self) -> PolishSettings:
         return PolishSettings(steps=self.polish_steps, lr=self.polish_lr,

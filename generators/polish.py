@@ -18,13 +18,11 @@ its time counts as the generator's sampling time.
 
 from __future__ import annotations
 
-from typing import Literal
-
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bench.problem import Problem
-from generators.violation_gradient import margin_violation, value_and_gradient
+from generators.violation_gradient import Backend, margin_violation, value_and_gradient
 
 __all__ = ["PolishSettings", "margin_violation", "polish"]
 
@@ -40,9 +38,10 @@ class PolishSettings(BaseModel):
     margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
                           description="Aim each constraint this far inside its relaxed bound "
                           "(in the units of g and h), so polished candidates hold strictly.")
-    backend: Literal["auto", "torch", "casadi"] = Field(
+    backend: Backend = Field(
         "auto", description="Who computes grad V: torch (batched autograd, best for big "
-        "batches), casadi (the symbolic graph per row, best for small ones), or auto.")
+        "batches), casadi (the symbolic graph per row, best for small ones), compiled "
+        "(torch through torch.compile, fastest on big batches once compiled), or auto.")
 
 
 def polish(problem: Problem, x: np.ndarray, y: np.ndarray, settings: PolishSettings,

@@ -10,6 +10,11 @@ Two backends compute the same numbers:
   time): at 10 rows, 0.3 ms (tabletop) and 0.5 ms (two-car) against 30-40 ms for torch; about
   even near 1,000 rows (``python benchmarks/violation_speed.py``).
 
+* ``compiled``: the torch path through ``torch.compile`` (dynamic shapes, compiled once per
+  process and problem; the first call takes minutes with a cold inductor cache, seconds with
+  a warm one). It fuses the rollout into vectorised kernels, so at 1,000 rows it is several
+  times faster than either; opt-in, for big batches.
+
 ``auto`` takes CasADi up to :data:`CASADI_MAX_ROWS` rows and torch above.
 
 V_margin is V with every relaxed bound tightened by ``margin``:
@@ -30,10 +35,12 @@ import torch
 
 from bench.problem import Problem
 
-Backend = Literal["auto", "torch", "casadi"]
+Backend = Literal["auto", "torch", "casadi", "compiled"]
 # Above this many rows, torch's batched V is as fast as CasADi's per-row graph (measured on
 # the 2-core development machine: even near 1,000 rows on both problems).
 CASADI_MAX_ROWS = 512
+# torch.compile's backend for ``compiled``; tests swap in "eager" (graph capture only).
+COMPILE_BACKEND = "inductor"
 
 
 def margin_violation(problem: Problem, x: Any, y: Any, margin: float) -> Any:
@@ -42,7 +49,7 @@ def margin_violation(problem: Problem, x: Any, y: Any, margin: float) -> Any:
     return problem.violation_of(ineq, eq, margin)
 
 
-def choose(backend: Backend, rows: int) -> Literal["torch", "casadi"]:
+def choose(backend: Backend, rows: int) -> Literal["torch", "casadi", "compiled"]:
     if backend == "auto":
         return "casadi" if rows <= CASADI_MAX_ROWS else "torch"
     return backend
@@ -53,11 +60,18 @@ def value_and_gradient(problem: Problem, x: torch.Tensor, y: torch.Tensor, margi
     """(V (B,), d V_margin / d x (B, n)) at ``x`` (B, n) for parameters ``y`` (B, k), as
     tensors of x's dtype and device, with no graph attached. Non-finite gradient entries
     are 0."""
-    if choose(backend, len(x)) == "casadi":
+    chosen = choose(backend, len(x))
+    if chosen == "casadi":
         v, grad = _casadi(problem, x.detach().cpu().double().numpy(),
                           y.detach().cpu().double().numpy(), margin)
         return (torch.as_tensor(v, dtype=x.dtype, device=x.device),
                 torch.nan_to_num(torch.as_tensor(grad, dtype=x.dtype, device=x.device)))
+    if chosen == "compiled":
+        with torch.enable_grad():
+            xg = x.detach().requires_grad_(True)
+            value, v = _compiled(problem, float(margin))(xg, y.to(x.dtype))
+            (grad,) = torch.autograd.grad(value.sum(), xg)
+        return v.detach(), torch.nan_to_num(grad)
     with torch.enable_grad():
         xg = x.detach().requires_grad_(True)
         _, ineq, eq = problem.evaluate(xg, y.to(x.dtype))
@@ -66,6 +80,20 @@ def value_and_gradient(problem: Problem, x: torch.Tensor, y: torch.Tensor, margi
     with torch.no_grad():
         v = problem.violation_of(ineq.detach(), eq.detach())
     return v, torch.nan_to_num(grad)
+
+
+@lru_cache(maxsize=32)
+def _compiled(problem: Problem, margin: float) -> Any:
+    """(x, y) -> (V_margin, V) per row through torch.compile. It calls the batched core that
+    :meth:`bench.problem.Problem.evaluate` wraps: the inputs here come from a sampler, finite
+    and of the right shape, so evaluate's checks are not needed (and would break the graph)."""
+
+    def core(x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        _, ineq, eq = problem._evaluate_torch(x, y)
+        return (problem.violation_of(ineq, eq, margin),
+                problem.violation_of(ineq.detach(), eq.detach()))
+
+    return torch.compile(core, dynamic=True, backend=COMPILE_BACKEND)
 
 
 def _casadi(problem: Problem, x: np.ndarray, y: np.ndarray,

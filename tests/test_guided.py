@@ -83,6 +83,29 @@ def test_both_backends_give_the_same_v_and_gradient(name):
     np.testing.assert_allclose(g_c, g_t, rtol=1e-7, atol=1e-7 * float(g_t.abs().max()))
 
 
+def test_the_compiled_backend_gives_the_torch_v_and_gradient(monkeypatch):
+    """The ``compiled`` backend's wiring (graph capture with dynamic shapes, V and the margin's
+    gradient through it) on two batch sizes; the "eager" compile backend keeps this quick,
+    inductor's kernels are timed by benchmarks/violation_speed.py --compiled."""
+    from generators import violation_gradient as vg
+
+    monkeypatch.setattr(vg, "COMPILE_BACKEND", "eager")
+    vg._compiled.cache_clear()
+    problem = create_problem("twocar", {"horizon": 8})  # a short rollout traces quickly
+    rng = np.random.default_rng(4)
+    try:
+        for rows in (6, 9):
+            x = torch.as_tensor(rng.uniform(*problem.bounds(), size=(rows, problem.n)))
+            y = torch.as_tensor(seeds.held_out_params(problem, 0, rows))
+            v_t, g_t = vg.value_and_gradient(problem, x, y, 1e-3, "torch")
+            v_c, g_c = vg.value_and_gradient(problem, x, y, 1e-3, "compiled")
+            assert not g_c.requires_grad and g_c.shape == (rows, problem.n)
+            np.testing.assert_allclose(v_c, v_t, rtol=1e-12)
+            np.testing.assert_allclose(g_c, g_t, rtol=1e-12, atol=1e-12)
+    finally:
+        vg._compiled.cache_clear()
+
+
 @pytest.mark.parametrize("sampler", ["ddpm", "ddim", "dpm"])
 def test_steering_lowers_v_with_every_sampler(problem, y, sampler):
     sampling = {"checkpoint": str(PINNED), "sampler": sampler, "steps": 20, "base": "ddpm",
