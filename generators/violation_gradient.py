@@ -1,6 +1,6 @@
 """V and the gradient of V_margin for a batch of candidates, for steering and polishing.
 
-Two backends compute the same numbers:
+Three backends compute the same numbers:
 
 * ``torch``: the problem's batched torch V and autograd. Its cost barely depends on the batch
   (a few dozen small tensor operations per rollout step), so it wins on big batches;
@@ -12,8 +12,9 @@ Two backends compute the same numbers:
 
 * ``compiled``: the torch path through ``torch.compile`` (dynamic shapes, compiled once per
   process and problem; the first call takes minutes with a cold inductor cache, seconds with
-  a warm one). It fuses the rollout into vectorised kernels, so at 1,000 rows it is several
-  times faster than either; opt-in, for big batches.
+  a warm one). It fuses the rollout into vectorised kernels: at 1,024 rows 2-3x faster than
+  either; opt-in, for big batches. :func:`compiled_violation` is the same compiled V, for
+  callers that need the graph (the hybrid loss's ``compile_violation``).
 
 ``auto`` takes CasADi up to :data:`CASADI_MAX_ROWS` rows and torch above.
 
@@ -39,7 +40,8 @@ Backend = Literal["auto", "torch", "casadi", "compiled"]
 # Above this many rows, torch's batched V is as fast as CasADi's per-row graph (measured on
 # the 2-core development machine: even near 1,000 rows on both problems).
 CASADI_MAX_ROWS = 512
-# torch.compile's backend for ``compiled``; tests swap in "eager" (graph capture only).
+# torch.compile's backend for ``compiled`` and :func:`compiled_violation`; tests swap in
+# "eager" (graph capture only).
 COMPILE_BACKEND = "inductor"
 
 
@@ -69,7 +71,7 @@ def value_and_gradient(problem: Problem, x: torch.Tensor, y: torch.Tensor, margi
     if chosen == "compiled":
         with torch.enable_grad():
             xg = x.detach().requires_grad_(True)
-            value, v = _compiled(problem, float(margin))(xg, y.to(x.dtype))
+            value, v = compiled_violation(problem, margin)(xg, y.to(x.dtype))
             (grad,) = torch.autograd.grad(value.sum(), xg)
         return v.detach(), torch.nan_to_num(grad)
     with torch.enable_grad():
@@ -82,18 +84,24 @@ def value_and_gradient(problem: Problem, x: torch.Tensor, y: torch.Tensor, margi
     return v, torch.nan_to_num(grad)
 
 
+def compiled_violation(problem: Problem, margin: float = 0.0) -> Any:
+    """(x, y) -> (V_margin with its graph, V detached) per row, through torch.compile with
+    dynamic shapes (so a varying number of rows compiles once), built once per problem,
+    margin and :data:`COMPILE_BACKEND`. It calls the batched core that
+    :meth:`bench.problem.Problem.evaluate` wraps: callers pass finite inputs of the right
+    shape, so evaluate's checks are not needed (and would break the graph)."""
+    return _compiled(problem, float(margin), COMPILE_BACKEND)
+
+
 @lru_cache(maxsize=32)
-def _compiled(problem: Problem, margin: float) -> Any:
-    """(x, y) -> (V_margin, V) per row through torch.compile. It calls the batched core that
-    :meth:`bench.problem.Problem.evaluate` wraps: the inputs here come from a sampler, finite
-    and of the right shape, so evaluate's checks are not needed (and would break the graph)."""
+def _compiled(problem: Problem, margin: float, backend: str) -> Any:
 
     def core(x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         _, ineq, eq = problem._evaluate_torch(x, y)
         return (problem.violation_of(ineq, eq, margin),
                 problem.violation_of(ineq.detach(), eq.detach()))
 
-    return torch.compile(core, dynamic=True, backend=COMPILE_BACKEND)
+    return torch.compile(core, dynamic=True, backend=backend)
 
 
 def _casadi(problem: Problem, x: np.ndarray, y: np.ndarray,

@@ -279,10 +279,11 @@ def test_compiled_violation_gives_the_same_loss(problem, dataset, tmp_path, monk
     """compile_violation routes the hybrid loss's V (and the mu_GT table's) through
     torch.compile; the values must not change. The "eager" backend captures the same graph
     without the minutes a cold inductor compile takes here."""
+    from generators import violation_gradient
     from generators.diffusion import training
     from generators.diffusion.settings import ConstrainedTrainSettings
 
-    monkeypatch.setattr(training, "COMPILE_BACKEND", "eager")
+    monkeypatch.setattr(violation_gradient, "COMPILE_BACKEND", "eager")
     common = {"network": TINY_NET, "batch_size": 8, "device": "cpu", "mu_gt_draws": 2,
               "mu_gt_grid": 3}
     results = []

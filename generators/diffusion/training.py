@@ -40,11 +40,10 @@ from generators.diffusion.settings import (
     DiffusionSettings,
     TrainSettings,
 )
+from generators.violation_gradient import compiled_violation
 
 BEST, LAST, MU_GT = "best.safetensors", "last.safetensors", "mu_gt.safetensors"
 _INIT, _EPOCH, _VALIDATION, _MU_GT, _SPLIT = range(5)
-# torch.compile's backend for ``compile_violation``; tests swap in "eager" (graph capture only).
-COMPILE_BACKEND = "inductor"
 
 
 @dataclass
@@ -187,19 +186,15 @@ class Trainer:
         return self.problem.violation(x_raw, y_raw.float())
 
     def _compile_violation(self) -> None:
-        """With ``compile_violation``: V's batched core (every input here is finite and of
-        the right shape, so the checks of ``Problem.violation`` are not needed) through
-        torch.compile with dynamic shapes, so the varying number of scored rows compiles once."""
+        """With ``compile_violation``: V through
+        :func:`generators.violation_gradient.compiled_violation` (every input here is finite
+        and of the right shape; dynamic shapes, so the varying number of scored rows compiles
+        once)."""
         self._compiled_violation = None
         if not (self.hybrid and getattr(self.settings, "compile_violation", False)):
             return
-        problem = self.problem
-
-        def core(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-            _, ineq, eq = problem._evaluate_torch(x, y)
-            return problem.violation_of(ineq, eq)
-
-        self._compiled_violation = torch.compile(core, dynamic=True, backend=COMPILE_BACKEND)
+        compiled = compiled_violation(self.problem)
+        self._compiled_violation = lambda x, y: compiled(x, y)[0]
 
     def _mu_gt_table(self, resume: bool) -> MuGTTable:
         settings: ConstrainedTrainSettings = self.settings  # type: ignore[assignment]
