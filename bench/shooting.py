@@ -178,7 +178,8 @@ def _rollout_component_major(problem: Any, x: Any, y: Any) -> tuple[Any, Any, An
     Every quantity is held component-major, a state as (nx, B): each component the problem's
     dynamics read is a contiguous row, so elementwise kernels run on contiguous memory and
     torch.compile vectorises along the batch (with (B, nx) rows it emitted scalar loops over
-    strided loads: 2.5x slower compiled V + gradient on two-car at 1,024 rows)."""
+    strided loads: 2.5x slower compiled V + gradient on two-car at 1,024 rows, in a probe
+    that timed both layouts in one process)."""
     import torch
 
     ops = torch_ops()
