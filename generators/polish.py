@@ -12,8 +12,9 @@ with the problem's relaxations r (:meth:`bench.problem.Problem.relaxations`), in
 inside each relaxed bound: V itself is flat once a constraint holds, so descending V alone
 stalls on the boundary, where the smallest error makes the candidate infeasible again. Every
 candidate keeps the iterate with the lowest V of all it visited, its start included, so
-polishing never raises V. It is a cheap projection, not a solver: it ignores the objective, and
-its time counts as the generator's sampling time.
+polishing never raises V; one that reaches V = 0 stops there (no later iterate could replace
+it), and the batch stops when every candidate has. It is a cheap projection, not a solver:
+it ignores the objective, and its time counts as the generator's sampling time.
 """
 
 from __future__ import annotations
@@ -75,16 +76,24 @@ def _polish_batch(problem: Problem, x: np.ndarray, y: np.ndarray,
     optimiser = torch.optim.Adam([z], lr=settings.lr)
     best = start.clone()
     best_v = torch.full((len(x),), float("inf"))
+    active = torch.arange(len(x))
     for step in range(settings.steps + 1):
-        current = (lower + z * span).detach()
-        v, grad = value_and_gradient(problem, current, yt, settings.margin, settings.backend)
-        better = v < best_v  # keep each candidate's best iterate
-        best[better] = current[better]
-        best_v = torch.where(better, v, best_v)
-        if step == settings.steps:
+        # A candidate at V = 0 keeps that iterate (a later one is never strictly better) and
+        # Adam is elementwise, so it leaves the batch: the rest move as they would with it.
+        current = (lower + z[active] * span).detach()
+        v, grad = value_and_gradient(problem, current, yt[active], settings.margin,
+                                     settings.backend)
+        better = v < best_v[active]  # keep each candidate's best iterate
+        best[active[better]] = current[better]
+        best_v[active] = torch.where(better, v, best_v[active])
+        still = best_v[active] > 0.0
+        if step == settings.steps or not still.any():
             break
+        full = torch.zeros_like(z)
+        full[active[still]] = grad[still] * span  # d V_margin / d z
+        active = active[still]
         optimiser.zero_grad(set_to_none=True)
-        z.grad = grad * span  # d V_margin / d z
+        z.grad = full
         optimiser.step()
         with torch.no_grad():
             z.clamp_(0.0, 1.0)

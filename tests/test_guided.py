@@ -142,3 +142,17 @@ def test_polished_wraps_any_generator(problem, y):
     assert np.all(problem.violation(out.reshape(-1, problem.n), flat_y)
                   <= problem.violation(raw.reshape(-1, problem.n), flat_y))
     assert polished({"base": "knn"}).ready(problem).startswith("knn needs a dataset")
+
+
+def test_polish_moves_each_candidate_as_if_alone(problem):
+    """Candidates that reach V = 0 leave the polished batch early; the others must move exactly
+    as they would alone (Adam is elementwise), so a batch equals its rows polished one by one."""
+    rng = np.random.default_rng(5)
+    y = problem.sample_params(rng, 6)
+    x = problem.clip(rng.uniform(*problem.bounds(), size=(6, problem.n)))
+    settings = PolishSettings(steps=60, lr=0.05, backend="casadi")
+    batch = polish(problem, x, y, settings)
+    alone = np.vstack([polish(problem, x[i:i + 1], y[i:i + 1], settings) for i in range(6)])
+    v = problem.violation(batch, y)
+    assert (v == 0).any() and (v > 0).any()  # some leave early, some run every step
+    np.testing.assert_array_equal(batch, alone)
