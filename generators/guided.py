@@ -16,7 +16,7 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from bench.errors import ConfigError
 from bench.generator import Generator, GeneratorSettings
@@ -66,6 +66,22 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
                                       "reverse step.")
     guidance_margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
                                    description="Steer each constraint this far inside.")
+    resample_interval: int = Field(0, ge=0, le=1000, description="Resample each problem's "
+                                   "candidates as particles (weights exp(-lambda V) of "
+                                   "their predicted x_0) after every this many reverse "
+                                   "steps; 0: never. Needs ddpm, or ddim with eta > 0.")
+    resample_strength: float = Field(1.0, gt=0.0, le=1e6, allow_inf_nan=False,
+                                     description="lambda of the resampling weights "
+                                     "exp(-lambda V), in 1 / V's units.")
+
+    @model_validator(mode="after")
+    def _stochastic_when_resampling(self) -> GuidedSettings:
+        if self.resample_interval and (self.sampler == "dpm"
+                                       or (self.sampler == "ddim" and self.eta == 0.0)):
+            raise ValueError("resample_interval needs a stochastic sampler: ddpm, or ddim "
+                             "with eta > 0 (resampled copies of a deterministic chain stay "
+                             "equal)")
+        return self
 
 
 # eta per problem, chosen with benchmarks/guidance_tradeoff.py on the validation stream (never
@@ -124,7 +140,9 @@ class GuidedGenerator(Generator):
     def sampling_note(self) -> str:
         s = self.settings
         eta = "tuned per problem" if s.guidance_step is None else f"{s.guidance_step:g}"
-        return (f"{s.base} steered with eta {eta} ({s.guidance_schedule}), "
+        resampled = (f", resampled every {s.resample_interval} steps (lambda "
+                     f"{s.resample_strength:g})" if s.resample_interval else "")
+        return (f"{s.base} steered with eta {eta} ({s.guidance_schedule}){resampled}, "
                 f"{self.base.sampling_note()}, {s.polish_steps} polish steps")
 
     def steering(self, problem: Problem) -> Any:
@@ -132,12 +150,14 @@ class GuidedGenerator(Generator):
 
         s = self.settings
         step = self.step(problem)
-        if step == 0.0:
+        if step == 0.0 and not s.resample_interval:
             return None
         return ConstraintSteering(problem=problem, step=step,
                                   k_start=s.guidance_start, inner_steps=s.guidance_inner_steps,
                                   schedule=s.guidance_schedule, margin=s.guidance_margin,
-                                  backend=s.violation_backend)
+                                  backend=s.violation_backend,
+                                  resample_interval=s.resample_interval,
+                                  resample_strength=s.resample_strength)
 
     def _sample(self, problem: Problem, y: np.ndarray, per_problem: int,
                 rng: np.random.Generator) -> np.ndarray:

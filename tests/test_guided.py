@@ -144,6 +144,57 @@ def test_polished_wraps_any_generator(problem, y):
     assert polished({"base": "knn"}).ready(problem).startswith("knn needs a dataset")
 
 
+def test_systematic_resampling_keeps_equal_weights_and_drops_impossible_particles():
+    from generators.diffusion.steering import systematic_resample
+
+    generator = torch.Generator().manual_seed(0)
+    equal = systematic_resample(torch.zeros(6, dtype=torch.float64), generator)
+    assert equal.tolist() == list(range(6))  # one draw per 1/m of mass: each particle once
+    inf = torch.tensor([0.0, -torch.inf, -torch.inf, 0.0], dtype=torch.float64)
+    got = systematic_resample(inf, generator)
+    assert sorted(got.tolist()) == [0, 0, 3, 3]
+    skewed = systematic_resample(torch.log(torch.tensor([0.7, 0.1, 0.1, 0.1],
+                                                        dtype=torch.float64)), generator)
+    assert (skewed == 0).sum() in (2, 3)  # floor or ceil of m w_0 = 2.8
+
+
+def test_resampling_stays_within_a_problem_and_prefers_low_v(problem, y):
+    """Particles of one problem (rows with the same y) replace each other, never rows of
+    another problem; with a strong lambda the lowest-V particle of each problem survives."""
+    from generators.diffusion.normaliser import MinMaxNormaliser
+    from generators.diffusion.settings import ScheduleSettings
+
+    rows = np.repeat(y[:2], 4, axis=0)
+    x = problem.clip(np.random.default_rng(3).uniform(*problem.bounds(), size=(8, problem.n)))
+    normaliser = MinMaxNormaliser.fit(np.vstack([x, np.stack(problem.bounds())]), rows)
+    v = problem.violation(x, rows)
+    x0 = torch.as_tensor(normaliser.normalise_x(x), dtype=torch.float32)
+    steering = ConstraintSteering(problem=problem, step=0.0, resample_interval=1,
+                                  resample_strength=1e6)
+    hook = steering.for_rows(rows, normaliser, ScheduleSettings())
+    generator = torch.Generator().manual_seed(0)
+    assert hook.resample(x0, 10, 0, True, generator) is None  # never after the last step
+    chosen = hook.resample(x0, 10, 0, False, generator).numpy()
+    assert set(chosen[:4]) == {int(np.argmin(v[:4]))}
+    assert set(chosen[4:]) == {4 + int(np.argmin(v[4:]))}
+
+
+def test_resampling_lowers_v_and_needs_a_stochastic_sampler(problem, y):
+    sampling = {"checkpoint": str(PINNED), "sampler": "ddpm", "steps": 20, "base": "ddpm",
+                "polish_steps": 0, "guidance_step": 0.0}
+    guided = plugin_class("generator", "guided")
+    flat_y = np.repeat(y, 8, axis=0)
+    free = guided(sampling).sample(problem, y, 8, seed=1)
+    resampled = guided({**sampling, "resample_interval": 2,
+                        "resample_strength": 10.0}).sample(problem, y, 8, seed=1)
+    v_free = problem.violation(free.reshape(-1, problem.n), flat_y)
+    v_resampled = problem.violation(resampled.reshape(-1, problem.n), flat_y)
+    assert v_resampled.mean() < v_free.mean()
+    for bad in ({"sampler": "dpm"}, {"sampler": "ddim", "eta": 0.0}):
+        with pytest.raises(Exception, match="stochastic sampler"):
+            guided({**sampling, **bad, "resample_interval": 2})
+
+
 def test_polish_moves_each_candidate_as_if_alone(problem):
     """Candidates that reach V = 0 leave the polished batch early; the others must move exactly
     as they would alone (Adam is elementwise), so a batch equals its rows polished one by one."""

@@ -112,13 +112,14 @@ class DiffusionModel:
             for chunk, start in enumerate(range(0, len(rows), sampling.batch_size)):
                 generator = torch.Generator(self.device).manual_seed(chunk_seed(seed, chunk))
                 part = rows[start:start + sampling.batch_size]
-                steer = None
+                steer = resample = None
                 if steering is not None:
                     raw = np.repeat(np.asarray(y, float), per_problem, axis=0)
                     steer = steering.for_rows(raw[start:start + sampling.batch_size],
                                               self.normaliser, self.schedule)
+                    resample = steer.resample if steering.resample_interval else None
                 out.append(reverse_process(self.network, part, n, self.schedule, sampling,
-                                           generator, steer))
+                                           generator, steer, resample))
         finally:
             torch.set_num_threads(threads)
         x = self.normaliser.unnormalise_x(torch.cat(out).double().cpu().numpy())
