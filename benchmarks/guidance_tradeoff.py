@@ -5,7 +5,8 @@ For each setting of the ``guided`` generator (steering the shipped constraint-aw
 problem at a time) for fixed problems of the validation stream (not the test problems the
 leaderboards report, so choosing defaults here never looks at them). Printed: feasible per
 mille, V quantiles, and wall time per candidate with its ratio to the base model's own DDIM-50
-in the same run.
+in the same run (the model alone: no steering, no polish). Every setting draws once untimed
+first, so one-time costs (building CasADi functions, first allocations) are not timed.
 
     python benchmarks/guidance_tradeoff.py --problem twocar [--problems 30] [--per-problem 10]
 """
@@ -33,6 +34,8 @@ SAMPLERS = {"ddim-50": {"sampler": "ddim", "steps": 50}, "dpm-20": {"sampler": "
 def measure(problem: Any, generator: Any, y: np.ndarray, per_problem: int) -> dict[str, float]:
     from bench.seeds import derived_seed
 
+    # Once untimed: one-time costs (CasADi functions built, first allocations) stay out.
+    generator.sample(problem, y[:1], per_problem, derived_seed(0, "tradeoff warm-up"))
     started = time.perf_counter()
     x = np.stack([generator.sample(problem, y[i:i + 1], per_problem,
                                    derived_seed(i, "tradeoff"))[0] for i in range(len(y))])
@@ -56,7 +59,8 @@ def main() -> int:
     parser.add_argument("--samplers", nargs="+", default=list(SAMPLERS), choices=SAMPLERS)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
-                        help="another setting of guided for every row, e.g. polish_lr=0.05")
+                        help="another setting of guided for every steered row (not the base), "
+                        "e.g. polish_lr=0.05")
     args = parser.parse_args()
 
     import torch
@@ -70,13 +74,15 @@ def main() -> int:
     y = seeds.params(problem, VALIDATION_STREAM, 0, range(args.problems))
     import json
 
-    common = {"base": args.base, **({"checkpoint": args.checkpoint} if args.checkpoint else {})}
+    model = {"base": args.base, **({"checkpoint": args.checkpoint} if args.checkpoint else {})}
+    common = dict(model)
     for item in args.set:
         key, _, value = item.partition("=")
         common[key] = json.loads(value)
     guided = plugin_class("generator", "guided")
-    base = measure(problem, guided({**common, **SAMPLERS["ddim-50"], "guidance_step": 0.0}),
-                   y, args.per_problem)
+    # The base is the model alone: DDIM-50, no steering, no polish, no --set.
+    base = measure(problem, guided({**model, **SAMPLERS["ddim-50"], "guidance_step": 0.0,
+                                    "polish_steps": 0}), y, args.per_problem)
     print(f"{problem.name}: {args.problems} validation problems x {args.per_problem}; base "
           f"{args.base} DDIM-50 alone: {base['ms_per_candidate']:.2f} ms per candidate, "
           f"feasible {base['feasible_permille']:.1f} per mille"
