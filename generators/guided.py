@@ -50,14 +50,17 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
                               "after sampling (generators.polish); 0: none.")
     base: str = Field("constrained", description="The diffusion generator whose model is "
                       "steered (its shipped checkpoint unless `checkpoint` is set).")
-    sampler: Literal["ddpm", "ddim", "dpm"] = Field("ddim", description="Reverse process "
-                                                     "of the base model (DDIM by default).")
-    steps: int | None = Field(50, ge=1, description="Reverse steps; None = K.")
+    sampler: Literal["ddpm", "ddim", "dpm"] = Field(
+        "ddim", description="Reverse process of the base model; when not set, the problem's "
+        "tuned sampler (TUNED: DPM-Solver++ for tabletop and two-car), else DDIM.")
+    steps: int | None = Field(50, ge=1, description="Reverse steps; None = K; when not set, "
+                              "the problem's tuned value (TUNED: 20 for tabletop and two-car), "
+                              "else 50.")
     guidance_step: float | None = Field(
         None, ge=0.0, le=2.0, allow_inf_nan=False, description="eta: each steering step "
         "moves the predicted x_0 by this much (root-mean-square, in the model's [-1, 1] "
         "units) down the gradient of V; 0 samples the base model unchanged; None: the "
-        "problem's tuned value (TUNED_STEP: tabletop 0.3, two-car 0.05), else 0.1.")
+        "problem's tuned value (TUNED: 0 for tabletop and two-car), else 0.1.")
     guidance_schedule: Literal["constant", "alphabar"] = Field(
         "constant", description="eta_k = eta, or eta * sqrt(alphabar_k) (small at high noise).")
     guidance_start: int | None = Field(None, ge=1, description="Steer only at diffusion "
@@ -84,11 +87,16 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
         return self
 
 
-# eta per problem, chosen with benchmarks/guidance_tradeoff.py on the validation stream (never
-# the test problems), DDIM-50 and 100 polish steps, README "Sampling-time constraint handling":
-# tabletop needs a strong push (feasible 606 per mille at eta 0, 877 at 0.3 on the ddpm
-# model), two-car a light one (995 at 0, 975 at 0.05, 265 at 0.3: big steps break its rollout).
-TUNED_STEP = {"tabletop": 0.3, "twocar": 0.05}
+# Sampler, steps and eta per problem for the settings a user leaves unset, chosen with
+# benchmarks/guidance_tradeoff.py on the validation stream (never the test problems) for the
+# constraint-aware models of seeds 0-2 with 100 polish steps, README "Sampling-time constraint
+# handling": DPM-Solver++ with 20 steps and no steering gave tabletop 900 / 917 / 900 per mille
+# feasible at 0.9-1.1x the model's DDIM-50 time (DDIM-50: 683 / 700 / 677; steering with
+# eta 0.3 on DPM-20: 613-643), and two-car 975 / 970 / 985 at 1.4-1.5x.
+TUNED: dict[str, dict[str, Any]] = {
+    "tabletop": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0},
+    "twocar": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0},
+}
 DEFAULT_STEP = 0.1
 
 
@@ -131,24 +139,43 @@ class GuidedGenerator(Generator):
     def trained_problem_settings(self, problem: str) -> dict[str, Any] | None:
         return self.base.trained_problem_settings(problem)
 
+    def resolved(self, problem: Problem) -> GuidedSettings:
+        """The settings used for ``problem``: with no sampler set, the problem's tuned sampler
+        and (unless set) steps (TUNED), else DDIM-50; an eta of None, the tuned eta, else 0.1."""
+        s = self.settings
+        tuned = TUNED.get(problem.name, {})
+        update = {}
+        if "sampler" not in s.model_fields_set:  # a set sampler keeps the default steps
+            update = {key: tuned[key] for key in ("sampler", "steps")
+                      if key in tuned and key not in s.model_fields_set}
+        if s.guidance_step is None:
+            update["guidance_step"] = tuned.get("guidance_step", DEFAULT_STEP)
+        resolved = s.model_copy(update=update)
+        if resolved.resample_interval and resolved.sampler == "dpm":
+            raise ConfigError(f"guided: the tuned sampler for {problem.name} is dpm, which "
+                              "cannot resample; set sampler=ddpm (or ddim with eta > 0)")
+        return resolved
+
     def step(self, problem: Problem) -> float:
         """eta for ``problem``: the setting, else the problem's tuned value."""
-        if self.settings.guidance_step is not None:
-            return self.settings.guidance_step
-        return TUNED_STEP.get(problem.name, DEFAULT_STEP)
+        step = self.resolved(problem).guidance_step
+        assert step is not None
+        return step
 
     def sampling_note(self) -> str:
         s = self.settings
         eta = "tuned per problem" if s.guidance_step is None else f"{s.guidance_step:g}"
         resampled = (f", resampled every {s.resample_interval} steps (lambda "
                      f"{s.resample_strength:g})" if s.resample_interval else "")
+        sampler = (self.base.sampling_note() if "sampler" in s.model_fields_set
+                   else f"sampler tuned per problem, w={s.guidance_weight}")
         return (f"{s.base} steered with eta {eta} ({s.guidance_schedule}){resampled}, "
-                f"{self.base.sampling_note()}, {s.polish_steps} polish steps")
+                f"{sampler}, {s.polish_steps} polish steps")
 
     def steering(self, problem: Problem) -> Any:
         from generators.diffusion.steering import ConstraintSteering
 
-        s = self.settings
+        s = self.resolved(problem)
         step = self.step(problem)
         if step == 0.0 and not s.resample_interval:
             return None
@@ -163,7 +190,7 @@ class GuidedGenerator(Generator):
                 rng: np.random.Generator) -> np.ndarray:
         model = self.base.model(problem)
         seed = int(rng.integers(0, 2**63 - 1))  # as the base draws it: eta 0 gives its samples
-        x = problem.clip(model.sample(y, per_problem, self.settings, seed,
+        x = problem.clip(model.sample(y, per_problem, self.resolved(problem), seed,
                                       steering=self.steering(problem)))
         flat = polish(problem, x.reshape(-1, problem.n), np.repeat(y, per_problem, axis=0),
                       self.settings.polish_settings())

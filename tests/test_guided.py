@@ -207,3 +207,24 @@ def test_polish_moves_each_candidate_as_if_alone(problem):
     v = problem.violation(batch, y)
     assert (v == 0).any() and (v > 0).any()  # some leave early, some run every step
     np.testing.assert_array_equal(batch, alone)
+
+
+def test_unset_sampler_steps_and_eta_take_the_problems_tuned_values(problem):
+    from bench.errors import ConfigError
+    from generators.guided import DEFAULT_STEP, TUNED
+
+    guided = plugin_class("generator", "guided")
+    tuned = guided().resolved(problem)
+    assert (tuned.sampler, tuned.steps, tuned.guidance_step) == (
+        TUNED["tabletop"]["sampler"], TUNED["tabletop"]["steps"],
+        TUNED["tabletop"]["guidance_step"])
+    chosen = guided({"sampler": "ddim"}).resolved(problem)  # a set sampler keeps steps 50
+    assert (chosen.sampler, chosen.steps) == ("ddim", 50)
+    mine = guided({"steps": 7, "guidance_step": 0.2}).resolved(problem)
+    assert (mine.sampler, mine.steps, mine.guidance_step) == (TUNED["tabletop"]["sampler"], 7,
+                                                              0.2)
+    other = guided().resolved(create_problem("cartpole"))
+    assert (other.sampler, other.steps, other.guidance_step) == ("ddim", 50, DEFAULT_STEP)
+    if TUNED["tabletop"]["sampler"] == "dpm":
+        with pytest.raises(ConfigError, match="cannot resample"):
+            guided({"resample_interval": 3, "eta": 0.5}).resolved(problem)
