@@ -26,6 +26,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 SAMPLERS = {"ddim-50": {"sampler": "ddim", "steps": 50}, "dpm-20": {"sampler": "dpm", "steps": 20},
+            "dpm-10": {"sampler": "dpm", "steps": 10},
             "ddpm-50": {"sampler": "ddpm", "steps": 50},
             "ddpm-100": {"sampler": "ddpm", "steps": 100},
             "ddpm-500": {"sampler": "ddpm", "steps": None}}
