@@ -23,7 +23,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bench.problem import Problem
-from generators.violation_gradient import Backend, margin_violation, value_and_gradient
+from generators.threads import threads_for
+from generators.violation_gradient import Backend, choose, margin_violation, value_and_gradient
 
 __all__ = ["PolishSettings", "margin_violation", "polish"]
 
@@ -54,9 +55,10 @@ def polish(problem: Problem, x: np.ndarray, y: np.ndarray, settings: PolishSetti
     out = x.copy()
     for start in range(0, len(x), batch_size):
         rows = slice(start, start + batch_size)
-        out[rows] = _polish_batch(problem, x[rows], np.asarray(y, float)[rows], settings)
-    # The float32 iterations chose each best iterate; keep the start wherever V in float64
-    # (what the tables score) says it was better.
+        with threads_for(len(x[rows])):  # a few rows: one thread (generators.threads)
+            out[rows] = _polish_batch(problem, x[rows], np.asarray(y, float)[rows], settings)
+    # The iterations chose each best iterate (in float32 with the torch backends); keep the
+    # start wherever V in float64 (what the tables score) says it was better.
     before, after = problem.violation(x, y), problem.violation(out, y)
     worse = ~(after <= before)
     out[worse] = x[worse]
@@ -67,22 +69,30 @@ def _polish_batch(problem: Problem, x: np.ndarray, y: np.ndarray,
                   settings: PolishSettings) -> np.ndarray:
     import torch
 
+    # Adam runs in float64: squared float32 gradients of 1e-20 are subnormal, and a sqrt of
+    # subnormals is about 100x slower on x86 (it made polish 10x slower on some problems).
+    # V is evaluated in float64 by CasADi and in float32 by the torch backends.
     finite = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
-    lower, upper = (torch.as_tensor(b, dtype=torch.float32) for b in problem.bounds())
+    lower, upper = (torch.as_tensor(b, dtype=torch.float64) for b in problem.bounds())
     span = upper - lower
-    yt = torch.as_tensor(np.where(finite[:, None], y, 0.0), dtype=torch.float32)
-    start = torch.as_tensor(np.where(finite[:, None], x, 0.0), dtype=torch.float32)
+    yt = torch.as_tensor(np.where(finite[:, None], y, 0.0), dtype=torch.float64)
+    y32 = yt.float()
+    start = torch.as_tensor(np.where(finite[:, None], x, 0.0), dtype=torch.float64)
     z = ((start - lower) / span).clamp(0.0, 1.0).requires_grad_(True)
     optimiser = torch.optim.Adam([z], lr=settings.lr)
     best = start.clone()
-    best_v = torch.full((len(x),), float("inf"))
+    best_v = torch.full((len(x),), float("inf"), dtype=torch.float64)
     active = torch.arange(len(x))
     for step in range(settings.steps + 1):
         # A candidate at V = 0 keeps that iterate (a later one is never strictly better) and
         # Adam is elementwise, so it leaves the batch: the rest move as they would with it.
         current = (lower + z[active] * span).detach()
-        v, grad = value_and_gradient(problem, current, yt[active], settings.margin,
-                                     settings.backend)
+        if choose(settings.backend, len(active)) == "casadi":
+            v, grad = value_and_gradient(problem, current, yt[active], settings.margin, "casadi")
+        else:
+            v, grad = value_and_gradient(problem, current.float(), y32[active], settings.margin,
+                                         settings.backend)
+            v, grad = v.double(), grad.double()
         better = v < best_v[active]  # keep each candidate's best iterate
         best[active[better]] = current[better]
         best_v[active] = torch.where(better, v, best_v[active])

@@ -228,3 +228,22 @@ def test_unset_sampler_steps_and_eta_take_the_problems_tuned_values(problem):
     if TUNED["tabletop"]["sampler"] == "dpm":
         with pytest.raises(ConfigError, match="cannot resample"):
             guided({"resample_interval": 3, "eta": 0.5}).resolved(problem)
+
+
+def test_small_batches_run_on_one_thread_and_the_count_is_restored():
+    from generators.threads import SMALL_BATCH_ROWS, threads_for
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        with threads_for(10):
+            assert torch.get_num_threads() == 1
+        assert torch.get_num_threads() == 2
+        with threads_for(SMALL_BATCH_ROWS + 1):
+            assert torch.get_num_threads() == 2
+        with pytest.raises(RuntimeError), threads_for(SMALL_BATCH_ROWS + 1, threads=1):
+            assert torch.get_num_threads() == 1
+            raise RuntimeError
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

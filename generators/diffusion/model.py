@@ -19,6 +19,7 @@ from generators.diffusion.networks import build_network
 from generators.diffusion.normaliser import MinMaxNormaliser
 from generators.diffusion.sampling import reverse_process
 from generators.diffusion.settings import DiffusionSettings, NetworkSettings, ScheduleSettings
+from generators.threads import threads_for
 
 EMA_PREFIX = "ema."
 
@@ -43,10 +44,6 @@ def chunk_seed(seed: int, chunk: int) -> int:
     """An independent torch seed for chunk ``chunk`` of a seeded sampling call."""
     state = np.random.SeedSequence([seed, chunk]).generate_state(2, dtype=np.uint32)
     return int(state[0]) << 31 ^ int(state[1])
-
-
-# Up to this many rows, sampling runs on one thread unless DiffusionSettings.threads says.
-SMALL_BATCH_ROWS = 256
 
 
 @dataclass
@@ -102,12 +99,7 @@ class DiffusionModel:
         y_norm = self.normaliser.normalise_y(np.asarray(y, dtype=np.float64))
         rows = torch.as_tensor(np.repeat(y_norm, per_problem, axis=0), dtype=torch.float32,
                                device=self.device)
-        threads = torch.get_num_threads()
-        if sampling.threads is not None:
-            torch.set_num_threads(sampling.threads)
-        elif len(rows) <= SMALL_BATCH_ROWS:
-            torch.set_num_threads(1)
-        try:
+        with threads_for(len(rows), sampling.threads):
             out = []
             for chunk, start in enumerate(range(0, len(rows), sampling.batch_size)):
                 generator = torch.Generator(self.device).manual_seed(chunk_seed(seed, chunk))
@@ -120,7 +112,5 @@ class DiffusionModel:
                     resample = steer.resample if steering.resample_interval else None
                 out.append(reverse_process(self.network, part, n, self.schedule, sampling,
                                            generator, steer, resample))
-        finally:
-            torch.set_num_threads(threads)
         x = self.normaliser.unnormalise_x(torch.cat(out).double().cpu().numpy())
         return x.reshape(len(y), per_problem, n)
