@@ -69,9 +69,9 @@ def _polish_batch(problem: Problem, x: np.ndarray, y: np.ndarray,
                   settings: PolishSettings) -> np.ndarray:
     import torch
 
-    # Adam runs in float64: squared float32 gradients of 1e-20 are subnormal, and a sqrt of
-    # subnormals is about 100x slower on x86 (it made polish 10x slower on some problems).
-    # V is evaluated in float64 by CasADi and in float32 by the torch backends.
+    # The iterate and Adam's state are float64, as CasADi's V and gradient are, so with CasADi
+    # each candidate's best iterate is chosen in the precision the tables score; the torch
+    # backends evaluate V in float32.
     finite = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
     lower, upper = (torch.as_tensor(b, dtype=torch.float64) for b in problem.bounds())
     span = upper - lower
