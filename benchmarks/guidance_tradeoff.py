@@ -25,11 +25,16 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-SAMPLERS = {"ddim-50": {"sampler": "ddim", "steps": 50}, "dpm-20": {"sampler": "dpm", "steps": 20},
-            "dpm-10": {"sampler": "dpm", "steps": 10},
-            "ddpm-50": {"sampler": "ddpm", "steps": 50},
-            "ddpm-100": {"sampler": "ddpm", "steps": 100},
-            "ddpm-500": {"sampler": "ddpm", "steps": None}}
+SAMPLERS = ["ddim-50", "dpm-20", "dpm-10", "ddpm-50", "ddpm-100", "ddpm-500"]
+
+
+def sampler_settings(name: str) -> dict[str, Any]:
+    """"dpm-20" -> sampler dpm with 20 steps; "ddpm-500" (all K steps) -> steps None."""
+    kind, _, steps = name.partition("-")
+    if kind not in ("ddpm", "ddim", "dpm") or not steps.isdigit() or int(steps) < 1:
+        raise SystemExit(f"unknown sampler '{name}': give KIND-STEPS, KIND one of ddpm, ddim, "
+                         "dpm (e.g. dpm-20)")
+    return {"sampler": kind, "steps": None if name == "ddpm-500" else int(steps)}
 
 
 def measure(problem: Any, generator: Any, y: np.ndarray, per_problem: int) -> dict[str, float]:
@@ -57,12 +62,15 @@ def main() -> int:
     parser.add_argument("--per-problem", type=int, default=10)
     parser.add_argument("--steps", type=float, nargs="+", default=[0.0, 0.02, 0.05, 0.1, 0.2])
     parser.add_argument("--polish", type=int, nargs="+", default=[0, 10, 30])
-    parser.add_argument("--samplers", nargs="+", default=list(SAMPLERS), choices=SAMPLERS)
+    parser.add_argument("--samplers", nargs="+", default=SAMPLERS,
+                        help="KIND-STEPS, e.g. ddim-50 dpm-20 ddpm-500")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=JSON",
                         help="another setting of guided for every steered row (not the base), "
                         "e.g. polish_lr=0.05")
     args = parser.parse_args()
+    for name in args.samplers:
+        sampler_settings(name)  # a misspelt sampler fails before any sampling
 
     import torch
 
@@ -82,7 +90,7 @@ def main() -> int:
         common[key] = json.loads(value)
     guided = plugin_class("generator", "guided")
     # The base is the model alone: DDIM-50, no steering, no polish, no --set.
-    base = measure(problem, guided({**model, **SAMPLERS["ddim-50"], "guidance_step": 0.0,
+    base = measure(problem, guided({**model, **sampler_settings("ddim-50"), "guidance_step": 0.0,
                                     "polish_steps": 0}), y, args.per_problem)
     print(f"{problem.name}: {args.problems} validation problems x {args.per_problem}; base "
           f"{args.base} DDIM-50 alone: {base['ms_per_candidate']:.2f} ms per candidate, "
@@ -92,7 +100,7 @@ def main() -> int:
               "V 75%", "ms / candidate", "x base DDIM-50"]
     print("| " + " | ".join(header) + " |\n|" + "---|" * len(header))
     for sampler, step, polish in itertools.product(args.samplers, args.steps, args.polish):
-        settings = {**common, **SAMPLERS[sampler], "guidance_step": step,
+        settings = {**common, **sampler_settings(sampler), "guidance_step": step,
                     "polish_steps": polish}
         got = measure(problem, guided(settings), y, args.per_problem)
         print(f"| {sampler} | {step:g} | {polish} | {got['feasible_permille']:.1f} | "

@@ -92,7 +92,8 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
 # constraint-aware models of seeds 0-2 with 100 polish steps, README "Sampling-time constraint
 # handling": DPM-Solver++ with 20 steps and no steering gave tabletop 900 / 917 / 900 per mille
 # feasible at 0.9-1.1x the model's DDIM-50 time (DDIM-50: 683 / 700 / 677; steering with
-# eta 0.3 on DPM-20: 613-643), and two-car 975 / 970 / 985 at 1.4-1.5x.
+# eta 0.3 on DPM-20: 613-643), and two-car 975 / 970 / 985 at 1.4-1.5x. On 100 validation
+# problems tabletop gives 868 (DPM-15 865, DPM-25 833, DPM-40 711), two-car 990.
 TUNED: dict[str, dict[str, Any]] = {
     "tabletop": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0},
     "twocar": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0},
