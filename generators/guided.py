@@ -173,11 +173,14 @@ class GuidedGenerator(Generator):
         return (f"{s.base} steered with eta {eta} ({s.guidance_schedule}){resampled}, "
                 f"{sampler}, {s.polish_steps} polish steps")
 
-    def steering(self, problem: Problem) -> Any:
+    def steering(self, problem: Problem, settings: GuidedSettings | None = None) -> Any:
+        """How to steer for ``problem`` (None: not at all), from ``settings`` (default: the
+        resolved settings for it)."""
         from generators.diffusion.steering import ConstraintSteering
 
-        s = self.resolved(problem)
-        step = self.step(problem)
+        s = settings if settings is not None else self.resolved(problem)
+        step = s.guidance_step
+        assert step is not None  # resolved
         if step == 0.0 and not s.resample_interval:
             return None
         return ConstraintSteering(problem=problem, step=step,
@@ -191,8 +194,9 @@ class GuidedGenerator(Generator):
                 rng: np.random.Generator) -> np.ndarray:
         model = self.base.model(problem)
         seed = int(rng.integers(0, 2**63 - 1))  # as the base draws it: eta 0 gives its samples
-        x = problem.clip(model.sample(y, per_problem, self.resolved(problem), seed,
-                                      steering=self.steering(problem)))
+        settings = self.resolved(problem)
+        x = problem.clip(model.sample(y, per_problem, settings, seed,
+                                      steering=self.steering(problem, settings)))
         flat = polish(problem, x.reshape(-1, problem.n), np.repeat(y, per_problem, axis=0),
                       self.settings.polish_settings())
         return flat.reshape(x.shape)

@@ -19,10 +19,11 @@ from the output that implies the moved x_0, for every sampler and prediction typ
 Optional resampling (Feynman-Kac steering, Singhal et al. 2025, with the immediate potential
 exp(-lambda V(x_0))): after every ``resample_interval``-th reverse step but the last, the
 candidates of one problem (rows with the same y) are treated as particles. Each is weighted by
-exp(-lambda * V) of its (moved) predicted x_0 and the set is redrawn by systematic
-resampling, so a particle whose path already clears the constraints replaces one that does
-not. The number of network passes is unchanged; the ancestral noise of the later steps makes
-copies diverge again (DDPM, and DDIM with eta > 0; the deterministic DPM-Solver++ is refused).
+exp(-lambda * V) of its predicted x_0 (before this step's move where one steering step already
+computed V there, else after it) and the set is redrawn by systematic resampling, so a
+particle whose path already clears the constraints replaces one that does not. The number of
+network passes is unchanged; the ancestral noise of the later steps makes copies diverge again
+(DDPM, and DDIM with eta > 0; the deterministic DPM-Solver++ is refused).
 """
 
 from __future__ import annotations
