@@ -9,6 +9,7 @@ in the same run (the model alone: no steering, no polish). Every setting draws o
 first, so one-time costs (building CasADi functions, first allocations) are not timed.
 
     python benchmarks/guidance_tradeoff.py --problem twocar [--problems 30] [--per-problem 10]
+        [--samplers dpm-20] [--steps 0 0.3] [--polish 0 100] [--redraw 0 1 2]
 """
 
 from __future__ import annotations
@@ -62,6 +63,8 @@ def main() -> int:
     parser.add_argument("--per-problem", type=int, default=10)
     parser.add_argument("--steps", type=float, nargs="+", default=[0.0, 0.02, 0.05, 0.1, 0.2])
     parser.add_argument("--polish", type=int, nargs="+", default=[0, 10, 30])
+    parser.add_argument("--redraw", type=int, nargs="+", default=[0],
+                        help="rounds of redrawing the candidates still infeasible after polish")
     parser.add_argument("--samplers", nargs="+", default=SAMPLERS,
                         help="KIND-STEPS, e.g. ddim-50 dpm-20 ddpm-500")
     parser.add_argument("--threads", type=int, default=1)
@@ -96,14 +99,15 @@ def main() -> int:
           f"{args.base} DDIM-50 alone: {base['ms_per_candidate']:.2f} ms per candidate, "
           f"feasible {base['feasible_permille']:.1f} per mille"
           + (f"; with {', '.join(args.set)}" if args.set else "") + "\n")
-    header = ["sampler", "eta", "polish steps", "feasible (per mille)", "V 25%", "V median",
-              "V 75%", "ms / candidate", "x base DDIM-50"]
+    header = ["sampler", "eta", "polish steps", "redraw", "feasible (per mille)", "V 25%",
+              "V median", "V 75%", "ms / candidate", "x base DDIM-50"]
     print("| " + " | ".join(header) + " |\n|" + "---|" * len(header))
-    for sampler, step, polish in itertools.product(args.samplers, args.steps, args.polish):
+    for sampler, step, polish, redraw in itertools.product(args.samplers, args.steps,
+                                                           args.polish, args.redraw):
         settings = {**common, **sampler_settings(sampler), "guidance_step": step,
-                    "polish_steps": polish}
+                    "polish_steps": polish, "redraw": redraw}
         got = measure(problem, guided(settings), y, args.per_problem)
-        print(f"| {sampler} | {step:g} | {polish} | {got['feasible_permille']:.1f} | "
+        print(f"| {sampler} | {step:g} | {polish} | {redraw} | {got['feasible_permille']:.1f} | "
               f"{got['v_q25']:.3g} | {got['v_median']:.3g} | {got['v_q75']:.3g} | "
               f"{got['ms_per_candidate']:.2f} | "
               f"{got['ms_per_candidate'] / base['ms_per_candidate']:.2f} |", flush=True)

@@ -3,9 +3,11 @@ handles constraints only in training).
 
 * ``guided`` steers a trained diffusion model's reverse process with the gradient of the
   problem's batched V (:mod:`generators.diffusion.steering`), then optionally polishes the
-  result (:mod:`generators.polish`). ``base`` names the diffusion generator whose model is
+  result (:mod:`generators.polish`) and draws again, for a few rounds, the candidates still
+  infeasible (``redraw``: rejection sampling, the cheapest way out of the local minima of V
+  where polish stalls). ``base`` names the diffusion generator whose model is
   steered (its shipped checkpoint, or ``checkpoint``); every sampling setting of that generator
-  applies, and the default sampler is DDIM with 50 steps.
+  applies; the default sampler is the problem's tuned one (TUNED), else DDIM with 50 steps.
 * ``polished`` is any registered generator's output, polished.
 
 Both do their work inside ``sample``, so the runner counts it as sampling time.
@@ -22,7 +24,7 @@ from bench.errors import ConfigError
 from bench.generator import Generator, GeneratorSettings
 from bench.problem import Problem
 from generators.diffusion.settings import DiffusionSettings
-from generators.polish import PolishSettings, polish
+from generators.polish import PolishSettings, polish, polish_and_violation
 
 
 class _PolishFields(GeneratorSettings):
@@ -76,6 +78,12 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
     resample_strength: float = Field(1.0, gt=0.0, le=1e6, allow_inf_nan=False,
                                      description="lambda of the resampling weights "
                                      "exp(-lambda V), in 1 / V's units.")
+    redraw: int = Field(
+        0, ge=0, le=100, description="Rounds of redrawing: each candidate still infeasible "
+        "after polish (V >= feasibility_tol) is drawn again (fresh noise, steered and "
+        "polished alike) and replaced when the new draw has lower V; the redraws count as "
+        "sampling time. When the sampler is not set, the problem's tuned value (TUNED), "
+        "else 0.")
 
     @model_validator(mode="after")
     def _stochastic_when_resampling(self) -> GuidedSettings:
@@ -87,16 +95,19 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
         return self
 
 
-# Sampler, steps and eta per problem for the settings a user leaves unset, chosen with
-# benchmarks/guidance_tradeoff.py on the validation stream (never the test problems) for the
-# constraint-aware models of seeds 0-2 with 100 polish steps, README "Sampling-time constraint
-# handling": DPM-Solver++ with 20 steps and no steering gave tabletop 900 / 917 / 900 per mille
-# feasible at 0.9-1.1x the model's DDIM-50 time (DDIM-50: 683 / 700 / 677; steering with
-# eta 0.3 on DPM-20: 613-643), and two-car 975 / 970 / 985 at 1.4-1.5x. On 100 validation
-# problems tabletop gives 868 (DPM-15 865, DPM-25 833, DPM-40 711), two-car 990.
+# Sampler, steps, eta and redraw rounds per problem for the settings a user leaves unset,
+# chosen with benchmarks/guidance_tradeoff.py on the validation stream (never the test
+# problems) for the constraint-aware models of seeds 0-2 with 100 polish steps, README
+# "Sampling-time constraint handling": DPM-Solver++ with 20 steps and no steering gave tabletop
+# 900 / 917 / 900 per mille feasible on 30 problems at 0.9-1.1x the model's DDIM-50 time
+# (DDIM-50: 683 / 700 / 677; steering with eta 0.3 on DPM-20: 613-643), and two-car
+# 975 / 970 / 985 at 1.4-1.5x. On 100 validation problems tabletop gave 868 / 857 / 852
+# (DPM-15 865, DPM-25 833, DPM-40 711), two-car 990: the failures sit in local minima of V
+# that more or larger polish steps rarely leave, and fresh draws do: 2 redraw rounds gave
+# tabletop 960 / 934 / 951 at 1.3-1.6x, two-car 999 at 1.44x (1 round: 935 and 998).
 TUNED: dict[str, dict[str, Any]] = {
-    "tabletop": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0},
-    "twocar": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0},
+    "tabletop": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0, "redraw": 2},
+    "twocar": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0, "redraw": 2},
 }
 DEFAULT_STEP = 0.1
 
@@ -142,12 +153,13 @@ class GuidedGenerator(Generator):
 
     def resolved(self, problem: Problem) -> GuidedSettings:
         """The settings used for ``problem``: with no sampler set, the problem's tuned sampler
-        and (unless set) steps (TUNED), else DDIM-50; an eta of None, the tuned eta, else 0.1."""
+        and (unless set) steps and redraw rounds (TUNED), else DDIM-50 and no redraw; an eta
+        of None, the tuned eta, else 0.1."""
         s = self.settings
         tuned = TUNED.get(problem.name, {})
         update = {}
         if "sampler" not in s.model_fields_set:  # a set sampler keeps the default steps
-            update = {key: tuned[key] for key in ("sampler", "steps")
+            update = {key: tuned[key] for key in ("sampler", "steps", "redraw")
                       if key in tuned and key not in s.model_fields_set}
         if s.guidance_step is None:
             update["guidance_step"] = tuned.get("guidance_step", DEFAULT_STEP)
@@ -170,8 +182,10 @@ class GuidedGenerator(Generator):
                      f"{s.resample_strength:g})" if s.resample_interval else "")
         sampler = (self.base.sampling_note() if "sampler" in s.model_fields_set
                    else f"sampler tuned per problem, w={s.guidance_weight}")
+        redraw = ("redraw tuned per problem" if "sampler" not in s.model_fields_set
+                  and "redraw" not in s.model_fields_set else f"{s.redraw} redraw rounds")
         return (f"{s.base} steered with eta {eta} ({s.guidance_schedule}){resampled}, "
-                f"{sampler}, {s.polish_steps} polish steps")
+                f"{sampler}, {s.polish_steps} polish steps, {redraw}")
 
     def steering(self, problem: Problem, settings: GuidedSettings | None = None) -> Any:
         """How to steer for ``problem`` (None: not at all), from ``settings`` (default: the
@@ -193,13 +207,37 @@ class GuidedGenerator(Generator):
     def _sample(self, problem: Problem, y: np.ndarray, per_problem: int,
                 rng: np.random.Generator) -> np.ndarray:
         model = self.base.model(problem)
-        seed = int(rng.integers(0, 2**63 - 1))  # as the base draws it: eta 0 gives its samples
         settings = self.resolved(problem)
-        x = problem.clip(model.sample(y, per_problem, settings, seed,
-                                      steering=self.steering(problem, settings)))
-        flat = polish(problem, x.reshape(-1, problem.n), np.repeat(y, per_problem, axis=0),
-                      self.settings.polish_settings())
-        return flat.reshape(x.shape)
+        steering = self.steering(problem, settings)
+
+        def draw(rows: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+            """``count`` polished candidates for each problem y[rows], and their V."""
+            seed = int(rng.integers(0, 2**63 - 1))  # as the base draws it: eta 0 gives its
+            x = problem.clip(model.sample(y[rows], count, settings, seed, steering=steering))
+            flat_y = np.repeat(y[rows], count, axis=0)
+            flat, v = polish_and_violation(problem, x.reshape(-1, problem.n), flat_y,
+                                           settings.polish_settings(),
+                                           violation=bool(settings.redraw))
+            return flat.reshape(x.shape), (v.reshape(x.shape[:2]) if v is not None else v)
+
+        x, v = draw(np.arange(len(y)), per_problem)
+        for _ in range(settings.redraw):
+            assert v is not None  # drawn with redraw > 0
+            failing = v >= problem.settings.feasibility_tol
+            rows = np.flatnonzero(failing.any(axis=1))
+            if len(rows) == 0:
+                break
+            # each problem with failures draws as many new candidates as its worst failing
+            # count (bench run samples one problem at a time: exactly its failures)
+            new_x, new_v = draw(rows, int(failing[rows].sum(axis=1).max()))
+            for i, row in enumerate(rows):
+                slots = np.flatnonzero(failing[row])
+                slots = slots[np.argsort(-v[row, slots])]  # worst first
+                order = np.argsort(new_v[i])[:len(slots)]   # best new draws first
+                better = new_v[i, order] < v[row, slots[:len(order)]]
+                x[row, slots[:len(order)][better]] = new_x[i, order[better]]
+                v[row, slots[:len(order)][better]] = new_v[i, order[better]]
+        return x
 
 
 class PolishedSettings(_PolishFields):

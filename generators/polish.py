@@ -26,7 +26,7 @@ from bench.problem import Problem
 from generators.threads import threads_for
 from generators.violation_gradient import Backend, choose, margin_violation, value_and_gradient
 
-__all__ = ["PolishSettings", "margin_violation", "polish"]
+__all__ = ["PolishSettings", "margin_violation", "polish", "polish_and_violation"]
 
 
 class PolishSettings(BaseModel):
@@ -49,9 +49,17 @@ class PolishSettings(BaseModel):
 def polish(problem: Problem, x: np.ndarray, y: np.ndarray, settings: PolishSettings,
            batch_size: int = 4096) -> np.ndarray:
     """Candidates x (B, n) for parameters y (B, k) after ``settings.steps`` projected steps."""
+    return polish_and_violation(problem, x, y, settings, batch_size, violation=False)[0]
+
+
+def polish_and_violation(problem: Problem, x: np.ndarray, y: np.ndarray,
+                         settings: PolishSettings, batch_size: int = 4096,
+                         violation: bool = True) -> tuple[np.ndarray, np.ndarray | None]:
+    """:func:`polish`, and V (B,) of the polished candidates (None without ``violation``;
+    polish computes it anyway, so asking costs nothing more unless ``steps`` is 0)."""
     x = np.asarray(x, dtype=float)
     if settings.steps == 0 or len(x) == 0:
-        return x
+        return x, (problem.violation(x, y) if violation else None)
     out = x.copy()
     for start in range(0, len(x), batch_size):
         rows = slice(start, start + batch_size)
@@ -62,7 +70,7 @@ def polish(problem: Problem, x: np.ndarray, y: np.ndarray, settings: PolishSetti
     before, after = problem.violation(x, y), problem.violation(out, y)
     worse = ~(after <= before)
     out[worse] = x[worse]
-    return out
+    return out, np.where(worse, before, after)
 
 
 def _polish_batch(problem: Problem, x: np.ndarray, y: np.ndarray,

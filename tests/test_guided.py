@@ -195,6 +195,28 @@ def test_resampling_lowers_v_and_needs_a_stochastic_sampler(problem, y):
             guided({**sampling, **bad, "resample_interval": 2})
 
 
+def test_redraw_replaces_only_infeasible_candidates_and_never_raises_their_v(problem, y):
+    """Round 0 is the draw without redraw (same seed); each later round replaces a failing
+    candidate only by a lower-V draw of the same problem, and leaves feasible ones alone."""
+    sampling = {"checkpoint": str(PINNED), "sampler": "ddim", "steps": 10, "base": "ddpm",
+                "guidance_step": 0.0, "polish_steps": 60, "polish_lr": 0.05}
+    guided = plugin_class("generator", "guided")
+    flat_y = np.repeat(y, 6, axis=0)
+    once = guided(sampling).sample(problem, y, 6, seed=4)
+    again = guided({**sampling, "redraw": 2}).sample(problem, y, 6, seed=4)
+    v_once = problem.violation(once.reshape(-1, problem.n), flat_y).reshape(len(y), 6)
+    v_again = problem.violation(again.reshape(-1, problem.n), flat_y).reshape(len(y), 6)
+    feasible = v_once < problem.settings.feasibility_tol
+    assert feasible.any() and not feasible.all()  # the test needs both kinds
+    np.testing.assert_array_equal(again[feasible], once[feasible])
+    assert np.all(v_again <= v_once)
+    changed = ~np.all(again == once, axis=2)
+    assert changed.any() and not changed[feasible].any()
+    assert (v_again < problem.settings.feasibility_tol).sum() > feasible.sum()
+    lower, upper = problem.bounds()
+    assert np.all((again >= lower) & (again <= upper))
+
+
 def test_polish_moves_each_candidate_as_if_alone(problem):
     """Candidates that reach V = 0 leave the polished batch early; the others must move exactly
     as they would alone (Adam is elementwise), so a batch equals its rows polished one by one."""
@@ -223,8 +245,11 @@ def test_unset_sampler_steps_and_eta_take_the_problems_tuned_values(problem):
     mine = guided({"steps": 7, "guidance_step": 0.2}).resolved(problem)
     assert (mine.sampler, mine.steps, mine.guidance_step) == (TUNED["tabletop"]["sampler"], 7,
                                                               0.2)
+    assert tuned.redraw == TUNED["tabletop"]["redraw"] and chosen.redraw == 0
+    assert guided({"redraw": 1}).resolved(problem).redraw == 1
     other = guided().resolved(create_problem("cartpole"))
-    assert (other.sampler, other.steps, other.guidance_step) == ("ddim", 50, DEFAULT_STEP)
+    assert (other.sampler, other.steps, other.guidance_step, other.redraw) == (
+        "ddim", 50, DEFAULT_STEP, 0)
     if TUNED["tabletop"]["sampler"] == "dpm":
         with pytest.raises(ConfigError, match="cannot resample"):
             guided({"resample_interval": 3, "eta": 0.5}).resolved(problem)
