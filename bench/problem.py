@@ -334,13 +334,17 @@ class Problem(abc.ABC):
         """V(x, y) < feasibility_tol, shape (B,)."""
         return self.violation(x, y) < self.settings.feasibility_tol
 
-    def violation_of(self, ineq: Any, eq: Any, margin: float = 0.0) -> Any:
+    def violation_of(self, ineq: Any, eq: Any, margin: float = 0.0,
+                     relaxations: tuple[Any, Any] | None = None) -> Any:
         """V from g (B, l) and h (B, m) already evaluated (torch, no checks): the formula of
         :meth:`violation`, for callers that evaluate g and h themselves (a compiled V, say).
-        ``margin`` > 0 aims inside each relaxed bound: every r becomes r - margin."""
+        ``margin`` > 0 aims inside each relaxed bound: every r becomes r - margin.
+        ``relaxations``: :meth:`_torch_relaxations` read beforehand (a compiled V must: reading
+        them here, a cached property and numpy, breaks its graph)."""
         import torch
 
-        relax_ineq, relax_eq = self._torch_relaxations(ineq)
+        relax_ineq, relax_eq = (relaxations if relaxations is not None
+                                else self._torch_relaxations(ineq))
         return (torch.relu(ineq - relax_ineq + margin).sum(dim=1)
                 + torch.relu(eq.abs() - relax_eq + margin).sum(dim=1))
 

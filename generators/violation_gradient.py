@@ -95,13 +95,22 @@ def compiled_violation(problem: Problem, margin: float = 0.0) -> Any:
 
 @lru_cache(maxsize=32)
 def _compiled(problem: Problem, margin: float, backend: str) -> Any:
+    return torch.compile(_core(problem, margin), dynamic=True, backend=backend)
+
+
+def _core(problem: Problem, margin: float) -> Any:
+    """What ``compiled`` compiles: (x (B, n), y (B, k)) -> (V_margin, V) per row, in one
+    graph: the relaxations are read outside it (read inside, they broke it into five, and
+    two-car V + gradient at 1,024 rows took 1.2x as long, timed in one process)."""
+    relaxations = problem._torch_relaxations(torch.empty(0, dtype=torch.float64))
 
     def core(x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         _, ineq, eq = problem._evaluate_torch(x, y)
-        return (problem.violation_of(ineq, eq, margin),
-                problem.violation_of(ineq.detach(), eq.detach()))
+        relax = tuple(r if isinstance(r, float) else r.to(ineq.dtype) for r in relaxations)
+        return (problem.violation_of(ineq, eq, margin, relax),
+                problem.violation_of(ineq.detach(), eq.detach(), 0.0, relax))
 
-    return torch.compile(core, dynamic=True, backend=backend)
+    return core
 
 
 def _casadi(problem: Problem, x: np.ndarray, y: np.ndarray,

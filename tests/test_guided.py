@@ -90,16 +90,21 @@ def test_the_compiled_backend_gives_the_torch_v_and_gradient(monkeypatch):
     from generators import violation_gradient as vg
 
     monkeypatch.setattr(vg, "COMPILE_BACKEND", "eager")
-    problem = create_problem("twocar", {"horizon": 8})  # a short rollout traces quickly
-    rng = np.random.default_rng(4)
-    for rows in (6, 9):
-        x = torch.as_tensor(rng.uniform(*problem.bounds(), size=(rows, problem.n)))
-        y = torch.as_tensor(seeds.held_out_params(problem, 0, rows))
-        v_t, g_t = vg.value_and_gradient(problem, x, y, 1e-3, "torch")
-        v_c, g_c = vg.value_and_gradient(problem, x, y, 1e-3, "compiled")
-        assert not g_c.requires_grad and g_c.shape == (rows, problem.n)
-        np.testing.assert_allclose(v_c, v_t, rtol=1e-12)
-        np.testing.assert_allclose(g_c, g_t, rtol=1e-12, atol=1e-12)
+    # short rollouts trace quickly; quadrotor relaxes its groups by different amounts
+    for problem in (create_problem("twocar", {"horizon": 8}),
+                    create_problem("quadrotor", {"horizon": 6})):
+        rng = np.random.default_rng(4)
+        for rows in (6, 9):
+            x = torch.as_tensor(rng.uniform(*problem.bounds(), size=(rows, problem.n)))
+            y = torch.as_tensor(seeds.held_out_params(problem, 0, rows))
+            v_t, g_t = vg.value_and_gradient(problem, x, y, 1e-3, "torch")
+            v_c, g_c = vg.value_and_gradient(problem, x, y, 1e-3, "compiled")
+            assert not g_c.requires_grad and g_c.shape == (rows, problem.n)
+            np.testing.assert_allclose(v_c, v_t, rtol=1e-12)
+            np.testing.assert_allclose(g_c, g_t, rtol=1e-12, atol=1e-12)
+        # one graph: a break (the relaxations once were read inside) splits the kernels
+        explained = torch._dynamo.explain(vg._core(problem, 1e-3))(x, y)
+        assert explained.graph_count == 1 and explained.graph_break_count == 0
 
 
 @pytest.mark.parametrize("sampler", ["ddpm", "ddim", "dpm"])
