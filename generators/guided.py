@@ -104,7 +104,7 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
 # 975 / 970 / 985 at 1.4-1.5x. On 100 validation problems tabletop gave 868 / 857 / 852
 # (DPM-15 865, DPM-25 833, DPM-40 711), two-car 990: the failures sit in local minima of V
 # that more or larger polish steps rarely leave, and fresh draws do: 2 redraw rounds gave
-# tabletop 960 / 934 / 951 at 1.3-1.6x, two-car 999 at 1.44x (1 round: 935 and 998).
+# tabletop 960 / 934 / 951 at 1.3-1.8x, two-car 999 at 1.4x (1 round: 935 and 998).
 TUNED: dict[str, dict[str, Any]] = {
     "tabletop": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0, "redraw": 2},
     "twocar": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0, "redraw": 2},
@@ -212,7 +212,8 @@ class GuidedGenerator(Generator):
 
         def draw(rows: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
             """``count`` polished candidates for each problem y[rows], and their V."""
-            seed = int(rng.integers(0, 2**63 - 1))  # as the base draws it: eta 0 gives its
+            # the first draw seeds as the base does, so eta 0 and no polish give its samples
+            seed = int(rng.integers(0, 2**63 - 1))
             x = problem.clip(model.sample(y[rows], count, settings, seed, steering=steering))
             flat_y = np.repeat(y[rows], count, axis=0)
             flat, v = polish_and_violation(problem, x.reshape(-1, problem.n), flat_y,
