@@ -106,7 +106,8 @@ def _core(problem: Problem, margin: float) -> Any:
 
     def core(x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         _, ineq, eq = problem._evaluate_torch(x, y)
-        relax = tuple(r if isinstance(r, float) else r.to(ineq.dtype) for r in relaxations)
+        relax = tuple(r if isinstance(r, float) else r.to(ineq.device, ineq.dtype)
+                      for r in relaxations)
         return (problem.violation_of(ineq, eq, margin, relax),
                 problem.violation_of(ineq.detach(), eq.detach(), 0.0, relax))
 
