@@ -7,7 +7,8 @@ forward and forward+backward, float32 and float64, one thread. Where a shipped d
 checkpoint exists, it also times one reverse step of that network (its forward pass over the
 batch's rows: the default guidance weight 0 needs no null pass) and prints the cost of
 steering (``guided``) per step as a share of it: V with the gradient of V_margin from each
-backend of :mod:`generators.violation_gradient` (torch autograd, CasADi's mapped graph), at
+backend of :mod:`generators.violation_gradient` (torch autograd, CasADi's mapped graph, the
+native kernel: its first call, timed apart, builds it unless the disk cache has it), at
 ``--batch`` rows and at ``--small-batch`` rows (what ``bench run`` samples at once: K
 candidates of one problem). ``--compiled`` adds the ``compiled`` backend (torch.compile; its
 first call, timed apart, compiles for minutes with a cold cache).
@@ -40,7 +41,7 @@ def main() -> None:
     print(f"{'problem':10s} {'what':28s} {'ms/batch':>9s} {'vs casadi':>9s}")
     for name in names:
         _report(name, args.batch, args.repeats)
-    backends = ("torch", "casadi", *(("compiled",) if args.compiled else ()))
+    backends = ("torch", "casadi", "native", *(("compiled",) if args.compiled else ()))
     print(f"\n{'problem':10s} {'rows':>5s} {'network ms':>10s} "
           + " ".join(f"{b + ' V+grad':>15s}" for b in backends)
           + "   (ms, and % of the network step)")
@@ -84,10 +85,10 @@ def _steering_cost(name: str, batch: int, repeats: int, backends: tuple[str, ...
                         dtype=torch.float32)
     cells = []
     for backend in backends:
-        if backend == "compiled":
+        if backend in ("compiled", "native"):
             started = time.perf_counter()
             value_and_gradient(problem, x, y, 1e-3, backend)
-            print(f"{name:10s} {batch:5d} (compiled backend: first call "
+            print(f"{name:10s} {batch:5d} ({backend} backend: first call "
                   f"{time.perf_counter() - started:.1f} s)")
         ms = median_ms(lambda b=backend: value_and_gradient(problem, x, y, 1e-3, b), repeats)
         cells.append(f"{ms:7.2f} {100 * ms / step:4.0f}%")

@@ -25,6 +25,7 @@ from bench.generator import Generator, GeneratorSettings
 from bench.problem import Problem
 from generators.diffusion.settings import DiffusionSettings
 from generators.polish import PolishSettings, polish, polish_and_violation
+from generators.violation_gradient import Backend
 
 
 class _PolishFields(GeneratorSettings):
@@ -35,12 +36,13 @@ class _PolishFields(GeneratorSettings):
     polish_margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
                                  description="Polish aims each constraint this far inside.")
 
-    violation_backend: Literal["auto", "torch", "casadi", "compiled"] = Field(
-        "auto", description="Who computes grad V for steering and polish: torch (batched "
-        "autograd, for big batches), casadi (the symbolic graph per row, for small ones; "
-        "about 100x faster at 10 rows), compiled (torch through torch.compile: fastest on "
-        "big batches after a compile of minutes, cached on disk), or auto (casadi up to "
-        "512 rows, torch above).")
+    violation_backend: Backend = Field(
+        "auto", description="Who computes grad V for steering and polish: native (the "
+        "symbolic graph as one vectorised C loop over the rows: fastest at every batch size, "
+        "built by the system's C compiler in seconds and cached on disk), torch (batched "
+        "autograd), casadi (the symbolic graph per row), compiled (torch through "
+        "torch.compile, a compile of minutes), or auto (casadi up to 512 rows; above, "
+        "native where it builds, else torch).")
 
     def polish_settings(self) -> PolishSettings:
         return PolishSettings(steps=self.polish_steps, lr=self.polish_lr,

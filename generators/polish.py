@@ -41,9 +41,11 @@ class PolishSettings(BaseModel):
                           description="Aim each constraint this far inside its relaxed bound "
                           "(in the units of g and h), so polished candidates hold strictly.")
     backend: Backend = Field(
-        "auto", description="Who computes grad V: torch (batched autograd, best for big "
-        "batches), casadi (the symbolic graph per row, best for small ones), compiled "
-        "(torch through torch.compile, fastest on big batches once compiled), or auto.")
+        "auto", description="Who computes grad V: native (the symbolic graph as one "
+        "vectorised C loop over the rows, fastest at every size; needs a C compiler), torch "
+        "(batched autograd), casadi (the symbolic graph per row), compiled (torch through "
+        "torch.compile), or auto (casadi up to 512 rows; above, native where it "
+        "builds, else torch).")
 
 
 def polish(problem: Problem, x: np.ndarray, y: np.ndarray, settings: PolishSettings,
@@ -78,8 +80,8 @@ def _polish_batch(problem: Problem, x: np.ndarray, y: np.ndarray,
     import torch
 
     # The iterate and Adam's state are float64, as CasADi's V and gradient are, so with CasADi
-    # each candidate's best iterate is chosen in the precision the tables score; the torch
-    # backends evaluate V in float32.
+    # or the native kernel each candidate's best iterate is chosen in the precision the tables
+    # score; the torch backends evaluate V in float32.
     finite = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
     lower, upper = (torch.as_tensor(b, dtype=torch.float64) for b in problem.bounds())
     span = upper - lower
@@ -95,8 +97,9 @@ def _polish_batch(problem: Problem, x: np.ndarray, y: np.ndarray,
         # A candidate at V = 0 keeps that iterate (a later one is never strictly better) and
         # Adam is elementwise, so it leaves the batch: the rest move as they would with it.
         current = (lower + z[active] * span).detach()
-        if choose(settings.backend, len(active)) == "casadi":
-            v, grad = value_and_gradient(problem, current, yt[active], settings.margin, "casadi")
+        chosen = choose(settings.backend, len(active), problem)
+        if chosen in ("casadi", "native"):
+            v, grad = value_and_gradient(problem, current, yt[active], settings.margin, chosen)
         else:
             v, grad = value_and_gradient(problem, current.float(), y32[active], settings.margin,
                                          settings.backend)

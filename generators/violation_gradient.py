@@ -1,22 +1,27 @@
 """V and the gradient of V_margin for a batch of candidates, for steering and polishing.
 
-Three backends compute the same numbers:
+Four backends compute the same numbers:
 
+* ``native``: the problem's symbolic V and its exact gradient (the CasADi graph the
+  refiners solve, with the margin as an input) as one C loop over the rows that the compiler
+  vectorises (:mod:`generators.native`; built once per problem by the system's C compiler in
+  seconds, cached on disk). Float64, CasADi's values, and the fastest of the four at every
+  batch size measured (``python benchmarks/violation_speed.py``);
 * ``torch``: the problem's batched torch V and autograd. Its cost barely depends on the batch
   (a few dozen small tensor operations per rollout step), so it wins on big batches;
 * ``casadi``: the problem's symbolic V (:meth:`bench.problem.Problem.symbolic`, the graph the
   refiners solve) with its exact gradient, mapped over the batch. It costs a fixed amount per
   row, so it wins on the small batches ``bench run`` samples (K candidates of one problem at a
   time): at 10 rows, 0.3 ms (tabletop) and 0.5 ms (two-car) against 30-40 ms for torch; about
-  even near 1,000 rows (``python benchmarks/violation_speed.py``).
-
+  even near 1,000 rows (``python benchmarks/violation_speed.py``);
 * ``compiled``: the torch path through ``torch.compile`` (dynamic shapes, compiled once per
   process and problem; the first call takes minutes with a cold inductor cache, seconds with
   a warm one). It fuses the rollout into vectorised kernels: at 1,024 rows 2-3x faster than
   either; opt-in, for big batches. :func:`compiled_violation` is the same compiled V, for
   callers that need the graph (the hybrid loss's ``compile_violation``).
 
-``auto`` takes CasADi up to :data:`CASADI_MAX_ROWS` rows and torch above.
+``auto`` takes CasADi up to :data:`CASADI_MAX_ROWS` rows and, above, ``native`` where a C
+compiler builds the problem's kernel, else torch.
 
 V_margin is V with every relaxed bound tightened by ``margin``:
 sum_i max(0, g_i - r_i + margin) + sum_j max(0, |h_j| - r_j + margin), with the problem's own
@@ -35,8 +40,10 @@ import numpy as np
 import torch
 
 from bench.problem import Problem
+from generators.native import Kernel, NativeUnavailable
 
-Backend = Literal["auto", "torch", "casadi", "compiled"]
+Backend = Literal["auto", "torch", "casadi", "compiled", "native"]
+Chosen = Literal["torch", "casadi", "compiled", "native"]
 # Above this many rows, torch's batched V is as fast as CasADi's per-row graph (measured on
 # the 2-core development machine: even near 1,000 rows on both problems).
 CASADI_MAX_ROWS = 512
@@ -51,10 +58,36 @@ def margin_violation(problem: Problem, x: Any, y: Any, margin: float) -> Any:
     return problem.violation_of(ineq, eq, margin)
 
 
-def choose(backend: Backend, rows: int) -> Literal["torch", "casadi", "compiled"]:
-    if backend == "auto":
-        return "casadi" if rows <= CASADI_MAX_ROWS else "torch"
-    return backend
+def choose(backend: Backend, rows: int, problem: Problem) -> Chosen:
+    """The backend that computes V for ``rows`` rows of ``problem``: ``backend`` itself
+    unless it is ``auto``: CasADi up to :data:`CASADI_MAX_ROWS` rows, above that the native
+    kernel (built on first use, seconds, once per problem and machine) or, where it cannot be
+    built, torch. Small batches keep CasADi because the native kernel's build costs more than
+    a few hundred small calls save; ``native`` asks for it at every size."""
+    if backend != "auto":
+        return backend
+    if rows <= CASADI_MAX_ROWS:
+        return "casadi"
+    return "native" if native_kernel(problem, strict=False) is not None else "torch"
+
+
+def native_kernel(problem: Problem, strict: bool = True) -> Kernel | None:
+    """The problem's native kernel (x, y, margin) -> (V, d V_margin / d x). Where it cannot be
+    built: :class:`~generators.native.NativeUnavailable` with ``strict``, else None."""
+    built = _native(problem)
+    if isinstance(built, NativeUnavailable):
+        if strict:
+            raise NativeUnavailable(f"backend 'native' for problem {problem.name!r}: {built}")
+        return None
+    return built
+
+
+@lru_cache(maxsize=32)
+def _native(problem: Problem) -> Kernel | NativeUnavailable:
+    try:
+        return Kernel(_margin_function(problem))
+    except NativeUnavailable as error:
+        return error
 
 
 def value_and_gradient(problem: Problem, x: torch.Tensor, y: torch.Tensor, margin: float,
@@ -62,7 +95,13 @@ def value_and_gradient(problem: Problem, x: torch.Tensor, y: torch.Tensor, margi
     """(V (B,), d V_margin / d x (B, n)) at ``x`` (B, n) for parameters ``y`` (B, k), as
     tensors of x's dtype and device, with no graph attached. Non-finite gradient entries
     are 0."""
-    chosen = choose(backend, len(x))
+    chosen = choose(backend, len(x), problem)
+    if chosen == "native":
+        v, grad = native_kernel(problem)(x.detach().cpu().double().numpy(),
+                                         y.detach().cpu().double().numpy(),
+                                         np.array([float(margin)]))
+        return (torch.as_tensor(v[:, 0], dtype=x.dtype, device=x.device),
+                torch.nan_to_num(torch.as_tensor(grad, dtype=x.dtype, device=x.device)))
     if chosen == "casadi":
         v, grad = _casadi(problem, x.detach().cpu().double().numpy(),
                           y.detach().cpu().double().numpy(), margin)
@@ -116,21 +155,22 @@ def _core(problem: Problem, margin: float) -> Any:
 
 def _casadi(problem: Problem, x: np.ndarray, y: np.ndarray,
             margin: float) -> tuple[np.ndarray, np.ndarray]:
-    function = _mapped(_function(problem, float(margin)), len(x))
-    v, grad = function(x.T, y.T)
+    function = _mapped(_margin_function(problem), len(x))
+    v, grad = function(x.T, y.T, np.full((1, len(x)), float(margin)))
     return np.asarray(v).reshape(-1), np.asarray(grad).T
 
 
 @lru_cache(maxsize=32)
-def _function(problem: Problem, margin: float) -> Any:
-    """CasADi function (x, y) -> (V, grad V_margin) of one problem instance (problems are
-    cached per settings by the registry, so this cache keys on the object)."""
+def _margin_function(problem: Problem) -> Any:
+    """CasADi function (x, y, margin) -> (V, grad V_margin) of one problem instance (problems
+    are cached per settings by the registry, so this cache keys on the object)."""
     import casadi as ca
 
     nlp = problem.symbolic()
+    margin = ca.SX.sym("margin")
     relax_ineq, relax_eq = (ca.DM(r) for r in problem.relaxations())
 
-    def relaxed(margin: float) -> Any:
+    def relaxed(margin: Any) -> Any:
         value = ca.SX(0)
         if nlp.ineq.numel():
             value += ca.sum1(ca.fmax(nlp.ineq - relax_ineq + margin, 0))
@@ -139,7 +179,8 @@ def _function(problem: Problem, margin: float) -> Any:
         return value
 
     value, tightened = relaxed(0.0), relaxed(margin)
-    return ca.Function("V_and_grad", [nlp.w, nlp.y], [value, ca.gradient(tightened, nlp.w)])
+    return ca.Function("V_and_grad", [nlp.w, nlp.y, margin],
+                       [value, ca.gradient(tightened, nlp.w)])
 
 
 @lru_cache(maxsize=64)
