@@ -131,3 +131,22 @@ def test_inputs_of_the_wrong_shape_are_refused():
     with pytest.raises(ValueError, match=r"expected \(3, 2\)"):
         kernel(np.zeros((3, 5)))
     np.testing.assert_array_equal(kernel(np.array([1.0, 2.0]))[0], [[2.0, 4.0]])
+
+
+def test_the_cli_says_in_one_line_that_native_needs_a_compiler(tmp_path):
+    from tests.conftest import run_bench
+    from tests.e2e import PINNED
+
+    done = run_bench("run", "--problem", "tabletop", "--generator", "guided", "--refiner",
+                     "none", "--problems", "1", "--per-problem", "2", "--set", "horizon=10",
+                     "--generator-set", f"guided.checkpoint={PINNED}",
+                     "--generator-set", "guided.base=ddpm",
+                     "--generator-set", "guided.violation_backend=native",
+                     "--out", str(tmp_path / "runs"),
+                     env={"TRAJBENCH_CC": "no-such-compiler-here",
+                          "TRAJBENCH_KERNEL_CACHE": str(tmp_path / "kernels")})
+    assert done.returncode == 2, done.stderr
+    errors = [line for line in done.stderr.splitlines() if "error" in line]
+    assert errors == ["bench: error: backend 'native' for problem 'tabletop': no C compiler "
+                      "found (set TRAJBENCH_CC, or install cc)"]
+    assert "Traceback" not in done.stderr
