@@ -20,7 +20,6 @@ benchmarks/violation_speed.py`` (README, "Sampling-time constraint handling").
 from __future__ import annotations
 
 import ctypes
-import fcntl
 import hashlib
 import os
 import platform
@@ -190,7 +189,7 @@ def _load(source: str) -> Any:
     for attempt in range(2):
         if not library.is_file():
             with open(library.with_suffix(".lock"), "w") as lock:
-                fcntl.flock(lock, fcntl.LOCK_EX)
+                _lock(lock)
                 if not library.is_file():
                     _compile(cc, source, library)
         try:
@@ -211,6 +210,16 @@ def library_path(source: str, cc: str) -> Path:
     key = hashlib.sha256("\n".join([source, cc, _version(cc), *FLAGS, platform.machine(),
                                     sys.platform]).encode()).hexdigest()[:32]
     return cache_dir() / f"{key}.so"
+
+
+def _lock(file: Any) -> None:
+    """Hold an exclusive lock on ``file`` until it is closed (POSIX; elsewhere none: two
+    processes may then both compile, and the second replace is as atomic as the first)."""
+    try:
+        import fcntl
+    except ImportError:
+        return
+    fcntl.flock(file, fcntl.LOCK_EX)
 
 
 def _compile(cc: str, source: str, library: Path) -> None:
