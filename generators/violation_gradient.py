@@ -62,8 +62,10 @@ def choose(backend: Backend, rows: int, problem: Problem) -> Chosen:
     """The backend that computes V for ``rows`` rows of ``problem``: ``backend`` itself
     unless it is ``auto``: CasADi up to :data:`CASADI_MAX_ROWS` rows, above that the native
     kernel (built on first use, seconds, once per problem and machine) or, where it cannot be
-    built, torch. Small batches keep CasADi because the native kernel's build costs more than
-    a few hundred small calls save; ``native`` asks for it at every size."""
+    built, torch. Small batches keep CasADi, so that runs of them (``bench run`` samples 10
+    rows at a time) never wait on a compiler unasked: at 10 rows the kernel saves about 1 ms a
+    call, so its build (seconds to minutes) pays after some 10,000 calls; ``native`` asks for
+    it at every size."""
     if backend != "auto":
         return backend
     if rows <= CASADI_MAX_ROWS:
