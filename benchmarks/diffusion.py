@@ -9,6 +9,8 @@ Every ratio is against a baseline measured in the same run:
    (K_max = 500 and 100, every eligible row scored, and with ``violation_rows`` caps); and the
    one-time mu_GT table cost per training row, in epochs of vanilla training; with
    ``--compiled`` also the default hybrid loss with ``compile_violation`` (and its compile time);
+   where a C compiler is found, also with ``native_violation`` (the kernel's build is in the
+   warm-up step, untimed);
 2. sampling C candidates with DDPM-500 and DDIM-50: samples/s against the network's own
    forward passes for the same work (one 2B-row call per step; the baseline), so the rest is
    scheduler and guidance overhead;
@@ -78,6 +80,11 @@ def training_steps(problem, network: NetworkSettings, batch: int, repeats: int,
     if compiled:
         cases.append(("hybrid 128 (default), compiled V",
                       ConstrainedTrainSettings(**common, **table, compile_violation=True)))
+    from generators.native import compiler
+
+    if compiler() is not None:
+        cases.append(("hybrid 128 (default), native V",
+                      ConstrainedTrainSettings(**common, **table, native_violation=True)))
     print(f"\n1. training step, {problem.name} (n={problem.n}), batch {batch}, "
           f"{parameter_count(build_network(network, problem.n, problem.k)) / 1e6:.2f}M "
           f"parameters; median of {repeats} rounds, cases interleaved")
@@ -96,6 +103,8 @@ def training_steps(problem, network: NetworkSettings, batch: int, repeats: int,
             if getattr(settings, "compile_violation", False):
                 compile_s = time.perf_counter() - started
                 compiled_table_s = _table_seconds(trainer, **table)
+            if getattr(settings, "native_violation", False):
+                native_table_s = _table_seconds(trainer, **table)
         times = np.zeros((repeats, len(cases)))
         for r in range(repeats):
             for i, step in enumerate(steps):
@@ -119,6 +128,11 @@ def training_steps(problem, network: NetworkSettings, batch: int, repeats: int,
                                            * table["mu_gt_grid"])
         print(f"   compiled V: first step {compile_s:.0f} s (the compile; torch caches it); "
               f"mu_GT table {1e6 * per_row_draw:.1f} us per row, draw and k, "
+              f"{evaluations * per_row_draw / vanilla_row:.0f} vanilla epochs with the defaults")
+    if compiler() is not None:
+        per_row_draw = native_table_s / (len(data.x) * table["mu_gt_draws"]
+                                         * table["mu_gt_grid"])
+        print(f"   native V: mu_GT table {1e6 * per_row_draw:.1f} us per row, draw and k, "
               f"{evaluations * per_row_draw / vanilla_row:.0f} vanilla epochs with the defaults")
 
 

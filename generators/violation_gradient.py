@@ -125,6 +125,34 @@ def value_and_gradient(problem: Problem, x: torch.Tensor, y: torch.Tensor, margi
     return v, torch.nan_to_num(grad)
 
 
+def native_violation(problem: Problem) -> Any:
+    """(x, y) -> V per row with a graph: the native kernel's V forward and its exact
+    d V / d x backward (y gets no gradient), for callers that backpropagate through V (the
+    hybrid loss's ``native_violation``). V is computed in float64 and returned in x's dtype;
+    x stays where it is (the kernel runs on the CPU). Raises
+    :class:`~generators.native.NativeUnavailable` where the kernel cannot be built."""
+    kernel = native_kernel(problem)
+
+    def violation(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+        return _NativeViolation.apply(x, y, kernel)
+
+    return violation
+
+
+class _NativeViolation(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx: Any, x: torch.Tensor, y: torch.Tensor, kernel: Kernel) -> torch.Tensor:
+        v, grad = kernel(x.detach().cpu().double().numpy(), y.detach().cpu().double().numpy(),
+                         np.zeros(1))
+        ctx.save_for_backward(torch.as_tensor(grad, dtype=x.dtype, device=x.device))
+        return torch.as_tensor(v[:, 0], dtype=x.dtype, device=x.device)
+
+    @staticmethod
+    def backward(ctx: Any, grad_v: torch.Tensor) -> tuple[torch.Tensor, None, None]:
+        (grad,) = ctx.saved_tensors
+        return grad_v.unsqueeze(1) * grad, None, None
+
+
 def compiled_violation(problem: Problem, margin: float = 0.0) -> Any:
     """(x, y) -> (V_margin with its graph, V detached) per row, through torch.compile with
     dynamic shapes (so a varying number of rows compiles once), built once per problem,

@@ -301,3 +301,38 @@ def test_compiled_violation_gives_the_same_loss(problem, dataset, tmp_path, monk
     assert results[0][0] == pytest.approx(results[1][0], rel=1e-5)
     assert results[0][1] == pytest.approx(results[1][1], rel=1e-5)
     torch.testing.assert_close(results[0][2], results[1][2], rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None,
+                    reason="no C compiler on this machine")
+def test_native_violation_gives_the_same_loss_and_gradients(problem, dataset, tmp_path):
+    """native_violation takes the hybrid loss's V (and the mu_GT table's) from the native
+    kernel, V forward and its exact gradient backward: the loss, the mu_GT table and the
+    network's gradients must be torch's (V in float64 instead of float32)."""
+    from generators.diffusion import training
+    from generators.diffusion.settings import ConstrainedTrainSettings
+
+    common = {"network": TINY_NET, "batch_size": 8, "device": "cpu", "mu_gt_draws": 2,
+              "mu_gt_grid": 3, "lambda_vio": 1.0}
+    results = []
+    for native in (False, True):
+        settings = ConstrainedTrainSettings(**common, native_violation=native)
+        trainer = training.Trainer(problem, dataset, settings, tmp_path / str(native),
+                                   "constrained")
+        trainer.setup()
+        assert (trainer._compiled_violation is not None) == native
+        generator = torch.Generator().manual_seed(3)
+        rows = trainer.train_rows[:8]
+        trainer.network.zero_grad()
+        terms = trainer._loss(trainer.network, rows, generator)
+        terms.total.backward()
+        grads = torch.cat([p.grad.reshape(-1) for p in trainer.network.parameters()])
+        results.append((float(terms.total), float(terms.violation),
+                        trainer.mu_gt.values.clone(), grads))
+    assert results[0][1] > 0  # the V term is in play
+    assert results[0][0] == pytest.approx(results[1][0], rel=1e-5)
+    assert results[0][1] == pytest.approx(results[1][1], rel=1e-5)
+    torch.testing.assert_close(results[0][2], results[1][2], rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(results[0][3], results[1][3], rtol=1e-4, atol=1e-6)
+    with pytest.raises(ValueError, match="set one"):
+        ConstrainedTrainSettings(**common, native_violation=True, compile_violation=True)

@@ -210,12 +210,20 @@ class ConstrainedTrainSettings(TrainSettings):
         "V forward+backward at 128 rows took 7 ms instead of 34 ms, after a one-time compile "
         "of about 6 min with a cold cache (kept in torch's inductor cache for later runs). "
         "Worth it for long runs; off by default so short runs and tests start at once.")
+    native_violation: bool = Field(
+        False, description="Take the V of the hybrid loss and the mu_GT table from the "
+        "native kernel (generators.native: the problem's CasADi V and exact gradient as one "
+        "vectorised C loop over the rows, float64; built once by the system's C compiler in "
+        "seconds and cached on disk) instead of torch's autograd through the rollout.")
 
     @model_validator(mode="after")
     def _k_max_in_range(self) -> ConstrainedTrainSettings:
         if self.k_max > self.schedule.num_train_timesteps:
             raise ValueError(f"k_max ({self.k_max}) exceeds the number of diffusion steps "
                              f"({self.schedule.num_train_timesteps})")
+        if self.compile_violation and self.native_violation:
+            raise ValueError("compile_violation and native_violation both choose who computes "
+                             "V; set one")
         return self
 
 

@@ -40,7 +40,7 @@ from generators.diffusion.settings import (
     DiffusionSettings,
     TrainSettings,
 )
-from generators.violation_gradient import compiled_violation
+from generators.violation_gradient import compiled_violation, native_violation
 
 BEST, LAST, MU_GT = "best.safetensors", "last.safetensors", "mu_gt.safetensors"
 _INIT, _EPOCH, _VALIDATION, _MU_GT, _SPLIT = range(5)
@@ -189,8 +189,12 @@ class Trainer:
         """With ``compile_violation``: V through
         :func:`generators.violation_gradient.compiled_violation` (every input here is finite
         and of the right shape; dynamic shapes, so the varying number of scored rows compiles
-        once)."""
+        once). With ``native_violation``: V and its gradient from
+        :func:`generators.violation_gradient.native_violation`."""
         self._compiled_violation = None
+        if self.hybrid and getattr(self.settings, "native_violation", False):
+            self._compiled_violation = native_violation(self.problem)
+            return
         if not (self.hybrid and getattr(self.settings, "compile_violation", False)):
             return
         compiled = compiled_violation(self.problem)
