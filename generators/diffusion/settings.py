@@ -201,9 +201,10 @@ class ConstrainedTrainSettings(TrainSettings):
         128, ge=1, le=1_000_000,
         description="Score V on at most this many (random) rows of a batch, "
         "reweighted so the term stays an unbiased estimate of the authors' batch mean; None "
-        "scores every eligible row (the authors). Default 128: at batch 512 it keeps the "
-        "two-car step within 1.3x a vanilla one (benchmarks/diffusion.py); batches of 128 or "
-        "fewer rows score every row.")
+        "scores every eligible row (the authors). Default 128; batches of 128 or fewer rows "
+        "score every row. At batch 512 a hybrid step cost 1.11x (tabletop) and 1.46x "
+        "(two-car) a vanilla one, 0.92x and 1.05x with native_violation "
+        "(benchmarks/diffusion.py).")
     compile_violation: bool = Field(
         False, description="Compile the batched V that the hybrid loss and the mu_GT table "
         "use with torch.compile (dynamic shapes): on the 2-core development machine two-car "
