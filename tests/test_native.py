@@ -53,11 +53,15 @@ def test_every_operation_gives_casadis_value():
 
 
 @needs_cc
-@pytest.mark.parametrize("name, settings", [("tabletop", {}), ("twocar", {}), ("cartpole", {}),
+@pytest.mark.parametrize("name, settings", [("tabletop", {"horizon": 10}),
+                                            ("twocar", {"horizon": 8}),
+                                            ("cartpole", {"horizon": 8}),
                                             ("quadrotor", {"horizon": 6})])
 def test_native_gives_casadis_v_and_gradient(name, settings):
     """Against CasADi's own evaluation of the same graph (on the development machine the two
-    were equal bit for bit; other CPUs' vector sin and cos may differ in the last bits)."""
+    were equal bit for bit; other CPUs' vector sin and cos may differ in the last bits). Short
+    horizons keep the builds to seconds with a cold cache; every operation of the full
+    problems is there (benchmarks/violation_speed.py builds those)."""
     problem = create_problem(name, settings)
     rng = np.random.default_rng(5)
     for rows, margin in ((1, 0.0), (5, 1e-3), (9, 0.05)):
