@@ -275,29 +275,36 @@ def test_float16_weights_halve_the_checkpoint_and_still_sample(problem, dataset,
     assert difference.mean() < 0.02, difference.mean()
 
 
+def _hybrid_step(problem, dataset, out, **change):
+    """(total loss, V term, mu_GT table, the network's gradients) of one hybrid-loss step on
+    a fixed batch of a tiny constrained run with ``change`` to its settings."""
+    from generators.diffusion import training
+    from generators.diffusion.settings import ConstrainedTrainSettings
+
+    settings = ConstrainedTrainSettings(network=TINY_NET, batch_size=8, device="cpu",
+                                        mu_gt_draws=2, mu_gt_grid=3, **change)
+    trainer = training.Trainer(problem, dataset, settings, out, "constrained")
+    trainer.setup()
+    fast = settings.compile_violation or settings.native_violation
+    assert (trainer._compiled_violation is not None) == fast
+    trainer.network.zero_grad()
+    terms = trainer._loss(trainer.network, trainer.train_rows[:8],
+                          torch.Generator().manual_seed(3))
+    terms.total.backward()
+    grads = torch.cat([p.grad.reshape(-1) for p in trainer.network.parameters()])
+    return (float(terms.total.detach()), float(terms.violation.detach()),
+            trainer.mu_gt.values.clone(), grads)
+
+
 def test_compiled_violation_gives_the_same_loss(problem, dataset, tmp_path, monkeypatch):
     """compile_violation routes the hybrid loss's V (and the mu_GT table's) through
     torch.compile; the values must not change. The "eager" backend captures the same graph
     without the minutes a cold inductor compile takes here."""
     from generators import violation_gradient
-    from generators.diffusion import training
-    from generators.diffusion.settings import ConstrainedTrainSettings
 
     monkeypatch.setattr(violation_gradient, "COMPILE_BACKEND", "eager")
-    common = {"network": TINY_NET, "batch_size": 8, "device": "cpu", "mu_gt_draws": 2,
-              "mu_gt_grid": 3}
-    results = []
-    for compiled in (False, True):
-        settings = ConstrainedTrainSettings(**common, compile_violation=compiled)
-        trainer = training.Trainer(problem, dataset, settings, tmp_path / str(compiled),
-                                   "constrained")
-        trainer.setup()
-        assert (trainer._compiled_violation is not None) == compiled
-        generator = torch.Generator().manual_seed(3)
-        rows = trainer.train_rows[:8]
-        terms = trainer._loss(trainer.network, rows, generator)
-        results.append((float(terms.total), float(terms.violation),
-                        trainer.mu_gt.values.clone()))
+    results = [_hybrid_step(problem, dataset, tmp_path / str(compiled),
+                            compile_violation=compiled) for compiled in (False, True)]
     assert results[0][0] == pytest.approx(results[1][0], rel=1e-5)
     assert results[0][1] == pytest.approx(results[1][1], rel=1e-5)
     torch.testing.assert_close(results[0][2], results[1][2], rtol=1e-5, atol=1e-6)
@@ -309,30 +316,15 @@ def test_native_violation_gives_the_same_loss_and_gradients(problem, dataset, tm
     """native_violation takes the hybrid loss's V (and the mu_GT table's) from the native
     kernel, V forward and its exact gradient backward: the loss, the mu_GT table and the
     network's gradients must be torch's (V in float64 instead of float32)."""
-    from generators.diffusion import training
     from generators.diffusion.settings import ConstrainedTrainSettings
 
-    common = {"network": TINY_NET, "batch_size": 8, "device": "cpu", "mu_gt_draws": 2,
-              "mu_gt_grid": 3, "lambda_vio": 1.0}
-    results = []
-    for native in (False, True):
-        settings = ConstrainedTrainSettings(**common, native_violation=native)
-        trainer = training.Trainer(problem, dataset, settings, tmp_path / str(native),
-                                   "constrained")
-        trainer.setup()
-        assert (trainer._compiled_violation is not None) == native
-        generator = torch.Generator().manual_seed(3)
-        rows = trainer.train_rows[:8]
-        trainer.network.zero_grad()
-        terms = trainer._loss(trainer.network, rows, generator)
-        terms.total.backward()
-        grads = torch.cat([p.grad.reshape(-1) for p in trainer.network.parameters()])
-        results.append((float(terms.total), float(terms.violation),
-                        trainer.mu_gt.values.clone(), grads))
+    results = [_hybrid_step(problem, dataset, tmp_path / str(native), lambda_vio=1.0,
+                            native_violation=native) for native in (False, True)]
     assert results[0][1] > 0  # the V term is in play
     assert results[0][0] == pytest.approx(results[1][0], rel=1e-5)
     assert results[0][1] == pytest.approx(results[1][1], rel=1e-5)
     torch.testing.assert_close(results[0][2], results[1][2], rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(results[0][3], results[1][3], rtol=1e-4, atol=1e-6)
     with pytest.raises(ValueError, match="set one"):
-        ConstrainedTrainSettings(**common, native_violation=True, compile_violation=True)
+        ConstrainedTrainSettings(network=TINY_NET, native_violation=True,
+                                 compile_violation=True)
