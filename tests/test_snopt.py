@@ -205,8 +205,12 @@ def test_the_minor_iteration_budget(problems):
 
 @needs_pydrake
 def test_ctrl_c_in_a_callback_is_not_swallowed(problems):
-    """Ctrl-C (here a SIGALRM handler raising KeyboardInterrupt) lands inside an evaluator;
-    pydrake re-raises it as RuntimeError, and the refiner raises KeyboardInterrupt again."""
+    """Ctrl-C (here a SIGINT that a SIGALRM handler sends, at three moments of a solve of
+    seconds) lands inside or on entry to an evaluator; pydrake may re-raise it as a
+    RuntimeError or return as if nothing happened, and the refiner raises KeyboardInterrupt
+    either way. (A handler that raised KeyboardInterrupt itself on entry to an evaluator was
+    lost about once in three runs.)"""
+    import os
     import signal
 
     problem = problems["twocar"]
@@ -215,7 +219,7 @@ def test_ctrl_c_in_a_callback_is_not_swallowed(problems):
     y, x0 = seeded_instance(problem, 0)  # a solve of seconds
 
     def _interrupt(signum, frame):
-        raise KeyboardInterrupt
+        os.kill(os.getpid(), signal.SIGINT)
 
     previous = signal.signal(signal.SIGALRM, _interrupt)
     try:

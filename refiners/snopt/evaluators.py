@@ -4,6 +4,8 @@ touch, answered as AutoDiffXd values, and the wall-clock deadline they enforce."
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,6 +25,7 @@ class _State:
     deadline: float = np.inf
     timed_out: bool = False
     raised: BaseException | None = None  # what an evaluator raised last
+    interrupted: bool = False  # a SIGINT (Ctrl-C) arrived during the solve
 
 
 @dataclass(frozen=True)
@@ -149,3 +152,29 @@ def _reraise_foreign(error: BaseException, state: _State) -> None:
         raise raised
     if "KeyboardInterrupt" in str(error):
         raise KeyboardInterrupt from error
+
+
+@contextmanager
+def noting_interrupts(state: _State) -> Iterator[None]:
+    """While SNOPT runs, note each SIGINT (Ctrl-C) before Python's handler turns it into a
+    KeyboardInterrupt. One that lands on entry to an evaluator, before its try block, can
+    reach pydrake as a failed callback without its text, and SNOPT then returns as if nothing
+    happened; the note lets the refiner raise it all the same. Main thread only (signals are
+    delivered there), and only where SIGINT has a Python handler."""
+    import signal
+    import threading
+
+    previous = signal.getsignal(signal.SIGINT)
+    if threading.current_thread() is not threading.main_thread() or not callable(previous):
+        yield
+        return
+
+    def noting(signum: int, frame: Any) -> Any:
+        state.interrupted = True
+        return previous(signum, frame)
+
+    signal.signal(signal.SIGINT, noting)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)

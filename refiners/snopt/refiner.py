@@ -25,6 +25,7 @@ from refiners.snopt.evaluators import (
     _reraise_foreign,
     _reraise_interrupt,
     _State,
+    noting_interrupts,
 )
 from refiners.snopt.settings import SnoptSettings
 from refiners.snopt.status import message_of, status_of
@@ -192,16 +193,20 @@ class SnoptRefiner(Refiner):
         options = _solver_options(built, budget)
         state.y = np.asarray(y, float).copy()
         state.w, state.timed_out, state.raised = w0.copy(), False, None
+        state.interrupted = False
         _remove(built.print_file)  # SNOPT appends to its print file
         result, error = None, None
         start = time.perf_counter()
         state.deadline = start + self.settings.time_limit_s
         try:
-            result = built.solver.Solve(built.prog, w0, options)
+            with noting_interrupts(state):
+                result = built.solver.Solve(built.prog, w0, options)
         except Exception as err:  # pydrake re-raises an evaluator's exception as RuntimeError
             error = err
         elapsed = time.perf_counter() - start
         state.deadline = np.inf
+        if state.interrupted:  # Ctrl-C, wherever it landed
+            raise KeyboardInterrupt
         if error is not None and not state.timed_out:
             _reraise_foreign(error, state)
         if error is None:
