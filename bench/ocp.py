@@ -35,7 +35,7 @@ from __future__ import annotations
 import abc
 import inspect
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from functools import cached_property
 from typing import Any, ClassVar, Literal, NamedTuple
 
@@ -243,6 +243,17 @@ class OptimalControlProblem(Problem):
     def _u_start(self) -> int:
         """Index of u^1_1 in x: 0 with a fixed final time, 1 after t otherwise."""
         return 0 if self.fixed_final_time else 1
+
+    def control_map(self, components: Mapping[int, tuple[int, float]]
+                    ) -> dict[int, tuple[int, float, float]]:
+        """The x entries of a :class:`bench.symmetry.Symmetry` that sets control component
+        ``c`` to ``sign * u[source]`` at every step, for ``{c: (source, sign)}``."""
+        out = {}
+        for step in range(self.horizon):
+            base = self._u_start + step * self.nu
+            for c, (source, sign) in components.items():
+                out[base + c] = (base + source, sign, 0.0)
+        return out
 
     def x_layout(self) -> list[XBlock]:
         lower, upper = self.control_bounds()

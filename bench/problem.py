@@ -44,6 +44,8 @@ if TYPE_CHECKING:
     import casadi as ca
     import torch
 
+    from bench.symmetry import Symmetry
+
 
 class ProblemSettings(BaseModel):
     """Settings every problem has; a problem subclasses this with its own. No setting takes
@@ -193,6 +195,13 @@ class Problem(abc.ABC):
     def scene(self, y: np.ndarray) -> Scene | None:
         """The instance as a picture, or None: plots then draw the decision vector itself."""
         return None
+
+    def symmetries(self) -> list[Symmetry]:
+        """Generators of the maps under which P_y and P_{g(y)} are the same NLP and the
+        parameter distribution is unchanged (:mod:`bench.symmetry` says what each promises;
+        the conformance suite checks it). None by default; training with ``augment`` uses
+        the group they generate."""
+        return []
 
     def final_time(self, x: np.ndarray) -> float | None:
         """The final time of candidate x, which a dataset's cut-off (``max_final_time``)
@@ -446,6 +455,8 @@ class Problem(abc.ABC):
     # ---- description ----------------------------------------------------------------------
     def describe(self) -> dict[str, Any]:
         """The formulation as plain data (``bench describe --json``)."""
+        from bench.symmetry import group as symmetry_group
+
         layout = self.x_layout()
         return {
             "name": self.name,
@@ -467,6 +478,8 @@ class Problem(abc.ABC):
             "integrator": None,
             "horizon": None,
             "formulas": self.formulas(),
+            "symmetries": [g.name for g in self.symmetries()],
+            "symmetry_group_size": len(symmetry_group(self)),
             "settings": self.settings.model_dump(),
         }
 

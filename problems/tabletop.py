@@ -18,6 +18,7 @@ from bench.backend import Ops
 from bench.ocp import OCPSettings, OptimalControlProblem, Scene
 from bench.problem import ParamSpec
 from bench.sampling import draw_until_admissible
+from bench.symmetry import Symmetry
 
 CORNERS = np.array([[1.0, 1.0], [1.0, 9.0], [9.0, 1.0], [9.0, 9.0]])
 N_OBSTACLES = 4
@@ -105,6 +106,41 @@ class Tabletop(OptimalControlProblem):
             )
             out[row] = np.concatenate([centres.reshape(-1), radii, goal])
         return out
+
+    def symmetries(self) -> list[Symmetry]:
+        """The square table's mirrors and the diagonal swap, where the start allows them (the
+        corners, the obstacle ranges and the rejection rule are symmetric about (5, 5)), and
+        the orders of the three free obstacles (the fourth sits on the start-goal segment).
+        With the default start, 8 x 6 = 48 maps."""
+        n, k, (sx, sy) = self.n, self.k, self.settings.start
+        goal = 3 * N_OBSTACLES
+        out = []
+        for axis, centre in ((0, sx), (1, sy)):
+            if centre == 5.0:  # the corners' midpoint
+                y = {2 * i + axis: (2 * i + axis, -1.0, 2 * centre) for i in range(N_OBSTACLES)}
+                y[goal + axis] = (goal + axis, -1.0, 2 * centre)
+                out.append(Symmetry.build(f"mirror {'xy'[axis]}", n, k,
+                                          self.control_map({axis: (axis, -1.0)}), y))
+        if sx == sy:
+            y = {}
+            for j in [*range(0, 2 * N_OBSTACLES, 2), goal]:
+                y[j], y[j + 1] = (j + 1, 1.0, 0.0), (j, 1.0, 0.0)
+            out.append(Symmetry.build("swap x and y", n, k,
+                                      self.control_map({0: (1, 1.0), 1: (0, 1.0)}), y))
+        out.append(Symmetry.build("exchange obstacles 1 and 2", n, k, y=self._obstacle_order(
+            [1, 0, 2, 3])))
+        out.append(Symmetry.build("cycle obstacles 1, 2, 3", n, k, y=self._obstacle_order(
+            [1, 2, 0, 3])))
+        return out
+
+    @staticmethod
+    def _obstacle_order(order: list[int]) -> dict[int, tuple[int, float, float]]:
+        """y entries that put obstacle order[i] in slot i."""
+        y = {}
+        for i, source in enumerate(order):
+            y[2 * i], y[2 * i + 1] = (2 * source, 1.0, 0.0), (2 * source + 1, 1.0, 0.0)
+            y[2 * N_OBSTACLES + i] = (2 * N_OBSTACLES + source, 1.0, 0.0)
+        return y
 
     def scene(self, y: np.ndarray) -> Scene:
         y = np.asarray(y, float)

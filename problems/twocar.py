@@ -19,6 +19,7 @@ from bench.backend import Ops
 from bench.ocp import OCPSettings, OptimalControlProblem, Scene
 from bench.problem import ParamSpec
 from bench.sampling import draw_until_admissible
+from bench.symmetry import Symmetry
 
 N_OBSTACLES = 2
 N_CARS = 2
@@ -83,6 +84,27 @@ class TwoCar(OptimalControlProblem):
         for row in range(m):
             centres, radii = draw_until_admissible(draw, protected, s.clearance, self.name)
             out[row] = np.concatenate([centres.reshape(-1), radii])
+        return out
+
+    def symmetries(self) -> list[Symmetry]:
+        """The two obstacles exchanged, and the mirror x -> 2m - x with the cars exchanged,
+        where the starts, the goals and the obstacle range are mirror images about x = m (as
+        by default, m = 5): a mirrored car has speed -v and heading -theta, so v0 = theta0 = 0
+        stays, and its controls (a, omega) change sign."""
+        st, n, k = self.settings, self.n, self.k
+        swap = {}
+        for j, source in enumerate([1, 0]):
+            swap[2 * j], swap[2 * j + 1] = (2 * source, 1.0, 0.0), (2 * source + 1, 1.0, 0.0)
+            swap[2 * N_OBSTACLES + j] = (2 * N_OBSTACLES + source, 1.0, 0.0)
+        out = [Symmetry.build("exchange obstacles", n, k, y=swap)]
+        (s1, s2), (g1, g2) = st.starts, st.goals
+        m = 0.5 * (s1[0] + s2[0])
+        mirrored = (s2 == (2 * m - s1[0], s1[1]) and g2 == (2 * m - g1[0], g1[1])
+                    and 0.5 * sum(st.obstacle_centre) == m)
+        if mirrored:
+            x = self.control_map({0: (2, -1.0), 1: (3, -1.0), 2: (0, -1.0), 3: (1, -1.0)})
+            y = {2 * j: (2 * j, -1.0, 2 * m) for j in range(N_OBSTACLES)}
+            out.append(Symmetry.build("mirror x, cars exchanged", n, k, x, y))
         return out
 
     def scene(self, y: np.ndarray) -> Scene:

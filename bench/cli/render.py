@@ -145,6 +145,9 @@ def print_problem(info: dict[str, Any]) -> None:
     for what, text in info["formulas"].items():
         formulas.add_row(_plain(what), _plain(text))
     out.print(formulas)
+    if info.get("symmetries"):
+        out.print(f"symmetries (train.augment): {_plain(', '.join(info['symmetries']))}; "
+                  f"they generate a group of {info['symmetry_group_size']}")
     out.print("settings: " + _plain(", ".join(f"{k}={v}" for k, v in info["settings"].items())))
 
 

@@ -128,6 +128,52 @@ def check_casadi_matches_torch(subject: ProblemSubject) -> None:
 
 
 @check("problem")
+def check_symmetries(subject: ProblemSubject) -> None:
+    """Each declared symmetry g maps the box and y's ranges onto themselves, keeps J, V and
+    the constraint values (reordered) of every (x, y) in (g(x), g(y)), and leaves the
+    sampler's distribution of y unchanged (column means and spreads within 6 standard
+    errors on 4,000 draws)."""
+    from bench.symmetry import group
+
+    problem = subject.problem
+    generators = problem.symmetries()
+    if not generators:
+        raise Skip("the problem declares no symmetries")
+    elements = group(problem)
+    lower, upper = problem.bounds()
+    specs = problem.param_space()
+    y_low = np.array([p.low for p in specs], float)
+    y_high = np.array([p.high for p in specs], float)
+    for g in generators:
+        for what, lo, hi, apply in (("the box of x", lower, upper, g.apply_x),
+                                    ("the ranges of y", y_low, y_high, g.apply_y)):
+            a, b = apply(lo), apply(hi)
+            _close(np.minimum(a, b), lo, f"{g.name}: the image of {what} (low)")
+            _close(np.maximum(a, b), hi, f"{g.name}: the image of {what} (high)")
+    rng = np.random.default_rng(11)
+    y = problem.sample_params(rng, 4)
+    x = candidates(problem, rng, 4)
+    objective, ineq, eq = problem.evaluate(x, y)
+    violation = problem.violation(x, y)
+    for g in elements:
+        gj, gg, gh = problem.evaluate(g.apply_x(x), g.apply_y(y))
+        _close(gj, objective, f"{g.name}: J(g(x), g(y)) against J(x, y)")
+        _close(problem.violation(g.apply_x(x), g.apply_y(y)), violation,
+               f"{g.name}: V(g(x), g(y)) against V(x, y)")
+        _close(np.sort(gg, axis=1), np.sort(ineq, axis=1), f"{g.name}: the inequality values")
+        _close(np.sort(gh, axis=1), np.sort(eq, axis=1), f"{g.name}: the equality values")
+    draws = problem.sample_params(np.random.default_rng(12), 4000)
+    error = draws.std(axis=0) / np.sqrt(len(draws)) + 1e-12
+    for g in generators:
+        mapped = g.apply_y(draws)
+        for stat, a, b in (("mean", mapped.mean(0), draws.mean(0)),
+                           ("spread", mapped.std(0), draws.std(0))):
+            z = np.abs(a - b) / error
+            assert np.all(z < 6.0), f"{g.name}: sample_params draws g(y) unlike y (the " \
+                f"{stat} of y[{int(np.argmax(z))}] moves by {z.max():.1f} standard errors)"
+
+
+@check("problem")
 def check_violation_formula(subject: ProblemSubject) -> None:
     """V = sum max(0, g - r) + sum max(0, |h| - r), V >= 0, and its families add up to V."""
     problem = subject.problem

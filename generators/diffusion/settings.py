@@ -127,6 +127,11 @@ class TrainSettings(_Frozen):
     ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the weights; the EMA "
                              "weights are the ones saved for sampling.")
     grad_clip: float = Field(1.0, gt=0.0, description="Gradient norm clipping.")
+    augment: bool = Field(
+        False, description="Train on the problem's symmetry group (`bench describe` lists "
+        "it): every step maps each training row by a random element g, x -> g(x) and "
+        "y -> g(y), and the normalisation spans the rows' images. A problem without "
+        "symmetries trains as without.")
     val_fraction: float = Field(0.1, gt=0.0, lt=1.0, description="Rows held out for "
                                 "validation; the best-validation checkpoint is kept.")
     seed: int = Field(0, ge=0, description="Seeds the split, the network's initial weights, the "

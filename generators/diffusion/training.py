@@ -28,7 +28,9 @@ from torch import nn
 
 from bench.errors import BenchError
 from bench.problem import Problem
+from bench.symmetry import group as symmetry_group
 from generators.diffusion import checkpoint, losses
+from generators.diffusion.augment import Augmenter, fit_normaliser
 from generators.diffusion.evaluation import HeldOutSet, noise_buckets
 from generators.diffusion.model import DiffusionModel, chunk_seed, ema_tensors, resolve_device
 from generators.diffusion.mu_gt import MuGTTable
@@ -135,6 +137,7 @@ class Trainer:
         self.hybrid = isinstance(settings, ConstrainedTrainSettings)
         self.device = resolve_device(settings.device)
         self.fingerprint = dataset.fingerprint
+        self.augmenter: Augmenter | None = None
 
     # ---- set-up ------------------------------------------------------------------------
     def _prepare(self, resume: bool) -> checkpoint.CheckpointMeta | None:
@@ -293,10 +296,15 @@ class Trainer:
             self.scaler.update(meta.state["scaler_scale"])
 
     # ---- the loop ----------------------------------------------------------------------
-    def _loss(self, network: nn.Module, rows: torch.Tensor,
-              generator: torch.Generator) -> losses.LossTerms:
+    def _loss(self, network: nn.Module, rows: torch.Tensor, generator: torch.Generator,
+              augment: bool = False) -> losses.LossTerms:
+        """The loss on the rows ``rows``; with ``augment`` (training steps under
+        ``train.augment``), each row first mapped by a random symmetry."""
         s = self.settings
-        x0, y = self.x0[rows], self.y[rows]
+        x0, y, y_raw = self.x0[rows], self.y[rows], self.y_raw[rows]
+        if augment and self.augmenter is not None:
+            x0, y, y_raw = self.augmenter(self.augmenter.draw(len(rows), generator),
+                                          x0, y, y_raw)
         if not self.hybrid:
             noise = losses.draw_noise(len(rows), self.problem.n, self.schedule.num_steps,
                                       s.p_uncond, generator, self.device)
@@ -305,7 +313,7 @@ class Trainer:
         noise = losses.draw_noise(len(rows), self.problem.n, self.schedule.num_steps,
                                   c.p_uncond, generator, self.device, k_max=c.k_max,
                                   violation_rows=c.violation_rows)
-        y_raw = self.y_raw[rows]
+        # mu_GT of the row itself: V and the (isotropic) noise are unchanged by a symmetry
         return losses.hybrid_loss(
             network, self.schedule, x0, y, noise,
             violation=lambda x, scored: self.violation(x, y_raw[scored]),
@@ -321,7 +329,7 @@ class Trainer:
         if lr is not None:
             for group in self.optimiser.param_groups:
                 group["lr"] = lr
-        terms = self._loss(self.forward, rows, generator)
+        terms = self._loss(self.forward, rows, generator, augment=True)
         if not torch.isfinite(terms.total):
             raise BenchError(f"training diverged: the loss is {float(terms.total)} at step "
                              f"{step + 1} (lr {lr if lr is not None else self.settings.lr:g}); "
@@ -396,9 +404,16 @@ class Trainer:
         s = self.settings
         meta = self._prepare(resume)
         self.schedule = NoiseSchedule(s.schedule, self.device)
-        self.normaliser = (meta.normaliser if meta is not None else
-                           MinMaxNormaliser.fit(self.dataset.x, self.dataset.y))
+        elements = symmetry_group(self.problem) if s.augment else []
+        if meta is not None:
+            self.normaliser = meta.normaliser
+        elif len(elements) > 1:
+            self.normaliser = fit_normaliser(self.dataset.x, self.dataset.y, elements)
+        else:
+            self.normaliser = MinMaxNormaliser.fit(self.dataset.x, self.dataset.y)
         self._tensors(self.normaliser)
+        self.augmenter = (Augmenter(elements, self.normaliser, self.device)
+                          if len(elements) > 1 else None)
         train_rows, val_rows = split(len(self.dataset.x), s.val_fraction, s.seed)
         self.train_rows = torch.as_tensor(train_rows, device=self.device)
         self.val_rows = torch.as_tensor(val_rows, device=self.device)
