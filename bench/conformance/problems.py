@@ -131,8 +131,8 @@ def check_casadi_matches_torch(subject: ProblemSubject) -> None:
 def check_symmetries(subject: ProblemSubject) -> None:
     """Each declared symmetry g maps the box and y's ranges onto themselves, keeps J, V and
     the constraint values (reordered) of every (x, y) in (g(x), g(y)), and leaves the
-    sampler's distribution of y unchanged (column means and spreads within 6 standard
-    errors on 4,000 draws)."""
+    sampler's distribution of y unchanged (each entry's two-sample Kolmogorov-Smirnov
+    distance on 1,000 seeded draws below the 1e-6 level's)."""
     from bench.symmetry import group
 
     problem = subject.problem
@@ -162,15 +162,24 @@ def check_symmetries(subject: ProblemSubject) -> None:
                f"{g.name}: V(g(x), g(y)) against V(x, y)")
         _close(np.sort(gg, axis=1), np.sort(ineq, axis=1), f"{g.name}: the inequality values")
         _close(np.sort(gh, axis=1), np.sort(eq, axis=1), f"{g.name}: the equality values")
-    draws = problem.sample_params(np.random.default_rng(12), 4000)
-    error = draws.std(axis=0) / np.sqrt(len(draws)) + 1e-12
+    draws = problem.sample_params(np.random.default_rng(12), 1000)
+    critical = 2.7 * math.sqrt(2.0 / len(draws))  # two-sample KS at about 1e-6
     for g in generators:
         mapped = g.apply_y(draws)
-        for stat, a, b in (("mean", mapped.mean(0), draws.mean(0)),
-                           ("spread", mapped.std(0), draws.std(0))):
-            z = np.abs(a - b) / error
-            assert np.all(z < 6.0), f"{g.name}: sample_params draws g(y) unlike y (the " \
-                f"{stat} of y[{int(np.argmax(z))}] moves by {z.max():.1f} standard errors)"
+        for j in range(problem.k):
+            distance = _ks_distance(mapped[:, j], draws[:, j])
+            assert distance < critical, f"{g.name}: sample_params draws g(y) unlike y " \
+                f"(y[{j}]: Kolmogorov-Smirnov distance {distance:.3f} >= {critical:.3f} on " \
+                f"{len(draws)} draws)"
+
+
+def _ks_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """The largest gap between the empirical distribution functions of a and b."""
+    a, b = np.sort(a), np.sort(b)
+    points = np.concatenate([a, b])
+    gap = (np.searchsorted(a, points, side="right") / len(a)
+           - np.searchsorted(b, points, side="right") / len(b))
+    return float(np.abs(gap).max())
 
 
 @check("problem")
