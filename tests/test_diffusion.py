@@ -271,3 +271,24 @@ def test_every_sampler_runs_the_requested_steps_and_stays_in_range(problem, batc
     assert calls == [8] * 12  # one forward pass of cond and null rows per step
     with pytest.raises(BenchError, match="exceeds"):
         sampling_scheduler(ScheduleSettings(), settings.model_copy(update={"steps": 501}))
+
+
+@pytest.mark.parametrize("at_input", [False, True])
+def test_condition_at_input_feeds_y_to_the_first_layer(at_input):
+    """With the FiLM layers silenced, the output depends on y exactly when y enters the input."""
+    settings = TINY.model_copy(update={"condition_at_input": at_input})
+    torch.manual_seed(0)
+    net = build_network(settings, 12, 5)
+    assert net.inp.in_features == 12 + (5 if at_input else 0)
+    with torch.no_grad():
+        for block in [*net.down, net.mid, *net.up]:
+            block.film[1].weight.zero_()
+            block.film[1].bias.zero_()
+    x, k = torch.randn(4, 12), torch.full((4,), 7)
+    a, b = net(x, k, torch.zeros(4, 5)), net(x, k, torch.ones(4, 5))
+    assert (not torch.allclose(a, b)) == at_input
+
+
+def test_condition_at_input_is_refused_for_the_convolutional_network():
+    with pytest.raises(ValueError, match="condition_at_input is for kind=mlp only"):
+        NetworkSettings(kind="unet1d", condition_at_input=True)

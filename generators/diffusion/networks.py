@@ -96,7 +96,8 @@ class MLPUNet(nn.Module):
         dims = settings.mlp_dims
         self.conditioning = Conditioning(k_dim, settings)
         emb, groups = self.conditioning.dim, settings.groups
-        self.inp = nn.Linear(n, dims[0])
+        self.condition_at_input = settings.condition_at_input
+        self.inp = nn.Linear(n + (k_dim if self.condition_at_input else 0), dims[0])
         pairs = list(zip((dims[0], *dims[:-1]), dims, strict=True))
         self.down = nn.ModuleList(ResBlock(a, b, emb, groups, False) for a, b in pairs)
         self.mid = ResBlock(dims[-1], dims[-1], emb, groups, False)
@@ -106,7 +107,7 @@ class MLPUNet(nn.Module):
 
     def forward(self, x: torch.Tensor, k: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         emb = self.conditioning(k, y)
-        h = self.inp(x)
+        h = self.inp(torch.cat([x, y], dim=-1) if self.condition_at_input else x)
         skips = []
         for block in self.down:
             h = block(h, emb)

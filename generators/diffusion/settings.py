@@ -53,6 +53,9 @@ class NetworkSettings(_Frozen):
     cond_hidden: int = Field(
         128, ge=1, le=16384, description="Hidden layer of the condition encoder (authors: 256).")
     cond_emb_dim: int = Field(64, ge=1, le=16384, description="Condition embedding (authors: 512).")
+    condition_at_input: bool = Field(
+        False, description="MLP U-Net only: y also enters the first layer beside x_k, so the "
+        "whole network reads it (otherwise only through every block's FiLM of its embedding).")
 
     @model_validator(mode="after")
     def _divisible_by_groups(self) -> NetworkSettings:
@@ -65,6 +68,8 @@ class NetworkSettings(_Frozen):
             raise ValueError(f"time_dim must be even, got {self.time_dim}")
         if any(not 1 <= w <= 16384 for w in self.mlp_dims):
             raise ValueError(f"mlp_dims must be between 1 and 16384, got {list(self.mlp_dims)}")
+        if self.condition_at_input and self.kind != "mlp":
+            raise ValueError("condition_at_input is for kind=mlp only")
         if any(not 1 <= m <= 64 for m in self.unet_mults):
             raise ValueError(f"unet_mults must be between 1 and 64, got {list(self.unet_mults)}")
         return self
