@@ -10,6 +10,11 @@ hold, for tabletop the share that ends nearest the goal corner, and the training
     python benchmarks/recipe_ablation.py --problem tabletop --data data/tabletop-1000x4 \\
         --small-data data/tabletop-100x10 --seeds 0 1 2 --workers 2 --json ablation.json
 
+``--keep DIR`` keeps each trained run (DIR/VARIANT-seedS), so an interrupted ablation resumes
+and a finished model can be scored again; ``--sample NAME=JSON`` scores every variant's models
+under more sampling settings (the screen scores with DDIM-50, the shipped models sample with
+DDPM-500).
+
 ``--small-data`` is today's default dataset (100 problems x 10 starts), for that variant.
 Variants that change only sampling (guidance weight, sampler) reuse the base models.
 """
@@ -17,9 +22,12 @@ Variants that change only sampling (guidance weight, sampler) reuse the base mod
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
+import re
+import shutil
 import sys
 import tempfile
 import time
@@ -112,6 +120,11 @@ def score(problem: Any, model: Any, sampling: dict[str, Any], problems: int,
     return out
 
 
+def slug(name: str) -> str:
+    """A variant's name as a folder name."""
+    return re.sub(r"[^A-Za-z0-9]+", "-", name).strip("-").lower()
+
+
 def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
     """One (variant, seed): train in a temporary folder, score every sampling variant."""
     import torch
@@ -126,8 +139,13 @@ def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
     settings = cls.train_settings({**job["recipe"]["train"], "seed": job["seed"],
                                    "device": "cpu"})
     generator = cls()
-    with tempfile.TemporaryDirectory() as out:
+    with contextlib.ExitStack() as stack:
+        if job.get("keep"):  # a kept run that finished is scored again, not retrained
+            out = str(Path(job["keep"]) / f"{slug(job['variant'])}-seed{job['seed']}")
+        else:
+            out = stack.enter_context(tempfile.TemporaryDirectory())
         started = time.perf_counter()
+        kept = Path(out) / "best.safetensors"
         if job.get("reuse"):  # a run made with exactly this recipe (the rebuild script's)
             from generators.diffusion import checkpoint
 
@@ -140,9 +158,16 @@ def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
                 raise SystemExit(f"{path} was not trained with the base recipe: {differ}")
             generator.use_checkpoint(path, problem)
             train_s = math.nan
+        elif job.get("keep") and kept.is_file() and (Path(out) / "done").is_file():
+            generator.use_checkpoint(kept, problem)
+            train_s = float((Path(out) / "done").read_text())
         else:
+            if job.get("keep") and Path(out).exists():
+                shutil.rmtree(out)  # an interrupted run: train it again from the start
             generator.train(problem, dataset, settings, Path(out))
             train_s = time.perf_counter() - started
+            if job.get("keep"):
+                (Path(out) / "done").write_text(f"{train_s}\n")
         model = generator.model(problem)
         scores = {name: score(problem, model, sampling, job["problems"], job["per_problem"])
                   for name, sampling in job["samplings"].items()}
@@ -158,7 +183,8 @@ def summary(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for variant in dict.fromkeys(r["variant"] for r in results):
         runs = [r for r in results if r["variant"] == variant]
         for sampling in runs[0]["scores"]:
-            label = variant if sampling == "base" else sampling
+            label = (variant if sampling == "base" else
+                     sampling if variant == "base" else f"{variant}, {sampling}")
             figures: dict[str, tuple[float, float]] = {}
             for name in runs[0]["scores"][sampling]:
                 values = np.array([r["scores"][sampling][name] for r in runs])
@@ -213,7 +239,16 @@ def main() -> int:
     parser.add_argument("--extra", action="append", default=[], metavar="NAME=JSON",
                         help="an ad hoc training variant, e.g. 'steps 12000={\"train\": "
                              "{\"steps\": 12000}}'")
+    parser.add_argument("--keep", metavar="DIR", help="keep every trained run in "
+                        "DIR/VARIANT-seedS; a finished one is scored again, not retrained")
+    parser.add_argument("--sample", action="append", default=[], metavar="NAME=JSON",
+                        help="score every variant's models with these sampling settings too, "
+                             "e.g. 'DDPM-500={\"sampler\": \"ddpm\", \"steps\": null}'")
     args = parser.parse_args()
+    extra_samplings = {}
+    for item in args.sample:
+        name, _, change = item.partition("=")
+        extra_samplings[name] = json.loads(change)
     for item in args.extra:
         name, _, change = item.partition("=")
         TRAINING_VARIANTS[name] = json.loads(change)
@@ -228,13 +263,16 @@ def main() -> int:
     for variant in chosen:
         recipe = merged(base, TRAINING_VARIANTS[variant])
         samplings = {"base": recipe["sampling"]}
+        samplings.update({name: merged(recipe["sampling"], change)
+                          for name, change in extra_samplings.items()})
         if variant == "base":
             samplings.update({name: merged(recipe["sampling"], change)
                               for name, change in SAMPLING_VARIANTS.items()})
         jobs += [{"problem": args.problem, "variant": variant, "seed": seed, "recipe": recipe,
                   "datasets": datasets, "samplings": samplings, "problems": args.problems,
                   "per_problem": args.per_problem,
-                  "reuse": args.base_runs if variant == "base" else None}
+                  "reuse": args.base_runs if variant == "base" else None,
+                  "keep": args.keep}
                  for seed in args.seeds]
     started = time.perf_counter()
     results = []
