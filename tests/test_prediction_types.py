@@ -220,3 +220,23 @@ def test_metadata_edited_by_hand_is_refused(problem, batch, tmp_path):
     file.write_text(json.dumps(meta))
     with pytest.raises(checkpoint.CheckpointError, match="checksum"):
         checkpoint.read_meta(path)
+
+
+def test_a_checkpoint_from_before_a_new_setting_still_loads(problem, batch, tmp_path):
+    """Written by a version without a setting this one has (its JSON lacks the key, its
+    checksum covers what it wrote): it loads, with the setting at its default. Adding
+    network.condition_at_input once made every shipped checkpoint read as edited by hand,
+    because the checksum was taken over the metadata as this version re-writes it."""
+    import hashlib
+
+    path = _tiny_checkpoint(problem, batch, tmp_path, "sample")
+    file = path.with_suffix(".json")
+    meta = json.loads(file.read_text())
+    del meta["network"]["condition_at_input"]
+    del meta["training"]["augment"]
+    content = {k: v for k, v in meta.items() if k not in ("weights_sha256", "meta_sha256")}
+    meta["meta_sha256"] = hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
+    file.write_text(json.dumps(meta))
+    loaded = checkpoint.read_meta(path)
+    assert loaded.network.condition_at_input is False
+    checkpoint.read(path)

@@ -139,8 +139,13 @@ class CheckpointMeta(BaseModel):
 
     def content_digest(self) -> str:
         """SHA-256 of this metadata without its two checksums (format 2 and later)."""
-        content = self.model_dump(mode="json", exclude={"weights_sha256", "meta_sha256"})
-        return hashlib.sha256(json.dumps(content, sort_keys=True).encode()).hexdigest()
+        return _digest(self.model_dump(mode="json"))
+
+
+def _digest(content: dict[str, Any]) -> str:
+    """SHA-256 of metadata as JSON, without its two checksums."""
+    kept = {k: v for k, v in content.items() if k not in ("weights_sha256", "meta_sha256")}
+    return hashlib.sha256(json.dumps(kept, sort_keys=True).encode()).hexdigest()
 
 
 def resolve(path: str | Path) -> Path:
@@ -194,7 +199,8 @@ def read_meta(path: Path) -> CheckpointMeta:
     if not file.is_file():
         raise CheckpointError(f"checkpoint {path} has no metadata file {file.name}")
     try:
-        meta = CheckpointMeta.model_validate_json(file.read_text())
+        text = file.read_text()
+        meta = CheckpointMeta.model_validate_json(text)
     except ValidationError as err:
         raise CheckpointError(f"checkpoint metadata {file} is corrupt: "
                               f"{validation_message(err)}") from None
@@ -204,7 +210,10 @@ def read_meta(path: Path) -> CheckpointMeta:
     if meta.format_version > FORMAT_VERSION:
         raise CheckpointError(f"checkpoint {path} has format {meta.format_version}; this "
                               f"trajbench reads formats up to {FORMAT_VERSION} (upgrade it)")
-    if meta.format_version >= 2 and meta.meta_sha256 != meta.content_digest():
+    # The checksum covers the file as written: a setting added to this version since (read
+    # with its default) must not make an older checkpoint look edited.
+    if meta.format_version >= 2 and meta.meta_sha256 not in (_digest(json.loads(text)),
+                                                             meta.content_digest()):
         raise CheckpointError(f"checkpoint metadata {file} is corrupt: its content does not "
                               "match its checksum (edited by hand?)")
     return meta
