@@ -18,9 +18,9 @@ distributed equivariantly, p(g(x) | g(y)) = p(x | y), and a training set can be 
 the problem's group for free (``train.augment``). A problem declares generators
 (:meth:`bench.problem.Problem.symmetries`); :func:`group` closes them.
 
-Example: tabletop's table is a square with the start at its centre, so its 8 rotations and
-reflections (with the controls turned alike), times the 6 orders of the three free obstacles,
-give 48 elements.
+Example: a square table with the start at its centre keeps its 8 rotations and reflections
+(with the controls turned alike); with three interchangeable obstacles, times their 6 orders,
+that is a group of 48.
 """
 
 from __future__ import annotations

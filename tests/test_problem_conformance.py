@@ -37,7 +37,9 @@ def test_problem_passes_the_shipped_check(problem_name, check):
 def test_the_reference_problem_passes_every_check_from_its_class():
     report = check_plugin("problem", ReferenceTransfer)
     assert report.ok, [(r.check, r.message) for r in report.results if r.outcome != "passed"]
-    assert {r.check for r in report.results if r.outcome == "skipped"} == {"registered"}
+    # not registered, and it declares no symmetries
+    assert {r.check for r in report.results if r.outcome == "skipped"} == {"registered",
+                                                                          "symmetries"}
 
 
 # ---- an equality-constrained toy problem (the suite's reference problem) ---------------------
