@@ -240,3 +240,49 @@ def test_describe_lists_the_symmetries():
     info = json.loads(out.stdout)
     assert info["symmetry_group_size"] == 48
     assert "swap x and y" in info["symmetries"]
+
+
+def test_the_hybrid_loss_scores_v_on_the_mapped_rows(tmp_path):
+    """Under augment, the constrained model's L_vio sees the mapped y (in the problem's units)
+    of the rows it scores, and mu_GT of the rows themselves."""
+    from generators.diffusion import training
+    from generators.diffusion.settings import ConstrainedTrainSettings
+
+    problem = create_problem("tabletop", SMALL)
+    rng = np.random.default_rng(0)
+    lower, upper = problem.bounds()
+
+    class Rows:
+        x = rng.uniform(lower, upper, size=(16, problem.n))
+        y = problem.sample_params(rng, 16)
+        fingerprint = "rows"
+
+    settings = ConstrainedTrainSettings(network=TINY_NET, batch_size=8, device="cpu",
+                                        mu_gt_draws=2, mu_gt_grid=3, held_out_problems=0,
+                                        augment=True)
+    trainer = training.Trainer(problem, Rows(), settings, tmp_path / "run", "constrained")
+    trainer.setup()
+    mapped, scored_y = [], []
+    inner, violation = trainer.augmenter, trainer.violation
+
+    class Recording:
+        def draw(self, rows, generator):
+            return inner.draw(rows, generator)
+
+        def __call__(self, which, *rows):
+            out = inner(which, *rows)
+            mapped.append(out[2])
+            return out
+
+    def recording_violation(x, y_raw):
+        scored_y.append(y_raw)
+        return violation(x, y_raw)
+
+    trainer.augmenter, trainer.violation = Recording(), recording_violation
+    terms = trainer.train_step(trainer.train_rows[:8], torch.Generator().manual_seed(1), 0)
+    assert torch.isfinite(terms.total) and len(mapped) == 1 and scored_y
+    y_mapped = mapped[0]
+    for y in scored_y:  # each scored row's y is one of the batch's mapped ones
+        hits = (y[:, None, :] == y_mapped[None, :, :]).all(-1).any(-1)
+        assert bool(hits.all())
+    assert not torch.equal(y_mapped, trainer.y_raw[trainer.train_rows[:8]])
