@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -195,15 +196,26 @@ def test_augmented_training_records_it_and_trains(tmp_path):
 
 
 class _Recorder:
+    """An augmenter that notes the elements it draws and the rows it returns."""
+
     def __init__(self, inner, seen):
-        self.inner, self.seen = inner, seen
+        self.inner, self.seen, self.outputs = inner, seen, []
 
     def draw(self, rows, generator):
         return self.inner.draw(rows, generator)
 
     def __call__(self, which, *rows):
         self.seen.append(which)
-        return self.inner(which, *rows)
+        self.outputs.append(self.inner(which, *rows))
+        return self.outputs[-1]
+
+
+def _random_rows(problem, count):
+    """A dataset stand-in for the trainer: candidates in the box, sampled y, a fingerprint."""
+    rng = np.random.default_rng(0)
+    lower, upper = problem.bounds()
+    x = rng.uniform(lower, upper, size=(count, problem.n))
+    return SimpleNamespace(x=x, y=problem.sample_params(rng, count), fingerprint="rows")
 
 
 def test_augment_on_a_problem_without_symmetries_trains_as_without(tmp_path):
@@ -212,20 +224,12 @@ def test_augment_on_a_problem_without_symmetries_trains_as_without(tmp_path):
     from generators.diffusion.settings import TrainSettings
 
     problem = create_problem("cartpole", SMALL)
-    rng = np.random.default_rng(0)
-    lower, upper = problem.bounds()
-
-    class Rows:
-        x = rng.uniform(lower, upper, size=(24, problem.n))
-        y = problem.sample_params(rng, 24)
-        fingerprint = "rows"
-
+    rows = _random_rows(problem, 24)
     losses = []
     for augment in (False, True):
         settings = TrainSettings(network=TINY_NET, steps=4, batch_size=8, held_out_problems=0,
                                  device="cpu", augment=augment)
-        trainer = training.Trainer(problem, Rows(), settings, tmp_path / f"run-{augment}",
-                                   "ddpm")
+        trainer = training.Trainer(problem, rows, settings, tmp_path / f"run-{augment}", "ddpm")
         trainer.setup()
         assert trainer.augmenter is None
         generator = torch.Generator().manual_seed(0)
@@ -249,39 +253,22 @@ def test_the_hybrid_loss_scores_v_on_the_mapped_rows(tmp_path):
     from generators.diffusion.settings import ConstrainedTrainSettings
 
     problem = create_problem("tabletop", SMALL)
-    rng = np.random.default_rng(0)
-    lower, upper = problem.bounds()
-
-    class Rows:
-        x = rng.uniform(lower, upper, size=(16, problem.n))
-        y = problem.sample_params(rng, 16)
-        fingerprint = "rows"
-
     settings = ConstrainedTrainSettings(network=TINY_NET, batch_size=8, device="cpu",
                                         mu_gt_draws=2, mu_gt_grid=3, held_out_problems=0,
                                         augment=True)
-    trainer = training.Trainer(problem, Rows(), settings, tmp_path / "run", "constrained")
+    trainer = training.Trainer(problem, _random_rows(problem, 16), settings, tmp_path / "run",
+                               "constrained")
     trainer.setup()
-    mapped, scored_y = [], []
-    inner, violation = trainer.augmenter, trainer.violation
-
-    class Recording:
-        def draw(self, rows, generator):
-            return inner.draw(rows, generator)
-
-        def __call__(self, which, *rows):
-            out = inner(which, *rows)
-            mapped.append(out[2])
-            return out
+    recorder, scored_y, violation = _Recorder(trainer.augmenter, []), [], trainer.violation
 
     def recording_violation(x, y_raw):
         scored_y.append(y_raw)
         return violation(x, y_raw)
 
-    trainer.augmenter, trainer.violation = Recording(), recording_violation
+    trainer.augmenter, trainer.violation = recorder, recording_violation
     terms = trainer.train_step(trainer.train_rows[:8], torch.Generator().manual_seed(1), 0)
-    assert torch.isfinite(terms.total) and len(mapped) == 1 and scored_y
-    y_mapped = mapped[0]
+    assert torch.isfinite(terms.total) and len(recorder.outputs) == 1 and scored_y
+    y_mapped = recorder.outputs[0][2]
     for y in scored_y:  # each scored row's y is one of the batch's mapped ones
         hits = (y[:, None, :] == y_mapped[None, :, :]).all(-1).any(-1)
         assert bool(hits.all())
