@@ -21,7 +21,11 @@ from bench.running.registry import create_problem, plugin_class
 
 SMALL = {"horizon": 10}
 # The default (shipped) network on a short run: 300 real optimiser steps in a few seconds.
-RUN = {"epochs": 300, "batch_size": 16, "lr": 1e-3, "checkpoint_every": 100, "device": "cpu"}
+# augment off: these runs fit 6 problems in 300 epochs, and their 48 mirror images each would
+# need a longer run than a test has (augmentation is tested in tests/test_symmetry.py, and the
+# default recipe, augment included, in tests/test_learning.py).
+RUN = {"epochs": 300, "batch_size": 16, "lr": 1e-3, "checkpoint_every": 100, "device": "cpu",
+       "augment": False}
 TINY_NET = {"mlp_dims": [32, 32, 64], "groups": 4, "time_dim": 16, "time_emb_dim": 16,
             "cond_hidden": 16, "cond_emb_dim": 16}
 FAST = {"sampler": "ddim", "steps": 25, "device": "cpu"}
@@ -226,6 +230,32 @@ def test_a_run_from_before_a_new_training_setting_resumes(problem, dataset, tmp_
     with pytest.raises(BenchError, match="training settings differ"):
         cls(FAST).train(problem, dataset, cls.train_settings(
             {**settings, "epochs": 3, "held_out_sampler": "ddim"}), out, resume=True)
+
+
+def test_a_run_from_before_augment_resumes_only_as_unaugmented(problem, dataset, tmp_path):
+    """`augment` came in off and later became the default: a run recorded without the key
+    trained without it, so resuming it under today's default is refused (it would continue
+    another recipe), and resuming with augment=false continues it."""
+    from generators.diffusion import checkpoint
+
+    settings = {**RUN, "network": TINY_NET, "epochs": 1, "checkpoint_every": 1,
+                "held_out_problems": 0, "augment": False}
+    cls = plugin_class("generator", "ddpm")
+    out = tmp_path / "run"
+    cls(FAST).train(problem, dataset, cls.train_settings(settings), out)
+    meta = checkpoint.read_meta(out / "last.safetensors")
+    training = {k: v for k, v in meta.training.items() if k != "augment"}
+    old = meta.model_copy(update={"training": training})
+    old = old.model_copy(update={"meta_sha256": old.content_digest()})
+    (out / "last.json").write_text(old.model_dump_json(indent=2))
+    today = {k: v for k, v in settings.items() if k != "augment"}
+    assert cls.train_settings(today).augment is True
+    with pytest.raises(BenchError, match=r"training settings differ \(augment\)"):
+        cls(FAST).train(problem, dataset, cls.train_settings({**today, "epochs": 2}), out,
+                        resume=True)
+    cls(FAST).train(problem, dataset, cls.train_settings({**settings, "epochs": 2}), out,
+                    resume=True)
+    assert checkpoint.read_meta(out / "last.safetensors").epochs_done == 2
 
 
 def test_resumed_run_equals_an_uninterrupted_one(problem, dataset, tmp_path):

@@ -102,8 +102,19 @@ class ScheduleSettings(_Frozen):
         "checkpoints made before the setting existed are epsilon models.")
 
 
+#: Training settings added with one default and later given another: a run whose recorded
+#: settings lack the key ran with the value here, not with today's default.
+ABSENT_MEANS: dict[str, Any] = {"augment": False}
+
+
 class TrainSettings(_Frozen):
     """One training run of the vanilla model: L_diff of eq. (4) with condition dropout."""
+
+    @staticmethod
+    def as_recorded(training: dict[str, Any]) -> dict[str, Any]:
+        """A checkpoint's recorded settings with the settings it predates filled in as it ran
+        (:data:`ABSENT_MEANS`), ready to validate with this version's defaults for the rest."""
+        return {**ABSENT_MEANS, **training}
 
     network: NetworkSettings = NetworkSettings()
     schedule: ScheduleSettings = ScheduleSettings()
@@ -113,7 +124,7 @@ class TrainSettings(_Frozen):
         200, ge=1, le=1_000_000, description="Passes over the training rows (ignored when `steps` "
         "is set).")
     steps: int | None = Field(
-        6000, ge=1, le=100_000_000,
+        12000, ge=1, le=100_000_000,
         description="Train for exactly this many optimiser steps (setting `epochs` alone "
         "means epochs instead) rather than "
         "`epochs` epochs (the last epoch may be partial); a budget that does not change with "
@@ -133,10 +144,11 @@ class TrainSettings(_Frozen):
                              "weights are the ones saved for sampling.")
     grad_clip: float = Field(1.0, gt=0.0, description="Gradient norm clipping.")
     augment: bool = Field(
-        False, description="Train on the problem's symmetry group (`bench describe` lists "
+        True, description="Train on the problem's symmetry group (`bench describe` lists "
         "it): every step maps each training row by a random element g, x -> g(x) and "
         "y -> g(y), and the normalisation spans the rows' images. A problem without "
-        "symmetries trains as without.")
+        "symmetries trains as without. A run recorded before the setting existed trained "
+        "without (README 'Recipe').")
     val_fraction: float = Field(0.1, gt=0.0, lt=1.0, description="Rows held out for "
                                 "validation; the best-validation checkpoint is kept.")
     seed: int = Field(0, ge=0, description="Seeds the split, the network's initial weights, the "

@@ -164,10 +164,12 @@ class Trainer:
                              f"{self.fingerprint})")
         free = {"epochs", "device", "checkpoint_every", "weights_dtype"}  # may change on resume
         ours = self.settings.model_dump(mode="json", exclude=free)
-        try:  # as this version reads them: a setting added since takes its default
-            theirs = type(self.settings)(**meta.training).model_dump(mode="json", exclude=free)
+        recorded = self.settings.as_recorded(meta.training)
+        try:  # as this version reads them: a setting added since takes its default (or the
+            # value the run had before the setting existed, where its default changed)
+            theirs = type(self.settings)(**recorded).model_dump(mode="json", exclude=free)
         except (TypeError, ValueError):  # pydantic's ValidationError is a ValueError
-            theirs = {k: v for k, v in meta.training.items() if k not in free}
+            theirs = {k: v for k, v in recorded.items() if k not in free}
         differ = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
         if differ:
             raise BenchError(f"cannot resume {self.out}: training settings differ "
