@@ -9,8 +9,9 @@ measured tolerance:
   an Intel Xeon machine in the uniform rows of the earlier version of this test).
 * **training**: float32 kernels. Perturbing the initial weights by a relative 1e-6 (about what
   rounding differences do, ``benchmarks/regression_spread.py``) moved the figures by at most
-  1.5e-5 relative; on the two CPUs the old test's sample figures agreed to 1e-3. Tolerance
-  1e-3 relative.
+  1.5e-5 relative, and by at most 1.9e-4 with ``augment`` on (the default since; 4 repeats on
+  the AMD machine, ``--repeats 4``); on the two CPUs the old test's sample figures agreed to
+  1e-3. Tolerance 1e-3 relative.
 * **run**: the candidates come from a *committed* checkpoint (``tests/expected/
   e2e-tabletop-ddpm.*``), so only float32 sampling differs between CPUs. Table 1 to 1e-3
   relative. uniform/ipopt starts from numpy draws and is held as the dataset is. ddpm/ipopt
