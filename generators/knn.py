@@ -8,6 +8,11 @@ the ranking starts again). ``pick`` chooses which of a neighbour's solutions (th
 objective, or one at random), ``jitter`` optionally adds Gaussian noise in units of each
 entry's box span, clipped back into the box. No network, no training: any ``bench data``
 dataset of the same problem and problem settings will do.
+
+With ``orbit`` (the default) the library also holds every training problem's images under the
+problem's symmetry group (``bench describe`` lists it): g(y) with the solutions g(x), which solve
+P_{g(y)} at the same cost. That is the knowledge ``train.augment`` gives the diffusion models, so
+the baseline is compared on the same footing (48 images per problem on tabletop, 4 on two-car).
 """
 
 from __future__ import annotations
@@ -30,6 +35,12 @@ class KnnSettings(GeneratorSettings):
     pick: Literal["best", "random"] = Field(
         "best", description="Which solution of a neighbour: its lowest objective, or one at "
         "random (seeded).")
+    orbit: bool = Field(
+        True, description="Retrieve also among the dataset's images under the problem's "
+        "symmetry group (g(y) with the solutions g(x)); a problem without symmetries "
+        "retrieves as without. On 200 tabletop validation problems it lowered V mean from "
+        "7.96 to 5.87 and raised the feasible ratio from 78.5 to 105.5 per mille "
+        "(benchmarks/knn_orbit.py; README 'Generators').")
     jitter: float = Field(0.0, ge=0.0, le=1.0, allow_inf_nan=False,
                           description="Standard deviation of Gaussian noise added to each "
                           "entry, as a fraction of its box span; 0: the solutions as stored.")
@@ -37,10 +48,19 @@ class KnnSettings(GeneratorSettings):
 
 @dataclass
 class _Library:
-    """A dataset's kept solutions grouped by training problem."""
+    """A dataset's kept solutions grouped by training problem, with its symmetric images."""
 
-    y_scaled: np.ndarray  # (P, k) each problem's parameters in [0, 1]
+    y_scaled: np.ndarray  # (P * G, k) parameters in [0, 1]: problem p under element e at e * P + p
     solutions: list[np.ndarray]  # per problem: its solutions (S_p, n), best objective first
+    elements: list[Any]  # the G symmetries (identity first); entry e * P + p is p mapped by e
+
+    def solution(self, entry: int, pick: int) -> np.ndarray:
+        element, index = divmod(entry, len(self.solutions))
+        x = self.solutions[index][pick]
+        return x if element == 0 else self.elements[element].apply_x(x)
+
+    def count(self, entry: int) -> int:
+        return len(self.solutions[entry % len(self.solutions)])
 
 
 class KnnGenerator(Generator):
@@ -77,14 +97,22 @@ class KnnGenerator(Generator):
         index = dataset.problem_index[order]
         starts = np.flatnonzero(np.r_[True, index[1:] != index[:-1]])
         groups = np.split(order, starts[1:])
-        library = _Library(
-            y_scaled=np.stack([(dataset.y[g[0]] - low) / (high - low) for g in groups]),
-            solutions=[dataset.x[g] for g in groups])
+        ys = np.stack([dataset.y[g[0]] for g in groups])
+        if self.settings.orbit:
+            from bench.symmetry import group
+
+            elements = group(problem)
+        else:
+            elements = [None]
+        images = [ys if e is None else e.apply_y(ys) for e in elements]
+        library = _Library(y_scaled=(np.concatenate(images) - low) / (high - low),
+                           solutions=[dataset.x[g] for g in groups], elements=elements)
         self._libraries[key] = library
         return library
 
     def neighbours(self, problem: Problem, y: np.ndarray) -> np.ndarray:
-        """Training problems by distance to each row of y: indices, shape (m, P)."""
+        """Library entries by distance to each row of y: indices, shape (m, P) (with
+        ``orbit``, (m, P * G): entry e * P + p is training problem p mapped by element e)."""
         library = self._library(problem)
         low, high = _param_ranges(problem)
         scaled = (np.asarray(y, float) - low) / (high - low)
@@ -98,9 +126,9 @@ class KnnGenerator(Generator):
         out = np.empty((len(y), per_problem, problem.n))
         for i in range(len(y)):
             for j in range(per_problem):
-                solutions = library.solutions[ranked[i, j % ranked.shape[1]]]
-                pick = 0 if self.settings.pick == "best" else rng.integers(len(solutions))
-                out[i, j] = solutions[pick]
+                entry = int(ranked[i, j % ranked.shape[1]])
+                pick = 0 if self.settings.pick == "best" else rng.integers(library.count(entry))
+                out[i, j] = library.solution(entry, pick)
         if self.settings.jitter > 0:
             lower, upper = problem.bounds()
             out = problem.clip(out + self.settings.jitter * (upper - lower)

@@ -1,9 +1,10 @@
 """Settings of a diffusion run: network, noise schedule, training, hybrid loss and sampling.
 
 The defaults are a recipe that learns on a CPU, chosen by measurement (README, "Recipe"):
-x_0 prediction, training on the problem's symmetries, a budget of 12,000 steps at batch 256, Adam
-at 1e-3 with a 200-step warm-up and cosine decay, a small MLP U-Net (widths 256/256, 1.49M parameters for n = 161; a 3 MB checkpoint
-with float16 weights, so trained models ship with the package), and sampling with the paper's
+x_0 prediction, training on the problem's symmetries, a budget of 12,000 steps at batch 256,
+Adam at 1e-3 with a 200-step warm-up and cosine decay, a small MLP U-Net (widths 256/256, 1.49M
+parameters for n = 161; a 3 MB checkpoint with float16 weights, so trained models ship with the
+package), and sampling with the paper's
 500 ancestral DDPM steps without classifier-free guidance (w = 0). The authors' runs
 (REFERENCE-FACTS.md) differ: epsilon prediction, lr 8e-5 constant, batch 512, 200 epochs, their
 1-D U-Net (:func:`paper_network`), DDPM-500 with w = 4; ``bench train --preset paper`` trains
