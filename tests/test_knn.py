@@ -60,7 +60,7 @@ def dataset(problem, tmp_path_factory) -> tuple[Path, np.ndarray]:
 
 def test_candidates_are_the_nearest_problems_best_solutions(problem, dataset):
     path, ys = dataset
-    generator = plugin_class("generator", "knn")({"data": str(path)})
+    generator = plugin_class("generator", "knn")({"data": str(path), "orbit": False})
     assert generator.ready(problem) is None
     query = ys[[3, 1]] + 1e-3  # next to training problems 3 and 1
     ranked = generator.neighbours(problem, query)
@@ -78,10 +78,35 @@ def test_candidates_are_the_nearest_problems_best_solutions(problem, dataset):
     assert len({float(v) for v in x[0, :5, 5]}) == 5  # distinct neighbours
 
 
+def test_orbit_retrieves_the_mapped_solution_of_a_mapped_problem(problem, dataset):
+    """A query that is the mirror image g(y_p) of a training problem is answered, with
+    ``orbit`` (the default), by g of p's best solution: a solution of P_{g(y_p)} at the same
+    cost; without it, by some training problem's own solution."""
+    from bench.symmetry import group
+
+    path, ys = dataset
+    elements = group(problem)
+    assert len(elements) == 48
+    knn = plugin_class("generator", "knn")
+    assert knn({"data": str(path)}).settings.orbit is True
+    for e in (1, 17, 47):
+        g = elements[e]
+        query = g.apply_y(ys[2:3])
+        orbit = knn({"data": str(path)})
+        assert orbit.neighbours(problem, query).shape == (1, 5 * 48)
+        x = orbit.sample(problem, query, 1, seed=0)
+        np.testing.assert_allclose(x[0, 0], g.apply_x(np.full(problem.n, 2.2)))
+        np.testing.assert_allclose(problem.objective(x[0, :1], query),
+                                   problem.objective(np.full((1, problem.n), 2.2), ys[2:3]))
+        plain = knn({"data": str(path), "orbit": False}).sample(problem, query, 1, seed=0)
+        assert np.unique(plain[0, 0]).size == 1  # an unmapped stored solution
+
+
 def test_random_pick_and_jitter_stay_in_the_box(problem, dataset):
     path, ys = dataset
     knn = plugin_class("generator", "knn")
-    picked = knn({"data": str(path), "pick": "random"}).sample(problem, ys[:1], 5, seed=3)
+    picked = knn({"data": str(path), "pick": "random", "orbit": False}).sample(
+        problem, ys[:1], 5, seed=3)
     fills = picked[0, :, 5] % 1
     assert set(np.round(fills, 6)) <= {0.1, 0.2}
     jittered = knn({"data": str(path), "jitter": 0.5}).sample(problem, ys[:1], 5, seed=3)
