@@ -116,8 +116,14 @@ class KnnGenerator(Generator):
         library = self._library(problem)
         low, high = _param_ranges(problem)
         scaled = (np.asarray(y, float) - low) / (high - low)
-        distance = ((scaled[:, None, :] - library.y_scaled[None]) ** 2).sum(axis=-1)
-        return np.argsort(distance, axis=1, kind="stable")
+        entries, k = library.y_scaled.shape
+        rows = max(1, _CHUNK // max(1, entries * k))  # queries per chunk: bounded memory
+        ranked = np.empty((len(scaled), entries), dtype=np.intp)
+        for start in range(0, len(scaled), rows):
+            part = scaled[start:start + rows]
+            distance = ((part[:, None, :] - library.y_scaled[None]) ** 2).sum(axis=-1)
+            ranked[start:start + rows] = np.argsort(distance, axis=1, kind="stable")
+        return ranked
 
     def _sample(self, problem: Problem, y: np.ndarray, per_problem: int,
                 rng: np.random.Generator) -> np.ndarray:
@@ -134,6 +140,9 @@ class KnnGenerator(Generator):
             out = problem.clip(out + self.settings.jitter * (upper - lower)
                                * rng.standard_normal(out.shape))
         return out
+
+
+_CHUNK = 4_000_000  # floats of one chunk's differences (32 MB)
 
 
 def _param_ranges(problem: Problem) -> tuple[np.ndarray, np.ndarray]:

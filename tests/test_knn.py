@@ -145,3 +145,18 @@ def test_knn_in_a_run_reports_its_sampling_time(problem, dataset, tmp_path):
     manifest = json.loads((tmp_path / "k" / "manifest.json").read_text())
     assert manifest["generators"] == ["knn"]
     assert "| knn |" in (tmp_path / "k" / "tables.md").read_text()
+
+
+def test_ranking_in_chunks_equals_ranking_at_once(problem, dataset, monkeypatch):
+    """The distances are computed a few queries at a time (the orbit library of a full dataset
+    is 48 x its problems); the ranking does not depend on the chunk size."""
+    import generators.knn
+
+    path, ys = dataset
+    knn = plugin_class("generator", "knn")({"data": str(path)})
+    queries = problem.sample_params(np.random.default_rng(1), 7)
+    at_once = knn.neighbours(problem, queries)
+    monkeypatch.setattr(generators.knn, "_CHUNK", 1)  # one query per chunk
+    np.testing.assert_array_equal(knn.neighbours(problem, queries), at_once)
+    monkeypatch.setattr(generators.knn, "_CHUNK", 3 * 5 * 48 * problem.k)  # 3 per chunk
+    np.testing.assert_array_equal(knn.neighbours(problem, queries), at_once)
