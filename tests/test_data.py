@@ -230,3 +230,23 @@ def test_an_interrupted_run_stops_its_workers_and_says_how_to_resume(one_worker,
     resumed = run_bench(*args, "--resume")
     assert resumed.returncode == 0, resumed.stderr
     assert _rows(out) == _rows(one_worker)
+
+
+def test_stopping_a_pool_waits_for_its_manager_thread():
+    """stop_pool (the path of Ctrl-C and SIGTERM) ends the pool's manager thread before it
+    returns. Left running, the thread races the interpreter's exit hook, which writes to the
+    thread's closed wake-up pipe: an 'OSError: Bad file descriptor' traceback after the
+    one-line message (a loaded CI run showed it). The wait once looked the thread up after
+    shutdown(wait=False), which forgets it, and so never waited."""
+    from bench.running import execution
+
+    for _ in range(3):
+        pool = execution.new_pool(1)
+        future = pool.submit(time.sleep, 30)
+        deadline = time.monotonic() + 60
+        while not future.running() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        manager = execution.manager_thread(pool)
+        assert manager is not None and manager.is_alive()
+        execution.stop_pool(pool)
+        assert not manager.is_alive()

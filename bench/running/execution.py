@@ -191,6 +191,7 @@ def stop_pool(pool: ProcessPoolExecutor, processes: dict[int, Any] | None = None
     stuck in C code with its signals blocked); then wait for the pool's manager thread
     (:func:`_join_manager`)."""
     processes = pool_processes(pool) if processes is None else processes
+    manager = manager_thread(pool)  # before shutdown(wait=False), which forgets it
     for process in processes.values():
         with contextlib.suppress(Exception):
             process.terminate()
@@ -201,15 +202,21 @@ def stop_pool(pool: ProcessPoolExecutor, processes: dict[int, Any] | None = None
             if process.is_alive():
                 process.kill()
                 process.join(5)
-    _join_manager(pool)
+    _join_manager(manager)
 
 
-def _join_manager(pool: ProcessPoolExecutor) -> None:
+def manager_thread(pool: ProcessPoolExecutor) -> Any:
+    """The pool's manager thread, if it has started one (no public API)."""
+    return getattr(pool, "_executor_manager_thread", None)
+
+
+def _join_manager(thread: Any) -> None:
     """Wait for the pool's manager thread, which notices its dead workers and closes its
     wake-up pipe. Left running, it races the interpreter's exit hook
     (``concurrent.futures.process._python_exit``), which writes to that pipe: an ``OSError:
-    Bad file descriptor`` traceback after the user's one-line message."""
-    thread = getattr(pool, "_executor_manager_thread", None)  # no public API
+    Bad file descriptor`` traceback after the user's one-line message. The thread must be
+    taken before ``shutdown(wait=False)``, which drops the pool's reference to it (taken
+    after, this wait did nothing, and a loaded CI machine showed that traceback)."""
     if thread is not None:
         with contextlib.suppress(Exception):
             thread.join(10)
