@@ -5,8 +5,9 @@
 # dataset for each problem (1,000 problems x 4 uniform starts, IPOPT; two-car solutions slower
 # than 12 dropped as the authors did) and `bench train`'s default recipe (x_0 prediction,
 # training on the problem's symmetries, 12,000 steps at batch 256, lr 1e-3 with warm-up and
-# cosine decay; README "Recipe"). Two-car keeps the recipe its models were measured with
-# (6,000 steps, no augmentation) until the new one is measured there: see recipe() below.
+# cosine decay; README "Recipe"). Two-car keeps the recipe its shipped models were trained with
+# (6,000 steps, no augmentation; see recipe() below) until they are retrained: the README's
+# two-car screen found the new recipe better there too (drop the override to rebuild with it).
 # Resumable: finished datasets and runs are kept, interrupted ones continue.
 #   bash examples/rebuild_checkpoints.sh                  # both problems, seeds 0 1 2
 #   PROBLEMS=twocar SEEDS=0 bash examples/rebuild_checkpoints.sh
