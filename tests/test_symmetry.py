@@ -233,7 +233,7 @@ def test_augment_on_a_problem_without_symmetries_trains_as_without(tmp_path):
         trainer.setup()
         assert trainer.augmenter is None
         generator = torch.Generator().manual_seed(0)
-        losses.append([float(trainer.train_step(trainer.train_rows[:8], generator, s).total)
+        losses.append([trainer.train_step(trainer.train_rows[:8], generator, s).total.item()
                        for s in range(4)])
     assert losses[0] == losses[1]
 
