@@ -72,6 +72,11 @@ class IpoptSettings(RefinerSettings):
         "restart at a solution stays within 1e-6 (relative) of its objective.")
     constr_viol_tol: float = Field(1e-6, gt=0.0, description="Absolute constraint violation.")
     linear_solver: str = Field("mumps", description="IPOPT's sparse linear solver.")
+    backoff: float = Field(
+        0.0, ge=0.0, le=1e3, description="Solve with every inequality tightened to g(x) <= "
+        "-backoff (in the constraint's own units): a solution keeps that slack, where an "
+        "optimum otherwise sits on its active constraints. Success is still judged on the "
+        "problem's own constraints. For training data: README \"Recipe\".")
     options: dict[str, Any] = Field(
         default_factory=dict, description="Further IPOPT options, e.g. {'mu_init': 1e-2}."
     )
@@ -133,7 +138,7 @@ class IpoptRefiner(Refiner):
                          {"x": nlp.w, "p": nlp.y, "f": nlp.objective,
                           "g": ca.vertcat(nlp.ineq, nlp.eq)}, self.ipopt_options())
         lbg = np.concatenate([np.full(n_ineq, -np.inf), np.zeros(n_eq)])
-        ubg = np.zeros(n_ineq + n_eq)
+        ubg = np.concatenate([np.full(n_ineq, -self.settings.backoff), np.zeros(n_eq)])
         return _Built(solver=solver, nlp=nlp, lbg=lbg, ubg=ubg)
 
     def check_solver(self, problem: Problem, built: _Built) -> str | None:
