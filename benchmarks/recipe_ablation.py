@@ -133,8 +133,16 @@ def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     problem = create_problem(job["problem"])
-    problems, starts = (int(v) for v in job["recipe"]["data"].split("x"))
-    dataset = subset(Path(job["datasets"][job["recipe"]["data"]]), problems, starts, problem)
+    name = job["recipe"]["data"]
+    path = Path(job["datasets"][name])
+    if re.fullmatch(r"\d+x\d+", name):  # the first P problems x S starts of a dataset
+        problems, starts = (int(v) for v in name.split("x"))
+    else:  # a dataset named by --dataset NAME=PATH, whole
+        from bench.running import data
+
+        spec = data.read_meta(path).spec
+        problems, starts = spec.problems, spec.starts
+    dataset = subset(path, problems, starts, problem)
     cls = plugin_class("generator", job["recipe"]["generator"])
     settings = cls.train_settings({**job["recipe"]["train"], "seed": job["seed"],
                                    "device": "cpu"})
@@ -235,7 +243,8 @@ def main() -> int:
                         "to score instead of training it, e.g. "
                         "runs/tabletop-ddpm-seed{seed}/best.safetensors")
     parser.add_argument("--dataset", action="append", default=[], metavar="PxS=PATH",
-                        help="another dataset a variant's 'data' may name, e.g. 4000x2=PATH")
+                        help="another dataset a variant's 'data' may name, e.g. 4000x2=PATH (its "
+                        "first 4,000 problems x 2 starts) or backoff=PATH (all of it)")
     parser.add_argument("--extra", action="append", default=[], metavar="NAME=JSON",
                         help="an ad hoc training variant, e.g. 'steps 12000={\"train\": "
                              "{\"steps\": 12000}}'")
