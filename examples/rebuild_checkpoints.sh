@@ -5,9 +5,7 @@
 # dataset for each problem (1,000 problems x 4 uniform starts, IPOPT; two-car solutions slower
 # than 12 dropped as the authors did) and `bench train`'s default recipe (x_0 prediction,
 # training on the problem's symmetries, 12,000 steps at batch 256, lr 1e-3 with warm-up and
-# cosine decay; README "Recipe"). Two-car keeps the recipe its shipped models were trained with
-# (6,000 steps, no augmentation; see recipe() below) until they are retrained: the README's
-# two-car screen found the new recipe better there too (drop the override to rebuild with it).
+# cosine decay; README "Recipe"), the same for both problems.
 # Resumable: finished datasets and runs are kept, interrupted ones continue.
 #   bash examples/rebuild_checkpoints.sh                  # both problems, seeds 0 1 2
 #   PROBLEMS=twocar SEEDS=0 bash examples/rebuild_checkpoints.sh
@@ -29,22 +27,13 @@ for problem in $PROBLEMS; do
   fi
 done
 
-# Settings on top of bench train's defaults, per problem.
-recipe() {
-  case $1 in
-    twocar) echo "--train-set steps=6000 --train-set augment=false" ;;
-    *) echo "" ;;
-  esac
-}
-export -f recipe
-
 train() {
   local problem=$1 generator=$2 seed=$3
   local out="runs/$problem-$generator-seed$seed"
   local resume=()
   [ -f "$out/last.safetensors" ] && resume=(--resume)
   bench train --problem "$problem" --generator "$generator" --data "data/$problem-seed0" \
-    --seed "$seed" --device cpu --out "$out" "${resume[@]}" $(recipe "$problem") > "$out.log" 2>&1 \
+    --seed "$seed" --device cpu --out "$out" "${resume[@]}" > "$out.log" 2>&1 \
     || { echo "training $out failed; see $out.log" >&2; return 1; }
   echo "trained $out: $(grep 'held-out check' "$out.log" | head -1)"
 }
