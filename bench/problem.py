@@ -142,9 +142,11 @@ class Problem(abc.ABC):
         name: the registry name (also the entry-point name).
         description: one line for ``bench list``.
         Settings: the pydantic model of this problem's settings.
-        presets: dataset sizes by preset name, for ``bench data --preset NAME``: any of
-            ``problems``, ``starts`` and ``max_final_time`` (see :meth:`final_time`); the
-            preset ``default``, if any, is what ``bench data`` makes without ``--preset``.
+        presets: datasets by preset name, for ``bench data --preset NAME``: any of
+            ``problems``, ``starts``, ``max_final_time`` (see :meth:`final_time`) and
+            ``backoff`` (the margin solutions keep, g(x) <= -backoff: the refiner's setting of
+            that name, README "Recipe"); the preset ``default``, if any, is what ``bench
+            data`` makes without ``--preset``. A named preset does not inherit ``default``'s.
     """
 
     name: ClassVar[str]

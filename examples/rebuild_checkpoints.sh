@@ -2,8 +2,9 @@
 # Rebuilds the diffusion models: the shipped checkpoints in generators/checkpoints/ (seed 0 of
 # each problem and generator) and the models of the other seeds that the leaderboards compare
 # across (runs/PROBLEM-GENERATOR-seedS). Everything uses the defaults: `bench data`'s default
-# dataset for each problem (1,000 problems x 4 uniform starts, IPOPT; two-car solutions slower
-# than 12 dropped as the authors did) and `bench train`'s default recipe (x_0 prediction,
+# dataset for each problem (1,000 problems x 4 uniform starts, IPOPT; tabletop's solved with
+# every inequality backed off by 0.02, its preset's margin; two-car solutions slower than 12
+# dropped as the authors did) and `bench train`'s default recipe (x_0 prediction,
 # training on the problem's symmetries, 12,000 steps at batch 256, lr 1e-3 with warm-up and
 # cosine decay; README "Recipe"), the same for both problems.
 # Resumable: finished datasets and runs are kept, interrupted ones continue.

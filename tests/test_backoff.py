@@ -52,3 +52,59 @@ def test_backoff_is_refused_when_negative_and_recorded_by_a_dataset(tmp_path):
     from bench.running import data
 
     assert data.read_meta(out).spec.refiner_settings["backoff"] == BACKOFF
+
+
+def _data(tmp_path, name, *args):
+    from tests.conftest import run_bench
+
+    out = tmp_path / name
+    result = run_bench("data", "--problem", "tabletop", "--problems", "1", "--starts", "1",
+                       "--workers", "1", "--out", str(out), *args)
+    return out, result
+
+
+def test_the_default_tabletop_dataset_is_backed_off_and_a_named_preset_is_not(tmp_path):
+    from bench.running import data
+
+    preset = registry.create_problem("tabletop").presets["default"]["backoff"]
+    assert preset == 0.02
+    for name, args, expected in [("default", (), preset),
+                                 ("flag", ("--backoff", "0.05"), 0.05),
+                                 ("off", ("--backoff", "0"), 0.0),
+                                 ("refiner-set", ("--refiner-set", "backoff=0.03"), 0.03),
+                                 ("paper", ("--preset", "paper"), 0.0)]:
+        out, result = _data(tmp_path, name, *args)
+        assert result.returncode == 0, f"{name}: {result.stderr}"
+        spec = data.read_meta(out).spec
+        assert spec.refiner == "ipopt" and spec.refiner_settings["backoff"] == expected, name
+    # --preset paper takes the paper's sizes, not the default preset's backoff
+    assert data.read_meta(tmp_path / "paper").spec.starts == 1
+
+
+def test_a_margin_a_refiner_cannot_keep_is_a_warning_from_the_preset_and_an_error_asked(
+        tmp_path):
+    from bench.running import data
+
+    out, result = _data(tmp_path, "sqp", "--refiner", "sqp")
+    assert result.returncode == 0, result.stderr
+    assert "refiner 'sqp' has no 'backoff' setting" in result.stderr
+    assert data.read_meta(out).spec.refiner == "sqp"
+    for name, args, message in [
+            ("asked", ("--refiner", "sqp", "--backoff", "0.02"), "cannot keep the margin"),
+            ("disagree", ("--backoff", "0.01", "--refiner-set", "backoff=0.02"), "disagree"),
+            ("negative", ("--backoff", "-1"), ">= 0"),
+            ("nan", ("--backoff", "nan"), ">= 0")]:
+        out, result = _data(tmp_path, name, *args)
+        assert result.returncode == 2, f"{name}: {result.stderr}"
+        assert message in result.stderr and "Traceback" not in result.stderr, name
+        assert not (out / "metadata.json").exists(), name
+
+
+def test_resuming_a_dataset_made_before_the_default_margin_says_what_differs(tmp_path):
+    out, result = _data(tmp_path, "old", "--backoff", "0")
+    assert result.returncode == 0, result.stderr
+    out, result = _data(tmp_path, "old", "--resume")
+    assert result.returncode == 2 and "backoff" in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr
+    out, result = _data(tmp_path, "old", "--resume", "--backoff", "0")
+    assert result.returncode == 0, result.stderr

@@ -27,7 +27,8 @@ def _spec(problems: int = 6, starts: int = 2, per_shard: int = 2, **extra) -> da
     problem = create_problem("tabletop", SMALL)
     from bench.running.registry import plugin_class
 
-    refiner = plugin_class("refiner", "ipopt")()
+    # what `bench data --problem tabletop` asks of IPOPT: the default preset's margin
+    refiner = plugin_class("refiner", "ipopt")({"backoff": problem.presets["default"]["backoff"]})
     return data.GenerationSpec(
         problem="tabletop", problem_settings=problem.settings.model_dump(mode="json"),
         refiner="ipopt", refiner_settings=refiner.settings.model_dump(mode="json"), seed=0,

@@ -13,6 +13,7 @@ from bench.cli.arguments import (
     add_execution_args,
     count,
     execution_settings,
+    non_negative_number,
     parse_settings,
     positive_number,
     refiner_or_default,
@@ -21,6 +22,8 @@ from bench.cli.arguments import (
 from bench.errors import ConfigError
 
 DEFAULT_SIZES: dict[str, Any] = {"problems": 100, "starts": 10, "max_final_time": None}
+# a preset's solver margin: the refiner's ``backoff`` setting (solutions keep g(x) <= -backoff)
+BACKOFF = "backoff"
 
 
 def register(sub: Any) -> None:
@@ -41,6 +44,10 @@ def register(sub: Any) -> None:
                         "e.g. paper: the paper's scale")
     p_data.add_argument("--max-final-time", type=positive_number,
                         help="drop solutions with t above this (authors: 12 for two-car)")
+    p_data.add_argument("--backoff", type=non_negative_number,
+                        help="solve with every inequality tightened to g(x) <= -BACKOFF so "
+                        "that solutions keep that slack (the refiner's 'backoff' setting; "
+                        "default: the preset's, else 0; README \"Recipe\")")
     p_data.add_argument("--problems-per-shard", type=count, default=4)
     p_data.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a problem setting")
@@ -66,14 +73,20 @@ def cmd_data(args: argparse.Namespace) -> int:
     from bench.settings import validation_message
 
     problem = create_problem(args.problem, parse_settings(args.set))
-    refiner = create("refiner", refiner_or_default(args.refiner), parse_settings(args.refiner_set))
-    sizes = {**DEFAULT_SIZES, **problem.presets.get("default", {})}
-    if args.preset:
-        if args.preset not in problem.presets:
-            known = ", ".join(problem.presets) or "it declares no preset"
-            raise ConfigError(f"no preset '{args.preset}' for problem '{problem.name}' "
-                              f"({known})")
-        sizes.update(problem.presets[args.preset])
+    preset_name = args.preset or "default"
+    if args.preset and args.preset not in problem.presets:
+        known = ", ".join(problem.presets) or "it declares no preset"
+        raise ConfigError(f"no preset '{args.preset}' for problem '{problem.name}' ({known})")
+    # a named preset stands alone: it does not inherit the default preset's values
+    preset = dict(problem.presets.get(preset_name, {}))
+    refiner_name = refiner_or_default(args.refiner)
+    refiner_set = parse_settings(args.refiner_set)
+    backoff, backoff_warning = _backoff(preset.pop(BACKOFF, 0.0), args.backoff, refiner_set,
+                                        refiner_name)
+    if backoff:
+        refiner_set[BACKOFF] = backoff
+    refiner = create("refiner", refiner_name, refiner_set)
+    sizes = {**DEFAULT_SIZES, **preset}
     for key in sizes:
         if getattr(args, key) is not None:
             sizes[key] = getattr(args, key)
@@ -87,6 +100,8 @@ def cmd_data(args: argparse.Namespace) -> int:
     out = Path(args.out or f"data/{problem.name}-seed{args.seed}")
     execution = execution_settings(args)
     console = render.console(stderr=True)
+    if backoff_warning:
+        console.print(f"warning: {backoff_warning}", markup=False, highlight=False)
     bar = render.progress_bar(console, "solving", "rate")
     task = bar.add_task("solve", total=spec.problems * spec.starts, rate="")
     started = time.perf_counter()
@@ -113,6 +128,31 @@ def cmd_data(args: argparse.Namespace) -> int:
         bar.stop()
     console.print(f"{out}: {meta.rows} solves, {meta.kept} kept, statuses {meta.status_counts}")
     return 0
+
+
+def _backoff(preset: float, flag: float | None, refiner_set: dict[str, Any],
+             refiner_name: str) -> tuple[Any, str | None]:
+    """The margin a dataset's solutions keep: ``--backoff``, else ``--refiner-set backoff=``,
+    else the preset's; and a warning where the preset asks one of a refiner that has no
+    ``backoff`` setting (its solutions then keep none). Asked for explicitly of such a
+    refiner, it is an error."""
+    from bench.running.registry import plugin_class
+
+    given = refiner_set.get(BACKOFF)
+    if flag is not None and given is not None and given != flag:
+        raise ConfigError(f"--backoff {flag:g} and --refiner-set backoff={given} disagree; "
+                          "give one")
+    explicit = flag if flag is not None else given
+    value = explicit if explicit is not None else preset
+    fields = getattr(plugin_class("refiner", refiner_name), "Settings", None)
+    if not value or BACKOFF in getattr(fields, "model_fields", {}):
+        return value, None
+    if explicit is not None:
+        raise ConfigError(f"refiner '{refiner_name}' has no '{BACKOFF}' setting, so it cannot "
+                          f"keep the margin {value} asked for; drop --backoff or use a refiner "
+                          "that has one (bench describe refiner NAME)")
+    return 0.0, (f"refiner '{refiner_name}' has no '{BACKOFF}' setting: its solutions keep no "
+                 f"margin (the preset asks {value}; README \"Recipe\")")
 
 
 def cmd_data_info(args: argparse.Namespace) -> int:

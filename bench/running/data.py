@@ -267,6 +267,17 @@ def _shard_problem(file: Path, rows: int | None = None) -> str:
     return ""
 
 
+def _difference(key: str, made: Any, asked: Any) -> str:
+    """``key: made -> asked``, naming the differing entries where both are settings."""
+    if isinstance(made, dict) and isinstance(asked, dict):
+        entries = sorted(name for name in made.keys() | asked.keys()
+                         if made.get(name) != asked.get(name))
+        return f"{key} differ: " + ", ".join(
+            f"{name} {made.get(name)!r} in the dataset, {asked.get(name)!r} asked"
+            for name in entries)
+    return f"{key} differ: {made!r} in the dataset, {asked!r} asked"
+
+
 def _existing(spec: GenerationSpec, out: Path, resume: bool, problem: Any,
               refiner: Any) -> DatasetMeta | None:
     """The metadata of the dataset in ``out`` to resume, or None for a new one there; one
@@ -280,9 +291,10 @@ def _existing(spec: GenerationSpec, out: Path, resume: bool, problem: Any,
         # made, whose default is what the dataset used, is no difference.
         made, asked = (spec_as_read(one, problem, refiner) for one in (meta.spec, spec))
         if made != asked:
-            diff = [key for key in GenerationSpec.model_fields
+            diff = [_difference(key, getattr(made, key), getattr(asked, key))
+                    for key in GenerationSpec.model_fields
                     if getattr(made, key) != getattr(asked, key)]
-            raise BenchError(f"{out} was made with other settings ({', '.join(diff)} differ); "
+            raise BenchError(f"{out} was made with other settings ({'; '.join(diff)}); "
                              "--resume needs exactly the same ones")
         return meta
     if out.exists() and not out.is_dir():
