@@ -483,6 +483,7 @@ class Problem(abc.ABC):
             "symmetries": [g.name for g in self.symmetries()],
             "symmetry_group_size": len(symmetry_group(self)),
             "settings": self.settings.model_dump(),
+            "presets": {name: dict(values) for name, values in self.presets.items()},
         }
 
 

@@ -79,6 +79,12 @@ def test_the_default_tabletop_dataset_is_backed_off_and_a_named_preset_is_not(tm
         assert spec.refiner == "ipopt" and spec.refiner_settings["backoff"] == expected, name
     # --preset paper takes the paper's sizes, not the default preset's backoff
     assert data.read_meta(tmp_path / "paper").spec.starts == 1
+    # and `bench describe` says what the default dataset is
+    from tests.conftest import run_bench
+
+    text = run_bench("describe", "tabletop", env={"COLUMNS": "200"})
+    assert "dataset preset default (bench data): problems=1000, starts=4, backoff=0.02" \
+        in text.stdout
 
 
 def test_a_margin_a_refiner_cannot_keep_is_a_warning_from_the_preset_and_an_error_asked(

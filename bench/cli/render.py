@@ -149,6 +149,10 @@ def print_problem(info: dict[str, Any]) -> None:
         out.print(f"symmetries (train.augment): {_plain(', '.join(info['symmetries']))}; "
                   f"they generate a group of {info['symmetry_group_size']}")
     out.print("settings: " + _plain(", ".join(f"{k}={v}" for k, v in info["settings"].items())))
+    for name, values in info.get("presets", {}).items():
+        flag = "" if name == "default" else f" --preset {name}"
+        out.print(f"dataset preset {_plain(name)} (bench data{flag}): " + _plain(", ".join(
+            f"{k}={v}" for k, v in values.items())))
 
 
 def print_check_reports(reports: list[Any]) -> None:
