@@ -21,7 +21,8 @@ PINNED = EXPECTED / "e2e-tabletop-ddpm.safetensors"
 PROBLEM = ["--problem", "tabletop", "--set", "horizon=10"]
 NET = {"network.mlp_dims": [32, 32, 64], "network.groups": 4, "network.time_dim": 16,
        "network.time_emb_dim": 16, "network.cond_hidden": 16, "network.cond_emb_dim": 16}
-TRAIN = {"batch_size": 8, "checkpoint_every": 50, **NET}
+# select_best_by: the criterion the pinned figures were made with (the default is now "last")
+TRAIN = {"batch_size": 8, "checkpoint_every": 50, "select_best_by": "val_loss", **NET}
 EPOCHS, TRAIN_SEED = 150, 0
 SAMPLING = {"sampler": "ddim", "steps": 20, "guidance_weight": 4.0}  # pinned, not the defaults
 RUN_PROBLEMS, RUN_PER_PROBLEM = 6, 8

@@ -151,7 +151,7 @@ class TrainSettings(_Frozen):
         "symmetries trains as without. A run recorded before the setting existed trained "
         "without (README 'Recipe').")
     val_fraction: float = Field(0.1, gt=0.0, lt=1.0, description="Rows held out for "
-                                "validation; the best-validation checkpoint is kept.")
+                                "validation (the loss by noise level; select_best_by).")
     seed: int = Field(0, ge=0, description="Seeds the split, the network's initial weights, the "
                       "batch order and the noise.")
     checkpoint_every: int | None = Field(
@@ -181,9 +181,12 @@ class TrainSettings(_Frozen):
         None, ge=1, le=10_000,
         description="Reverse steps of the held-out check; None: all K (DDPM-500 of 16 x 4 "
         "quadrotor samples: 6 s on the busy 2-core development machine).")
-    select_best_by: Literal["val_loss", "held_out_violation"] = Field(
-        "val_loss", description="Which checkpoint is kept as best: lowest validation loss "
-        "(authors) or lowest mean V of the held-out samples.")
+    select_best_by: Literal["last", "val_loss", "held_out_violation"] = Field(
+        "last", description="Which checkpoint is kept as best: the last (the end of the "
+        "learning-rate decay), the lowest validation loss (the authors') or the lowest mean V "
+        "of the held-out samples. May change on resume; a finished run resumed with 'last' "
+        "keeps its last checkpoint. README \"Recipe\": on tabletop the validation loss is "
+        "flat after a third of the run while the samples keep improving.")
 
     @model_validator(mode="before")
     @classmethod

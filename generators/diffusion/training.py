@@ -162,7 +162,8 @@ class Trainer:
             raise BenchError(f"cannot resume {self.out}: it was trained on other data "
                              f"(fingerprint {meta.dataset_fingerprint}, this data "
                              f"{self.fingerprint})")
-        free = {"epochs", "device", "checkpoint_every", "weights_dtype"}  # may change on resume
+        # may change on resume: they do not change the optimisation's path
+        free = {"epochs", "device", "checkpoint_every", "weights_dtype", "select_best_by"}
         ours = self.settings.model_dump(mode="json", exclude=free)
         recorded = self.settings.as_recorded(meta.training)
         try:  # as this version reads them: a setting added since takes its default (or the
@@ -397,6 +398,8 @@ class Trainer:
 
     def _score(self, evaluation: checkpoint.Evaluation) -> float:
         """What the best checkpoint minimises (``select_best_by``)."""
+        if self.settings.select_best_by == "last":
+            return -float(evaluation.step)
         if self.settings.select_best_by == "held_out_violation" and evaluation.held_out:
             return evaluation.held_out.v_mean
         return evaluation.val_loss
@@ -475,6 +478,14 @@ class Trainer:
                 held_out_v=held.v_mean if held else math.nan,
                 held_out_feasible=held.feasible_permille if held else math.nan,
                 step_total=step, steps_total=total))
+        if history and best_epoch != history[-1].epoch and s.select_best_by == "last":
+            # a finished run resumed to keep its last checkpoint: the weights of LAST are
+            # those of its final evaluation, now the best
+            best_epoch = history[-1].epoch
+            checkpoint.save(self.out / BEST, self._best_tensors(),
+                            self._meta("best", epoch, step, best_epoch, history))
+            checkpoint.save(self.out / LAST, self._last_tensors(),
+                            self._meta("last", epoch, step, best_epoch, history))
         return self.out / BEST
 
 
