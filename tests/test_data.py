@@ -83,6 +83,10 @@ def test_killed_run_resumes_to_the_same_dataset(one_worker, tmp_path):
     assert data.read_meta(out).complete
     assert _rows(out) == _rows(one_worker)
     assert not [p for p in out.iterdir() if p.name.startswith(".")], "temporary files left"
+    # a complete dataset resumed again solves nothing and says so (it said "0% succeeded")
+    complete = run_bench(*args, "--resume")
+    assert complete.returncode == 0, complete.stderr
+    assert "nothing left to solve" in complete.stderr and "succeeded" not in complete.stderr
 
 
 def test_resume_with_other_settings_is_refused(one_worker):

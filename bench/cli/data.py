@@ -114,9 +114,12 @@ def cmd_data(args: argparse.Namespace) -> int:
 
     def on_progress(done: int, total: int, progress: data.Progress) -> None:
         elapsed = max(time.perf_counter() - started, 1e-9)
-        share = progress.successes / progress.solves if progress.solves else 0.0
-        bar.update(task, completed=done,
-                   rate=f"{progress.solves / elapsed:.1f} solves/s, {share:.0%} succeeded")
+        if progress.solves:
+            share = progress.successes / progress.solves
+            rate = f"{progress.solves / elapsed:.1f} solves/s, {share:.0%} succeeded"
+        else:  # a resumed dataset whose shards so far were all finished before
+            rate = "nothing left to solve" if done == total else "resuming"
+        bar.update(task, completed=done, rate=rate)
 
     def on_warning(message: str) -> None:
         console.print(f"warning: {message}", markup=False, highlight=False)
