@@ -52,6 +52,7 @@ TRAINING_VARIANTS: dict[str, dict[str, Any]] = {
     "prediction v": {"train": {"schedule": {"prediction_type": "v_prediction"}}},
     "data 100 x 10 (today's default)": {"data": "100x10"},
     "data 1000 x 1": {"data": "1000x1"},
+    "data 1000 x 4, each problem's best solution only": {"data": "1000x4 best"},
     "lr constant, no warm-up": {"train": {"lr_schedule": "constant", "warmup_steps": 0}},
     "steps 1500": {"train": {"steps": 1500}},
     "width 512, 512": {"train": {"network": {"mlp_dims": [512, 512]}}},
@@ -71,8 +72,9 @@ def merged(base: dict[str, Any], change: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-def subset(path: Path, problems: int, starts: int, problem: Any) -> Any:
-    """The kept rows of the first ``problems`` instances and ``starts`` starts of a dataset."""
+def subset(path: Path, problems: int, starts: int, problem: Any, best_only: bool = False) -> Any:
+    """The kept rows of the first ``problems`` instances and ``starts`` starts of a dataset;
+    with ``best_only``, each problem's lowest-objective row alone (one local optimum per y)."""
     from bench.running import data
     from bench.running.columns import to_matrix
 
@@ -85,6 +87,11 @@ def subset(path: Path, problems: int, starts: int, problem: Any) -> Any:
     start = table["start"].to_numpy()
     keep = table["kept"].to_numpy() & (index < problems) & (start < starts)
     table = table.filter(keep)
+    if best_only:
+        index, objective = table["problem_index"].to_numpy(), table["objective"].to_numpy()
+        order = np.lexsort((objective, index))  # by problem, then objective
+        first = order[np.r_[True, index[order][1:] != index[order][:-1]]]
+        table = table.take(np.sort(first))
     n, k = len(table["x"][0]), len(table["y"][0])
     return data.Dataset(meta=meta, x=to_matrix(table["x"], n), y=to_matrix(table["y"], k),
                         problem_index=table["problem_index"].to_numpy(),
@@ -134,6 +141,8 @@ def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
     torch.set_num_threads(1)
     problem = create_problem(job["problem"])
     name = job["recipe"]["data"]
+    best_only = name.endswith(" best")  # "1000x4 best": each problem's best solution only
+    name = name.removesuffix(" best")
     path = Path(job["datasets"][name])
     if re.fullmatch(r"\d+x\d+", name):  # the first P problems x S starts of a dataset
         problems, starts = (int(v) for v in name.split("x"))
@@ -142,7 +151,7 @@ def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
 
         spec = data.read_meta(path).spec
         problems, starts = spec.problems, spec.starts
-    dataset = subset(path, problems, starts, problem)
+    dataset = subset(path, problems, starts, problem, best_only)
     cls = plugin_class("generator", job["recipe"]["generator"])
     settings = cls.train_settings({**job["recipe"]["train"], "seed": job["seed"],
                                    "device": "cpu"})
@@ -158,7 +167,8 @@ def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
             from generators.diffusion import checkpoint
 
             path = Path(job["reuse"].format(seed=job["seed"]))
-            made = checkpoint.read_meta(path).training
+            recorded = checkpoint.read_meta(path).training  # settings it predates: as it ran
+            made = type(settings)(**settings.as_recorded(recorded)).model_dump(mode="json")
             wanted = settings.model_dump(mode="json")
             differ = sorted(k for k in wanted if k not in ("device", "checkpoint_every")
                             and made.get(k) != wanted[k])

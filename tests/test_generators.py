@@ -258,6 +258,28 @@ def test_a_run_from_before_augment_resumes_only_as_unaugmented(problem, dataset,
     assert checkpoint.read_meta(out / "last.safetensors").epochs_done == 2
 
 
+@pytest.mark.parametrize("name", ["ddpm", "constrained"])
+def test_the_state_term_trains_and_is_recorded(problem, dataset, tmp_path, name):
+    """state_loss_weight > 0 adds the rollout term to the loss of a real run (the weights
+    differ from the same run without it) and the checkpoint records the weight."""
+    from safetensors.numpy import load_file
+
+    from generators.diffusion import checkpoint
+
+    settings = {**RUN, "network": TINY_NET, "epochs": 2, "checkpoint_every": 1,
+                "held_out_problems": 0, "mu_gt_draws": 4, "mu_gt_grid": 3, "k_max": 100}
+    if name == "ddpm":
+        settings = {k: v for k, v in settings.items() if not k.startswith(("mu_gt", "k_max"))}
+    cls = plugin_class("generator", name)
+    for weight in (0.0, 3.0):
+        cls(FAST).train(problem, dataset, cls.train_settings(
+            {**settings, "state_loss_weight": weight}), tmp_path / str(weight))
+    meta = checkpoint.read_meta(tmp_path / "3.0" / "last.safetensors")
+    assert meta.training["state_loss_weight"] == 3.0
+    off, on = (load_file(tmp_path / d / "last.safetensors") for d in ("0.0", "3.0"))
+    assert any(not np.array_equal(off[k], on[k]) for k in off if k.startswith("model."))
+
+
 def test_resumed_run_equals_an_uninterrupted_one(problem, dataset, tmp_path):
     from safetensors.numpy import load_file
 

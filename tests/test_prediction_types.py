@@ -240,3 +240,45 @@ def test_a_checkpoint_from_before_a_new_setting_still_loads(problem, batch, tmp_
     loaded = checkpoint.read_meta(path)
     assert loaded.network.condition_at_input is False
     checkpoint.read(path)
+
+
+@pytest.mark.parametrize("kind", ["sample", "v_prediction"])
+def test_state_term_equals_a_hand_computation(problem, batch, kind):
+    """L_diff + w * mean(((p(x^_0) - p(x_0)) / sigma)^2): tabletop's states are the positions
+    p_j = (5, 5) + dt * sum_{i <= j} u^i (a single integrator, exact under RK4), by hand."""
+    x, y, norm = batch
+    torch.manual_seed(0)
+    network = build_network(TINY, problem.n, problem.k)
+    x0 = torch.as_tensor(norm.normalise_x(x), dtype=torch.float32)
+    yn = torch.as_tensor(norm.normalise_y(y), dtype=torch.float32)
+    y_raw = torch.as_tensor(y, dtype=torch.float32)
+    schedule = NoiseSchedule(ScheduleSettings(prediction_type=kind))
+    noise = losses.draw_noise(len(x), problem.n, 500, 0.25, torch.Generator().manual_seed(1),
+                              torch.device("cpu"))
+    sigma = torch.tensor([2.0, 0.5])
+
+    def states(xn):
+        return problem.rollout(norm.unnormalise_x(xn), y_raw) / sigma
+
+    plain = losses.vanilla_loss(network, schedule, x0, yn, noise)
+    terms = losses.vanilla_loss(network, schedule, x0, yn, noise, states=states,
+                                state_weight=0.7)
+    assert plain.state is None and terms.state is not None
+
+    def positions(xn):
+        lower, upper = (torch.as_tensor(v, dtype=torch.float32) for v in (norm.x_low, norm.x_high))
+        raw = lower + (xn + 1) / 2 * (upper - lower)
+        u = raw[:, 1:].reshape(len(raw), problem.horizon, 2)
+        steps = torch.cumsum(u * (raw[:, :1, None] / problem.horizon), dim=1)
+        return torch.cat([torch.zeros(len(raw), 1, 2), steps], dim=1) + 5.0
+
+    abar = _abar()[noise.t, None]
+    x_k = abar.sqrt() * x0 + (1 - abar).sqrt() * noise.eps
+    out = network(x_k, noise.t, yn * noise.keep[:, None])
+    x0_hat = (out if kind == "sample" else abar.sqrt() * x_k - (1 - abar).sqrt() * out)
+    gap = (positions(x0_hat.clamp(-1, 1)) - positions(x0)) / sigma
+    by_hand = plain.total + 0.7 * gap.pow(2).mean()
+    assert terms.state.item() == pytest.approx(gap.pow(2).mean().item(), rel=1e-3)
+    assert terms.total.item() == pytest.approx(by_hand.item(), rel=1e-3)
+    terms.total.backward()  # the term reaches the network's weights
+    assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in network.parameters())

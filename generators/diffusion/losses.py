@@ -22,6 +22,17 @@ and mu_i = max(mu_GT(x_0, y, k), floor). The factor |E| / |C| makes the term an 
 estimate of the authors' batch mean of 1[k <= K_max] V / mu_GT. L_diff is the mean over
 entries, as in the authors' code (the paper writes the squared norm); target_i is eps_i, x_0,i
 or v_i.
+
+Beyond the paper, either loss may add a state term (``state_loss_weight`` w > 0):
+
+    L += w * mean_{i, j, c} ((s_jc(x^_0,i) - s_jc(x_0,i)) / sigma_c)^2
+
+over every row i, node j = 0..N and state component c, where s is the problem's rollout of
+the unnormalised x, x^_0 the predicted x_0 (clamped to [-1, 1]) and sigma_c the spread of
+component c over the training rollouts. The controls of x are integrated into the states, so
+an error that L_diff weighs as small per entry can move the path by a radius; this term
+weighs the prediction error where the constraints read it. For a rollout linear in x it is
+a quadratic norm of x^_0 - x_0, minimised by the same posterior mean as L_diff.
 """
 
 from __future__ import annotations
@@ -38,6 +49,9 @@ from generators.diffusion.schedule import NoiseSchedule
 ViolationFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
 # mu_GT(rows, t) -> (len(rows),), floored.
 MuGTFn = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+# states(x in [-1, 1] (B, n)) -> (B, ...) the rollout's states, each component divided by its
+# spread (the rows are those of the batch, so the function knows their y).
+StateFn = Callable[[torch.Tensor], torch.Tensor]
 
 
 @dataclass
@@ -60,6 +74,7 @@ class LossTerms:
     diffusion: torch.Tensor  # L_diff
     violation: torch.Tensor  # mean V(x~_{k-1}) over the scored rows (L_vio)
     ratio: torch.Tensor  # the weighted mean of V / mu_GT that lambda multiplies
+    state: torch.Tensor | None = None  # the state term before its weight, when it is on
     per_row: torch.Tensor | None = None  # (B,) L_diff of each row, detached
     x0_error: torch.Tensor | None = None  # (B,) mean squared error of the predicted x_0
     t: torch.Tensor | None = None  # (B,) the rows' timesteps
@@ -116,21 +131,46 @@ def _diagnostics(schedule: NoiseSchedule, x0: torch.Tensor, x_t: torch.Tensor,
                 "x0_error": (x0_pred - x0).pow(2).mean(dim=1), "t": t}
 
 
+def state_loss(schedule: NoiseSchedule, x0: torch.Tensor, x_t: torch.Tensor,
+               prediction: torch.Tensor, t: torch.Tensor, states: StateFn) -> torch.Tensor:
+    """The state term before its weight: the mean squared difference of the scaled rollouts of
+    the predicted x_0 (clamped to [-1, 1]) and of x_0 (module docstring)."""
+    predicted = schedule.predicted_x0(x_t, t, prediction).clamp(-1.0, 1.0)
+    with torch.no_grad():
+        reference = states(x0)
+    return (states(predicted) - reference).pow(2).mean()
+
+
+def _with_state(terms: LossTerms, schedule: NoiseSchedule, x0: torch.Tensor,
+                x_t: torch.Tensor, prediction: torch.Tensor, t: torch.Tensor,
+                states: StateFn | None, weight: float) -> LossTerms:
+    if states is None or weight <= 0.0:
+        return terms
+    value = state_loss(schedule, x0, x_t, prediction, t, states)
+    terms.total = terms.total + weight * value
+    terms.state = value.detach()
+    return terms
+
+
 def vanilla_loss(network: nn.Module, schedule: NoiseSchedule, x0: torch.Tensor,
-                 y: torch.Tensor, noise: Noise) -> LossTerms:
-    """L_diff alone (the unconstrained baseline)."""
+                 y: torch.Tensor, noise: Noise, states: StateFn | None = None,
+                 state_weight: float = 0.0) -> LossTerms:
+    """L_diff alone (the unconstrained baseline), plus the state term when it is on."""
     x_t, prediction = noisy_prediction(network, schedule, x0, y, noise)
     target = schedule.target(x0, noise.eps, noise.t)
     loss = diffusion_loss(prediction, target)
     zero = loss.new_zeros(())
-    return LossTerms(total=loss, diffusion=loss.detach(), violation=zero, ratio=zero,
-                     **_diagnostics(schedule, x0, x_t, prediction, target, noise.t))
+    terms = LossTerms(total=loss, diffusion=loss.detach(), violation=zero, ratio=zero,
+                      **_diagnostics(schedule, x0, x_t, prediction, target, noise.t))
+    return _with_state(terms, schedule, x0, x_t, prediction, noise.t, states, state_weight)
 
 
 def hybrid_loss(network: nn.Module, schedule: NoiseSchedule, x0: torch.Tensor,
                 y: torch.Tensor, noise: Noise, violation: ViolationFn, mu_gt: MuGTFn,
-                lambda_vio: float) -> LossTerms:
-    """Eq. (9): L_diff + lambda * L_vio / mu_GT, as spelled out in the module docstring."""
+                lambda_vio: float, states: StateFn | None = None,
+                state_weight: float = 0.0) -> LossTerms:
+    """Eq. (9): L_diff + lambda * L_vio / mu_GT, as spelled out in the module docstring (plus
+    the state term when it is on)."""
     x_t, prediction = noisy_prediction(network, schedule, x0, y, noise)
     target = schedule.target(x0, noise.eps, noise.t)
     l_diff = diffusion_loss(prediction, target)
@@ -140,11 +180,13 @@ def hybrid_loss(network: nn.Module, schedule: NoiseSchedule, x0: torch.Tensor,
         raise ValueError("hybrid_loss needs noise drawn with k_max (draw_noise)")
     if len(rows) == 0:
         zero = l_diff.new_zeros(())
-        return LossTerms(total=l_diff, diffusion=l_diff.detach(), violation=zero, ratio=zero,
-                         **extra)
-    t = noise.t[rows]
-    x_prev = one_step_sample(schedule, x_t[rows], t, prediction[rows], noise.z[rows])
-    values = violation(x_prev, rows)
-    ratio = noise.scored_weight * (values / mu_gt(rows, t)).mean()
-    return LossTerms(total=l_diff + lambda_vio * ratio, diffusion=l_diff.detach(),
-                     violation=values.mean().detach(), ratio=ratio.detach(), **extra)
+        terms = LossTerms(total=l_diff, diffusion=l_diff.detach(), violation=zero, ratio=zero,
+                          **extra)
+    else:
+        t = noise.t[rows]
+        x_prev = one_step_sample(schedule, x_t[rows], t, prediction[rows], noise.z[rows])
+        values = violation(x_prev, rows)
+        ratio = noise.scored_weight * (values / mu_gt(rows, t)).mean()
+        terms = LossTerms(total=l_diff + lambda_vio * ratio, diffusion=l_diff.detach(),
+                          violation=values.mean().detach(), ratio=ratio.detach(), **extra)
+    return _with_state(terms, schedule, x0, x_t, prediction, noise.t, states, state_weight)

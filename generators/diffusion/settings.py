@@ -150,6 +150,13 @@ class TrainSettings(_Frozen):
         "y -> g(y), and the normalisation spans the rows' images. A problem without "
         "symmetries trains as without. A run recorded before the setting existed trained "
         "without (README 'Recipe').")
+    state_loss_weight: float = Field(
+        0.0, ge=0.0, le=1e6,
+        description="Beyond the paper: add this weight times the mean squared difference of "
+        "the states that the predicted x_0 and x_0 roll out to (each state component divided "
+        "by its spread over the training rollouts), so that control errors which add up along "
+        "the path are weighed where the constraints read them; 0 is off (the paper). README "
+        "'Recipe'.")
     val_fraction: float = Field(0.1, gt=0.0, lt=1.0, description="Rows held out for "
                                 "validation (the loss by noise level; select_best_by).")
     seed: int = Field(0, ge=0, description="Seeds the split, the network's initial weights, the "

@@ -138,6 +138,7 @@ class Trainer:
         self.device = resolve_device(settings.device)
         self.fingerprint = dataset.fingerprint
         self.augmenter: Augmenter | None = None
+        self.state_scale: torch.Tensor | None = None
 
     # ---- set-up ------------------------------------------------------------------------
     def _prepare(self, resume: bool) -> checkpoint.CheckpointMeta | None:
@@ -183,6 +184,28 @@ class Trainer:
         self.x0 = as_tensor(normaliser.normalise_x(np.asarray(self.dataset.x, np.float64)))
         self.y = as_tensor(normaliser.normalise_y(np.asarray(self.dataset.y, np.float64)))
         self.y_raw = as_tensor(self.dataset.y)
+
+    def states(self, x: torch.Tensor, y_raw: torch.Tensor) -> torch.Tensor:
+        """The rollout of unnormalise(x) for x in [-1, 1], each state component divided by its
+        spread over the training rollouts (the state term of the loss)."""
+        x_raw = self.normaliser.unnormalise_x(x.float())
+        return self.problem.rollout(x_raw, y_raw.float()) / self.state_scale
+
+    def _state_scale(self) -> torch.Tensor | None:
+        """Each state component's standard deviation over the nodes of the training rows'
+        rollouts (floored), or None when the state term is off."""
+        if self.settings.state_loss_weight <= 0.0:
+            return None
+        states = np.asarray(self.problem.rollout(np.asarray(self.dataset.x, np.float64),
+                                                 np.asarray(self.dataset.y, np.float64)))
+        if states.ndim != 3 or not np.all(np.isfinite(states)):
+            raise BenchError(f"state_loss_weight needs finite rollouts of shape (B, N+1, nx); "
+                             f"{self.problem.name}'s rollout of the dataset gave "
+                             f"{states.shape}" + ("" if np.all(np.isfinite(states))
+                                                   else " with non-finite states"))
+        spread = states.reshape(-1, states.shape[-1]).std(axis=0)
+        spread = np.maximum(spread, 1e-6 * max(float(spread.max()), 1.0))
+        return torch.tensor(spread, dtype=torch.float32, device=self.device)
 
     def violation(self, x: torch.Tensor, y_raw: torch.Tensor) -> torch.Tensor:
         """V(unnormalise(x), y) in float32 for x in [-1, 1]."""
@@ -308,10 +331,14 @@ class Trainer:
         if augment and self.augmenter is not None:
             x0, y, y_raw = self.augmenter(self.augmenter.draw(len(rows), generator),
                                           x0, y, y_raw)
+        state: dict[str, Any] = {}
+        if self.state_scale is not None:
+            state = {"states": lambda x: self.states(x, y_raw),
+                     "state_weight": s.state_loss_weight}
         if not self.hybrid:
             noise = losses.draw_noise(len(rows), self.problem.n, self.schedule.num_steps,
                                       s.p_uncond, generator, self.device)
-            return losses.vanilla_loss(network, self.schedule, x0, y, noise)
+            return losses.vanilla_loss(network, self.schedule, x0, y, noise, **state)
         c: ConstrainedTrainSettings = s  # type: ignore[assignment]
         noise = losses.draw_noise(len(rows), self.problem.n, self.schedule.num_steps,
                                   c.p_uncond, generator, self.device, k_max=c.k_max,
@@ -320,7 +347,8 @@ class Trainer:
         return losses.hybrid_loss(
             network, self.schedule, x0, y, noise,
             violation=lambda x, scored: self.violation(x, y_raw[scored]),
-            mu_gt=lambda scored, t: self.mu_gt(rows[scored], t), lambda_vio=c.lambda_vio)
+            mu_gt=lambda scored, t: self.mu_gt(rows[scored], t), lambda_vio=c.lambda_vio,
+            **state)
 
     def train_step(self, rows: torch.Tensor, generator: torch.Generator, step: int,
                    lr: float | None = None) -> losses.LossTerms:
@@ -417,6 +445,7 @@ class Trainer:
         else:
             self.normaliser = MinMaxNormaliser.fit(self.dataset.x, self.dataset.y)
         self._tensors(self.normaliser)
+        self.state_scale = self._state_scale()
         self.augmenter = (Augmenter(elements, self.normaliser, self.device)
                           if len(elements) > 1 else None)
         train_rows, val_rows = split(len(self.dataset.x), s.val_fraction, s.seed)
