@@ -282,3 +282,35 @@ def test_state_term_equals_a_hand_computation(problem, batch, kind):
     assert terms.total.item() == pytest.approx(by_hand.item(), rel=1e-3)
     terms.total.backward()  # the term reaches the network's weights
     assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in network.parameters())
+
+
+@pytest.mark.parametrize("kind", TYPES)
+def test_violation_on_the_predicted_x0_equals_a_hand_computation(problem, batch, kind):
+    """violation_on=predicted_x0: L_diff + lambda |E|/|C| mean_{E} V(x^_0), no mu_GT."""
+    x, y, norm = batch
+    torch.manual_seed(0)
+    network = build_network(TINY, problem.n, problem.k)
+    x0 = torch.as_tensor(norm.normalise_x(x), dtype=torch.float32)
+    yn = torch.as_tensor(norm.normalise_y(y), dtype=torch.float32)
+    y_raw = torch.as_tensor(y, dtype=torch.float32)
+    schedule = NoiseSchedule(ScheduleSettings(prediction_type=kind))
+    noise = losses.draw_noise(len(x), problem.n, 500, 0.25, torch.Generator().manual_seed(2),
+                              torch.device("cpu"), k_max=300)
+
+    def violation(xs, rows):
+        return problem.violation(norm.unnormalise_x(xs), y_raw[rows])
+
+    terms = losses.hybrid_loss(network, schedule, x0, yn, noise, violation,
+                               lambda rows, t: torch.full((len(rows),), 1e9), 0.3,
+                               on="predicted_x0")
+    a = _abar()[noise.t, None]
+    x_k = a.sqrt() * x0 + (1 - a).sqrt() * noise.eps
+    out = network(x_k, noise.t, yn * noise.keep[:, None])
+    x0_hat = {"epsilon": (x_k - (1 - a).sqrt() * out) / a.sqrt(), "sample": out,
+              "v_prediction": a.sqrt() * x_k - (1 - a).sqrt() * out}[kind].clamp(-1, 1)
+    lower, upper = (torch.as_tensor(v, dtype=torch.float32) for v in (norm.x_low, norm.x_high))
+    values = problem.violation(lower + (x0_hat + 1) / 2 * (upper - lower), y_raw)
+    in_range = (noise.keep & (noise.t + 1 <= 300)).float()
+    assert in_range.sum() > 0 and (values * in_range).sum() > 0
+    by_hand = terms.diffusion + 0.3 * (in_range * values).sum() / noise.keep.sum()
+    assert terms.total.item() == pytest.approx(by_hand.item(), rel=1e-3)

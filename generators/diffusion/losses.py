@@ -168,9 +168,11 @@ def vanilla_loss(network: nn.Module, schedule: NoiseSchedule, x0: torch.Tensor,
 def hybrid_loss(network: nn.Module, schedule: NoiseSchedule, x0: torch.Tensor,
                 y: torch.Tensor, noise: Noise, violation: ViolationFn, mu_gt: MuGTFn,
                 lambda_vio: float, states: StateFn | None = None,
-                state_weight: float = 0.0) -> LossTerms:
+                state_weight: float = 0.0, on: str = "one_step") -> LossTerms:
     """Eq. (9): L_diff + lambda * L_vio / mu_GT, as spelled out in the module docstring (plus
-    the state term when it is on)."""
+    the state term when it is on). ``on="predicted_x0"`` (beyond the paper) scores V at the
+    predicted x_0 (clamped to [-1, 1]) instead of x~_{k-1}, unnormalised: mu_GT describes
+    the noised ground truth at k - 1, and the reference of x^_0 is V(x_0), about 0."""
     x_t, prediction = noisy_prediction(network, schedule, x0, y, noise)
     target = schedule.target(x0, noise.eps, noise.t)
     l_diff = diffusion_loss(prediction, target)
@@ -184,9 +186,14 @@ def hybrid_loss(network: nn.Module, schedule: NoiseSchedule, x0: torch.Tensor,
                           **extra)
     else:
         t = noise.t[rows]
-        x_prev = one_step_sample(schedule, x_t[rows], t, prediction[rows], noise.z[rows])
-        values = violation(x_prev, rows)
-        ratio = noise.scored_weight * (values / mu_gt(rows, t)).mean()
+        if on == "predicted_x0":
+            scored = schedule.predicted_x0(x_t[rows], t, prediction[rows]).clamp(-1.0, 1.0)
+            values = violation(scored, rows)
+            ratio = noise.scored_weight * values.mean()
+        else:
+            x_prev = one_step_sample(schedule, x_t[rows], t, prediction[rows], noise.z[rows])
+            values = violation(x_prev, rows)
+            ratio = noise.scored_weight * (values / mu_gt(rows, t)).mean()
         terms = LossTerms(total=l_diff + lambda_vio * ratio, diffusion=l_diff.detach(),
                           violation=values.mean().detach(), ratio=ratio.detach(), **extra)
     return _with_state(terms, schedule, x0, x_t, prediction, noise.t, states, state_weight)

@@ -216,6 +216,11 @@ class ConstrainedTrainSettings(TrainSettings):
     lambda_vio: float = Field(0.1, ge=0.0, description="lambda of eq. (9) (authors: 0.1 with "
                               "K_max = 500, or 1 with K_max = 100).")
     k_max: int = Field(500, ge=1, le=100_000, description="L_vio counts only steps k <= K_max.")
+    violation_on: Literal["one_step", "predicted_x0"] = Field(
+        "one_step", description="Where L_vio scores V: the one-step sample x~_{k-1} divided by "
+        "mu_GT (the paper), or, beyond the paper, the predicted x_0 itself, unnormalised (its "
+        "reference V(x_0) is about 0), so that the prediction at high noise, where a path's "
+        "way round the obstacles is decided, is pushed out of them too. README 'Recipe'.")
     mu_gt_draws: int = Field(
         32, ge=1, le=10_000,
         description="N, draws of q(x_{k-1} | x_0) per mu_GT estimate (eq. 8). The "

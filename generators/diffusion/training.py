@@ -348,7 +348,7 @@ class Trainer:
             network, self.schedule, x0, y, noise,
             violation=lambda x, scored: self.violation(x, y_raw[scored]),
             mu_gt=lambda scored, t: self.mu_gt(rows[scored], t), lambda_vio=c.lambda_vio,
-            **state)
+            on=c.violation_on, **state)
 
     def train_step(self, rows: torch.Tensor, generator: torch.Generator, step: int,
                    lr: float | None = None) -> losses.LossTerms:
