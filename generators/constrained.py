@@ -1,7 +1,9 @@
 """``constrained``: the constraint-aware diffusion model (Sec. 3.3).
 
 The same network, schedule and sampler as ``ddpm``; only training differs, with the hybrid loss
-L = L_diff + lambda * L_vio / mu_GT of eq. (9) (see :mod:`generators.diffusion.losses`). Its
+L = L_diff + lambda * L_vio of eq. (9) (see :mod:`generators.diffusion.losses`): by default V
+is scored at the predicted x_0 (beyond the paper; README "Recipe"), with ``--preset paper`` or
+``violation_on=one_step`` at the paper's one-step sample x~_{k-1} divided by mu_GT. Its
 reports say whether a run shows the paper's effect against ``ddpm``, and add the mu_GT figure
 (Fig. 2) to every run's plots.
 """
@@ -21,11 +23,15 @@ class ConstrainedGenerator(DDPMGenerator):
     """Conditional DDPM trained with the violation-aware hybrid loss."""
 
     name = "constrained"
-    description = "Constraint-aware diffusion: L_diff + lambda L_vio / mu_GT (Li et al. Sec. 3.3)"
+    description = ("Constraint-aware diffusion: L_diff + lambda L_vio (Li et al. Sec. 3.3; V at "
+                   "the predicted x_0 by default, the paper's x~_{k-1} / mu_GT with "
+                   "violation_on=one_step)")
     TrainSettings: ClassVar[type[ConstrainedTrainSettings]] = ConstrainedTrainSettings
-    # the authors' runs: their training, 100 draws per mu_GT estimate, V on every row
+    # the authors' runs: their training, V at the one-step sample over mu_GT with 100 draws
+    # per estimate, on every row
     train_presets: ClassVar[dict[str, dict[str, Any]]] = {"paper": {
-        **DDPMGenerator.train_presets["paper"], "mu_gt_draws": 100, "violation_rows": None}}
+        **DDPMGenerator.train_presets["paper"], "violation_on": "one_step", "mu_gt_draws": 100,
+        "violation_rows": None}}
 
     @classmethod
     def report_sections(cls, table1: list[dict[str, Any]]) -> list[str]:

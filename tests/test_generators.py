@@ -280,6 +280,35 @@ def test_the_state_term_trains_and_is_recorded(problem, dataset, tmp_path, name)
     assert any(not np.array_equal(off[k], on[k]) for k in off if k.startswith("model."))
 
 
+def test_a_constrained_run_from_before_violation_on_resumes_only_as_the_paper_loss(
+        problem, dataset, tmp_path):
+    """violation_on came in with the paper's one-step sample and its default later became the
+    predicted x_0: a run recorded without the key scored the one-step sample, so resuming it
+    under today's default is refused and resuming with violation_on=one_step continues it."""
+    from generators.diffusion import checkpoint
+
+    settings = {**RUN, "network": TINY_NET, "epochs": 1, "checkpoint_every": 1,
+                "held_out_problems": 0, "mu_gt_draws": 4, "mu_gt_grid": 3, "k_max": 100,
+                "violation_on": "one_step"}
+    cls = plugin_class("generator", "constrained")
+    assert cls.train_settings({}).violation_on == "predicted_x0"
+    assert cls.train_settings(cls.train_presets["paper"]).violation_on == "one_step"
+    out = tmp_path / "run"
+    cls(FAST).train(problem, dataset, cls.train_settings(settings), out)
+    meta = checkpoint.read_meta(out / "last.safetensors")
+    training = {k: v for k, v in meta.training.items() if k != "violation_on"}
+    old = meta.model_copy(update={"training": training})
+    old = old.model_copy(update={"meta_sha256": old.content_digest()})
+    (out / "last.json").write_text(old.model_dump_json(indent=2))
+    today = {k: v for k, v in settings.items() if k != "violation_on"}
+    with pytest.raises(BenchError, match=r"training settings differ \(violation_on\)"):
+        cls(FAST).train(problem, dataset, cls.train_settings({**today, "epochs": 2}), out,
+                        resume=True)
+    cls(FAST).train(problem, dataset, cls.train_settings({**settings, "epochs": 2}), out,
+                    resume=True)
+    assert checkpoint.read_meta(out / "last.safetensors").epochs_done == 2
+
+
 def test_resumed_run_equals_an_uninterrupted_one(problem, dataset, tmp_path):
     from safetensors.numpy import load_file
 

@@ -19,7 +19,9 @@ with S = E (or a uniform random subset of E of ``violation_rows`` rows), V_i = V
 scored at the one-step reverse sample from the conditional prediction (only rows with b = 0
 have one; the others would need a second forward pass), clamped to [-1, 1] and unnormalised,
 and mu_i = max(mu_GT(x_0, y, k), floor). The factor |E| / |C| makes the term an unbiased
-estimate of the authors' batch mean of 1[k <= K_max] V / mu_GT. L_diff is the mean over
+estimate of the authors' batch mean of 1[k <= K_max] V / mu_GT. With ``on="predicted_x0"``
+(``violation_on``, the training default, beyond the paper) V_i = V(x^_0,i) at the predicted x_0
+clamped to [-1, 1], and mu_i = 1. L_diff is the mean over
 entries, as in the authors' code (the paper writes the squared norm); target_i is eps_i, x_0,i
 or v_i.
 

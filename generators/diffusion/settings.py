@@ -211,16 +211,25 @@ class TrainSettings(_Frozen):
 
 
 class ConstrainedTrainSettings(TrainSettings):
-    """A run of the constraint-aware model: L = L_diff + lambda * L_vio / mu_GT (eq. 9)."""
+    """A run of the constraint-aware model: L = L_diff + lambda * L_vio (eq. 9), V at the
+    predicted x_0 (default) or at x~_{k-1} over mu_GT (the paper; ``violation_on``)."""
 
     lambda_vio: float = Field(0.1, ge=0.0, description="lambda of eq. (9) (authors: 0.1 with "
                               "K_max = 500, or 1 with K_max = 100).")
     k_max: int = Field(500, ge=1, le=100_000, description="L_vio counts only steps k <= K_max.")
     violation_on: Literal["one_step", "predicted_x0"] = Field(
-        "one_step", description="Where L_vio scores V: the one-step sample x~_{k-1} divided by "
-        "mu_GT (the paper), or, beyond the paper, the predicted x_0 itself, unnormalised (its "
-        "reference V(x_0) is about 0), so that the prediction at high noise, where a path's "
-        "way round the obstacles is decided, is pushed out of them too. README 'Recipe'.")
+        "predicted_x0", description="Where L_vio scores V: beyond the paper (the default), at "
+        "the predicted x_0 itself, unnormalised (its reference V(x_0) is about 0), so that the "
+        "prediction at high noise, where a path's way round the obstacles is decided, is "
+        "pushed out of them too; or at the one-step sample x~_{k-1} divided by mu_GT (the "
+        "paper, `--preset paper`). A run recorded before the setting existed scored the "
+        "one-step sample. README 'Recipe'.")
+
+    @staticmethod
+    def as_recorded(training: dict[str, Any]) -> dict[str, Any]:
+        """As :meth:`TrainSettings.as_recorded`; a run from before ``violation_on`` scored
+        the one-step sample (the paper's L_vio)."""
+        return {**ABSENT_MEANS, "violation_on": "one_step", **training}
     mu_gt_draws: int = Field(
         32, ge=1, le=10_000,
         description="N, draws of q(x_{k-1} | x_0) per mu_GT estimate (eq. 8). The "
