@@ -4,7 +4,8 @@
 # across (runs/PROBLEM-GENERATOR-seedS). Everything uses the defaults: `bench data`'s default
 # dataset for each problem (1,000 problems x 4 uniform starts, IPOPT; tabletop's solved with
 # every inequality backed off by 0.02, its preset's margin; two-car solutions slower than 12
-# dropped as the authors did) and `bench train`'s default recipe (x_0 prediction,
+# dropped as the authors did) and `bench train`'s default recipe (x_0 prediction; for constrained,
+# V scored at the predicted x_0,
 # training on the problem's symmetries, 12,000 steps at batch 256, lr 1e-3 with warm-up and
 # cosine decay; README "Recipe"), the same for both problems.
 # Resumable: finished datasets and runs are kept, interrupted ones continue.
