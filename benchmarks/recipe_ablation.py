@@ -173,7 +173,8 @@ def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
             differ = sorted(k for k in wanted if k not in ("device", "checkpoint_every")
                             and made.get(k) != wanted[k])
             if differ:
-                raise SystemExit(f"{path} was not trained with the base recipe: {differ}")
+                raise SystemExit(f"{path} was not trained with the recipe of "
+                                 f"{job['variant']!r}: {differ}")
             generator.use_checkpoint(path, problem)
             train_s = math.nan
         elif job.get("keep") and kept.is_file() and (Path(out) / "done").is_file():
@@ -252,6 +253,10 @@ def main() -> int:
     parser.add_argument("--base-runs", metavar="PATTERN", help="checkpoints of the base recipe "
                         "to score instead of training it, e.g. "
                         "runs/tabletop-ddpm-seed{seed}/best.safetensors")
+    parser.add_argument("--runs", action="append", default=[], metavar="VARIANT=PATTERN",
+                        help="as --base-runs, for another variant (checked against its recipe), "
+                             "e.g. 'one step=generators/checkpoints/twocar-constrained"
+                             ".safetensors' with --seeds 0")
     parser.add_argument("--dataset", action="append", default=[], metavar="PxS=PATH",
                         help="another dataset a variant's 'data' may name, e.g. 4000x2=PATH (its "
                         "first 4,000 problems x 2 starts) or backoff=PATH (all of it)")
@@ -264,6 +269,9 @@ def main() -> int:
                         help="score every variant's models with these sampling settings too, "
                              "e.g. 'DDPM-500={\"sampler\": \"ddpm\", \"steps\": null}'")
     args = parser.parse_args()
+    runs = dict(item.split("=", 1) for item in args.runs)
+    if args.base_runs:
+        runs.setdefault("base", args.base_runs)
     extra_samplings = {}
     for item in args.sample:
         name, _, change = item.partition("=")
@@ -290,7 +298,7 @@ def main() -> int:
         jobs += [{"problem": args.problem, "variant": variant, "seed": seed, "recipe": recipe,
                   "datasets": datasets, "samplings": samplings, "problems": args.problems,
                   "per_problem": args.per_problem,
-                  "reuse": args.base_runs if variant == "base" else None,
+                  "reuse": runs.get(variant),
                   "keep": args.keep}
                  for seed in args.seeds]
     started = time.perf_counter()
