@@ -232,6 +232,18 @@ def test_a_run_from_before_a_new_training_setting_resumes(problem, dataset, tmp_
             {**settings, "epochs": 3, "held_out_sampler": "ddim"}), out, resume=True)
 
 
+def _as_if_from_before(out, key):
+    """Rewrite run ``out``'s last checkpoint as a version without the training setting ``key``
+    wrote it: the key absent, the metadata's checksum over what remains."""
+    from generators.diffusion import checkpoint
+
+    meta = checkpoint.read_meta(out / "last.safetensors")
+    training = {k: v for k, v in meta.training.items() if k != key}
+    old = meta.model_copy(update={"training": training})
+    old = old.model_copy(update={"meta_sha256": old.content_digest()})
+    (out / "last.json").write_text(old.model_dump_json(indent=2))
+
+
 def test_a_run_from_before_augment_resumes_only_as_unaugmented(problem, dataset, tmp_path):
     """`augment` came in off and later became the default: a run recorded without the key
     trained without it, so resuming it under today's default is refused (it would continue
@@ -243,11 +255,7 @@ def test_a_run_from_before_augment_resumes_only_as_unaugmented(problem, dataset,
     cls = plugin_class("generator", "ddpm")
     out = tmp_path / "run"
     cls(FAST).train(problem, dataset, cls.train_settings(settings), out)
-    meta = checkpoint.read_meta(out / "last.safetensors")
-    training = {k: v for k, v in meta.training.items() if k != "augment"}
-    old = meta.model_copy(update={"training": training})
-    old = old.model_copy(update={"meta_sha256": old.content_digest()})
-    (out / "last.json").write_text(old.model_dump_json(indent=2))
+    _as_if_from_before(out, "augment")
     today = {k: v for k, v in settings.items() if k != "augment"}
     assert cls.train_settings(today).augment is True
     with pytest.raises(BenchError, match=r"training settings differ \(augment\)"):
@@ -295,11 +303,7 @@ def test_a_constrained_run_from_before_violation_on_resumes_only_as_the_paper_lo
     assert cls.train_settings(cls.train_presets["paper"]).violation_on == "one_step"
     out = tmp_path / "run"
     cls(FAST).train(problem, dataset, cls.train_settings(settings), out)
-    meta = checkpoint.read_meta(out / "last.safetensors")
-    training = {k: v for k, v in meta.training.items() if k != "violation_on"}
-    old = meta.model_copy(update={"training": training})
-    old = old.model_copy(update={"meta_sha256": old.content_digest()})
-    (out / "last.json").write_text(old.model_dump_json(indent=2))
+    _as_if_from_before(out, "violation_on")
     today = {k: v for k, v in settings.items() if k != "violation_on"}
     with pytest.raises(BenchError, match=r"training settings differ \(violation_on\)"):
         cls(FAST).train(problem, dataset, cls.train_settings({**today, "epochs": 2}), out,

@@ -83,15 +83,22 @@ def test_posterior_sample_is_the_ddpm_scheduler_step_for_each_type(kind):
                                        rtol=1e-3, atol=1e-3)
 
 
-@pytest.mark.parametrize("kind", TYPES)
-def test_hybrid_loss_for_each_prediction_type_equals_a_hand_computation(problem, batch, kind):
+def _loss_inputs(problem, batch, kind):
+    """A tiny network (torch seed 0), the batch as the loss sees it (normalised x_0 and y, raw
+    y) and the schedule of ``kind``: what each hand computation below starts from."""
     x, y, norm = batch
     torch.manual_seed(0)
     network = build_network(TINY, problem.n, problem.k)
     x0 = torch.as_tensor(norm.normalise_x(x), dtype=torch.float32)
     yn = torch.as_tensor(norm.normalise_y(y), dtype=torch.float32)
     y_raw = torch.as_tensor(y, dtype=torch.float32)
-    schedule = NoiseSchedule(ScheduleSettings(prediction_type=kind))
+    return network, x0, yn, y_raw, NoiseSchedule(ScheduleSettings(prediction_type=kind))
+
+
+@pytest.mark.parametrize("kind", TYPES)
+def test_hybrid_loss_for_each_prediction_type_equals_a_hand_computation(problem, batch, kind):
+    x, y, norm = batch
+    network, x0, yn, y_raw, schedule = _loss_inputs(problem, batch, kind)
     noise = losses.draw_noise(len(x), problem.n, 500, 0.25, torch.Generator().manual_seed(1),
                               torch.device("cpu"), k_max=300)
     noise.t[:3] = torch.tensor([0, 299, 300])
@@ -247,12 +254,7 @@ def test_state_term_equals_a_hand_computation(problem, batch, kind):
     """L_diff + w * mean(((p(x^_0) - p(x_0)) / sigma)^2): tabletop's states are the positions
     p_j = (5, 5) + dt * sum_{i <= j} u^i (a single integrator, exact under RK4), by hand."""
     x, y, norm = batch
-    torch.manual_seed(0)
-    network = build_network(TINY, problem.n, problem.k)
-    x0 = torch.as_tensor(norm.normalise_x(x), dtype=torch.float32)
-    yn = torch.as_tensor(norm.normalise_y(y), dtype=torch.float32)
-    y_raw = torch.as_tensor(y, dtype=torch.float32)
-    schedule = NoiseSchedule(ScheduleSettings(prediction_type=kind))
+    network, x0, yn, y_raw, schedule = _loss_inputs(problem, batch, kind)
     noise = losses.draw_noise(len(x), problem.n, 500, 0.25, torch.Generator().manual_seed(1),
                               torch.device("cpu"))
     sigma = torch.tensor([2.0, 0.5])
@@ -288,12 +290,7 @@ def test_state_term_equals_a_hand_computation(problem, batch, kind):
 def test_violation_on_the_predicted_x0_equals_a_hand_computation(problem, batch, kind):
     """violation_on=predicted_x0: L_diff + lambda |E|/|C| mean_{E} V(x^_0), no mu_GT."""
     x, y, norm = batch
-    torch.manual_seed(0)
-    network = build_network(TINY, problem.n, problem.k)
-    x0 = torch.as_tensor(norm.normalise_x(x), dtype=torch.float32)
-    yn = torch.as_tensor(norm.normalise_y(y), dtype=torch.float32)
-    y_raw = torch.as_tensor(y, dtype=torch.float32)
-    schedule = NoiseSchedule(ScheduleSettings(prediction_type=kind))
+    network, x0, yn, y_raw, schedule = _loss_inputs(problem, batch, kind)
     noise = losses.draw_noise(len(x), problem.n, 500, 0.25, torch.Generator().manual_seed(2),
                               torch.device("cpu"), k_max=300)
 
