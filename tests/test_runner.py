@@ -182,7 +182,7 @@ def test_config_file_with_cli_override(tmp_path):
 GOLDEN_TABLE1 = """\
 ### Table 1: constraint violation V before refinement (feasible when V < 0.001; per mille)
 
-| rank | generator | samples | V mean +- std | V 25% quantile | feasible (per mille) | feasible 95% CI (problems) | feasible across models | non-finite | sampling ms / candidate |
+| rank | generator | samples | V mean +- std | V 25% quantile | feasible (per mille) | feasible 95% CI (problems) | feasible across model seeds (mean +- 95% t) | non-finite | sampling ms / candidate |
 | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |
 | 1 | good | 4 | 0.50 +- 0.50 | 0.00 | 500.0 | [500.0, 500.0] | - | 0 | 2.50 |
 | 2 | bad | 4 | inf +- - | 2.00 | 0.0 | [0.0, 0.0] | - | 1 | - |
