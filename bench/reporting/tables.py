@@ -329,7 +329,8 @@ TABLE1_TITLE = ("Table 1: constraint violation V before refinement "
                 "(feasible when V < {tol:g}; per mille)")
 TABLE1_HEADER = ["rank", "generator", "samples", "V mean +- std", "V 25% quantile",
                  "feasible (per mille)", "feasible 95% CI (problems)",
-                 "feasible across model seeds (mean +- 95% t)", "non-finite", "sampling ms / candidate"]
+                 "feasible across model seeds (mean +- 95% t)", "non-finite",
+                 "sampling ms / candidate"]
 TABLE1B_TITLE = ("Table 1b: V before refinement by constraint family: mean V (share of "
                  "samples where the family holds, V < {tol:g})")
 TABLE2_TITLE = ("Table 2: refinement success and solve time in seconds "
@@ -337,7 +338,8 @@ TABLE2_TITLE = ("Table 2: refinement success and solve time in seconds "
                 "means with shift {shift:g} s, a failure counted at the time limit, "
                 "x the best pair's)")
 TABLE2_HEADER = ["rank", "generator", "refiner", "samples", "success %",
-                 "success 95% CI (problems)", "success across model seeds (mean +- 95% t)", "time mean +- std",
+                 "success 95% CI (problems)", "success across model seeds (mean +- 95% t)",
+                 "time mean +- std",
                  "time 25% quantile", "time median", "median iterations",
                  "median sampling + solve", "shifted geo. mean time: x best (s)",
                  "shifted geo. mean sampling + solve: x best (s)"]
