@@ -267,6 +267,33 @@ def test_leaderboard_states_whether_the_papers_effect_shows():
             [row("constrained", 5.0, 0.1), row("ddpm", 1.0, 0.2)]) == []
 
 
+def test_across_model_seeds_is_the_mean_and_the_95_t_half_width():
+    """The Tables' "across model seeds (mean +- 95% t)" column: the mean of the per-seed
+    figures and the half-width of their 95% t-interval (scipy's), not their standard
+    deviation. The two-car leaderboard's seeds 884 / 928 / 862 per mille read 891.3 +- 83.5."""
+    from scipy import stats
+
+    from bench.reporting.tables import Rows, across_models, feasible_permille
+
+    feasible = {0: 884, 1: 928, 2: 862}
+    v = np.concatenate([np.r_[np.zeros(k), np.ones(1000 - k)] for k in feasible.values()])
+    seed = np.repeat(list(feasible), 1000)
+    n = len(v)
+    rows = Rows(model_seed=seed, instance=np.arange(n) % 100, generator=np.full(n, "g"),
+                refiner=np.full(n, "none"), sample=np.arange(n), v_before=v,
+                success=np.zeros(n, bool), solve_time_s=np.zeros(n), iterations=np.zeros(n),
+                objective=np.zeros(n))
+    mean, half = across_models(rows, feasible_permille(1e-3))
+    values = list(feasible.values())
+    low, high = stats.t.interval(0.95, len(values) - 1, loc=np.mean(values),
+                                 scale=stats.sem(values))
+    assert mean == pytest.approx(np.mean(values))
+    assert half == pytest.approx((high - low) / 2, rel=1e-3)  # _T95 holds t to 3 decimals
+    assert f"{mean:.1f} +- {half:.1f}" == "891.3 +- 83.5"
+    assert half > 2 * np.std(values, ddof=1)  # with 3 seeds it is no standard deviation
+    assert across_models(rows.where(seed == 0), feasible_permille(1e-3)) is None
+
+
 def test_the_papers_effect_across_seeds_is_a_welch_interval():
     """With 3 model seeds a side, the verdict follows the 95% Welch interval of the
     difference (here checked against scipy's own Welch t-test), not the pooled figures."""
