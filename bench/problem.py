@@ -346,18 +346,36 @@ class Problem(abc.ABC):
         return self.violation(x, y) < self.settings.feasibility_tol
 
     def violation_of(self, ineq: Any, eq: Any, margin: float = 0.0,
-                     relaxations: tuple[Any, Any] | None = None) -> Any:
+                     relaxations: tuple[Any, Any] | None = None,
+                     weights: tuple[Any, Any] | None = None) -> Any:
         """V from g (B, l) and h (B, m) already evaluated (torch, no checks): the formula of
         :meth:`violation`, for callers that evaluate g and h themselves (a compiled V, say).
         ``margin`` > 0 aims inside each relaxed bound: every r becomes r - margin.
         ``relaxations``: :meth:`_torch_relaxations` read beforehand (a compiled V must: reading
-        them here, a cached property and numpy, breaks its graph)."""
+        them here, a cached property and numpy, breaks its graph). ``weights``: a weight per
+        row of g and of h (:meth:`family_weights`), multiplying each row's term; None: 1."""
         import torch
 
         relax_ineq, relax_eq = (relaxations if relaxations is not None
                                 else self._torch_relaxations(ineq))
-        return (torch.relu(ineq - relax_ineq + margin).sum(dim=1)
-                + torch.relu(eq.abs() - relax_eq + margin).sum(dim=1))
+        parts = torch.relu(ineq - relax_ineq + margin), torch.relu(eq.abs() - relax_eq + margin)
+        if weights is not None:
+            parts = parts[0] * weights[0], parts[1] * weights[1]
+        return parts[0].sum(dim=1) + parts[1].sum(dim=1)
+
+    def family_weights(self, weights: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
+        """A weight for every row of g (l,) and of h (m,) from a weight per constraint family
+        (:meth:`constraint_families`; a family not named weighs 1), for
+        :meth:`violation_of`. An unknown family name is a ValueError naming the known ones."""
+        families = self.constraint_families()
+        unknown = sorted(set(weights) - set(families))
+        if unknown:
+            raise ValueError(f"{self.name} has no constraint family {', '.join(unknown)} "
+                             f"(its families: {', '.join(families)})")
+        out: dict[str, list[float]] = {"ineq": [], "eq": []}
+        for group in self.constraint_groups():
+            out[group.kind] += [float(weights.get(group.family, 1.0))] * group.count
+        return np.asarray(out["ineq"], float), np.asarray(out["eq"], float)
 
     def relaxations(self) -> tuple[np.ndarray, np.ndarray]:
         """The relaxation r of every row of g (l,) and of h (m,) in V, from the groups."""

@@ -133,6 +133,12 @@ def test_non_finite_or_absurd_training_and_sampling_settings_are_one_line(run_di
                                     "--data", str(dataset), "--out", str(tmp_path / "x"),
                                     "--train-set", setting))
         assert words in line, line
+    for setting, words in (("violation_weights.gaol=2", "no constraint family gaol"),
+                           ("violation_weights.goal=NaN", "violation_weights.goal")):
+        line = one_line_error(bench("train", "--problem", "tabletop", "--generator",
+                                    "constrained", "--data", str(dataset), "--out",
+                                    str(tmp_path / "x"), "--train-set", setting))
+        assert words in line, line
     assert not (tmp_path / "x").exists()
     line = one_line_error(bench("sample", "--problem", "tabletop", "--generator", "ddpm",
                                 "--checkpoint", str(run_dir / "best.safetensors"),

@@ -413,3 +413,56 @@ def test_native_violation_gives_the_same_loss_and_gradients(problem, dataset, tm
     with pytest.raises(ValueError, match="set one"):
         ConstrainedTrainSettings(network=TINY_NET, native_violation=True,
                                  compile_violation=True)
+
+
+def test_violation_weights_weigh_each_family_of_v_by_hand(problem, dataset, tmp_path):
+    """violation_weights scales each constraint family's terms of the V that L_vio scores
+    (and mu_GT's): the trainer's V equals sum_f w_f V_f from the problem's family split."""
+    from generators.diffusion import training
+    from generators.diffusion.settings import ConstrainedTrainSettings
+
+    weights = {"goal": 10.0, "obstacles": 0.5}
+    settings = ConstrainedTrainSettings(network=TINY_NET, batch_size=8, device="cpu",
+                                        mu_gt_draws=2, mu_gt_grid=3,
+                                        violation_weights=weights)
+    trainer = training.Trainer(problem, dataset, settings, tmp_path / "run", "constrained")
+    trainer.setup()
+    x = torch.rand(16, problem.n, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    y = torch.as_tensor(np.asarray(dataset.y[:1]).repeat(16, axis=0), dtype=torch.float32)
+    x_raw = trainer.normaliser.unnormalise_x(x).double().numpy()
+    parts = problem.violation_by_family(x_raw, y.double().numpy())
+    assert all(parts[f].max() > 0 for f in weights)  # both families in play
+    by_hand = sum(weights.get(f, 1.0) * v for f, v in parts.items())
+    np.testing.assert_allclose(trainer.violation(x, y).numpy(), by_hand, rtol=1e-4, atol=1e-5)
+    # the recorded setting, and the V of the held-out check stays the plain one
+    assert trainer._meta("last", 0, 0, None, []).training["violation_weights"] == weights
+    plain = problem.violation(trainer.normaliser.unnormalise_x(x), y).numpy()
+    np.testing.assert_allclose(plain, sum(parts.values()), rtol=1e-4, atol=1e-5)
+
+
+def test_violation_weights_of_one_change_nothing(problem, dataset, tmp_path):
+    ones = {f: 1.0 for f in problem.constraint_families()}
+    plain, weighted = (_hybrid_step(problem, dataset, tmp_path / name, lambda_vio=1.0, **change)
+                       for name, change in (("plain", {}), ("ones", {"violation_weights": ones})))
+    assert plain[1] > 0
+    assert weighted[0] == pytest.approx(plain[0], rel=1e-6)
+    torch.testing.assert_close(weighted[2], plain[2])
+    torch.testing.assert_close(weighted[3], plain[3])
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"violation_weights": {"gaol": 2.0}}, "has no constraint family gaol .its families: "),
+    ({"violation_weights": {"goal": 2.0}, "compile_violation": True}, "plain batched V only"),
+])
+def test_bad_violation_weights_are_one_clear_error_before_any_work(problem, dataset, tmp_path,
+                                                                   change, message):
+    from generators.diffusion import training
+    from generators.diffusion.settings import ConstrainedTrainSettings
+
+    settings = ConstrainedTrainSettings(network=TINY_NET, device="cpu", **change)
+    trainer = training.Trainer(problem, dataset, settings, tmp_path / "run", "constrained")
+    with pytest.raises(BenchError, match=message):
+        trainer.setup()
+    assert not (tmp_path / "run").exists()
+    with pytest.raises(ValueError):
+        ConstrainedTrainSettings(violation_weights={"goal": -1.0})

@@ -13,7 +13,7 @@ that way, and ``guidance_weight=4`` samples that way.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
@@ -224,6 +224,12 @@ class ConstrainedTrainSettings(TrainSettings):
         "pushed out of them too; or at the one-step sample x~_{k-1} divided by mu_GT (the "
         "paper, `--preset paper`). A run recorded before the setting existed scored the "
         "one-step sample. README 'Recipe'.")
+
+    violation_weights: dict[str, Annotated[float, Field(ge=0.0, allow_inf_nan=False)]] = Field(
+        default_factory=dict, description="A weight per constraint family (as `bench "
+        "describe` lists them) on its terms of V in L_vio (and in mu_GT, V's reference there), "
+        "e.g. violation_weights.goal=10; a family not named weighs 1 (the paper: every term "
+        "1). The V that held-out checks and tables report stays unweighted. README 'Recipe'.")
 
     @staticmethod
     def as_recorded(training: dict[str, Any]) -> dict[str, Any]:

@@ -132,6 +132,7 @@ class Trainer:
                  command: str = "") -> None:
         self.problem, self.dataset, self.settings = problem, dataset, settings
         self._compiled_violation: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None
+        self._family_weights: tuple[torch.Tensor, torch.Tensor] | None = None
         self.out, self.generator, self.command = Path(out), generator, command
         self.on_progress = on_progress or (lambda progress: None)
         self.hybrid = isinstance(settings, ConstrainedTrainSettings)
@@ -208,11 +209,32 @@ class Trainer:
         return torch.tensor(spread, dtype=torch.float32, device=self.device)
 
     def violation(self, x: torch.Tensor, y_raw: torch.Tensor) -> torch.Tensor:
-        """V(unnormalise(x), y) in float32 for x in [-1, 1]."""
+        """V(unnormalise(x), y) in float32 for x in [-1, 1], each family's terms weighted by
+        ``violation_weights`` where it names any."""
         x_raw = self.normaliser.unnormalise_x(x.float())
         if self._compiled_violation is not None:
             return self._compiled_violation(x_raw, y_raw.float())
+        if self._family_weights is not None:
+            _, ineq, eq = self.problem.evaluate(x_raw, y_raw.float())
+            return self.problem.violation_of(ineq, eq, weights=self._family_weights)
         return self.problem.violation(x_raw, y_raw.float())
+
+    def _weigh_families(self) -> None:
+        """``violation_weights`` as a weight per row of g and h (None when it names none);
+        an unknown family, or weights with a compiled or native V, is one clear error."""
+        self._family_weights = None
+        weights = getattr(self.settings, "violation_weights", {})
+        if not (self.hybrid and weights):
+            return
+        if self.settings.compile_violation or self.settings.native_violation:
+            raise BenchError("violation_weights works with the plain batched V only; drop "
+                             "compile_violation / native_violation")
+        try:
+            rows = self.problem.family_weights(weights)
+        except ValueError as exc:
+            raise BenchError(f"violation_weights: {exc}") from None
+        self._family_weights = tuple(torch.tensor(w, dtype=torch.float32, device=self.device)
+                                     for w in rows)
 
     def _compile_violation(self) -> None:
         """With ``compile_violation``: V through
@@ -435,6 +457,7 @@ class Trainer:
     def setup(self, resume: bool = False) -> checkpoint.CheckpointMeta | None:
         """Everything before the first step: data on the device, split, network, mu_GT."""
         s = self.settings
+        self._weigh_families()
         meta = self._prepare(resume)
         self.schedule = NoiseSchedule(s.schedule, self.device)
         elements = symmetry_group(self.problem) if s.augment else []
