@@ -118,6 +118,7 @@ def score(problem: Any, model: Any, sampling: dict[str, Any], problems: int,
     out = {"v_mean": float(v.mean()), "v_q25": float(np.quantile(v, 0.25)),
            "v_median": float(np.median(v)), "feasible_permille": 1e3 * float(np.mean(v < tol)),
            "goal_satisfied": float(goal.mean()),
+           "spread": spread(problem, x),
            "sample_ms_per_candidate": 1e3 * sample_s / len(flat_x),
            **{f"V {name}": float(g.mean()) for name, g in groups.items()}}
     if problem.name == "tabletop":
@@ -125,6 +126,16 @@ def score(problem: Any, model: Any, sampling: dict[str, Any], problems: int,
         nearest = CORNERS[np.argmin(((final[:, None] - CORNERS) ** 2).sum(-1), axis=1)]
         out["right_corner"] = float(np.mean(np.all(nearest == flat_y[:, -2:], axis=1)))
     return out
+
+
+def spread(problem: Any, x: np.ndarray) -> float:
+    """How far apart one problem's samples lie: the standard deviation of each entry of x over
+    a problem's samples (x of shape (problems, per_problem, n)), divided by the entry's bound
+    range, averaged over entries and problems. Uniform samples give about 0.27 at 10 per
+    problem (1/sqrt(12) = 0.29 in the limit); a model that draws one path per problem gives 0."""
+    lower, upper = problem.bounds()
+    width = np.where(np.isfinite(upper - lower) & (upper > lower), upper - lower, np.nan)
+    return float(np.nanmean(x.std(axis=1) / width))
 
 
 def slug(name: str) -> str:
@@ -224,7 +235,7 @@ def markdown(rows: list[dict[str, Any]], problem: str) -> str:
     corner = problem == "tabletop"
     header = ["variant", "seeds", "training rows", "V mean", "V 25% quantile",
               "feasible (per mille)", "goal holds %"] + (["right corner %"] if corner else []) \
-        + ["train min", "sample ms / candidate"]
+        + ["spread", "train min", "sample ms / candidate"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for r in rows:
         cells = [r["variant"], str(r["seeds"]), str(r["rows"]), pm(r["v_mean"], 2),
@@ -232,6 +243,7 @@ def markdown(rows: list[dict[str, Any]], problem: str) -> str:
                  pm(r["goal_satisfied"], 1, 100)]
         if corner:
             cells.append(pm(r["right_corner"], 1, 100))
+        cells.append(pm(r["spread"], 3) if "spread" in r else "-")
         train = "-" if math.isnan(r["train_min"]) else f"{r['train_min']:.1f}"
         cells += [train, f"{r['sample_ms_per_candidate'][0]:.2f}"]
         lines.append("| " + " | ".join(cells) + " |")
