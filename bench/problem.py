@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import abc
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
@@ -372,9 +372,14 @@ class Problem(abc.ABC):
         if unknown:
             raise ValueError(f"{self.name} has no constraint family {', '.join(unknown)} "
                              f"(its families: {', '.join(families)})")
+        return self._per_row(lambda group: float(weights.get(group.family, 1.0)))
+
+    def _per_row(self, value: Callable[[ConstraintGroup], float]
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """``value(group)`` repeated on each of a group's rows: (g's (l,), h's (m,))."""
         out: dict[str, list[float]] = {"ineq": [], "eq": []}
         for group in self.constraint_groups():
-            out[group.kind] += [float(weights.get(group.family, 1.0))] * group.count
+            out[group.kind] += [value(group)] * group.count
         return np.asarray(out["ineq"], float), np.asarray(out["eq"], float)
 
     def relaxations(self) -> tuple[np.ndarray, np.ndarray]:
@@ -384,11 +389,7 @@ class Problem(abc.ABC):
     @cached_property
     def _relaxations(self) -> tuple[np.ndarray, np.ndarray]:
         default = self.settings.violation_relax
-        out: dict[str, list[float]] = {"ineq": [], "eq": []}
-        for group in self.constraint_groups():
-            value = default if group.relax is None else group.relax
-            out[group.kind] += [value] * group.count
-        return np.asarray(out["ineq"], float), np.asarray(out["eq"], float)
+        return self._per_row(lambda group: default if group.relax is None else group.relax)
 
     def _torch_relaxations(self, like: torch.Tensor) -> tuple[Any, Any]:
         """:meth:`relaxations` for torch: one number where every row shares it (the common
