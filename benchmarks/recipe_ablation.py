@@ -100,8 +100,9 @@ def subset(path: Path, problems: int, starts: int, problem: Any, best_only: bool
 
 
 def score(problem: Any, model: Any, sampling: dict[str, Any], problems: int,
-          per_problem: int) -> dict[str, float]:
-    """Held-out figures of one model on the validation stream."""
+          per_problem: int, refiner: str | None = None) -> dict[str, float]:
+    """Held-out figures of one model on the validation stream; with ``refiner``, also the
+    samples' figures as its warm starts (see :func:`refined`)."""
     from bench import seeds
     from generators.diffusion.evaluation import VALIDATION_STREAM
     from generators.diffusion.settings import DiffusionSettings
@@ -125,7 +126,29 @@ def score(problem: Any, model: Any, sampling: dict[str, Any], problems: int,
         final = problem.rollout(flat_x, flat_y)[:, -1, :2]
         nearest = CORNERS[np.argmin(((final[:, None] - CORNERS) ** 2).sum(-1), axis=1)]
         out["right_corner"] = float(np.mean(np.all(nearest == flat_y[:, -2:], axis=1)))
+    if refiner:
+        out.update(refined(problem, flat_x, flat_y, per_problem, refiner))
     return out
+
+
+def refined(problem: Any, x: np.ndarray, y: np.ndarray, per_problem: int,
+            refiner: str) -> dict[str, float]:
+    """Samples x (B, n) of parameters y (B, k), ``per_problem`` consecutive rows per problem, as
+    warm starts of the refiner named (its default settings): the share that succeeds (converged
+    and V < the problem's tolerance, as Table 2 counts it), the median solve seconds, and the
+    distinct local optima per problem among the successes (Table 3's count)."""
+    from bench.reporting.tables import optima_count
+    from bench.running.registry import plugin_class
+
+    solver = plugin_class("refiner", refiner)(None)
+    solver.prepare(problem)
+    results = [solver.refine(problem, yi, xi) for xi, yi in zip(x, y, strict=True)]
+    success = np.array([r.success for r in results])
+    objective = np.array([r.objective if r.success else np.nan for r in results], float)
+    optima = [optima_count(o) for o in objective.reshape(-1, per_problem)]
+    return {"refined_success": float(success.mean()),
+            "refined_median_s": float(np.median([r.solve_time_s for r in results])),
+            "optima_per_problem": float(np.mean(optima))}
 
 
 def spread(problem: Any, x: np.ndarray) -> float:
@@ -199,7 +222,8 @@ def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
             if job.get("keep"):
                 (Path(out) / "done").write_text(f"{train_s}\n")
         model = generator.model(problem)
-        scores = {name: score(problem, model, sampling, job["problems"], job["per_problem"])
+        scores = {name: score(problem, model, sampling, job["problems"], job["per_problem"],
+                              job.get("refine") if name == "base" else None)
                   for name, sampling in job["samplings"].items()}
     final = model.meta.history[-1]
     buckets = {f"k {b.k_low}-{b.k_high}": b.x0_error for b in final.buckets}
@@ -233,9 +257,11 @@ def markdown(rows: list[dict[str, Any]], problem: str) -> str:
             f"{mean:.{digits}f}"
 
     corner = problem == "tabletop"
+    warm = any("refined_success" in r for r in rows)
     header = ["variant", "seeds", "training rows", "V mean", "V 25% quantile",
               "feasible (per mille)", "goal holds %"] + (["right corner %"] if corner else []) \
-        + ["spread", "train min", "sample ms / candidate"]
+        + ["spread"] + (["refined success %", "refined median s", "optima per problem"]
+                        if warm else []) + ["train min", "sample ms / candidate"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for r in rows:
         cells = [r["variant"], str(r["seeds"]), str(r["rows"]), pm(r["v_mean"], 2),
@@ -244,6 +270,10 @@ def markdown(rows: list[dict[str, Any]], problem: str) -> str:
         if corner:
             cells.append(pm(r["right_corner"], 1, 100))
         cells.append(pm(r["spread"], 3) if "spread" in r else "-")
+        if warm:
+            cells += ([pm(r["refined_success"], 1, 100), pm(r["refined_median_s"], 3),
+                       pm(r["optima_per_problem"], 2)] if "refined_success" in r
+                      else ["-", "-", "-"])
         train = "-" if math.isnan(r["train_min"]) else f"{r['train_min']:.1f}"
         cells += [train, f"{r['sample_ms_per_candidate'][0]:.2f}"]
         lines.append("| " + " | ".join(cells) + " |")
@@ -280,6 +310,9 @@ def main() -> int:
     parser.add_argument("--sample", action="append", default=[], metavar="NAME=JSON",
                         help="score every variant's models with these sampling settings too, "
                              "e.g. 'DDPM-500={\"sampler\": \"ddpm\", \"steps\": null}'")
+    parser.add_argument("--refine", metavar="REFINER", help="also refine each model's samples "
+                        "(its own sampling settings) with this refiner, e.g. ipopt: success, "
+                        "median solve seconds, distinct optima per problem")
     args = parser.parse_args()
     runs = dict(item.split("=", 1) for item in args.runs)
     if args.base_runs:
@@ -311,7 +344,7 @@ def main() -> int:
                   "datasets": datasets, "samplings": samplings, "problems": args.problems,
                   "per_problem": args.per_problem,
                   "reuse": runs.get(variant),
-                  "keep": args.keep}
+                  "keep": args.keep, "refine": args.refine}
                  for seed in args.seeds]
     started = time.perf_counter()
     results = []

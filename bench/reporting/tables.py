@@ -230,7 +230,9 @@ def table1_families(rows: Rows, generators: list[str],
     return families, out
 
 
-def _optima_count(objectives: np.ndarray) -> int:
+def optima_count(objectives: np.ndarray) -> int:
+    """Distinct local optima among one instance's solutions, told apart by objective (values
+    within ``OPTIMUM_RTOL`` relative of each other are one optimum); non-finite ones ignored."""
     values = np.sort(objectives[np.isfinite(objectives)])
     if values.size == 0:
         return 0
@@ -274,7 +276,7 @@ def table2(rows: Rows, generators: list[str], refiners: list[str],
                             for i in np.unique(r.instance[r.model_seed == ms])]
             best_of_k = np.mean([r.success[(r.model_seed == ms) & (r.instance == i)].any()
                                  for ms, i in per_instance])
-            optima = np.mean([_optima_count(ok.objective[(ok.model_seed == ms)
+            optima = np.mean([optima_count(ok.objective[(ok.model_seed == ms)
                                                         & (ok.instance == i)])
                               for ms, i in per_instance])
             limit = time_limits.get(refiner, default_time_limit())
