@@ -131,16 +131,17 @@ def score(problem: Any, model: Any, sampling: dict[str, Any], problems: int,
     return out
 
 
-def refined(problem: Any, x: np.ndarray, y: np.ndarray, per_problem: int,
-            refiner: str) -> dict[str, float]:
+def refined(problem: Any, x: np.ndarray, y: np.ndarray, per_problem: int, refiner: str,
+            settings: dict[str, Any] | None = None) -> dict[str, float]:
     """Samples x (B, n) of parameters y (B, k), ``per_problem`` consecutive rows per problem, as
-    warm starts of the refiner named (its default settings): the share that succeeds (converged
-    and V < the problem's tolerance, as Table 2 counts it), the median solve seconds, and the
-    distinct local optima per problem among the successes (Table 3's count)."""
+    warm starts of the refiner named (its default settings, or ``settings``): the share that
+    succeeds (converged and V < the problem's tolerance, as Table 2 counts it), the median
+    solve seconds, and the distinct local optima per problem among the successes (Table 3's
+    count)."""
     from bench.reporting.tables import optima_count
     from bench.running.registry import plugin_class
 
-    solver = plugin_class("refiner", refiner)(None)
+    solver = plugin_class("refiner", refiner)(settings)
     solver.prepare(problem)
     results = [solver.refine(problem, yi, xi) for xi, yi in zip(x, y, strict=True)]
     success = np.array([r.success for r in results])
@@ -314,6 +315,16 @@ def main() -> int:
                         "(its own sampling settings) with this refiner, e.g. ipopt: success, "
                         "median solve seconds, distinct optima per problem")
     args = parser.parse_args()
+    if args.refine:  # a wrong name is one line now, not a crash after the trainings
+        from bench.errors import BenchError
+        from bench.running.registry import plugin_class
+
+        try:
+            reason = plugin_class("refiner", args.refine).skip()
+        except BenchError as err:
+            parser.error(str(err))
+        if reason:
+            parser.error(f"refiner '{args.refine}' cannot run: {reason}")
     runs = dict(item.split("=", 1) for item in args.runs)
     if args.base_runs:
         runs.setdefault("base", args.base_runs)

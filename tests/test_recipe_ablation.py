@@ -43,12 +43,12 @@ def test_refined_counts_successes_solve_times_and_optima_of_warm_starts(ablation
     y = seeds.params(problem, VALIDATION_STREAM, 0, range(1))[0]
     lower, upper = problem.bounds()
     start = np.random.default_rng(0).uniform(lower, upper)
-    ipopt = plugin_class("refiner", "ipopt")(None)
-    solution = ipopt.refine(problem, y, start)
+    unhurried = {"time_limit_s": 1e5}  # a loaded machine must not turn a solve into a failure
+    solution = plugin_class("refiner", "ipopt")(unhurried).refine(problem, y, start)
     assert solution.success
     # a local optimum twice, then a start the refiner refuses (NaN): one problem of 3 samples
     x = np.stack([solution.x, solution.x, np.full(problem.n, np.nan)])
-    out = ablation.refined(problem, x, np.tile(y, (3, 1)), 3, "ipopt")
+    out = ablation.refined(problem, x, np.tile(y, (3, 1)), 3, "ipopt", unhurried)
     assert out["refined_success"] == pytest.approx(2 / 3)
     assert out["optima_per_problem"] == 1.0  # the two successes are one optimum
     assert out["refined_median_s"] > 0  # the median of two real solves and one refusal (0 s)
@@ -59,3 +59,12 @@ def test_refined_counts_successes_solve_times_and_optima_of_warm_starts(ablation
     table = ablation.markdown([row], "twocar")
     assert "refined success %" in table.splitlines()[0]
     assert "| 66.7 | " in table and "| 1.00 |" in table
+
+
+def test_an_unknown_refiner_is_one_line_before_any_training(ablation, monkeypatch, capsys):
+    monkeypatch.setattr("sys.argv", ["recipe_ablation.py", "--problem", "twocar", "--data",
+                                     "missing", "--small-data", "missing", "--refine", "ipopx"])
+    with pytest.raises(SystemExit) as exit_:
+        ablation.main()
+    assert exit_.value.code == 2
+    assert "unknown refiner 'ipopx'; did you mean 'ipopt'?" in capsys.readouterr().err
