@@ -89,10 +89,13 @@ def parse_settings(pairs: Sequence[str]) -> dict[str, Any]:
 
 
 def named_settings(pairs: Sequence[str], flag: str) -> dict[str, dict[str, Any]]:
-    """``NAME.KEY=VALUE`` pairs as {NAME: {KEY: VALUE}}."""
+    """``NAME.KEY=VALUE`` pairs as {NAME: {KEY: VALUE}}; NAME may be a variant NAME[LABEL],
+    whose LABEL may hold dots (``constrained[lambda-0.01].checkpoint=PATH``)."""
     out: dict[str, dict[str, Any]] = {}
     for pair in pairs:
-        name, dot, rest = pair.partition(".")
+        close = pair.find("].") if "[" in pair.partition(".")[0] else -1
+        name, dot, rest = ((pair[:close + 1], ".", pair[close + 2:]) if close != -1
+                           else pair.partition("."))
         if not dot or "=" not in rest:
             raise ConfigError(f"{flag} expects NAME.KEY=VALUE, got '{pair}'")
         out.setdefault(name, {}).update(parse_settings([rest]))

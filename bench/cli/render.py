@@ -197,9 +197,12 @@ def print_tables(tables: list[tuple[str, list[str], list[list[str]]]]) -> None:
     # Wide tables read better unwrapped; a narrow terminal scrolls instead of folding cells.
     out = Console(width=max(Console().width, 170))
     for title, header, cells in tables:
-        table = _table(title, tuple(header))
-        for row in cells:
-            table.add_row(*row)
+        table = _table(title, tuple(_plain(h) for h in header))
+        for i, (column, name) in enumerate(zip(table.columns, header, strict=True)):
+            if name in ("generator", "refiner"):  # names whole, a variant's label included
+                column.min_width = max((len(row[i]) for row in cells), default=0)
+        for row in cells:  # a variant's name, ddpm[ddim-50], is text, not markup
+            table.add_row(*map(_plain, row))
         out.print(table)
 
 

@@ -140,7 +140,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         console.print(f"run {manifest.run_id}: {config.problem}, {config.problems} problems x "
                       f"{config.per_problem} samples, generators {', '.join(manifest.generators)}"
                       f", refiners {', '.join(manifest.config.refiners)} on a "
-                      f"{execution.label} -> {folder}{skipped}")
+                      f"{execution.label} -> {folder}{skipped}", markup=False, highlight=False)
         bar.start()
 
     def on_progress(done: int, total: int) -> None:

@@ -104,13 +104,14 @@ def time_limits(manifest: Manifest) -> dict[str, float]:
     """Each refiner's time limit in the run's settings; a refiner uninstalled since the run
     gets the default (:func:`bench.reporting.tables.default_time_limit`)."""
     from bench.errors import BenchError
+    from bench.running.config import variant_base, variant_settings
     from bench.running.registry import plugin_class
 
     out = {}
     for name in manifest.config.refiners or []:
         try:
-            refiner = plugin_class("refiner", name)(manifest.config.refiner_settings.get(name)
-                                                    or None)
+            refiner = plugin_class("refiner", variant_base(name))(
+                variant_settings(manifest.config.refiner_settings, name) or None)
             out[name] = float(refiner.settings.time_limit_s)
         except BenchError:
             out[name] = tables.default_time_limit()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -12,6 +13,8 @@ from bench.settings import validation_message
 
 MANIFEST = "manifest.json"
 RESULTS = "results.parquet"
+# A run's variant of a plugin: NAME[LABEL] is plugin NAME under its own name and settings.
+_VARIANT = re.compile(r"(?P<base>[^\[\].]+)\[(?P<label>[A-Za-z0-9._=+-]+)\]")
 
 
 class RunConfig(BaseModel):
@@ -62,6 +65,36 @@ class Manifest(BaseModel):
     finished: str | None = None
     rows: int = 0
     wall_s: float = 0.0
+
+
+def variant_base(name: str) -> str:
+    """The plugin a run's generator or refiner name stands for: ``ddpm[ddim-50]`` is plugin
+    ``ddpm`` under a name of its own (its rows, its files, its settings), so one run can cross
+    several settings of one plugin, as benchopt's ``solver[lr=0.01]`` does; a plain name is
+    itself."""
+    if "[" not in name and "]" not in name:
+        return name
+    match = _VARIANT.fullmatch(name)
+    if match is None:
+        raise ConfigError(f"'{name}' is not a plugin name or a variant NAME[LABEL] (LABEL of "
+                          "letters, digits and . _ = + -)")
+    return match["base"]
+
+
+def variant_settings(by_name: dict[str, dict[str, Any]], name: str) -> dict[str, Any]:
+    """The settings of run name ``name``: its plugin's (``by_name[NAME]``), then for a variant
+    NAME[LABEL] its own (``by_name["NAME[LABEL]"]``) over them, group by group."""
+    base = variant_base(name)
+    merged = dict(by_name.get(base) or {})
+    return _merge(merged, by_name.get(name) or {}) if name != base else merged
+
+
+def _merge(under: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(under)
+    for key, value in over.items():
+        out[key] = (_merge(out[key], value) if isinstance(value, dict)
+                    and isinstance(out.get(key), dict) else value)
+    return out
 
 
 def run_refiners(requested: list[str] | None) -> list[str]:

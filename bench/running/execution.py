@@ -300,10 +300,11 @@ def worker_objects(problem: str, problem_settings: dict[str, Any], refiner: str,
 
     key = json.dumps([problem, problem_settings, refiner, refiner_settings], sort_keys=True)
     if key not in _WORKER_CACHE:
+        from bench.running.config import variant_base
         from bench.running.registry import create_problem, plugin_class
 
         instance = create_problem(problem, problem_settings)
-        solver = plugin_class("refiner", refiner)(refiner_settings or None)
+        solver = plugin_class("refiner", variant_base(refiner))(refiner_settings or None)
         solver.prepare(instance)
         _WORKER_CACHE[key] = (instance, solver)
     return _WORKER_CACHE[key]

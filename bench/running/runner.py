@@ -46,7 +46,15 @@ from bench.io import (
 )
 from bench.problem import Problem
 from bench.running.columns import fixed_size_list, to_matrix
-from bench.running.config import MANIFEST, RESULTS, Manifest, RunConfig, run_refiners
+from bench.running.config import (
+    MANIFEST,
+    RESULTS,
+    Manifest,
+    RunConfig,
+    run_refiners,
+    variant_base,
+    variant_settings,
+)
 from bench.running.execution import ExecutionSettings
 from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
 from bench.running.provenance import git_commit, library_versions, machine_info
@@ -91,8 +99,8 @@ def _generators(config: RunConfig,
     skipped: dict[str, str] = {}
     for name in wanted:
         try:
-            per_seed, reason = _generator_seeds(plugin_class("generator", name), name, config,
-                                                problem)
+            per_seed, reason = _generator_seeds(plugin_class("generator", variant_base(name)),
+                                                name, config, problem)
         except PluginLoadError as err:
             if explicit:
                 raise
@@ -112,7 +120,7 @@ def _generators(config: RunConfig,
 def _generator_seeds(cls: type[Generator], name: str, config: RunConfig,
                      problem: Problem) -> tuple[list[Generator], str | None]:
     """The generator of each model seed, or why it is not ready."""
-    configured = cls(config.generator_settings.get(name) or None)
+    configured = cls(variant_settings(config.generator_settings, name) or None)
     per_seed = []
     # a generator without models (per_model_seed False) runs for the first seed only
     model_seeds = config.model_seeds if configured.per_model_seed else config.model_seeds[:1]
@@ -134,20 +142,22 @@ def _generator_seeds(cls: type[Generator], name: str, config: RunConfig,
 
 def _check_named_settings(config: RunConfig) -> None:
     """Settings given for a plugin by name (``--generator-set NAME.KEY=VALUE``) must name a
-    registered plugin that the run uses: a misspelt name would otherwise leave the plugin on
-    its defaults without a word."""
+    registered plugin (or a variant NAME[LABEL] of one) that the run uses: a misspelt name
+    would otherwise leave the plugin on its defaults without a word. A plugin's own settings
+    count as used by its variants, which start from them."""
     from bench.running.registry import names, plugin_class
 
     for kind, flag, settings, used in (
             ("generator", "--generator-set", config.generator_settings, config.generators),
             ("refiner", "--refiner-set", config.refiner_settings, config.refiners)):
         for name in settings:
-            if name not in names(kind):
+            base = variant_base(name)
+            if base not in names(kind):
                 try:
-                    plugin_class(kind, name)
+                    plugin_class(kind, base)
                 except UnknownPluginError as err:
                     raise UnknownPluginError(f"{flag} {name}.KEY: {err}") from None
-            if used is not None and name not in used:
+            if used is not None and name not in used and name not in map(variant_base, used):
                 raise ConfigError(f"{flag} sets {kind} '{name}', which this run does not use "
                                   f"({kind}s: {', '.join(used)})")
 
@@ -160,7 +170,8 @@ def _check_refiners(config: RunConfig, problem: Problem) -> dict[str, dict[str, 
 
     settings = {}
     for name in config.refiners or []:
-        refiner = plugin_class("refiner", name)(config.refiner_settings.get(name) or None)
+        refiner = plugin_class("refiner", variant_base(name))(
+            variant_settings(config.refiner_settings, name) or None)
         reason = refiner.skip()
         if reason:
             raise BenchError(f"refiner '{name}' is not installed: {reason}")
