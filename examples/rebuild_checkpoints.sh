@@ -11,6 +11,10 @@
 # Resumable: finished datasets and runs are kept, interrupted ones continue.
 #   bash examples/rebuild_checkpoints.sh                  # both problems, seeds 0 1 2
 #   PROBLEMS=twocar SEEDS=0 bash examples/rebuild_checkpoints.sh
+# A variant of the recipe trains beside the defaults, into runs/PROBLEM-GENERATOR-VARIANT-seedS,
+# and ships nothing; the two-car leaderboard's constrained[lambda-0.01] models:
+#   PROBLEMS=twocar GENERATORS=constrained VARIANT=lambda0.01 TRAIN_SET="lambda_vio=0.01" \
+#     bash examples/rebuild_checkpoints.sh
 # Measured on the 2-core development machine: see README.md ("Recipe").
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -18,6 +22,9 @@ PROBLEMS=${PROBLEMS:-"tabletop twocar"}
 SEEDS=${SEEDS:-"0 1 2"}
 GENERATORS=${GENERATORS:-"ddpm constrained"}
 JOBS=${JOBS:-2}  # trainings side by side, one thread each
+VARIANT=${VARIANT:-}
+TRAIN_SET=${TRAIN_SET:-}  # KEY=VALUE settings of the variant, space-separated
+export VARIANT TRAIN_SET
 export OMP_NUM_THREADS=1
 
 for problem in $PROBLEMS; do
@@ -31,11 +38,12 @@ done
 
 train() {
   local problem=$1 generator=$2 seed=$3
-  local out="runs/$problem-$generator-seed$seed"
-  local resume=()
+  local out="runs/$problem-$generator${VARIANT:+-$VARIANT}-seed$seed"
+  local resume=() settings=()
   [ -f "$out/last.safetensors" ] && resume=(--resume)
+  for pair in $TRAIN_SET; do settings+=(--train-set "$pair"); done
   bench train --problem "$problem" --generator "$generator" --data "data/$problem-seed0" \
-    --seed "$seed" --device cpu --out "$out" "${resume[@]}" > "$out.log" 2>&1 \
+    --seed "$seed" --device cpu --out "$out" "${resume[@]}" "${settings[@]}" > "$out.log" 2>&1 \
     || { echo "training $out failed; see $out.log" >&2; return 1; }
   echo "trained $out: $(grep 'held-out check' "$out.log" | head -1)"
 }
@@ -45,6 +53,7 @@ for problem in $PROBLEMS; do for generator in $GENERATORS; do for seed in $SEEDS
   echo "$problem $generator $seed"
 done; done; done | xargs -P "$JOBS" -L 1 bash -c 'train "$@"' _
 
+[ -n "$VARIANT" ] && exit 0  # a variant ships nothing
 mkdir -p generators/checkpoints
 for problem in $PROBLEMS; do for generator in $GENERATORS; do
   for suffix in safetensors json; do

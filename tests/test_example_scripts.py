@@ -35,3 +35,49 @@ def test_success_by_start_violation_bins_rows_by_the_starts_family_v(tmp_path):
     assert bad.stderr.strip() == "error: no family 'speed' in this run; it has ['obstacles']"
     missing = _run(str(tmp_path / "nope"))
     assert missing.returncode == 2 and "not found" in missing.stderr
+
+
+REBUILD = REPO / "examples" / "rebuild_checkpoints.sh"
+FAKE_BENCH = """#!/usr/bin/env bash
+# records each call; `train` leaves what a finished run leaves
+echo "$*" >> "$CALLS"
+if [ "$1" = train ]; then
+  while [ $# -gt 0 ]; do [ "$1" = --out ] && out=$2; shift; done
+  mkdir -p "$out" && touch "$out/best.safetensors" "$out/best.json"
+  echo "held-out check: fake"
+fi
+"""
+
+
+def _rebuild(tmp_path: Path, **env: str) -> list[str]:
+    """examples/rebuild_checkpoints.sh in a copy of the layout, with a `bench` that records."""
+    (tmp_path / "examples").mkdir(exist_ok=True)
+    (tmp_path / "examples" / REBUILD.name).write_text(REBUILD.read_text())
+    (tmp_path / "data" / "twocar-seed0").mkdir(parents=True, exist_ok=True)
+    (tmp_path / "data" / "twocar-seed0" / "metadata.json").write_text("{}")
+    (tmp_path / "bin").mkdir(exist_ok=True)
+    (tmp_path / "bin" / "bench").write_text(FAKE_BENCH)
+    (tmp_path / "bin" / "bench").chmod(0o755)
+    calls = tmp_path / "calls.txt"
+    calls.unlink(missing_ok=True)
+    done = subprocess.run(
+        ["bash", str(tmp_path / "examples" / REBUILD.name)], capture_output=True, text=True,
+        timeout=60, check=False,
+        env={"PATH": f"{tmp_path / 'bin'}:/usr/bin:/bin", "CALLS": str(calls),
+             "PROBLEMS": "twocar", "GENERATORS": "constrained", "SEEDS": "0 1", **env})
+    assert done.returncode == 0, done.stderr
+    return calls.read_text().splitlines()
+
+
+def test_rebuild_trains_a_variant_beside_the_defaults_and_ships_only_the_defaults(tmp_path):
+    calls = _rebuild(tmp_path, VARIANT="lambda0.01", TRAIN_SET="lambda_vio=0.01 k_max=100")
+    trains = sorted(c for c in calls if c.startswith("train"))
+    assert len(trains) == 2
+    for seed, call in enumerate(trains):
+        assert f"--out runs/twocar-constrained-lambda0.01-seed{seed}" in call
+        assert call.endswith("--train-set lambda_vio=0.01 --train-set k_max=100")
+    assert not (tmp_path / "generators").exists()
+    calls = _rebuild(tmp_path)
+    assert sorted(c.split("--out ")[1].split()[0] for c in calls if c.startswith("train")) == [
+        "runs/twocar-constrained-seed0", "runs/twocar-constrained-seed1"]
+    assert (tmp_path / "generators" / "checkpoints" / "twocar-constrained.safetensors").exists()
