@@ -90,7 +90,7 @@ def parse_settings(pairs: Sequence[str]) -> dict[str, Any]:
 
 def named_settings(pairs: Sequence[str], flag: str) -> dict[str, dict[str, Any]]:
     """``NAME.KEY=VALUE`` pairs as {NAME: {KEY: VALUE}}; NAME may be a variant NAME[LABEL],
-    whose LABEL may hold dots (``constrained[lambda-0.01].checkpoint=PATH``)."""
+    whose LABEL may hold dots (``model[lr-0.01].checkpoint=PATH``)."""
     out: dict[str, dict[str, Any]] = {}
     for pair in pairs:
         close = pair.find("].") if "[" in pair.partition(".")[0] else -1

@@ -201,7 +201,7 @@ def print_tables(tables: list[tuple[str, list[str], list[list[str]]]]) -> None:
         for i, (column, name) in enumerate(zip(table.columns, header, strict=True)):
             if name in ("generator", "refiner"):  # names whole, a variant's label included
                 column.min_width = max((len(row[i]) for row in cells), default=0)
-        for row in cells:  # a variant's name, ddpm[ddim-50], is text, not markup
+        for row in cells:  # a variant's name, NAME[LABEL], is text, not markup
             table.add_row(*map(_plain, row))
         out.print(table)
 

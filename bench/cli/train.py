@@ -14,6 +14,7 @@ from typing import Any
 from bench.cli import render
 from bench.cli.arguments import count, nested, parse_settings, seed
 from bench.errors import BenchError
+from bench.settings import merged
 
 
 def register(sub: Any) -> None:
@@ -81,7 +82,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             listed = f"presets: {known}" if known else "it defines no presets"
             raise BenchError(f"generator '{cls.name}' has no training preset '{args.preset}'; "
                              f"{listed}")
-        values = _merge(cls.train_presets[args.preset], values)
+        values = merged(cls.train_presets[args.preset], values)
     for key in ("epochs", "device", "seed"):
         if getattr(args, key) is not None:
             values[key] = getattr(args, key)
@@ -110,10 +111,3 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
-def _merge(base: dict[str, Any], override: dict[str, Any]) -> dict[str, Any]:
-    """``base`` with ``override`` on top, nested groups merged key by key."""
-    out = dict(base)
-    for key, value in override.items():
-        out[key] = (_merge(out[key], value) if isinstance(value, dict)
-                    and isinstance(out.get(key), dict) else value)
-    return out

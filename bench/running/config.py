@@ -9,7 +9,7 @@ from typing import Annotated, Any
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from bench.errors import ConfigError
-from bench.settings import validation_message
+from bench.settings import merged, validation_message
 
 MANIFEST = "manifest.json"
 RESULTS = "results.parquet"
@@ -68,8 +68,8 @@ class Manifest(BaseModel):
 
 
 def variant_base(name: str) -> str:
-    """The plugin a run's generator or refiner name stands for: ``ddpm[ddim-50]`` is plugin
-    ``ddpm`` under a name of its own (its rows, its files, its settings), so one run can cross
+    """The plugin a run's generator or refiner name stands for: ``sampler[fast]`` is plugin
+    ``sampler`` under a name of its own (its rows, its files, its settings), so one run can cross
     several settings of one plugin, as benchopt's ``solver[lr=0.01]`` does; a plain name is
     itself."""
     if "[" not in name and "]" not in name:
@@ -85,16 +85,8 @@ def variant_settings(by_name: dict[str, dict[str, Any]], name: str) -> dict[str,
     """The settings of run name ``name``: its plugin's (``by_name[NAME]``), then for a variant
     NAME[LABEL] its own (``by_name["NAME[LABEL]"]``) over them, group by group."""
     base = variant_base(name)
-    merged = dict(by_name.get(base) or {})
-    return _merge(merged, by_name.get(name) or {}) if name != base else merged
-
-
-def _merge(under: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    out = dict(under)
-    for key, value in over.items():
-        out[key] = (_merge(out[key], value) if isinstance(value, dict)
-                    and isinstance(out.get(key), dict) else value)
-    return out
+    own = by_name.get(base) or {}
+    return merged(own, by_name.get(name) or {}) if name != base else dict(own)
 
 
 def run_refiners(requested: list[str] | None) -> list[str]:
