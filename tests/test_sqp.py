@@ -130,6 +130,22 @@ def test_qp_is_set_up_once_per_problem_and_updated_in_place(problems, solutions,
     assert calls["setup"] == 2 * after_first["setup"]  # a new problem gets its own
 
 
+def test_a_solve_does_not_depend_on_the_solves_before_it(problems):
+    """The QP solvers are reused from solve to solve (above), and each solve starts from their
+    state right after set-up: the same start gives the same x, bit for bit, on a fresh refiner
+    and after other solves (before, two-car solves ended up to 1e-8 apart, so a run's SQP rows
+    depended on which solves each worker had done first)."""
+    problem = problems["twocar"]
+    y, x0 = seeded_instance(problem, 2)
+    fresh = SqpRefiner().refine(problem, y, x0)
+    used = SqpRefiner()
+    for seed in (0, 1):
+        used.refine(problem, *seeded_instance(problem, seed))
+    again = used.refine(problem, y, x0)
+    assert fresh.status == again.status and fresh.iterations == again.iterations
+    assert np.array_equal(fresh.x, again.x), np.abs(fresh.x - again.x).max()
+
+
 def test_started_at_its_solution_it_stays(problems, solutions):
     problem = problems["twocar"]
     y, _, anchor = solutions["twocar"]

@@ -64,15 +64,32 @@ class OsqpQp:
         self.rho, self.rho_each_qp, self.rho_moved = rho, rho_each_qp, False
         self.solver = osqp.OSQP()
         # placeholder values (P = I, A = ones): what is fixed here is the patterns
-        diagonal = (P.indices == _columns(P)).astype(float)
-        self.solver.setup(sp.csc_matrix((diagonal, P.indices, P.indptr), shape=P.shape),
-                          np.zeros(P.shape[0]),
-                          sp.csc_matrix((np.ones(A.nnz), A.indices, A.indptr), shape=A.shape),
-                          -np.ones(A.shape[0]), np.ones(A.shape[0]), verbose=False,
-                          warm_starting=True)
+        self.placeholder = ((P.indices == _columns(P)).astype(float), np.ones(A.nnz),
+                            np.zeros(P.shape[0]), -np.ones(A.shape[0]), np.ones(A.shape[0]))
+        px, ax, q, lower, upper = self.placeholder
+        self.solver.setup(sp.csc_matrix((px, P.indices, P.indptr), shape=P.shape), q,
+                          sp.csc_matrix((ax, A.indices, A.indptr), shape=A.shape), lower,
+                          upper, verbose=False, warm_starting=True)
+        self.used = False  # solved since the last reset
 
     def reset(self) -> None:
-        """OSQP's default rho, so a solve does not depend on the ones before it."""
+        """Back to the state right after set-up, so a solve does not depend on the ones
+        before it: OSQP's default rho and, once a QP was solved, the placeholder data.
+
+        With only rho reset, OSQP kept something of the QPs it had solved (its data are
+        rescaled when the matrices change, it seems with the vectors held then): a two-car SQP
+        solve after two others took other iterations than on a fresh solver, or ended 8e-9
+        away, so a run's SQP rows depended on which solves each worker had done before. The
+        vectors go in, then the matrices (rescaled with q = 0, as at set-up), then the vectors
+        again; the next solve is then the fresh solver's, bit for bit
+        (tests/test_sqp.py), for 0.4-0.9 ms (tabletop to quadrotor) against 1-3 ms for a new
+        set-up."""
+        if self.used:
+            px, ax, q, lower, upper = self.placeholder
+            self.solver.update(q=q, l=lower, u=upper)
+            self.solver.update(Px=px, Ax=ax)
+            self.solver.update(q=q, l=lower, u=upper)
+            self.used = False
         self.solver.update_settings(rho=self.rho)
         self.rho_moved = False
 
@@ -97,6 +114,7 @@ class OsqpQp:
         if self.rho_each_qp and self.rho_moved:  # a rho adapted to the last QP slows this one
             self.solver.update_settings(rho=self.rho)  # (a refactorisation: only if it moved)
             self.rho_moved = False
+        self.used = True
         self.solver.update(Px=qp.Px, Ax=qp.Ax, q=qp.q, l=qp.lower, u=qp.upper)
         self.solver.warm_start(x=qp.warm[0], y=qp.warm[1])
         eps, iterations, retries, rescues = qp.eps, 0, qp.retries, qp.rescues
