@@ -55,6 +55,14 @@ def test_rows_hold_every_column(uninterrupted):
     assert (uninterrupted / "tables.md").read_text().startswith("### Table 1:")
 
 
+def test_parts_are_refined_problem_by_problem(uninterrupted):
+    """Every generator x refiner pair of a problem before the next problem, so the progress
+    bar's rate (and its ETA) mixes the slow pairs with the fast ones from the start."""
+    parts = sorted((uninterrupted / "parts").glob("*.parquet"), key=lambda p: p.stat().st_mtime_ns)
+    order = [(p.stem.split("-")[-2], int(p.stem.split("-")[-1])) for p in parts]
+    assert order == [(refiner, i) for i in range(3) for refiner in ("none", "ipopt")]
+
+
 def test_each_row_can_be_reproduced_alone(uninterrupted):
     from bench.running.registry import create_problem, plugin_class
 

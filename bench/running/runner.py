@@ -275,7 +275,13 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
     drawn = {(ms, name): _candidates(run_dir, problem, gen, y, config, ms, name, keys, warn)
              for name, per_seed in generators.items()
              for ms, gen in zip(config.model_seeds, per_seed, strict=False)}
-    todo = [k for k in keys if not (run_dir / "parts" / _part_name(*k)).exists()]
+    # Problem by problem: each problem's parts of every generator, seed and refiner in turn (a
+    # stable sort keeps the config's order within a problem). Ordered by generator instead,
+    # the slowest pairs (uniform starts, SNOPT) came first and the progress bar's ETA, read off
+    # the recent rate, said 6 h 14 min an hour into a two-car solver page whose remaining
+    # solves the previous page's per-pair times put at about 2 h.
+    todo = sorted((k for k in keys if not (run_dir / "parts" / _part_name(*k)).exists()),
+                  key=lambda k: k[3])
     total = len(keys) * config.per_problem
     done = (len(keys) - len(todo)) * config.per_problem
     if on_progress:
