@@ -204,6 +204,22 @@ def test_the_minor_iteration_budget(problems):
 
 
 @needs_pydrake
+def test_a_quick_solve_does_not_shrink_the_minor_iteration_budget(problems):
+    """A solve from a near-solution spends its time in the callbacks, not in SNOPT's minor
+    iterations; the budget is not learnt from it (it was, and then cut a two-car solve from a
+    uniform start at 2.4 s of its 10 s)."""
+    problem = problems["twocar"]
+    y, x0 = seeded_instance(problem, CONVERGING_SEEDS["twocar"])
+    solution = registry.plugin_class("refiner", "ipopt")().refine(problem, y, x0)
+    refiner = SnoptRefiner({"time_limit_s": 10.0})
+    again = refiner.refine(problem, y, solution.x)
+    assert again.success and again.solve_time_s > 0.05  # long enough to have been learnt from
+    built = refiner._prepared[id(problem)][1]
+    assert built.minor_rate is None
+    assert refiner._minor_budget(built) == 2 * 5_000 * 10
+
+
+@needs_pydrake
 def test_ctrl_c_in_a_callback_is_not_swallowed(problems):
     """Ctrl-C (here a SIGINT that a SIGALRM handler sends, at three moments of a solve of
     seconds) lands inside or on entry to an evaluator; pydrake may re-raise it as a

@@ -212,7 +212,11 @@ class SnoptRefiner(Refiner):
         if error is None:
             _reraise_interrupt(state.raised)
         majors, minors = _iteration_counts(built.print_file)
-        if elapsed > 0.05 and minors > 0:
+        # Learnt only from solves long in minor iterations: one that spends its time in our
+        # callbacks (a learned start: tens of minor iterations in 0.3 s) says little about
+        # SNOPT's own rate, and the budget learnt from one once cut a two-car solve from a
+        # uniform start at 2.4 s of its 10 s (8,956 minor iterations).
+        if elapsed > 0.05 and minors >= _MIN_MINOR_BUDGET:
             built.minor_rate = max(built.minor_rate or 0.0, minors / elapsed)
         limit = self.settings.time_limit_s
         if error is not None or result is None:

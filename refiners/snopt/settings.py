@@ -38,9 +38,10 @@ class SnoptSettings(RefinerSettings):
         None, ge=1,
         description="SNOPT 'Iterations limit': all minor iterations of one solve (reaching it "
         "is max_iter). None: a budget sized from the wall-time limit (twice the fastest "
-        "minor-iteration rate this build has seen, 5,000 per second before its first "
-        "solve), reported as time_limit when reached: SNOPT can loop inside one QP "
-        "subproblem without calling back, where no wall clock can stop it.",
+        "minor-iteration rate this build has seen in a solve of at least 1,000 of them, "
+        "5,000 per second before such a solve), reported as time_limit when reached: SNOPT "
+        "can loop inside one QP subproblem without calling back, where no wall clock can "
+        "stop it.",
     )
     elastic_weight: float = Field(
         100.0, gt=0.0,
