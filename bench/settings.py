@@ -39,6 +39,14 @@ def validation_message(err: ValidationError) -> str:
     return "; ".join(parts)
 
 
+def error_line(err: Exception) -> str:
+    """One line for what went wrong: pydantic's errors with their cause (the header alone,
+    ``1 validation error for Manifest``, names none), else the error's first line."""
+    if isinstance(err, ValidationError):
+        return validation_message(err)
+    return str(err).splitlines()[0] if str(err) else type(err).__name__
+
+
 def describe_fields(model: type[BaseModel], values: BaseModel | None = None) -> dict[str, Any]:
     """Each setting of ``model`` with its value (in ``values``, else its default), default and
     meaning, as plain data (``bench describe-refiner`` and ``describe-generator``)."""

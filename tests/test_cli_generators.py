@@ -32,3 +32,18 @@ def test_describe_generator_bad_input_is_one_line():
         assert result.returncode == 2, result.stdout + result.stderr
         lines = result.stderr.strip().splitlines()
         assert len(lines) == 1 and words in lines[0] and "Traceback" not in result.stderr
+
+
+def test_sample_takes_generator_settings_as_bench_run_writes_them(tmp_path):
+    """`bench sample --generator-set` takes KEY=VALUE, and NAME.KEY=VALUE as `bench run` and
+    the README write it (refused before as an unknown setting 'ddpm.sampler')."""
+    out = tmp_path / "s.npz"
+    result = run_bench("sample", "--problem", "tabletop", "--generator", "ddpm", "--problems",
+                       "1", "--per-problem", "2", "--generator-set", "ddpm.sampler=ddim",
+                       "--generator-set", "steps=4", "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    import numpy as np
+
+    with np.load(out) as samples:
+        settings = json.loads(str(samples["info"]))["settings"]
+    assert settings["sampler"] == "ddim" and settings["steps"] == 4

@@ -44,7 +44,8 @@ def register(sub: Any) -> None:
     p_sample.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                           help="a problem setting (default: the checkpoint's)")
     p_sample.add_argument("--generator-set", action="append", default=[], metavar="KEY=VALUE",
-                          help="a generator setting, e.g. guidance_rescale=0, batch_size=256")
+                          help="a generator setting, e.g. guidance_rescale=0, batch_size=256 (or "
+                               "NAME.KEY=VALUE, as bench run takes it)")
     p_sample.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p_sample.set_defaults(func=cmd_sample)
 
@@ -58,7 +59,9 @@ def cmd_sample(args: argparse.Namespace) -> int:
     if args.problems < 1 or args.per_problem < 1:
         raise ConfigError("--problems and --per-problem must be at least 1")
     plugin_class("generator", args.generator)  # an unknown name before its settings
-    values = parse_settings(args.generator_set)
+    # NAME.KEY=VALUE, as bench run takes it, is KEY=VALUE for the one generator here
+    values = {key.removeprefix(f"{args.generator}."): value
+              for key, value in parse_settings(args.generator_set).items()}
     for key in SETTING_OPTIONS:
         if getattr(args, key) is not None:
             values[key] = getattr(args, key)

@@ -22,6 +22,8 @@ from bench.reporting.plot import plot_run
 from bench.reporting.report import plugin_sections, provenance, run_report
 from bench.reporting.report_html import write_page
 from bench.running.config import MANIFEST, RESULTS, Manifest
+from bench.running.runner import read_manifest
+from bench.settings import error_line
 
 
 def newest_runs(results: Path,
@@ -36,7 +38,7 @@ def newest_runs(results: Path,
             manifest = Manifest.model_validate_json(file.read_bytes())
         except (ValidationError, ValueError, OSError) as err:
             if on_warning:
-                on_warning(f"{file} is corrupt ({str(err).splitlines()[0]}); run passed over")
+                on_warning(f"{file} is corrupt ({error_line(err)}); run passed over")
             continue
         stamp = manifest.finished or ""
         if manifest.config.problem not in found or stamp > found[manifest.config.problem][0]:
@@ -77,6 +79,8 @@ def write_leaderboards(results: Path, out_dir: Path, runs: list[str] | None = No
                                                                     on_warning).values())
     if not chosen:
         raise BenchError(f"no finished runs under {results}; make one with bench run")
+    for run_dir in chosen:  # a run that does not read is an error before any folder is made
+        read_manifest(run_dir)
     make_folder(out_dir)
     written = []
     for run_dir in chosen:

@@ -6,13 +6,15 @@ import re
 from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from bench.errors import ConfigError
 from bench.settings import merged, validation_message
 
 MANIFEST = "manifest.json"
 RESULTS = "results.parquet"
+# A run id names a folder under out: no path separators, no leading dot.
+_RUN_ID = re.compile(r"[A-Za-z0-9_=+-][A-Za-z0-9._=+-]*")
 # A run's variant of a plugin: NAME[LABEL] is plugin NAME under its own name and settings.
 _VARIANT = re.compile(r"(?P<base>[^\[\].]+)\[(?P<label>[A-Za-z0-9._=+-]+)\]")
 
@@ -43,7 +45,17 @@ class RunConfig(BaseModel):
         5.0, ge=0.0, le=1e6, description="A refine call running this long past its refiner's own "
         "time limit is stopped and recorded as time_limit.")
     out: str = Field("results", description="Folder that holds one folder per run.")
-    run_id: str | None = None
+    run_id: str | None = Field(
+        None, description="The run's folder under out (default: the start time); a name, "
+        "not a path.")
+
+    @field_validator("run_id")
+    @classmethod
+    def _run_id_is_a_name(cls, value: str | None) -> str | None:
+        if value is not None and not _RUN_ID.fullmatch(value):
+            raise ValueError(f"a run id is a folder name (letters, digits and . _ = + -, not "
+                             f"starting with a dot), got {value!r}")
+        return value
 
     @property
     def model_seeds(self) -> list[int]:

@@ -30,7 +30,7 @@ from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
 from bench.running.provenance import library_versions
 from bench.running.supervision import SETUP, Skip, open_workers
 from bench.running.tasks import call_limit, failure_row, guarded_refine, set_up
-from bench.settings import validation_message
+from bench.settings import error_line, validation_message
 
 FORMAT_VERSION = 1
 METADATA = "metadata.json"
@@ -157,7 +157,7 @@ def read_meta(path: Path) -> DatasetMeta:
     try:
         return DatasetMeta.model_validate_json(file.read_bytes())
     except (ValidationError, ValueError) as err:
-        raise BenchError(f"{file} is corrupt: {str(err).splitlines()[0]}") from None
+        raise BenchError(f"{file} is corrupt: {error_line(err)}") from None
 
 
 @dataclass

@@ -60,6 +60,7 @@ from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
 from bench.running.provenance import git_commit, library_versions, machine_info
 from bench.running.supervision import Skip, open_workers
 from bench.running.tasks import RefineJob, failed_part, refine_part
+from bench.settings import error_line
 
 PartKey = tuple[int, str, str, int]  # (model seed, generator, refiner, instance)
 
@@ -198,7 +199,7 @@ def read_manifest(run_dir: Path) -> Manifest:
     try:
         return Manifest.model_validate_json(file.read_bytes())
     except (ValidationError, ValueError) as err:
-        raise BenchError(f"{file} is corrupt: {str(err).splitlines()[0]}") from None
+        raise BenchError(f"{file} is corrupt: {error_line(err)}") from None
 
 
 def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
