@@ -196,8 +196,7 @@ def table1(rows: Rows, generators: list[str], tol: float) -> list[dict[str, Any]
             "feasible_models": across_models(r, feasible_permille(tol)),
             "by_model": {
                 "feasible_permille": by_model(r, feasible_permille(tol)),
-                "v_q25": by_model(r, lambda m: float(np.quantile(
-                    np.where(np.isfinite(m.v_before), m.v_before, np.inf), 0.25))),
+                "v_q25": by_model(r, lambda m: _quantile_with_inf(m.v_before, 0.25)),
                 "v_mean": by_model(r, lambda m: _finite_stats(m.v_before)["mean"]),
             },
             "sample_ms": _mean_or_nan(1e3 * r.sample_time_s),

@@ -281,6 +281,11 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
     # the slowest pairs (uniform starts, SNOPT) came first and the progress bar's ETA, read off
     # the recent rate, said 6 h 14 min an hour into a two-car solver page whose remaining
     # solves the previous page's per-pair times put at about 2 h.
+    for (ms, name), got in drawn.items():  # said here, not only in the rows
+        if got.failures:
+            first = got.failures[min(got.failures)]
+            warn(f"generator '{name}' (model seed {ms}) failed on {len(got.failures)} of "
+                 f"{config.problems} problems, whose rows are errors; first: {first}")
     todo = sorted((k for k in keys if not (run_dir / "parts" / _part_name(*k)).exists()),
                   key=lambda k: k[3])
     total = len(keys) * config.per_problem
