@@ -380,7 +380,7 @@ def _run_rows(out: Path, *args: str, env: dict[str, str], timeout: float = 180) 
     result = run_bench("run", "--problem", "tabletop", "--set", "horizon=10", "--problems", "1",
                        "--per-problem", "2", "--workers", "1", "--no-plots", "--out", str(out),
                        "--run-id", "r", *args, env=env, timeout=timeout)
-    succeeded(result)
+    (out / "stderr.txt").write_text(succeeded(result))
     _, table = read_results(out / "r")
     return table.to_pylist()
 
@@ -443,6 +443,9 @@ def test_data_keeps_a_row_for_every_refiner_exception(faults, tmp_path):
 def test_a_faulty_generator_is_rows_in_run_and_one_line_in_sample_and_solve(
         faults, tmp_path, generator, words):
     rows = _run_rows(tmp_path, "--generator", "uniform", generator, env=faults)
+    stderr = (tmp_path / "stderr.txt").read_text()
+    assert f"generator '{generator}' (model seed 0) failed on 1 of 1 problems" in stderr, stderr
+    assert "RuntimeWarning" not in stderr, stderr  # inf V in the tables is not numpy's warning
     bad = [r for r in rows if r["generator"] == generator]
     assert bad and {r["status"] for r in bad} == {"error"}
     assert all(generator in r["message"] and words in r["message"] for r in bad)
@@ -478,6 +481,11 @@ def test_a_plugin_that_exits_on_import_is_listed_as_broken(faults):
                for listed in json.loads(result.stdout).values() for e in listed}
     broken = entries["generator", "fault_exit"]
     assert broken["status"] == "broken" and "SystemExit" in broken["reason"]
+    typo = entries["generator", "fault_typo"]  # its own module misspelt: not a dependency
+    assert typo["status"] == "broken" and "trajbench_faults.genertors" in typo["reason"]
+    needs = entries["generator", "fault_needs"]
+    assert needs["status"] == "not installed"
+    assert "needs module 'trajbench_no_such_dependency'" in needs["reason"]
     assert entries["generator", "uniform"]["status"] == "ok"
     line = one_line_error(run_bench("sample", "--problem", "tabletop", "--generator",
                                     "fault_exit", env=faults))

@@ -80,8 +80,13 @@ def _unknown_message(what: str, name: str, known: list[str]) -> str:
     return f"unknown {what} '{name}'{hint} known: {listing}"
 
 
-def _describe_failure(err: BaseException) -> tuple[Literal["broken", "not installed"], str]:
-    if isinstance(err, ModuleNotFoundError):
+def _describe_failure(err: BaseException,
+                      ep: EntryPoint) -> tuple[Literal["broken", "not installed"], str]:
+    """A module missing from another package is a dependency not installed; one missing from
+    the plugin's own package (a misspelt entry point) is the plugin broken."""
+    if isinstance(err, ModuleNotFoundError) and err.name:
+        if err.name.split(".")[0] == ep.module.split(".")[0]:
+            return "broken", f"its own module '{err.name}' does not exist ({err})"
         return "not installed", f"needs module '{err.name}' ({err})"
     return "broken", f"{type(err).__name__}: {err}"
 
@@ -97,7 +102,7 @@ def plugin_class(kind: str, name: str) -> Any:
     except KeyboardInterrupt:
         raise
     except BaseException as err:  # any failure, sys.exit() on import included: report it
-        status, reason = _describe_failure(err)
+        status, reason = _describe_failure(err, ep)
         raise PluginLoadError(f"{kind} '{name}' is {status}: {reason}", status=status) from None
     check_buildable(kind, name, obj)
     return obj
