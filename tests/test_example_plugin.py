@@ -18,6 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -141,3 +142,47 @@ def test_example_plugin_solves_with_exact_stop(venv_python: Path) -> None:
                  "--set", "stop=exact", "--json"], cwd=venv_python.parent)
     result = _json(done)
     assert result["success"], result["message"]
+
+
+def test_the_readmes_generator_and_refiner_work_as_written(tmp_path):
+    """README's "A generator and a refiner, whole": its module and entry points, taken from the
+    README as they stand, registered beside trajbench (a dist-info on PYTHONPATH, what pip
+    would write), listed, crossed with IPOPT in a real run and checked for conformance."""
+    text = (REPO / "README.md").read_text()
+    example = text.split("<!-- example:plugin -->", 1)[1]
+    module = example.split("```python\n", 1)[1].split("```", 1)[0]
+    toml = example.split("```toml\n", 1)[1].split("```", 1)[0]
+    (tmp_path / "my_plugins.py").write_text(module)
+    dist = tmp_path / "my_plugins-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my-plugins\nVersion: 0.1\n")
+    entries = []
+    for line in toml.splitlines():
+        if line.startswith("[project.entry-points."):
+            line = "[" + line.removeprefix("[project.entry-points.").strip('"]') + "]"
+        entries.append(line.replace('"', ""))
+    (dist / "entry_points.txt").write_text("\n".join(entries) + "\n")
+    env = dict(os.environ, PYTHONPATH=str(tmp_path), COLUMNS="200")
+
+    def bench(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, "-m", "bench", *args], cwd=tmp_path, env=env,
+                              capture_output=True, text=True, timeout=TIMEOUT_S)
+
+    listed = json.loads(bench("list", "--json").stdout)
+    status = {(e["kind"], e["name"]): e["status"] for kind in listed.values() for e in kind}
+    assert status["generator", "midpoint"] == "ok" and status["refiner", "clip"] == "ok"
+    run = bench("run", "--problem", "tabletop", "--set", "horizon=10", "--generator",
+                "midpoint", "--refiner", "clip", "ipopt", "--generator-set",
+                "midpoint.spread=0.1", "--problems", "2", "--per-problem", "2", "--workers",
+                "1", "--no-plots", "--out", str(tmp_path / "runs"), "--run-id", "r")
+    assert run.returncode == 0, run.stderr
+    import pyarrow.parquet as pq
+
+    rows = pq.read_table(tmp_path / "runs" / "r" / "results.parquet").to_pylist()
+    assert {r["refiner"] for r in rows} == {"none", "clip", "ipopt"} and len(rows) == 12
+    assert any(r["success"] for r in rows if r["refiner"] == "ipopt")
+    x0 = np.array([r["x0"] for r in rows])
+    assert np.unique(x0, axis=0).shape[0] > 1  # spread=0.1 reached the generator
+    assert bench("check", "midpoint").returncode == 0
+    clip = bench("check", "clip")
+    assert clip.returncode == 1 and "converges" in clip.stdout and "3 of 3" in clip.stdout
