@@ -58,6 +58,10 @@ def cmd_sample(args: argparse.Namespace) -> int:
 
     if args.problems < 1 or args.per_problem < 1:
         raise ConfigError("--problems and --per-problem must be at least 1")
+    if args.out and Path(args.out).suffix not in (".npz", ".parquet"):
+        raise ConfigError(f"--out must end in .npz or .parquet, got '{args.out}'")
+    if args.out:  # before the model loads (seconds for a checkpoint)
+        check_output_file(Path(args.out), "--out")
     plugin_class("generator", args.generator)  # an unknown name before its settings
     # NAME.KEY=VALUE, as bench run takes it, is KEY=VALUE for the one generator here
     values = {key.removeprefix(f"{args.generator}."): value
@@ -79,10 +83,6 @@ def cmd_sample(args: argparse.Namespace) -> int:
                           f"{err}") from err
     if reason:
         raise BenchError(reason)
-    if args.out and Path(args.out).suffix not in (".npz", ".parquet"):
-        raise ConfigError(f"--out must end in .npz or .parquet, got '{args.out}'")
-    if args.out:
-        check_output_file(Path(args.out), "--out")
     # x, and V of every candidate, with y repeated per candidate
     require_memory(args.problems * args.per_problem * FLOAT_BYTES * (2 * problem.n + problem.k),
                    f"{args.problems} problems x {args.per_problem} samples")
