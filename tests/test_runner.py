@@ -63,6 +63,17 @@ def test_parts_are_refined_problem_by_problem(uninterrupted):
     assert order == [(refiner, i) for i in range(3) for refiner in ("none", "ipopt")]
 
 
+def test_a_name_given_twice_runs_once_with_a_warning(tmp_path):
+    args = [*TINY[:TINY.index("uniform") + 1], "uniform", *TINY[TINY.index("uniform") + 1:]]
+    result = run_bench("run", *args, "--refiner", "ipopt", "ipopt", "--problems", "1",
+                       "--per-problem", "1", "--out", str(tmp_path), "--run-id", "twice")
+    assert result.returncode == 0, result.stderr
+    assert "--generator names 'uniform' 2 times; it runs once" in result.stderr
+    assert "--refiner names 'ipopt' 2 times; it runs once" in result.stderr
+    rows = pq.read_table(tmp_path / "twice" / "results.parquet")
+    assert rows.num_rows == 2  # one sample, refiners none and ipopt
+
+
 def test_each_row_can_be_reproduced_alone(uninterrupted):
     from bench.running.registry import create_problem, plugin_class
 

@@ -149,6 +149,10 @@ def cmd_run(args: argparse.Namespace) -> int:
     def on_warning(message: str) -> None:
         console.print(f"warning: {message}", markup=False, highlight=False)
 
+    for flag, listed in (("--generator", args.generator or []), ("--refiner", args.refiner or [])):
+        for name in sorted({n for n in listed if listed.count(n) > 1}):
+            on_warning(f"{flag} names '{name}' {listed.count(name)} times; it runs once")
+
     try:
         run_dir = runner.run(config, execution, command=command, resume_dir=run_dir,
                              on_progress=on_progress, on_start=on_start, on_warning=on_warning)
