@@ -258,7 +258,7 @@ def _shard_problem(file: Path, rows: int | None = None) -> str:
         metadata = pq.read_metadata(file)
         names = set(pq.read_schema(file).names)
     except Exception as err:  # pyarrow raises several kinds on a damaged file
-        return str(err).splitlines()[0] if str(err) else type(err).__name__
+        return error_line(err)
     missing = [key for key in ROW_KEYS if key not in names]
     if missing:
         return f"columns {', '.join(missing)} missing"
@@ -357,7 +357,7 @@ def read_rows(path: Path, meta: DatasetMeta | None = None) -> Any:
             try:
                 tables.append(pq.read_table(file, columns=list(ROW_KEYS)))
             except Exception as err:  # pyarrow raises several kinds on a damaged file
-                reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+                reason = error_line(err)
         if reason:
             raise BenchError(f"shard {file} is corrupt: {reason}")
     if not tables:

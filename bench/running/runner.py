@@ -276,16 +276,16 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
     drawn = {(ms, name): _candidates(run_dir, problem, gen, y, config, ms, name, keys, warn)
              for name, per_seed in generators.items()
              for ms, gen in zip(config.model_seeds, per_seed, strict=False)}
-    # Problem by problem: each problem's parts of every generator, seed and refiner in turn (a
-    # stable sort keeps the config's order within a problem). Ordered by generator instead,
-    # the slowest pairs (uniform starts, SNOPT) came first and the progress bar's ETA, read off
-    # the recent rate, said 6 h 14 min an hour into a two-car solver page whose remaining
-    # solves the previous page's per-pair times put at about 2 h.
     for (ms, name), got in drawn.items():  # said here, not only in the rows
         if got.failures:
             first = got.failures[min(got.failures)]
             warn(f"generator '{name}' (model seed {ms}) failed on {len(got.failures)} of "
                  f"{config.problems} problems, whose rows are errors; first: {first}")
+    # Problem by problem: each problem's parts of every generator, seed and refiner in turn (a
+    # stable sort keeps the config's order within a problem). Ordered by generator instead,
+    # the slowest pairs (uniform starts, SNOPT) came first and the progress bar's ETA, read off
+    # the recent rate, said 6 h 14 min an hour into a two-car solver page whose remaining
+    # solves the previous page's per-pair times put at about 2 h.
     todo = sorted((k for k in keys if not (run_dir / "parts" / _part_name(*k)).exists()),
                   key=lambda k: k[3])
     total = len(keys) * config.per_problem
@@ -340,7 +340,7 @@ def _drop_unreadable_parts(run_dir: Path, keys: list[PartKey], per_problem: int,
             reason = "" if rows == per_problem and PART_COLUMNS <= names else (
                 f"{rows} rows, columns {sorted(PART_COLUMNS - names)} missing")
         except Exception as err:  # pyarrow raises several kinds on a damaged file
-            reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+            reason = error_line(err)
         if reason:
             warn(f"{file} is unreadable ({reason}); refining that part again")
             file.unlink()
