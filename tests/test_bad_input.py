@@ -264,6 +264,9 @@ BAD_INPUT: list[tuple[str, tuple[str, ...], str]] = [
     ("manifest-corrupt-report", ("report", "{corrupt:manifest-corrupt}", "--out", "{tmp}"),
      "corrupt: Invalid JSON"),
     # 9. found by an outsider's pass over the CLI
+    ("sample-checkpoint-for-uniform", ("sample", "--problem", "tabletop", "--generator",
+                                       "uniform", "--checkpoint", "x.safetensors"),
+     "generator 'uniform' takes no --checkpoint"),
     ("run-id-a-path", ("run", *TINY, "--out", "{tmp}/runs", "--run-id", "../escape"),
      "folder name"),
     ("leaderboard-run-not-a-run", ("leaderboard", "--run", "{tmp}", "--out", "{tmp}/lb"),

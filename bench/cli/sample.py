@@ -62,7 +62,12 @@ def cmd_sample(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out must end in .npz or .parquet, got '{args.out}'")
     if args.out:  # before the model loads (seconds for a checkpoint)
         check_output_file(Path(args.out), "--out")
-    plugin_class("generator", args.generator)  # an unknown name before its settings
+    cls = plugin_class("generator", args.generator)  # an unknown name before its settings
+    taken = cls.Settings.model_fields
+    for key in SETTING_OPTIONS:  # e.g. --checkpoint for uniform: say so, not "extra inputs"
+        if getattr(args, key) is not None and key not in taken:
+            raise ConfigError(f"generator '{args.generator}' takes no --{key.replace('_', '-')} "
+                              f"(its settings: {', '.join(taken) or 'none'})")
     # NAME.KEY=VALUE, as bench run takes it, is KEY=VALUE for the one generator here
     values = {key.removeprefix(f"{args.generator}."): value
               for key, value in parse_settings(args.generator_set).items()}
