@@ -28,6 +28,21 @@ def problem(problem_name: str):
     return registry.create_problem(problem_name)
 
 
+def write_dist_info(site: Path, name: str, version: str,
+                    entry_points: dict[str, dict[str, str]]) -> Path:
+    """A dist-info in ``site`` declaring ``entry_points`` ({group: {name: target}}), what pip
+    would write: with ``site`` on PYTHONPATH, a subprocess sees the plugins, nothing installed."""
+    dist = site / f"{name.replace('-', '_')}-{version}.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {name}\nVersion: {version}\n")
+    lines = []
+    for group, entries in entry_points.items():
+        lines.append(f"[{group}]")
+        lines += [f"{entry} = {target}" for entry, target in entries.items()]
+    (dist / "entry_points.txt").write_text("\n".join(lines) + "\n")
+    return dist
+
+
 def run_bench(*args: str, env: dict[str, str] | None = None, python: str = sys.executable,
               timeout: float = 120, cwd: str | None = None) -> subprocess.CompletedProcess[str]:
     """The real CLI in a subprocess, as a user would call it (from ``cwd`` if given)."""

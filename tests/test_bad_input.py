@@ -26,7 +26,7 @@ import pytest
 import tomllib
 
 from bench.running.runner import read_results
-from tests.conftest import run_bench
+from tests.conftest import run_bench, write_dist_info
 from tests.test_generators import tiny_dataset_dir
 
 REPO = Path(__file__).resolve().parents[1]
@@ -366,15 +366,7 @@ def faults(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
     pip would write; no install, nothing downloaded)."""
     project = tomllib.loads((PLUGINS / "pyproject.toml").read_text())["project"]
     site = tmp_path_factory.mktemp("fault-plugins")
-    dist = site / f"{project['name'].replace('-', '_')}-{project['version']}.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text(f"Metadata-Version: 2.1\nName: {project['name']}\n"
-                                   f"Version: {project['version']}\n")
-    lines = []
-    for group, entries in project["entry-points"].items():
-        lines.append(f"[{group}]")
-        lines += [f"{name} = {target}" for name, target in entries.items()]
-    (dist / "entry_points.txt").write_text("\n".join(lines) + "\n")
+    write_dist_info(site, project["name"], project["version"], project["entry-points"])
     return {"PYTHONPATH": os.pathsep.join([str(PLUGINS / "src"), str(site)]),
             "COLUMNS": "200"}
 

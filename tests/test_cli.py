@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import json
-import textwrap
 
-from tests.conftest import run_bench
+from tests.conftest import run_bench, write_dist_info
 
 
 def _one_line_error(result) -> str:
@@ -72,16 +71,9 @@ def test_usage_error_is_one_line():
 
 def test_broken_plugins_are_listed_without_breaking_others(tmp_path):
     """A distribution whose plugins fail to import shows them as broken / not installed."""
-    dist = tmp_path / "fake_plugins-0.1.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: fake-plugins\nVersion: 0.1\n")
-    (dist / "entry_points.txt").write_text(textwrap.dedent("""\
-        [bench.problems]
-        exploding = fake_exploding:Problem
-        needs_missing = fake_missing_dep:Problem
-        not_a_problem = fake_not_a_problem:Thing
-        twocar = fake_not_a_problem:Thing
-        """))
+    write_dist_info(tmp_path, "fake-plugins", "0.1", {"bench.problems": {
+        "exploding": "fake_exploding:Problem", "needs_missing": "fake_missing_dep:Problem",
+        "not_a_problem": "fake_not_a_problem:Thing", "twocar": "fake_not_a_problem:Thing"}})
     (tmp_path / "fake_exploding.py").write_text("raise RuntimeError('boom at import')\n")
     (tmp_path / "fake_missing_dep.py").write_text("import no_such_module_anywhere\n")
     (tmp_path / "fake_not_a_problem.py").write_text("class Thing:\n    pass\n")

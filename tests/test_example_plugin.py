@@ -21,6 +21,8 @@ from typing import Any
 import numpy as np
 import pytest
 
+from tests.conftest import write_dist_info
+
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "examples" / "double_integrator"
 DISTRIBUTION = "trajbench-double-integrator"
@@ -153,15 +155,10 @@ def test_the_readmes_generator_and_refiner_work_as_written(tmp_path):
     module = example.split("```python\n", 1)[1].split("```", 1)[0]
     toml = example.split("```toml\n", 1)[1].split("```", 1)[0]
     (tmp_path / "my_plugins.py").write_text(module)
-    dist = tmp_path / "my_plugins-0.1.dist-info"
-    dist.mkdir()
-    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: my-plugins\nVersion: 0.1\n")
-    entries = []
-    for line in toml.splitlines():
-        if line.startswith("[project.entry-points."):
-            line = "[" + line.removeprefix("[project.entry-points.").strip('"]') + "]"
-        entries.append(line.replace('"', ""))
-    (dist / "entry_points.txt").write_text("\n".join(entries) + "\n")
+    import tomllib
+
+    write_dist_info(tmp_path, "my-plugins", "0.1",
+                    tomllib.loads(toml)["project"]["entry-points"])
     env = dict(os.environ, PYTHONPATH=str(tmp_path), COLUMNS="200")
 
     def bench(*args: str) -> subprocess.CompletedProcess[str]:
