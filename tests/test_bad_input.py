@@ -266,7 +266,7 @@ BAD_INPUT: list[tuple[str, tuple[str, ...], str]] = [
     # 9. found by an outsider's pass over the CLI
     ("sample-checkpoint-for-uniform", ("sample", "--problem", "tabletop", "--generator",
                                        "uniform", "--checkpoint", "x.safetensors"),
-     "generator 'uniform' takes no --checkpoint"),
+     "generator 'uniform' takes no --checkpoint (it has no settings)"),
     ("run-id-a-path", ("run", *TINY, "--out", "{tmp}/runs", "--run-id", "../escape"),
      "folder name"),
     ("leaderboard-run-not-a-run", ("leaderboard", "--run", "{tmp}", "--out", "{tmp}/lb"),

@@ -66,8 +66,9 @@ def cmd_sample(args: argparse.Namespace) -> int:
     taken = cls.Settings.model_fields
     for key in SETTING_OPTIONS:  # e.g. --checkpoint for uniform: say so, not "extra inputs"
         if getattr(args, key) is not None and key not in taken:
+            listed = f"its settings: {', '.join(taken)}" if taken else "it has no settings"
             raise ConfigError(f"generator '{args.generator}' takes no --{key.replace('_', '-')} "
-                              f"(its settings: {', '.join(taken) or 'none'})")
+                              f"({listed})")
     # NAME.KEY=VALUE, as bench run takes it, is KEY=VALUE for the one generator here
     values = {key.removeprefix(f"{args.generator}."): value
               for key, value in parse_settings(args.generator_set).items()}
