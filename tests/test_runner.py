@@ -72,6 +72,16 @@ def test_a_name_given_twice_runs_once_with_a_warning(tmp_path):
     assert "--refiner names 'ipopt' 2 times; it runs once" in result.stderr
     rows = pq.read_table(tmp_path / "twice" / "results.parquet")
     assert rows.num_rows == 2  # one sample, refiners none and ipopt
+    config = tmp_path / "twice.toml"  # the same from a config file, which names the file
+    config.write_text('problem = "tabletop"\nproblem_settings = { horizon = 20 }\n'
+                      'generators = ["uniform", "uniform", "uniform"]\nrefiners = ["none"]\n'
+                      'problems = 1\nper_problem = 1\n')
+    result = run_bench("run", "--config", str(config), "--workers", "1", "--no-plots",
+                       "--out", str(tmp_path), "--run-id", "twice-config")
+    assert result.returncode == 0, result.stderr
+    assert f"'generators' in {config} names 'uniform' 3 times; it runs once" in result.stderr
+    assert "refiners" not in result.stderr.split("warning:", 1)[-1].split("\n")[0]
+    assert pq.read_table(tmp_path / "twice-config" / "results.parquet").num_rows == 1
 
 
 def test_each_row_can_be_reproduced_alone(uninterrupted):

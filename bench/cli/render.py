@@ -14,7 +14,10 @@ if TYPE_CHECKING:  # `bench --help` stays fast: nothing heavy is imported before
 def console(stderr: bool = False) -> Any:
     from rich.console import Console
 
-    return Console(stderr=stderr)
+    out = Console(stderr=stderr)
+    if not out.is_terminal:  # a log file or a pipe: a message stays one line, however long
+        out.soft_wrap = True
+    return out
 
 
 def progress_bar(console: Any, label: str, field: str | None = None) -> Any:

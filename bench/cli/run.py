@@ -70,12 +70,14 @@ OPTION_OF = {"problem": "--problem", "generators": "--generator", "refiners": "-
              "refiner_settings": "--refiner-set"}
 
 
-def _config(args: argparse.Namespace) -> tuple[Any, Path | None]:
-    """The run's config (and folder, to resume one) from the options and a config file."""
+def _config(args: argparse.Namespace) -> tuple[Any, Path | None, list[str]]:
+    """The run's config (and folder, to resume one) from the options and a config file, and
+    a warning for each plugin named twice."""
     from bench.running import config as run_config
     from bench.running.runner import read_manifest
 
     values: dict[str, Any] = run_config.load_config_file(args.config) if args.config else {}
+    repeated = _repeated_names(values, args)
     cli = {"problem": args.problem, "generators": args.generator, "refiners": args.refiner,
            "problems": args.problems, "per_problem": args.per_problem, "seed": args.seed,
            "seeds": args.seeds, "out": args.out, "run_id": args.run_id}
@@ -91,10 +93,25 @@ def _config(args: argparse.Namespace) -> tuple[Any, Path | None]:
         run_dir = Path(args.resume)
         stored = read_manifest(run_dir).config
         _refuse_other_options(run_dir, stored, values)
-        return stored, run_dir
+        return stored, run_dir, repeated
     if "problem" not in values:
         raise ConfigError("bench run needs --problem (or 'problem' in --config)")
-    return run_config.make_config(values), None
+    return run_config.make_config(values), None, repeated
+
+
+def _repeated_names(from_file: dict[str, Any], args: argparse.Namespace) -> list[str]:
+    """A warning for each plugin named more than once where the run takes its list from
+    (the option, else the config file's key): it runs once."""
+    warnings = []
+    for key, flag, option in (("generators", "--generator", args.generator),
+                              ("refiners", "--refiner", args.refiner)):
+        listed, where = ((option, flag) if option is not None else
+                         (from_file.get(key), f"'{key}' in {args.config}"))
+        if not isinstance(listed, list):
+            continue  # absent, or a wrong type that the config's validation names
+        for name in sorted({n for n in listed if isinstance(n, str) and listed.count(n) > 1}):
+            warnings.append(f"{where} names '{name}' {listed.count(name)} times; it runs once")
+    return warnings
 
 
 def _refuse_other_options(run_dir: Path, stored: Any, values: dict[str, Any]) -> None:
@@ -126,7 +143,7 @@ def _shown(value: Any) -> str:
 def cmd_run(args: argparse.Namespace) -> int:
     from bench.running import runner
 
-    config, run_dir = _config(args)
+    config, run_dir, repeated = _config(args)
     execution = execution_settings(args)
     console = render.console(stderr=True)
     command = "bench " + " ".join(sys.argv[1:]) if sys.argv[1:] else "bench run"
@@ -149,9 +166,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     def on_warning(message: str) -> None:
         console.print(f"warning: {message}", markup=False, highlight=False)
 
-    for flag, listed in (("--generator", args.generator or []), ("--refiner", args.refiner or [])):
-        for name in sorted({n for n in listed if listed.count(n) > 1}):
-            on_warning(f"{flag} names '{name}' {listed.count(name)} times; it runs once")
+    for message in repeated:
+        on_warning(message)
 
     try:
         run_dir = runner.run(config, execution, command=command, resume_dir=run_dir,
