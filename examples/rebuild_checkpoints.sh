@@ -26,32 +26,43 @@ VARIANT=${VARIANT:-}
 TRAIN_SET=${TRAIN_SET:-}  # KEY=VALUE settings of the variant, space-separated
 export VARIANT TRAIN_SET
 export OMP_NUM_THREADS=1
+start=$SECONDS
+minutes() { awk -v s="$1" 'BEGIN { printf "%.1f", s / 60 }'; }
+export -f minutes
 
 for problem in $PROBLEMS; do
-  data="data/$problem-seed0"
+  data="data/$problem-seed0" began=$SECONDS
   if [ -f "$data/metadata.json" ]; then
     bench data --problem "$problem" --seed 0 --out "$data" --resume
   else
     bench data --problem "$problem" --seed 0 --out "$data"
   fi
+  echo "dataset $data: $(minutes $((SECONDS - began))) min"
 done
+data_seconds=$((SECONDS - start))
 
 train() {
   local problem=$1 generator=$2 seed=$3
   local out="runs/$problem-$generator${VARIANT:+-$VARIANT}-seed$seed"
-  local resume=() settings=()
+  local resume=() settings=() began=$SECONDS
   [ -f "$out/last.safetensors" ] && resume=(--resume)
   for pair in $TRAIN_SET; do settings+=(--train-set "$pair"); done
   bench train --problem "$problem" --generator "$generator" --data "data/$problem-seed0" \
     --seed "$seed" --device cpu --out "$out" "${resume[@]}" "${settings[@]}" > "$out.log" 2>&1 \
     || { echo "training $out failed; see $out.log" >&2; return 1; }
-  echo "trained $out: $(grep 'held-out check' "$out.log" | head -1)"
+  echo "trained $out in $(minutes $((SECONDS - began))) min: $(grep 'held-out check' "$out.log" | head -1)"
 }
 export -f train
 mkdir -p runs
-for problem in $PROBLEMS; do for generator in $GENERATORS; do for seed in $SEEDS; do
-  echo "$problem $generator $seed"
-done; done; done | xargs -P "$JOBS" -L 1 bash -c 'train "$@"' _
+# The constraint-aware runs, the longest (their loss rolls the dynamics out), are queued first,
+# so that the last runs, side by side, are short ones and end close together.
+for generator in $(printf '%s\n' $GENERATORS | grep -x constrained || true) \
+                 $(printf '%s\n' $GENERATORS | grep -vx constrained || true); do
+  for problem in $PROBLEMS; do for seed in $SEEDS; do
+    echo "$problem $generator $seed"
+  done; done
+done | xargs -P "$JOBS" -L 1 bash -c 'train "$@"' _
+echo "rebuild took $(minutes $((SECONDS - start))) min (datasets $(minutes "$data_seconds") min) on $(nproc) cores, $JOBS trainings at a time"
 
 [ -n "$VARIANT" ] && exit 0  # a variant ships nothing
 mkdir -p generators/checkpoints

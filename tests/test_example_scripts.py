@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -49,7 +50,7 @@ fi
 """
 
 
-def _rebuild(tmp_path: Path, **env: str) -> list[str]:
+def _rebuild(tmp_path: Path, **env: str) -> tuple[list[str], str]:
     """examples/rebuild_checkpoints.sh in a copy of the layout, with a `bench` that records."""
     (tmp_path / "examples").mkdir(exist_ok=True)
     (tmp_path / "examples" / REBUILD.name).write_text(REBUILD.read_text())
@@ -66,18 +67,30 @@ def _rebuild(tmp_path: Path, **env: str) -> list[str]:
         env={"PATH": f"{tmp_path / 'bin'}:/usr/bin:/bin", "CALLS": str(calls),
              "PROBLEMS": "twocar", "GENERATORS": "constrained", "SEEDS": "0 1", **env})
     assert done.returncode == 0, done.stderr
-    return calls.read_text().splitlines()
+    return calls.read_text().splitlines(), done.stdout
 
 
 def test_rebuild_trains_a_variant_beside_the_defaults_and_ships_only_the_defaults(tmp_path):
-    calls = _rebuild(tmp_path, VARIANT="lambda0.01", TRAIN_SET="lambda_vio=0.01 k_max=100")
+    calls, _ = _rebuild(tmp_path, VARIANT="lambda0.01", TRAIN_SET="lambda_vio=0.01 k_max=100")
     trains = sorted(c for c in calls if c.startswith("train"))
     assert len(trains) == 2
     for seed, call in enumerate(trains):
         assert f"--out runs/twocar-constrained-lambda0.01-seed{seed}" in call
         assert call.endswith("--train-set lambda_vio=0.01 --train-set k_max=100")
     assert not (tmp_path / "generators").exists()
-    calls = _rebuild(tmp_path)
+    calls, _ = _rebuild(tmp_path)
     assert sorted(c.split("--out ")[1].split()[0] for c in calls if c.startswith("train")) == [
         "runs/twocar-constrained-seed0", "runs/twocar-constrained-seed1"]
     assert (tmp_path / "generators" / "checkpoints" / "twocar-constrained.safetensors").exists()
+
+
+def test_rebuild_queues_the_constrained_runs_first_and_times_each_part(tmp_path):
+    calls, out = _rebuild(tmp_path, GENERATORS="ddpm constrained", SEEDS="0", JOBS="1")
+    trains = [c.split("--out ")[1].split()[0] for c in calls if c.startswith("train")]
+    assert trains == ["runs/twocar-constrained-seed0", "runs/twocar-ddpm-seed0"]
+    lines = out.splitlines()
+    assert re.fullmatch(r"dataset data/twocar-seed0: \d+\.\d min", lines[0]), out
+    assert re.fullmatch(r"trained runs/twocar-constrained-seed0 in \d+\.\d min: "
+                        r"held-out check: fake", lines[1]), out
+    assert re.fullmatch(r"rebuild took \d+\.\d min \(datasets \d+\.\d min\) on \d+ cores, "
+                        r"1 trainings at a time", lines[-1]), out
