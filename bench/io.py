@@ -36,6 +36,52 @@ def make_folder(path: Path) -> Path:
     return path
 
 
+# The file a command holds locked (flock) while it writes a dataset, run or training folder.
+LOCK = ".trajbench.lock"
+
+
+@contextlib.contextmanager
+def writing_folder(path: Path, flag: str) -> Iterator[None]:
+    """Make ``path`` if missing and hold it for this process while the block writes there.
+
+    A second command writing the same folder at the same time (two `bench data --out D`, two
+    runs started in the same second under the default run id) is refused with one
+    BenchError instead of mixing its work in; the caller checks again, inside the block,
+    what its first check found (no dataset yet, say), since another command may have written
+    it in between. The lock goes with the process, so a killed command leaves nothing to
+    clean up. A folder this call made is removed again when the block fails before writing
+    anything into it."""
+    import fcntl
+
+    from bench.errors import BenchError
+
+    path = Path(path)
+    made = not path.exists()
+    make_folder(path)
+    with _writing(path / LOCK):
+        fd = os.open(path / LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise BenchError(f"{flag}: another trajbench command is writing {path} now; wait "
+                             "for it to end or choose another folder") from None
+        try:
+            yield
+        except BaseException:
+            if made and [p.name for p in path.iterdir()] == [LOCK]:
+                (path / LOCK).unlink()
+                path.rmdir()
+            raise
+    finally:
+        os.close(fd)
+
+
+def holds_only_the_lock(path: Path) -> bool:
+    """Whether folder ``path`` is empty but for a command's lock file."""
+    return all(p.name == LOCK for p in Path(path).iterdir())
+
+
 def _probe(folder: Path, target: Path) -> None:
     """Whether a file can be made in ``folder`` (tried, not guessed: permissions do not tell
     for root, or on read-only file systems)."""

@@ -15,6 +15,7 @@ import pytest
 
 from bench import seeds
 from bench.errors import BenchError
+from bench.io import LOCK
 from bench.running import data
 from bench.running.execution import ExecutionSettings
 from bench.running.registry import create_problem
@@ -82,7 +83,8 @@ def test_killed_run_resumes_to_the_same_dataset(one_worker, tmp_path):
     assert resumed.returncode == 0, resumed.stderr
     assert data.read_meta(out).complete
     assert _rows(out) == _rows(one_worker)
-    assert not [p for p in out.iterdir() if p.name.startswith(".")], "temporary files left"
+    left = [p for p in out.iterdir() if p.name.startswith(".") and p.name != LOCK]
+    assert not left, "temporary files left"
     # a complete dataset resumed again solves nothing and says so (it said "0% succeeded")
     complete = run_bench(*args, "--resume")
     assert complete.returncode == 0, complete.stderr

@@ -10,6 +10,7 @@ finishes the rest without losing or duplicating any.
 
 from __future__ import annotations
 
+import json
 import math
 from collections import Counter
 from collections.abc import Callable, Iterable
@@ -23,7 +24,14 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from bench import seeds
 from bench.errors import BenchError, ConfigError
-from bench.io import check_new_folder, make_folder, write_atomic, write_table_atomic
+from bench.io import (
+    check_new_folder,
+    holds_only_the_lock,
+    make_folder,
+    write_atomic,
+    write_table_atomic,
+    writing_folder,
+)
 from bench.running.columns import fixed_size_list, to_matrix
 from bench.running.execution import ExecutionSettings, worker_objects
 from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
@@ -152,6 +160,9 @@ def shard_ranges(spec: GenerationSpec) -> list[tuple[int, int]]:
 def read_meta(path: Path) -> DatasetMeta:
     """The metadata of dataset ``path``; one clear error if it is missing or corrupt."""
     file = path / METADATA
+    if Path(path).name == METADATA and Path(path).is_file():
+        raise BenchError(f"{path} is a dataset's {METADATA}; give its folder, "
+                         f"{Path(path).parent}")
     if not file.is_file():
         raise BenchError(f"{path} is not a trajbench dataset (no {METADATA})")
     try:
@@ -209,7 +220,10 @@ def generate(spec: GenerationSpec, out: Path, execution: ExecutionSettings,
     """
     warn = on_warning or (lambda message: None)
     checked = meta if meta is not None else check(spec, out, resume)
-    with open_workers(execution) as workers:
+    with writing_folder(out, "--out"), open_workers(execution) as workers:
+        if checked is None and (out / METADATA).exists():  # made since the check, by another
+            raise BenchError(f"{out} already holds a dataset; pass --resume to finish it or "
+                             "choose another --out")
         meta = checked or _create(spec, out)
         if on_start:
             on_start(meta)
@@ -299,7 +313,7 @@ def _existing(spec: GenerationSpec, out: Path, resume: bool, problem: Any,
         return meta
     if out.exists() and not out.is_dir():
         raise BenchError(f"--out: {out} is a file, not a folder")
-    if out.exists() and any(out.iterdir()):
+    if out.exists() and not holds_only_the_lock(out):
         raise BenchError(f"{out} exists and is not a trajbench dataset; choose another --out")
     check_new_folder(out, "--out")
     return None
@@ -400,10 +414,14 @@ def load_dataset(path: str | Path, problem: Any | None = None) -> Dataset:
         if meta.spec.problem != problem.name:
             raise BenchError(f"{path} holds a dataset of '{meta.spec.problem}', "
                              f"not '{problem.name}'")
-        if problem.settings.model_dump(mode="json") != _parsed(
-                problem, meta.spec.problem_settings, "problem"):
-            raise BenchError(f"{path} was made with other '{problem.name}' settings "
-                             f"({meta.spec.problem_settings}); they must match")
+        made = _parsed(problem, meta.spec.problem_settings, "problem")
+        here = problem.settings.model_dump(mode="json")
+        if here != made:
+            differ = ", ".join(
+                f"{key}={json.dumps(made.get(key))} (here {json.dumps(here.get(key))})"
+                for key in sorted(made.keys() | here.keys()) if made.get(key) != here.get(key))
+            raise BenchError(f"{path} was made with other '{problem.name}' settings: {differ}; "
+                             "they must match")
     table = read_rows(path, meta)
     table = table.filter(table["kept"])
     if table.num_rows == 0:

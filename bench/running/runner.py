@@ -43,6 +43,7 @@ from bench.io import (
     save_npy_atomic,
     write_atomic,
     write_table_atomic,
+    writing_folder,
 )
 from bench.problem import Problem
 from bench.running.columns import fixed_size_list, to_matrix
@@ -237,7 +238,10 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
                             versions=library_versions(), machine=machine_info(),
                             git_commit=git_commit(),
                             started=datetime.now(timezone.utc).isoformat(timespec="seconds"))
-    with open_workers(execution) as workers:
+    with writing_folder(run_dir, "--out"), open_workers(execution) as workers:
+        if resume_dir is None and (run_dir / MANIFEST).exists():  # made since the check
+            raise BenchError(f"run folder {run_dir} exists; pass --resume {run_dir} or "
+                             "another --run-id")
         if resume_dir is None:
             make_folder(run_dir / "parts")
             make_folder(run_dir / "candidates")

@@ -27,6 +27,7 @@ import torch
 from torch import nn
 
 from bench.errors import BenchError
+from bench.io import writing_folder
 from bench.problem import Problem
 from bench.symmetry import group as symmetry_group
 from generators.diffusion import checkpoint, losses
@@ -61,7 +62,7 @@ class TrainProgress:
     l_vio: float = math.nan
     ratio: float = math.nan
     val_loss: float = math.nan
-    best_val_loss: float = math.nan
+    best_val_loss: float = math.nan  # the kept checkpoint's validation loss
     held_out_v: float = math.nan
     held_out_feasible: float = math.nan
     step_total: int = 0  # optimiser steps done in the run
@@ -176,7 +177,7 @@ class Trainer:
         differ = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
         if differ:
             raise BenchError(f"cannot resume {self.out}: training settings differ "
-                             f"({', '.join(differ)}); only {', '.join(sorted(free))} may")
+                             f"({', '.join(differ)}); only {', '.join(sorted(free))} may change")
 
     def _tensors(self, normaliser: MinMaxNormaliser) -> None:
         def as_tensor(values: np.ndarray) -> torch.Tensor:
@@ -483,7 +484,13 @@ class Trainer:
         return meta
 
     def run(self, resume: bool = False) -> Path:
-        """Train for the planned steps and return the best checkpoint's path."""
+        """Train for the planned steps and return the best checkpoint's path; the run
+        directory is this process's while it trains (a second training into it is refused),
+        and one this call made is removed again if the run fails before writing to it."""
+        with writing_folder(self.out, "--out"):
+            return self._run(resume)
+
+    def _run(self, resume: bool) -> Path:
         s = self.settings
         meta = self.setup(resume)
         epoch = meta.epochs_done if meta else 0
@@ -491,6 +498,9 @@ class Trainer:
         best_epoch = meta.best_epoch if meta else None
         history = list(meta.history) if meta else []
         best = min((self._score(e) for e in history if e.epoch == best_epoch), default=None)
+        # the kept checkpoint's validation loss, for the progress bar (its score, under
+        # select_best_by=last, is minus its step)
+        kept = next((e.val_loss for e in history if e.epoch == best_epoch), None)
         per_epoch = -(-len(self.train_rows) // s.batch_size)
         total, epochs = planned_steps(s, per_epoch)
         every = s.checkpoint_every or max(1, epochs // 20)
@@ -509,7 +519,7 @@ class Trainer:
                 step, count = step + 1, count + 1
                 sums += [float(terms.diffusion), float(terms.violation), float(terms.ratio)]
                 self.on_progress(TrainProgress("step", epoch + 1, epochs, count, per_epoch,
-                                               *(sums / count), best_val_loss=_nan(best),
+                                               *(sums / count), best_val_loss=_nan(kept),
                                                step_total=step, steps_total=total))
             epoch += 1
             if epoch % every and step < total:
@@ -518,7 +528,7 @@ class Trainer:
             history.append(evaluation)
             score = self._score(evaluation)
             if best is None or score < best:
-                best, best_epoch = score, epoch
+                best, best_epoch, kept = score, epoch, evaluation.val_loss
                 checkpoint.save(self.out / BEST, self._best_tensors(),
                                 self._meta("best", epoch, step, best_epoch, history))
             checkpoint.save(self.out / LAST, self._last_tensors(),
@@ -526,7 +536,7 @@ class Trainer:
             held = evaluation.held_out
             self.on_progress(TrainProgress(
                 "epoch", epoch, epochs, count, per_epoch, *(sums / max(count, 1)),
-                val_loss=evaluation.val_loss, best_val_loss=_nan(best),
+                val_loss=evaluation.val_loss, best_val_loss=_nan(kept),
                 held_out_v=held.v_mean if held else math.nan,
                 held_out_feasible=held.feasible_permille if held else math.nan,
                 step_total=step, steps_total=total))
