@@ -20,10 +20,10 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING, Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from bench.backend import (
     Ops,
@@ -45,6 +45,25 @@ if TYPE_CHECKING:
     import torch
 
     from bench.symmetry import Symmetry
+
+
+def _ordered(pair: tuple[float, float]) -> tuple[float, float]:
+    if pair[0] > pair[1]:
+        raise ValueError(f"a range [low, high] needs low <= high, got [{pair[0]}, {pair[1]}]")
+    return pair
+
+
+def _positive(pair: tuple[float, float]) -> tuple[float, float]:
+    if pair[0] <= 0:
+        raise ValueError(f"a range of sizes needs both ends above 0, got [{pair[0]}, {pair[1]}]")
+    return pair
+
+
+# A problem setting [low, high] that parameters are drawn from: refused, naming the setting,
+# when low > high (and, for sizes such as radii or masses, when low <= 0), before any work.
+Interval = Annotated[tuple[float, float], AfterValidator(_ordered)]
+PositiveInterval = Annotated[tuple[float, float], AfterValidator(_ordered),
+                             AfterValidator(_positive)]
 
 
 class ProblemSettings(BaseModel):

@@ -11,6 +11,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from bench.errors import ConfigError
+
 MAX_TRIES = 100_000
 
 
@@ -38,4 +40,5 @@ def draw_until_admissible(
         centres, radii = draw()
         if obstacles_admissible(centres, radii, protected, clearance):
             return centres, radii
-    raise RuntimeError(f"{what}: no admissible obstacle layout in {MAX_TRIES} draws")
+    raise ConfigError(f"{what}: no admissible obstacle layout in {MAX_TRIES} draws; the "
+                      "settings leave the obstacles no room (lower clearance or the radii)")

@@ -167,7 +167,7 @@ class DDPMGenerator(TrainableGenerator):
         if not math.isnan(event.l_vio) and event.l_vio:
             text += f"  L_vio {event.l_vio:.3g}  V/mu_GT {event.ratio:.3g}"
         if not math.isnan(event.best_val_loss):
-            text += f"  best {event.best_val_loss:.4g}"
+            text += f"  kept val loss {event.best_val_loss:.4g}"
         if not math.isnan(event.held_out_v):
             text += (f"  held-out V {event.held_out_v:.3g}, feasible "
                      f"{event.held_out_feasible:.0f}‰")

@@ -32,7 +32,7 @@ from pydantic import Field
 
 from bench.backend import Ops
 from bench.ocp import ConstraintInfo, OCPSettings, OptimalControlProblem
-from bench.problem import ParamSpec
+from bench.problem import Interval, ParamSpec, PositiveInterval
 
 
 class CartPoleSettings(OCPSettings):
@@ -44,8 +44,8 @@ class CartPoleSettings(OCPSettings):
     gravity: float = Field(9.81, gt=0.0, description="g [m/s^2].")
     force_max: float = Field(20.0, gt=0.0, description="Box bound |u| <= force_max [N].")
     track_limit: float = Field(2.0, gt=0.0, description="Path bound |q1| <= track_limit [m].")
-    distance: tuple[float, float] = Field((0.5, 1.5), description="d ~ U[low, high] [m].")
-    pole_mass: tuple[float, float] = Field((0.2, 0.4), description="m2 ~ U[low, high] [kg].")
+    distance: Interval = Field((0.5, 1.5), description="d ~ U[low, high] [m].")
+    pole_mass: PositiveInterval = Field((0.2, 0.4), description="m2 ~ U[low, high] [kg].")
 
 
 class CartPole(OptimalControlProblem):

@@ -36,8 +36,9 @@ import numpy as np
 from pydantic import Field
 
 from bench.backend import Ops
+from bench.errors import ConfigError
 from bench.ocp import ConstraintInfo, OCPSettings, OptimalControlProblem, Scene
-from bench.problem import ParamSpec
+from bench.problem import Interval, ParamSpec, PositiveInterval
 
 N_OBSTACLES = 4
 START = (-12.0, 0.0, 0.0)
@@ -58,14 +59,14 @@ class QuadrotorSettings(OCPSettings):
     tilt_max: float = Field(math.pi / 9, gt=0.0, description="|a_x|, |a_y| <= tilt_max [rad].")
     thrust_max: float = Field(1.5 * 9.81, gt=0.0, description="a_z in [0, thrust_max] [m/s^2].")
     goal_x: float = Field(12.0, description="The goal is (goal_x + d, d, d).")
-    goal_offset: tuple[float, float] = Field((-2.0, 2.0), description="d ~ U[low, high] [m].")
+    goal_offset: Interval = Field((-2.0, 2.0), description="d ~ U[low, high] [m].")
     goal_radius: float = Field(0.5, gt=0.0, description="The goal is a ball of this radius [m].")
     agent_radius: float = Field(0.5, ge=0.0, description="rho, the quadrotor's radius [m].")
-    obstacle_radius: tuple[float, float] = Field((1.5, 3.5), description="U[low, high] [m].")
-    obstacle_box: tuple[tuple[float, float], tuple[float, float], tuple[float, float]] = Field(
+    obstacle_radius: PositiveInterval = Field((1.5, 3.5), description="U[low, high] [m].")
+    obstacle_box: tuple[Interval, Interval, Interval] = Field(
         ((-6.0, 6.0), (-3.0, 3.0), (-3.0, 3.0)),
         description="Three centres are uniform in this box (x, y, z ranges) [m].")
-    line_obstacle_x: tuple[float, float] = Field(
+    line_obstacle_x: Interval = Field(
         (-2.4, 2.4), description="The fourth centre lies on the start-goal line, its x U[low, "
         "high] [m].")
     clearance: float = Field(2.0, ge=0.0, description="Start and goal at least clearance + r_j "
@@ -172,8 +173,10 @@ class Quadrotor(OptimalControlProblem):
             found = np.flatnonzero(ok)
             if found.size:
                 return centres[found[0]], radii[found[0]]
-        raise RuntimeError(f"{self.name}: no admissible obstacle layout in "
-                           f"{LAYOUT_BATCHES * LAYOUT_BATCH} draws (d = {d:.3f})")
+        raise ConfigError(f"{self.name}: no admissible obstacle layout in "
+                          f"{LAYOUT_BATCHES * LAYOUT_BATCH} draws (d = {d:.3f}); the settings "
+                          "leave the obstacles no room (lower clearance, obstacle_gap or the "
+                          "radii)")
 
     def scene(self, y: np.ndarray) -> Scene:
         """The x-y (top) view; the spheres' shadows as discs, so a path drawn across one may

@@ -16,7 +16,7 @@ from pydantic import Field
 
 from bench.backend import Ops
 from bench.ocp import OCPSettings, OptimalControlProblem, Scene
-from bench.problem import ParamSpec
+from bench.problem import Interval, ParamSpec, PositiveInterval
 from bench.sampling import draw_until_admissible
 from bench.symmetry import Symmetry
 
@@ -32,8 +32,8 @@ class TabletopSettings(OCPSettings):
     u_max: float = Field(1.0, gt=0.0, description="Box bound |u_x|, |u_y| <= u_max.")
     effector_radius: float = Field(0.2, gt=0.0, description="End-effector radius.")
     goal_radius: float = Field(0.2, gt=0.0, description="The goal is a disc of this radius.")
-    obstacle_radius: tuple[float, float] = Field((0.5, 1.0), description="U[low, high] radii.")
-    segment_fraction: tuple[float, float] = Field(
+    obstacle_radius: PositiveInterval = Field((0.5, 1.0), description="U[low, high] radii.")
+    segment_fraction: Interval = Field(
         (0.3, 1.0), description="The 4th obstacle sits on start->goal at U[low, high]."
     )
     clearance: float = Field(

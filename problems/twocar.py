@@ -17,7 +17,7 @@ from pydantic import Field
 
 from bench.backend import Ops
 from bench.ocp import OCPSettings, OptimalControlProblem, Scene
-from bench.problem import ParamSpec
+from bench.problem import Interval, ParamSpec, PositiveInterval
 from bench.sampling import draw_until_admissible
 from bench.symmetry import Symmetry
 
@@ -36,8 +36,8 @@ class TwoCarSettings(OCPSettings):
     v_max: float = Field(2.0, gt=0.0, description="State bound |v| <= v_max at every node.")
     car_radius: float = Field(0.2, gt=0.0)
     goal_radius: float = Field(0.2, gt=0.0)
-    obstacle_centre: tuple[float, float] = Field((2.0, 8.0), description="U[low, high]^2.")
-    obstacle_radius: tuple[float, float] = Field((0.5, 1.5), description="U[low, high].")
+    obstacle_centre: Interval = Field((2.0, 8.0), description="U[low, high]^2.")
+    obstacle_radius: PositiveInterval = Field((0.5, 1.5), description="U[low, high].")
     clearance: float = Field(
         0.8, ge=0.0, description="Starts and goals are at least clearance + r_i from centre i."
     )

@@ -43,7 +43,7 @@ def one_line_error(result: subprocess.CompletedProcess[str]) -> str:
     __tracebackhide__ = True
     assert result.returncode == 2, (result.returncode, result.stdout, result.stderr)
     assert "Traceback" not in result.stderr + result.stdout, result.stderr
-    lines = result.stderr.strip().splitlines()
+    lines = result.stderr.splitlines()  # not stripped: a blank line first is a second line
     assert len(lines) == 1, result.stderr
     return lines[0]
 
@@ -267,6 +267,35 @@ BAD_INPUT: list[tuple[str, tuple[str, ...], str]] = [
     ("sample-checkpoint-for-uniform", ("sample", "--problem", "tabletop", "--generator",
                                        "uniform", "--checkpoint", "x.safetensors"),
      "generator 'uniform' takes no --checkpoint (it has no settings)"),
+    # 10. found by a second outsider's pass
+    ("range-reversed-solve", ("solve", "--problem", "twocar", "--set", "horizon=10", "--set",
+                              "obstacle_radius=[1.5,0.5]"), "needs low <= high"),
+    ("range-reversed-data", ("data", "--problem", "cartpole", "--problems", "2", "--starts",
+                             "1", "--set", "distance=[1.5,0.5]", "--out", "{tmp}/ds"),
+     "distance: a range [low, high] needs low <= high"),
+    ("range-reversed-run", ("run", *TINY, "--set", "obstacle_radius=[1.0,0.5]", "--out",
+                            "{tmp}"), "obstacle_radius"),
+    ("mass-negative", ("solve", "--problem", "cartpole", "--set", "pole_mass=[-1,-0.5]"),
+     "pole_mass: a range of sizes needs both ends above 0"),
+    ("box-range-reversed", ("describe", "quadrotor", "--set",
+                            "obstacle_box=[[1,-1],[0,1],[0,1]]"), "obstacle_box.0"),
+    ("scheduler-no-port", ("data", "--problem", "twocar", "--problems", "2", "--starts", "1",
+                           "--scheduler", "notanaddress", "--out", "{tmp}/ds"),
+     "'notanaddress' is not a Dask scheduler address"),
+    ("scheduler-port-not-a-number", ("run", *TINY, "--scheduler", "tcp://127.0.0.1:abc",
+                                     "--out", "{tmp}"), "not a Dask scheduler address"),
+    ("scheduler-unknown-scheme", ("run", *TINY, "--scheduler", "ftp://x:1", "--out", "{tmp}"),
+     "unknown address scheme 'ftp'"),
+    ("dask-local-and-workers", ("run", *TINY, "--dask-local", "1", "--out", "{tmp}"),
+     "workers sizes the local process pool"),
+    ("data-info-metadata-file", ("data", "info", "{dataset}/metadata.json"),
+     "give its folder"),
+    ("check-plugin-setting-unknown", ("check", "uniform", "--set", "foo=1"),
+     "invalid settings for generator 'uniform': foo"),
+    ("check-problem-setting-in-set", ("check", "uniform", "--problem", "twocar", "--set",
+                                      "horizon=20"), "settings go in --problem-set"),
+    ("check-problem-set-unknown", ("check", "uniform", "--problem", "twocar", "--problem-set",
+                                   "horizonx=20"), "invalid settings for problem 'twocar'"),
     ("run-id-a-path", ("run", *TINY, "--out", "{tmp}/runs", "--run-id", "../escape"),
      "folder name"),
     ("leaderboard-run-not-a-run", ("leaderboard", "--run", "{tmp}", "--out", "{tmp}/lb"),
@@ -303,6 +332,56 @@ def test_bad_input_is_one_line_and_exit_2(args: tuple[str, ...], words: str, tmp
     assert words in line, line
     # refused before anything was written (no half-made dataset or run folder)
     assert set(os.listdir(tmp_path)) == before, line
+
+
+# ---- two commands writing one folder at once --------------------------------------------------
+@contextlib.contextmanager
+def _held(folder: Path):
+    """``folder``'s lock held as a running trajbench command holds it."""
+    import fcntl
+
+    from bench.io import LOCK
+
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / LOCK, "a") as file:
+        fcntl.flock(file, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        yield
+
+
+@pytest.mark.parametrize("command", ["data", "train", "run"])
+def test_a_folder_another_command_is_writing_is_refused(command, dataset, tmp_path):
+    # found by an outsider: two `bench data --out D` at once both exited 0 with one dataset of
+    # mixed seeds, two trainings into one folder overwrote each other's checkpoints
+    folder = tmp_path / "busy"
+    args = {"data": ("data", "--problem", "tabletop", "--set", "horizon=10", "--problems", "1",
+                     "--starts", "1", "--workers", "1", "--out", str(folder)),
+            "train": ("train", "--problem", "tabletop", "--generator", "ddpm", "--data",
+                      str(dataset), "--device", "cpu", "--train-set", "steps=1", "--train-set",
+                      "held_out_problems=0", "--out", str(folder)),
+            "run": ("run", "--resume", str(folder))}[command]
+    if command == "run":  # a run folder exists before its lock is taken: resume one
+        succeeded(run_bench("run", *TINY, "--out", str(tmp_path), "--run-id", "busy"))
+    with _held(folder):
+        line = one_line_error(run_bench(*args))
+    assert "another trajbench command is writing" in line, line
+    if command != "run":
+        assert [p.name for p in folder.iterdir()] == [".trajbench.lock"]  # nothing written
+        succeeded(run_bench(*args))  # the lock went with its holder
+
+
+def test_a_failed_command_removes_the_folder_it_made(tmp_path):
+    from bench.errors import BenchError
+    from bench.io import writing_folder
+
+    made = tmp_path / "a" / "b"
+    with pytest.raises(BenchError, match="boom"), writing_folder(made, "--out"):
+        raise BenchError("boom")
+    assert not made.exists() and (tmp_path / "a").is_dir()
+    kept = tmp_path / "kept"
+    kept.mkdir()
+    with pytest.raises(BenchError), writing_folder(kept, "--out"):
+        raise BenchError("boom")
+    assert kept.is_dir()  # it was there before
 
 
 # ---- --resume over damaged finished work: redone, with a warning ----------------------------

@@ -122,6 +122,12 @@ def test_training_loss_decreases(trained):
     validation = [e.val_loss for e in events if e.phase == "epoch"]
     assert len(validation) == 3 and validation[-1] < first
     assert best.name == "best.safetensors" and best.is_file()
+    # the bar's "kept val loss" is the kept (here: the last) checkpoint's validation loss,
+    # not its selection score (minus the step under select_best_by=last)
+    epochs = [e for e in events if e.phase == "epoch"]
+    assert [e.best_val_loss for e in epochs] == [e.val_loss for e in epochs]
+    generator = trained[0]
+    assert f"kept val loss {epochs[-1].val_loss:.4g}" in generator.progress(epochs[-1]).text
 
 
 def test_trained_ddpm_beats_uniform_on_its_training_problems(problem, dataset, trained):

@@ -121,7 +121,9 @@ def test_without_a_dataset_or_with_one_that_does_not_fit_it_says_so(problem, dat
     knn = plugin_class("generator", "knn")
     assert "bench data --problem tabletop" in knn().ready(problem)
     other = create_problem("tabletop", {"horizon": 12})
-    assert "other 'tabletop' settings" in knn({"data": str(path)}).ready(other)
+    reason = knn({"data": str(path)}).ready(other)
+    assert "other 'tabletop' settings: horizon=" in reason and "(here 12)" in reason, reason
+    assert "obstacle_radius" not in reason  # only what differs (it printed every setting)
     assert "not 'twocar'" in knn({"data": str(path)}).ready(create_problem("twocar"))
     with pytest.raises(BenchError):
         knn({"data": str(tmp_path / "missing")}).sample(problem, np.zeros((1, problem.k)), 1, 0)

@@ -136,6 +136,21 @@ def test_quadrotor_sampler_follows_the_authors_rules():
                 assert gap >= radii[i, a] + radii[i, b] + 1.5
 
 
+def test_settings_that_leave_no_obstacle_layout_are_a_config_error(monkeypatch):
+    import problems.quadrotor as quadrotor
+    from bench import sampling
+    from bench.errors import ConfigError
+
+    monkeypatch.setattr(quadrotor, "LAYOUT_BATCHES", 2)  # the real budget takes ~35 s
+    problem = registry.create_problem("quadrotor", {"clearance": 100.0})
+    with pytest.raises(ConfigError, match="no admissible obstacle layout.*lower clearance"):
+        problem.sample_params(np.random.default_rng(0), 1)
+    monkeypatch.setattr(sampling, "MAX_TRIES", 10)  # tabletop and two-car draw through here
+    problem = registry.create_problem("twocar", {"clearance": 100.0})
+    with pytest.raises(ConfigError, match="no admissible obstacle layout.*lower clearance"):
+        problem.sample_params(np.random.default_rng(0), 1)
+
+
 def test_quadrotor_violation_uses_the_authors_relaxations():
     """Goal term relaxed by 0.02, obstacle terms by 0.01 (their violation code)."""
     problem = registry.create_problem("quadrotor")

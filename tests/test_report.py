@@ -99,6 +99,14 @@ def test_report_page_is_static_and_whole(page):
     assert set(re.findall(r'(?:src|href)="([a-z]+):', text)) <= {"data"}
 
 
+def test_a_run_named_twice_is_reported_once(run_dir, board, tmp_path):
+    again = run_dir.parent / ".." / run_dir.parent.name / run_dir.name  # the same, another path
+    result = run_bench("report", str(run_dir), str(again), "--out", str(tmp_path),
+                       "--instances", "1")
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == [str(tmp_path / "tiny.html")]
+
+
 def test_report_of_a_missing_run_is_one_line(tmp_path):
     result = run_bench("report", str(tmp_path / "nothing"), "--out", str(tmp_path))
     assert result.returncode == 2

@@ -81,6 +81,8 @@ def test_a_name_given_twice_runs_once_with_a_warning(tmp_path):
     assert result.returncode == 0, result.stderr
     assert f"'generators' in {config} names 'uniform' 3 times; it runs once" in result.stderr
     assert "refiners" not in result.stderr.split("warning:", 1)[-1].split("\n")[0]
+    from bench.running.config import make_config
+    assert make_config({"problem": "tabletop", "seeds": [2, 0, 2]}).model_seeds == [2, 0]
     assert pq.read_table(tmp_path / "twice-config" / "results.parquet").num_rows == 1
 
 

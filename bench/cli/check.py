@@ -81,15 +81,40 @@ def cmd_check(args: argparse.Namespace) -> int:
             everything = sorted(set().union(*known.values()))
             raise ConfigError(f"unknown check '{wanted}'; known: {', '.join(everything)}")
     settings = nested(parse_settings(args.set))
+    problem_settings = parse_settings(args.problem_set) or None
+    if not args.all:
+        _check_user_settings(*targets[0], settings, args.problem, problem_settings)
     reports = []
     for kind, name in targets:
         only = [c for c in args.only if c in known[kind]] or None
         reports.append(check_plugin(
             kind, name, settings=settings if not args.all else None, problem=args.problem,
-            problem_settings=parse_settings(args.problem_set) or None, only=only,
+            problem_settings=problem_settings, only=only,
             train=args.train, train_settings=nested(parse_settings(args.train_set))))
     if args.json:
         print(json.dumps([r.to_dict() for r in reports], indent=2))
     else:
         render.print_check_reports(reports)
     return 0 if all(r.ok for r in reports) else EXIT_CHECK_FAILED
+
+
+def _check_user_settings(kind: str, name: str, settings: dict[str, Any], problem: str | None,
+                         problem_settings: dict[str, Any] | None) -> None:
+    """Settings the user gave that do not validate are the user's error (one line, exit 2),
+    not the plugin's failure to conform; a plugin that fails to build on valid settings is
+    left to the checks to report."""
+    from bench.errors import BenchError
+    from bench.running import registry
+
+    checks = [(kind, name, settings)] if settings else []
+    if problem and kind != "problem":
+        checks.append(("problem", problem, problem_settings or {}))
+    for kind_, name_, values in checks:
+        try:
+            registry.create(kind_, name_, values or None)
+        except ConfigError as err:
+            hint = (" (a problem's settings go in --problem-set)"
+                    if kind_ != "problem" and problem else "")
+            raise ConfigError(f"{err}{hint}") from None
+        except BenchError:  # unknown or broken: the checks report it
+            continue

@@ -30,7 +30,7 @@ def register(sub: Any) -> None:
     p_data = sub.add_parser("data", help="make a training dataset, or 'data info PATH'")
     p_data.add_argument("action", nargs="?", help="'info' to summarise a dataset")
     p_data.add_argument("path", nargs="?", help="dataset directory (with 'info')")
-    p_data.add_argument("--problem")
+    p_data.add_argument("--problem", help="registered problem name (see 'bench list')")
     p_data.add_argument("--problems", type=count, help="problem instances (default: the "
                         "problem's 'default' preset, else 100)")
     p_data.add_argument("--starts", type=count, help="uniform starts per instance (default: "
@@ -48,7 +48,9 @@ def register(sub: Any) -> None:
                         help="solve with every inequality tightened to g(x) <= -BACKOFF so "
                         "that solutions keep that slack (the refiner's 'backoff' setting; "
                         "default: the preset's, else 0; README \"Recipe\")")
-    p_data.add_argument("--problems-per-shard", type=count, default=4)
+    p_data.add_argument("--problems-per-shard", type=count, default=4,
+                        help="problems per shard file, the unit of work a worker solves and "
+                        "--resume keeps (default 4)")
     p_data.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a problem setting")
     p_data.add_argument("--refiner-set", action="append", default=[], metavar="KEY=VALUE",
@@ -128,7 +130,7 @@ def cmd_data(args: argparse.Namespace) -> int:
         meta = data.generate(spec, out, execution, resume=args.resume, on_progress=on_progress,
                              on_start=on_start, on_warning=on_warning)
     finally:
-        bar.stop()
+        render.stop_bar(bar)
     console.print(f"{out}: {meta.rows} solves, {meta.kept} kept, statuses {meta.status_counts}")
     return 0
 
@@ -153,7 +155,7 @@ def _backoff(preset: float, flag: float | None, refiner_set: dict[str, Any],
     if explicit is not None:
         raise ConfigError(f"refiner '{refiner_name}' has no '{BACKOFF}' setting, so it cannot "
                           f"keep the margin {value} asked for; drop --backoff or use a refiner "
-                          "that has one (bench describe refiner NAME)")
+                          "that has one (bench describe-refiner NAME)")
     return 0.0, (f"refiner '{refiner_name}' has no '{BACKOFF}' setting: its solutions keep no "
                  f"margin (the preset asks {value}; README \"Recipe\")")
 

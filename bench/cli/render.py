@@ -39,6 +39,13 @@ def progress_bar(console: Any, label: str, field: str | None = None) -> Any:
     return Progress(*columns, console=console, transient=False)
 
 
+def stop_bar(bar: Any) -> None:
+    """Stop a progress bar that was started; one that never showed (the command failed
+    before its work began) prints nothing, so the error stays the only line."""
+    if bar.live.is_started:
+        bar.stop()
+
+
 def _table(title: str, columns: tuple[str, ...], **options: Any) -> Any:
     from rich.table import Table
 

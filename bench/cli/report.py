@@ -32,7 +32,11 @@ def cmd_report(args: argparse.Namespace) -> int:
         raise ConfigError(f"--instances must be 0 (all) or more, got {args.instances}")
     check_new_folder(Path(args.out), "--out")
     command = "bench " + " ".join(sys.argv[1:]) if sys.argv[1:] else "bench report"
-    for file in write_reports([Path(r) for r in args.run], Path(args.out),
+    named: dict[Path, Path] = {}
+    for run in args.run:  # a run named twice (or by two paths) is reported once
+        named.setdefault(Path(run).resolve(), Path(run))
+    runs = list(named.values())
+    for file in write_reports(runs, Path(args.out),
                               instance_count=args.instances or None, replot=args.replot,
                               command=command):
         print(file)

@@ -21,7 +21,7 @@ from bench.errors import BenchError, ConfigError
 
 def register_run(sub: Any) -> None:
     p_run = sub.add_parser("run", help="the benchmark: generators x refiners, Tables 1 and 2")
-    p_run.add_argument("--problem")
+    p_run.add_argument("--problem", help="registered problem name (see 'bench list')")
     p_run.add_argument("--generator", nargs="+", action="extend",
                        help="generators (default: every ready one)")
     p_run.add_argument("--refiner", nargs="+", action="extend",
@@ -58,7 +58,9 @@ def register_reports(sub: Any) -> None:
     p_lead = sub.add_parser("leaderboard", help="regenerate leaderboards/*.md from runs")
     p_lead.add_argument("--results", default="results", help="folder of runs")
     p_lead.add_argument("--run", nargs="+", help="these runs (default: newest per problem)")
-    p_lead.add_argument("--out", default="leaderboards")
+    p_lead.add_argument("--out", default="leaderboards",
+                        help="folder of the pages, PROBLEM.md and PROBLEM.html (default "
+                        "leaderboards)")
     p_lead.set_defaults(func=cmd_leaderboard)
 
 
@@ -104,12 +106,14 @@ def _repeated_names(from_file: dict[str, Any], args: argparse.Namespace) -> list
     (the option, else the config file's key): it runs once."""
     warnings = []
     for key, flag, option in (("generators", "--generator", args.generator),
-                              ("refiners", "--refiner", args.refiner)):
+                              ("refiners", "--refiner", args.refiner),
+                              ("seeds", "--seeds", args.seeds)):
         listed, where = ((option, flag) if option is not None else
                          (from_file.get(key), f"'{key}' in {args.config}"))
         if not isinstance(listed, list):
             continue  # absent, or a wrong type that the config's validation names
-        for name in sorted({n for n in listed if isinstance(n, str) and listed.count(n) > 1}):
+        for name in sorted({n for n in listed if isinstance(n, (str, int)) and
+                            listed.count(n) > 1}, key=str):
             warnings.append(f"{where} names '{name}' {listed.count(name)} times; it runs once")
     return warnings
 
@@ -173,7 +177,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         run_dir = runner.run(config, execution, command=command, resume_dir=run_dir,
                              on_progress=on_progress, on_start=on_start, on_warning=on_warning)
     finally:
-        bar.stop()
+        render.stop_bar(bar)
     _report(run_dir, plots=not args.no_plots)
     return 0
 

@@ -13,7 +13,7 @@ from bench.cli.arguments import parse_settings, refiner_or_default, seed
 
 def register(sub: Any) -> None:
     p_solve = sub.add_parser("solve", help="refine one start on one seeded problem instance")
-    p_solve.add_argument("--problem", required=True)
+    p_solve.add_argument("--problem", required=True, help="registered problem name")
     p_solve.add_argument("--seed", type=seed, default=0, help="draws the instance and the start")
     p_solve.add_argument("--refiner", help="default: the refiner that declares itself the "
                          "default")

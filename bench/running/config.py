@@ -49,6 +49,12 @@ class RunConfig(BaseModel):
         None, description="The run's folder under out (default: the start time); a name, "
         "not a path.")
 
+    @field_validator("seeds")
+    @classmethod
+    def _each_seed_once(cls, value: list[int] | None) -> list[int] | None:
+        # a seed named twice would count one model twice in the across-model intervals
+        return list(dict.fromkeys(value)) if value is not None else None
+
     @field_validator("run_id")
     @classmethod
     def _run_id_is_a_name(cls, value: str | None) -> str | None:

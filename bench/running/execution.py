@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator
 from concurrent.futures import Executor, ProcessPoolExecutor
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from bench.errors import BenchError
 
@@ -35,10 +35,35 @@ class ExecutionSettings(BaseModel):
     scheduler: str | None = Field(None, description="Address of a running Dask scheduler.")
     dask_local: int | None = Field(None, ge=1, description="Start a Dask LocalCluster of N.")
 
+    @field_validator("scheduler")
+    @classmethod
+    def _an_address(cls, value: str | None) -> str | None:
+        """A scheduler address Dask can parse (scheme, host and port), checked before any
+        work starts; whether something listens there is checked when the run connects."""
+        if value is None:
+            return value
+        try:
+            from distributed.comm.addressing import parse_address, parse_host_port
+            from distributed.comm.registry import get_backend
+        except ModuleNotFoundError:  # the executor says that Dask is missing
+            return value
+        try:
+            scheme, location = parse_address(value)
+            get_backend(scheme)
+            if scheme in ("tcp", "tls", "ws", "wss"):
+                parse_host_port(location)
+        except ValueError as err:
+            raise ValueError(f"'{value}' is not a Dask scheduler address ({err}); e.g. "
+                             "tcp://HOST:8786") from None
+        return value
+
     @model_validator(mode="after")
     def _one_backend(self) -> ExecutionSettings:
         if self.scheduler and self.dask_local:
             raise ValueError("give either scheduler or dask_local, not both")
+        if (self.scheduler or self.dask_local) and "workers" in self.model_fields_set:
+            raise ValueError("workers sizes the local process pool; a Dask cluster has its "
+                             "own (dask_local N starts N), so give one of them")
         return self
 
     @property
