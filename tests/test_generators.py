@@ -472,3 +472,22 @@ def test_bad_violation_weights_are_one_clear_error_before_any_work(problem, data
     assert not (tmp_path / "run").exists()
     with pytest.raises(ValueError):
         ConstrainedTrainSettings(violation_weights={"goal": -1.0})
+
+
+def test_the_training_figure_says_when_a_run_had_no_held_out_check(trained, monkeypatch,
+                                                                    tmp_path):
+    # found by an outsider: with held_out_problems=0 two of its three panels were empty axes
+    from generators.diffusion import checkpoint, figures
+
+    meta = checkpoint.read_meta(trained[1])
+    drawn = {}
+    monkeypatch.setattr(figures, "save_figure_atomic",
+                        lambda fig, path: drawn.setdefault("fig", fig) and path)
+    without = meta.model_copy(update={"history": [e.model_copy(update={"held_out": None})
+                                                  for e in meta.history]})
+    figures.training_figure(without, tmp_path / "t.png")
+    texts = [t.get_text() for ax in drawn.pop("fig").axes for t in ax.texts]
+    assert texts == ["no held-out check in this run\n(held_out_problems=0)"] * 2
+    if any(e.held_out is not None for e in meta.history):
+        figures.training_figure(meta, tmp_path / "t.png")
+        assert not [t for ax in drawn["fig"].axes for t in ax.texts]

@@ -116,6 +116,11 @@ def training_figure(meta: CheckpointMeta, path: Path) -> Path:
         ax.legend(fontsize=7)
     ax.set_xlabel("optimiser step")
     ax.set_ylabel("share of held-out samples (%)")
+    if not held:  # say why the two panels are empty
+        for ax in axes[1:]:
+            ax.text(0.5, 0.5, "no held-out check in this run\n(held_out_problems=0)",
+                    ha="center", va="center", transform=ax.transAxes, fontsize=9,
+                    color="0.4")
     fig.suptitle(f"{meta.problem}: {meta.generator} training, "
                  f"{meta.schedule.prediction_type} prediction, best at epoch {meta.best_epoch}",
                  fontsize=10)
