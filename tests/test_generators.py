@@ -491,3 +491,17 @@ def test_the_training_figure_says_when_a_run_had_no_held_out_check(trained, monk
     if any(e.held_out is not None for e in meta.history):
         figures.training_figure(meta, tmp_path / "t.png")
         assert not [t for ax in drawn["fig"].axes for t in ax.texts]
+
+
+def test_a_short_run_is_evaluated_at_most_once_per_100_steps(problem, dataset, tmp_path):
+    # found by an outsider: 50 steps on a small dataset (an epoch a step) ran 20 evaluations,
+    # each with its DDPM-500 held-out check, 2 minutes for seconds of training
+    from generators.diffusion import checkpoint
+
+    generator = plugin_class("generator", "ddpm")(FAST)
+    settings = generator.train_settings({**RUN, "checkpoint_every": None, "epochs": 150,
+                                         "held_out_problems": 0, "network": TINY_NET})
+    summary = generator.train(problem, dataset, settings, tmp_path / "run")
+    meta = checkpoint.read_meta(summary.checkpoint)
+    assert meta.steps_done == meta.epochs_done == 150  # a step an epoch: the rows < batch 16
+    assert [e.epoch for e in meta.history] == [100, 150]  # were 20: every 7 epochs

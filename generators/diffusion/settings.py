@@ -163,7 +163,9 @@ class TrainSettings(_Frozen):
                       "batch order and the noise.")
     checkpoint_every: int | None = Field(
         None, ge=1, description="Evaluate and checkpoint every this many epochs (and after "
-        "the last step); None: 20 times over the run, evenly spaced.")
+        "the last step); None: 20 times over the run, evenly spaced, and at most once per 100 "
+        "optimiser steps (a 50-step run on a small dataset spent most of its 2 minutes in 20 "
+        "held-out checks).")
     weights_dtype: Literal["float32", "float16"] = Field(
         "float16", description="How the best checkpoint stores the EMA weights; float16 "
         "halves the file (for shipping); sampling always computes in float32.")

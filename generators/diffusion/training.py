@@ -46,6 +46,7 @@ from generators.diffusion.settings import (
 from generators.violation_gradient import compiled_violation, native_violation
 
 BEST, LAST, MU_GT = "best.safetensors", "last.safetensors", "mu_gt.safetensors"
+_MIN_STEPS_APART = 100  # optimiser steps between two evaluations when checkpoint_every is None
 _INIT, _EPOCH, _VALIDATION, _MU_GT, _SPLIT = range(5)
 
 
@@ -503,7 +504,9 @@ class Trainer:
         kept = next((e.val_loss for e in history if e.epoch == best_epoch), None)
         per_epoch = -(-len(self.train_rows) // s.batch_size)
         total, epochs = planned_steps(s, per_epoch)
-        every = s.checkpoint_every or max(1, epochs // 20)
+        # 20 evaluations over the run, but none closer than _MIN_STEPS_APART steps: each
+        # costs seconds (the held-out check samples DDPM-500), which dwarfed a short run
+        every = s.checkpoint_every or max(1, epochs // 20, -(-_MIN_STEPS_APART // per_epoch))
         while step < total:
             generator = torch.Generator(self.device).manual_seed(seed_of(s.seed, _EPOCH, epoch))
             order = torch.randperm(len(self.train_rows), generator=generator,
