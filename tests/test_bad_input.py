@@ -288,6 +288,8 @@ BAD_INPUT: list[tuple[str, tuple[str, ...], str]] = [
      "unknown address scheme 'ftp'"),
     ("dask-local-and-workers", ("run", *TINY, "--dask-local", "1", "--out", "{tmp}"),
      "workers sizes the local process pool"),
+    ("data-resume-nothing", ("data", "--problem", "twocar", "--problems", "2", "--starts", "1",
+                             "--out", "{tmp}/nothere", "--resume"), "nothing to resume in"),
     ("data-info-metadata-file", ("data", "info", "{dataset}/metadata.json"),
      "give its folder"),
     ("check-plugin-setting-unknown", ("check", "uniform", "--set", "foo=1"),

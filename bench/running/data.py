@@ -313,6 +313,9 @@ def _existing(spec: GenerationSpec, out: Path, resume: bool, problem: Any,
         return meta
     if out.exists() and not out.is_dir():
         raise BenchError(f"--out: {out} is a file, not a folder")
+    if resume:  # as bench train and bench run refuse it: a typo in --out is not a new dataset
+        raise BenchError(f"nothing to resume in {out} (no {METADATA}); drop --resume to start "
+                         "a new dataset there")
     if out.exists() and not holds_only_the_lock(out):
         raise BenchError(f"{out} exists and is not a trajbench dataset; choose another --out")
     check_new_folder(out, "--out")
