@@ -290,6 +290,8 @@ BAD_INPUT: list[tuple[str, tuple[str, ...], str]] = [
      "workers sizes the local process pool"),
     ("data-resume-nothing", ("data", "--problem", "twocar", "--problems", "2", "--starts", "1",
                              "--out", "{tmp}/nothere", "--resume"), "nothing to resume in"),
+    ("solve-plot-not-png", ("solve", "--problem", "tabletop", "--set", "horizon=10",
+                            "--plot", "{tmp}/solve.txt"), "give a name ending in .png"),
     ("data-info-metadata-file", ("data", "info", "{dataset}/metadata.json"),
      "give its folder"),
     ("check-plugin-setting-unknown", ("check", "uniform", "--set", "foo=1"),

@@ -9,6 +9,7 @@ from typing import Any
 
 from bench.cli import render
 from bench.cli.arguments import parse_settings, refiner_or_default, seed
+from bench.errors import ConfigError
 
 
 def register(sub: Any) -> None:
@@ -44,6 +45,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
     generator = create("generator", init)
     if args.plot:
         check_output_file(Path(args.plot), "--plot")
+        if Path(args.plot).suffix.lower() != ".png":  # the figure is PNG whatever the name
+            raise ConfigError(f"--plot writes a PNG; give a name ending in .png, got "
+                              f"'{args.plot}'")
     refiner.preflight(problem)
     y = seeds.held_out_params(problem, args.seed, 1)
     x0 = generator.sample(problem, y, 1, seed=args.seed)[0, 0]
