@@ -69,7 +69,7 @@ def writing_folder(path: Path, flag: str) -> Iterator[None]:
         try:
             yield
         except BaseException:
-            if made and [p.name for p in path.iterdir()] == [LOCK]:
+            if made and holds_only_the_lock(path):
                 (path / LOCK).unlink()
                 path.rmdir()
             raise

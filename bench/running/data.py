@@ -222,8 +222,7 @@ def generate(spec: GenerationSpec, out: Path, execution: ExecutionSettings,
     checked = meta if meta is not None else check(spec, out, resume)
     with writing_folder(out, "--out"), open_workers(execution) as workers:
         if checked is None and (out / METADATA).exists():  # made since the check, by another
-            raise BenchError(f"{out} already holds a dataset; pass --resume to finish it or "
-                             "choose another --out")
+            raise _already_a_dataset(out)
         meta = checked or _create(spec, out)
         if on_start:
             on_start(meta)
@@ -299,8 +298,7 @@ def _existing(spec: GenerationSpec, out: Path, resume: bool, problem: Any,
     if (out / METADATA).exists():
         meta = read_meta(out)
         if not resume:
-            raise BenchError(f"{out} already holds a dataset; pass --resume to finish it or "
-                             "choose another --out")
+            raise _already_a_dataset(out)
         # Settings compared as the plugins read them: a setting added since the dataset was
         # made, whose default is what the dataset used, is no difference.
         made, asked = (spec_as_read(one, problem, refiner) for one in (meta.spec, spec))
@@ -320,6 +318,11 @@ def _existing(spec: GenerationSpec, out: Path, resume: bool, problem: Any,
         raise BenchError(f"{out} exists and is not a trajbench dataset; choose another --out")
     check_new_folder(out, "--out")
     return None
+
+
+def _already_a_dataset(out: Path) -> BenchError:
+    return BenchError(f"{out} already holds a dataset; pass --resume to finish it or choose "
+                      "another --out")
 
 
 def spec_as_read(spec: GenerationSpec, problem: Any, refiner: Any) -> GenerationSpec:

@@ -230,8 +230,7 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
                                    + f"-{problem.name}")
         run_dir = Path(config.out) / run_id
         if run_dir.exists():
-            raise BenchError(f"run folder {run_dir} exists; pass --resume {run_dir} or "
-                             "another --run-id")
+            raise _folder_exists(run_dir)
         check_new_folder(run_dir, "--out")
         manifest = Manifest(config=config, run_id=run_id, command=command,
                             generators=list(generators), skipped_generators=skipped,
@@ -240,8 +239,7 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
                             started=datetime.now(timezone.utc).isoformat(timespec="seconds"))
     with writing_folder(run_dir, "--out"), open_workers(execution) as workers:
         if resume_dir is None and (run_dir / MANIFEST).exists():  # made since the check
-            raise BenchError(f"run folder {run_dir} exists; pass --resume {run_dir} or "
-                             "another --run-id")
+            raise _folder_exists(run_dir)
         if resume_dir is None:
             make_folder(run_dir / "parts")
             make_folder(run_dir / "candidates")
@@ -260,6 +258,11 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
     manifest.wall_s = manifest.wall_s + (time.perf_counter() - started)
     write_atomic(run_dir / MANIFEST, manifest.model_dump_json(indent=2).encode())
     return run_dir
+
+
+def _folder_exists(run_dir: Path) -> BenchError:
+    return BenchError(f"run folder {run_dir} exists; pass --resume {run_dir} or another "
+                      "--run-id")
 
 
 def _all_keys(config: RunConfig, generators: dict[str, list[Generator]]) -> list[PartKey]:
