@@ -74,7 +74,7 @@ OPTION_OF = {"problem": "--problem", "generators": "--generator", "refiners": "-
 
 def _config(args: argparse.Namespace) -> tuple[Any, Path | None, list[str]]:
     """The run's config (and folder, to resume one) from the options and a config file, and
-    a warning for each plugin named twice."""
+    a warning for each generator, refiner or seed named twice."""
     from bench.running import config as run_config
     from bench.running.runner import read_manifest
 
@@ -102,8 +102,8 @@ def _config(args: argparse.Namespace) -> tuple[Any, Path | None, list[str]]:
 
 
 def _repeated_names(from_file: dict[str, Any], args: argparse.Namespace) -> list[str]:
-    """A warning for each plugin named more than once where the run takes its list from
-    (the option, else the config file's key): it runs once."""
+    """A warning for each generator, refiner or model seed named more than once where the run
+    takes its list from (the option, else the config file's key): it runs once."""
     warnings = []
     for key, flag, option in (("generators", "--generator", args.generator),
                               ("refiners", "--refiner", args.refiner),
