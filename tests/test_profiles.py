@@ -75,7 +75,7 @@ def test_table2_ratio_to_best_counts_failures_at_the_time_limit():
     assert t2["b"]["with_sampling_sgm_ratio"] == pytest.approx(b / sgm([1.5, 2.5, 10.5, 10.5]))
     [(title, header, cells)] = [t for t in tables.all_tables(rows, ["a", "b"], ["r"], 1e-3,
                                                              {"r": 10.0})
-                                if t[0].startswith("Table 2")]
+                                if t[0].startswith("Table 2:")]
     assert "shift 0.01 s" in title
     column = header.index("shifted geo. mean time: x best (s)")
     assert {row[1]: row[column] for row in cells} == {"a": f"1.00 ({a:.3f})",

@@ -63,7 +63,7 @@ def test_a_profile_point_recomputed_by_hand_from_the_rows(run_dir):
     pairs = [("uniform", "ipopt"), ("uniform", "sqp")]
     profile = profiles.performance_profiles(report.rows, pairs)[1]
     assert profile.at(2.0) == by_hand
-    [(_, header, cells)] = [t for t in report.tables if t[0].startswith("Table 2")]
+    [(_, header, cells)] = [t for t in report.tables if t[0].startswith("Table 2:")]
     success = {row[2]: float(row[header.index("success %")]) for row in cells}
     for pair, shown in zip(pairs, profiles.performance_profiles(report.rows, pairs),
                            strict=True):

@@ -242,6 +242,34 @@ def test_markdown_layout_is_stable():
     assert tables.render_markdown(built) == GOLDEN_TABLE1
 
 
+GOLDEN_TABLE2B = """\
+### Table 2b: refinement success by the start's V before refinement: success % (starts) in each range of V
+
+| generator | refiner | V < 0.001 (feasible) | 0.001 <= V < 0.1 | 0.1 <= V < 1 | 1 <= V < 10 | 10 <= V < 100 | V >= 100 or non-finite |
+| --- | --- | --- | --- | --- | --- | --- | --- |
+| a | ipopt | 100.0 (2) | 50.0 (2) | - | - | - | - |
+| b | ipopt | - | - | 100.0 (1) | 0.0 (1) | 0.0 (1) | 0.0 (1) |
+"""
+
+
+def test_success_by_the_starts_violation():
+    """Table 2b puts each refined row in the decade of its start's V (inf and NaN in the last
+    range), in Table 2's order (a: 3 of 4 solved, before b: 1 of 4)."""
+    v = np.array([0.0, 5e-4, 1e-3, 0.05, 0.5, 9.99, 10.0, np.inf])
+    rows = tables.Rows(
+        model_seed=np.zeros(8, int), instance=np.array([0, 0, 1, 1] * 2),
+        generator=np.array(["b"] * 4 + ["a"] * 4)[[4, 5, 6, 7, 0, 1, 2, 3]],
+        refiner=np.array(["ipopt"] * 8), sample=np.array([0, 1] * 4), v_before=v,
+        success=np.array([1, 1, 1, 0, 1, 0, 0, 0], bool), solve_time_s=np.ones(8),
+        iterations=np.zeros(8, int), objective=np.ones(8))
+    [table2b] = [t for t in tables.all_tables(rows, ["b", "a"], ["ipopt"], 1e-3)
+                 if t[0].startswith("Table 2b")]
+    assert tables.markdown_table(*table2b) == GOLDEN_TABLE2B
+    with_nan = tables.Rows(**{**rows.__dict__, "v_before": np.where(v == np.inf, np.nan, v)})
+    [b] = [r for r in tables.table2_by_violation(with_nan, ["b"], ["ipopt"], 1e-3)]
+    assert b["bins"][-1] == (1, 0.0)  # a NaN start counted, as the last range says
+
+
 def test_rows_split_v_by_constraint_family_and_time_the_sampling(uninterrupted):
     """Every row carries V before refinement per family (they add up to v_before) and the
     sampling time per candidate; Table 1b and the time columns come from them."""

@@ -13,6 +13,9 @@ Every number here is computed from ``results.parquet``; nothing is stored twice.
   all, as the authors' follow-up, arXiv 2403.05571, reports it); and the shifted geometric
   mean of solve time and of sampling + solve time, failures counted at the refiner's time
   limit, as a ratio to the best pair (:mod:`bench.reporting.timing`).
+* Table 2b: refinement success by how far the start was from feasible (decades of V before
+  refinement), so a reader sees whether a generator's success follows from how far its starts
+  are from feasible (a learned start deep inside an obstacle is a poor one) or from elsewhere.
 * Beyond the paper: best-of-K success (at least one of the K candidates of an instance
   refines successfully), objective gap to the best solution found for the same instance by any
   generator and refiner of the run, distinct local optima per instance, and, with several model
@@ -229,6 +232,36 @@ def table1_families(rows: Rows, generators: list[str],
     return families, out
 
 
+def violation_bins(tol: float) -> list[tuple[float, float]]:
+    """[low, high) bins of V before refinement for Table 2b: below ``tol`` (feasible), then
+    decades up to 100, then 100 and above (with non-finite V, which no bin below holds)."""
+    edges = [0.0, tol, *(e for e in (0.1, 1.0, 10.0, 100.0) if e > tol), math.inf]
+    return list(zip(edges[:-1], edges[1:], strict=True))
+
+
+def table2_by_violation(rows: Rows, generators: list[str], refiners: list[str],
+                        tol: float) -> list[dict[str, Any]]:
+    """Refinement success per generator x refiner in each of :func:`violation_bins`: one row
+    each, ``bins`` a list of (starts, success ratio or NaN)."""
+    solved = rows.where(~rows.raw)
+    bins = violation_bins(tol)
+    out = []
+    for name in generators:
+        for refiner in refiners:
+            r = solved.where((solved.generator == name) & (solved.refiner == refiner))
+            if not len(r):
+                continue
+            cells = []
+            for index, (low, high) in enumerate(bins):
+                inside = (r.v_before >= low) & (r.v_before < high)
+                if index == len(bins) - 1:
+                    inside = ~(r.v_before < low)  # inf and NaN too
+                n = int(inside.sum())
+                cells.append((n, float(np.mean(r.success[inside])) if n else math.nan))
+            out.append({"generator": name, "refiner": refiner, "bins": cells})
+    return out
+
+
 def optima_count(objectives: np.ndarray) -> int:
     """Distinct local optima among one instance's solutions, told apart by objective (values
     within ``OPTIMUM_RTOL`` relative of each other are one optimum); non-finite ones ignored."""
@@ -344,6 +377,8 @@ TABLE2_HEADER = ["rank", "generator", "refiner", "samples", "success %",
                  "time 25% quantile", "time median", "median iterations",
                  "median sampling + solve", "shifted geo. mean time: x best (s)",
                  "shifted geo. mean sampling + solve: x best (s)"]
+TABLE2B_TITLE = ("Table 2b: refinement success by the start's V before refinement: success % "
+                 "(starts) in each range of V")
 TABLE3_TITLE = ("Table 3: beyond the paper: best-of-K success, objective gap to the best "
                 "solution found per problem, distinct local optima per problem")
 TABLE3_HEADER = ["generator", "refiner", "best-of-K success %", "mean objective gap %",
@@ -381,6 +416,23 @@ def _ratio(ratio: float, seconds: float) -> str:
     return "-" if math.isnan(ratio) else f"{ratio:.2f} ({seconds:.3f})"
 
 
+def table2b_header(tol: float) -> list[str]:
+    names = []
+    for low, high in violation_bins(tol):
+        if low == 0.0:
+            names.append(f"V < {high:g} (feasible)")
+        elif math.isinf(high):
+            names.append(f"V >= {low:g} or non-finite")
+        else:
+            names.append(f"{low:g} <= V < {high:g}")
+    return ["generator", "refiner", *names]
+
+
+def table2b_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
+    return [[r["generator"], r["refiner"],
+             *(f"{_f(100 * ok, 1)} ({n})" if n else "-" for n, ok in r["bins"])] for r in rows]
+
+
 def table3_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
     return [[r["generator"], r["refiner"], _f(100 * r["best_of_k"], 1),
              _f(100 * r["gap_mean"], 3), _f(100 * r["at_best"], 1),
@@ -410,6 +462,11 @@ def all_tables(rows: Rows, generators: list[str], refiners: list[str], tol: floa
     if t2:
         out.append((TABLE2_TITLE.format(tol=tol, shift=TIME_SHIFT_S), TABLE2_HEADER,
                     table2_cells(t2)))
+        ranked = [(r["generator"], r["refiner"]) for r in t2]
+        by_v = {(r["generator"], r["refiner"]): r
+                for r in table2_by_violation(rows, generators, refiners, tol)}
+        out.append((TABLE2B_TITLE, table2b_header(tol),
+                    table2b_cells([by_v[key] for key in ranked])))
         out.append((TABLE3_TITLE, TABLE3_HEADER, table3_cells(t2)))
     return out
 
