@@ -186,3 +186,20 @@ def test_list_shows_the_snopt_install_hint_whole():
     from bench.cli.render import _plain
 
     assert _plain("pip install -e '.[snopt]'").endswith("'.\\[snopt]'")
+
+
+def test_a_plugin_whose_every_check_was_skipped_is_not_called_conforming(capsys):
+    """`bench check snopt` without pydrake skipped five of seven checks and said "conforms";
+    a skip's reason now stands beside the verdict."""
+    from bench.cli import render
+    from bench.conformance.core import CheckResult, Report
+
+    reason = "not installed: needs pydrake (the 'drake' package): pip install -e '.[snopt]'"
+    skipped = Report("refiner", "snopt", "reference", [
+        CheckResult("builds", "skipped", reason), CheckResult("converges", "skipped", reason)])
+    some = Report("refiner", "ipopt", "reference", [
+        CheckResult("builds", "passed"), CheckResult("converges", "skipped", "too slow")])
+    render.print_check_reports([skipped, some])
+    out = capsys.readouterr().out
+    assert f"refiner 'snopt': not checked (2 skipped; skipped: {reason})" in out
+    assert "refiner 'ipopt': conforms (1 passed, 1 skipped; skipped: too slow)" in out

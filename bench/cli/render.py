@@ -180,6 +180,13 @@ def print_check_reports(reports: list[Any]) -> None:
         out.print(table)
         counts = ", ".join(f"{v} {k}" for k, v in report.counts().items() if v)
         verdict = "[green]conforms[/]" if report.ok else "[red]does not conform[/]"
+        # a skip's reason beside the counts: "conforms" after most checks were skipped (an
+        # optional extra missing) read as a clean bill
+        why = next((r.message for r in report.results if r.outcome == "skipped"), "")
+        if report.ok and not report.counts()["passed"]:
+            verdict = "[yellow]not checked[/]"
+        if why:
+            counts += f"; skipped: {_plain(why)}"
         out.print(f"{report.kind} '{_plain(report.name)}': {verdict} ({counts})")
 
 
