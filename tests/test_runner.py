@@ -411,3 +411,44 @@ def test_model_seeds_run_each_trained_model_and_a_model_free_generator_once(tmp_
             (tmp_path / "s" / "tables.md").read_text().splitlines()
             if line.startswith("| ") and "Table" not in line}
     assert " +- " in rows["ddpm"].split("|")[8] and rows["uniform"].split("|")[8].strip() == "-"
+
+
+def test_a_resume_reads_relative_paths_from_the_folder_the_run_started_in(tmp_path):
+    """`--generator-set knn.data=data` names a folder relative to where the run started; a
+    resume from elsewhere read it from there (a missing dataset, or another one of that
+    name), and now reads it from the start folder, saying so."""
+    from bench.running.registry import create_problem
+    from tests.test_knn import hand_made_dataset
+
+    problem = create_problem("tabletop", {"horizon": 20})
+    start, elsewhere = tmp_path / "start", tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    ys = problem.sample_params(np.random.default_rng(0), 3)
+    hand_made_dataset(start / "data", problem, ys, [[(1.0, 0.1 * p)] for p in range(3)])
+    args = ["run", *TINY[:TINY.index("uniform")], "knn", *TINY[TINY.index("uniform") + 1:],
+            "--generator-set", "knn.data=data", "--refiner", "none", "--problems", "2",
+            "--per-problem", "2", "--out", "results", "--run-id", "r"]
+    first = run_bench(*args, cwd=str(start))
+    assert first.returncode == 0, first.stderr
+    run_dir = start / "results" / "r"
+    rows = _rows(run_dir)
+    for name in ("parts", "candidates"):  # as if killed before drawing: all to do again
+        for file in (run_dir / name).iterdir():
+            file.unlink()
+    (run_dir / "results.parquet").unlink()
+    again = run_bench("run", "--resume", str(Path("..") / "start" / "results" / "r"),
+                      "--workers", "1", "--no-plots", cwd=str(elsewhere))
+    assert again.returncode == 0, again.stderr
+    assert f"resuming in {start}, the folder the run was started from" in again.stderr
+    assert _rows(run_dir) == rows
+    assert not (elsewhere / "results").exists()
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    assert manifest["cwd"] == str(start)
+    manifest["cwd"] = str(tmp_path / "moved-away")  # the run folder copied to another machine
+    (run_dir / "manifest.json").write_text(json.dumps(manifest))
+    (run_dir / "results.parquet").unlink()
+    moved = run_bench("run", "--resume", str(run_dir), "--workers", "1", "--no-plots",
+                      cwd=str(start))
+    assert moved.returncode == 0, moved.stderr
+    assert (f"the folder this run was started from ({tmp_path / 'moved-away'}) is not here; "
+            f"relative paths in its settings are read from {start}") in moved.stderr

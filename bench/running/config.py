@@ -80,6 +80,9 @@ class Manifest(BaseModel):
     machine: dict[str, str]
     git_commit: str
     started: str
+    # the folder the run was started from: a resume reads the relative paths in its settings
+    # (checkpoints, datasets) from there; None in runs that predate the field
+    cwd: str | None = None
     finished: str | None = None
     rows: int = 0
     wall_s: float = 0.0

@@ -212,10 +212,39 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
 
     Everything a user can get wrong is checked before a folder is made or a worker starts:
     names, settings, sizes, each refiner's solver (built once here), the output folder, and
-    the Dask scheduler (reached first)."""
+    the Dask scheduler (reached first). A resume works in the folder the run was started from
+    (its manifest's ``cwd``), so that relative paths in its settings name the same files
+    whichever folder the resuming command is given in."""
+    warn = on_warning or (lambda message: None)
+    if resume_dir is None:
+        return _run(config, execution, command, None, on_progress, on_start, warn)
+    resume_dir = resume_dir.absolute()
+    with contextlib.chdir(_start_folder(read_manifest(resume_dir), warn)):
+        return _run(config, execution, command, resume_dir, on_progress, on_start, warn)
+
+
+def _start_folder(manifest: Manifest, warn: Callable[[str], None]) -> Path:
+    """Where a resumed run reads its settings' relative paths: the folder it was started from
+    when the manifest names one that exists, else the current one (with a warning when the
+    named one is gone: the run folder was moved to another machine, say)."""
+    here = Path.cwd()
+    if manifest.cwd is None or Path(manifest.cwd) == here:
+        return here
+    if not Path(manifest.cwd).is_dir():
+        warn(f"the folder this run was started from ({manifest.cwd}) is not here; relative "
+             f"paths in its settings are read from {here}")
+        return here
+    warn(f"resuming in {manifest.cwd}, the folder the run was started from: relative paths "
+         "in its settings are read from there")
+    return Path(manifest.cwd)
+
+
+def _run(config: RunConfig, execution: ExecutionSettings, command: str,
+         resume_dir: Path | None, on_progress: Callable[[int, int], None] | None,
+         on_start: Callable[[Manifest, Path], None] | None,
+         warn: Callable[[str], None]) -> Path:
     from bench.running.registry import create_problem
 
-    warn = on_warning or (lambda message: None)
     config = config.model_copy(update={"refiners": run_refiners(config.refiners)})
     problem = create_problem(config.problem, config.problem_settings)
     _check_named_settings(config)
@@ -235,7 +264,7 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
         manifest = Manifest(config=config, run_id=run_id, command=command,
                             generators=list(generators), skipped_generators=skipped,
                             versions=library_versions(), machine=machine_info(),
-                            git_commit=git_commit(),
+                            git_commit=git_commit(), cwd=str(Path.cwd()),
                             started=datetime.now(timezone.utc).isoformat(timespec="seconds"))
     with writing_folder(run_dir, "--out"), open_workers(execution) as workers:
         if resume_dir is None and (run_dir / MANIFEST).exists():  # made since the check
