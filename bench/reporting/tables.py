@@ -25,7 +25,7 @@ Every number here is computed from ``results.parquet``; nothing is stored twice.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cache
 from typing import Any
@@ -243,23 +243,28 @@ def table2_by_violation(rows: Rows, generators: list[str], refiners: list[str],
                         tol: float) -> list[dict[str, Any]]:
     """Refinement success per generator x refiner in each of :func:`violation_bins`: one row
     each, ``bins`` a list of (starts, success ratio or NaN)."""
-    solved = rows.where(~rows.raw)
     bins = violation_bins(tol)
     out = []
+    for name, refiner, r in _pairs(rows.where(~rows.raw), generators, refiners):
+        cells = []
+        for index, (low, high) in enumerate(bins):
+            inside = (r.v_before >= low) & (r.v_before < high)
+            if index == len(bins) - 1:
+                inside = ~(r.v_before < low)  # inf and NaN too
+            n = int(inside.sum())
+            cells.append((n, float(np.mean(r.success[inside])) if n else math.nan))
+        out.append({"generator": name, "refiner": refiner, "bins": cells})
+    return out
+
+
+def _pairs(solved: Rows, generators: list[str],
+           refiners: list[str]) -> Iterator[tuple[str, str, Rows]]:
+    """(generator, refiner, its rows) of each pair in the given order that has rows."""
     for name in generators:
         for refiner in refiners:
             r = solved.where((solved.generator == name) & (solved.refiner == refiner))
-            if not len(r):
-                continue
-            cells = []
-            for index, (low, high) in enumerate(bins):
-                inside = (r.v_before >= low) & (r.v_before < high)
-                if index == len(bins) - 1:
-                    inside = ~(r.v_before < low)  # inf and NaN too
-                n = int(inside.sum())
-                cells.append((n, float(np.mean(r.success[inside])) if n else math.nan))
-            out.append({"generator": name, "refiner": refiner, "bins": cells})
-    return out
+            if len(r):
+                yield name, refiner, r
 
 
 def optima_count(objectives: np.ndarray) -> int:
@@ -294,43 +299,39 @@ def table2(rows: Rows, generators: list[str], refiners: list[str],
         if ok and np.isfinite(j):
             best[i] = min(best.get(i, math.inf), float(j))
     out = []
-    for name in generators:
-        for refiner in refiners:
-            r = solved.where((solved.generator == name) & (solved.refiner == refiner))
-            if not len(r):
-                continue
-            times = _finite_stats(r.solve_time_s)
-            total = _finite_stats(r.sample_time_s + r.solve_time_s)
-            ok = r.where(r.success)
-            gaps = [(j - best[i]) / abs(best[i])
-                    for i, j in zip(ok.instance, ok.objective, strict=True)]
-            per_instance = [(ms, i) for ms in np.unique(r.model_seed)
-                            for i in np.unique(r.instance[r.model_seed == ms])]
-            best_of_k = np.mean([r.success[(r.model_seed == ms) & (r.instance == i)].any()
-                                 for ms, i in per_instance])
-            optima = np.mean([optima_count(ok.objective[(ok.model_seed == ms)
-                                                        & (ok.instance == i)])
-                              for ms, i in per_instance])
-            limit = time_limits.get(refiner, default_time_limit())
-            solve = penalised_times(r.solve_time_s, r.success, limit)
-            with_sampling = r.sample_time_s + solve  # drawing the candidate is paid anyway
-            out.append({
-                "generator": name, "refiner": refiner, "samples": len(r),
-                "success": success_ratio(r), "success_ci": bootstrap_ci(r, success_ratio),
-                "success_models": across_models(r, success_ratio),
-                "time_mean": times["mean"], "time_std": times["std"],
-                "time_q25": times["q25"], "time_median": times["median"],
-                "iterations_median": float(np.median(r.iterations)),
-                "with_sampling_median": total["median"],
-                "best_of_k": float(best_of_k),
-                "gap_mean": float(np.mean(gaps)) if gaps else math.nan,
-                "at_best": float(np.mean(np.asarray(gaps) <= OPTIMUM_RTOL)) if gaps else math.nan,
-                "optima_per_instance": float(optima),
-                "time_limit": limit,
-                "time_sgm": shifted_geometric_mean(solve),
-                "with_sampling_sgm": (shifted_geometric_mean(with_sampling)
-                                      if np.all(np.isfinite(with_sampling)) else math.nan),
-            })
+    for name, refiner, r in _pairs(solved, generators, refiners):
+        times = _finite_stats(r.solve_time_s)
+        total = _finite_stats(r.sample_time_s + r.solve_time_s)
+        ok = r.where(r.success)
+        gaps = [(j - best[i]) / abs(best[i])
+                for i, j in zip(ok.instance, ok.objective, strict=True)]
+        per_instance = [(ms, i) for ms in np.unique(r.model_seed)
+                        for i in np.unique(r.instance[r.model_seed == ms])]
+        best_of_k = np.mean([r.success[(r.model_seed == ms) & (r.instance == i)].any()
+                             for ms, i in per_instance])
+        optima = np.mean([optima_count(ok.objective[(ok.model_seed == ms)
+                                                    & (ok.instance == i)])
+                          for ms, i in per_instance])
+        limit = time_limits.get(refiner, default_time_limit())
+        solve = penalised_times(r.solve_time_s, r.success, limit)
+        with_sampling = r.sample_time_s + solve  # drawing the candidate is paid anyway
+        out.append({
+            "generator": name, "refiner": refiner, "samples": len(r),
+            "success": success_ratio(r), "success_ci": bootstrap_ci(r, success_ratio),
+            "success_models": across_models(r, success_ratio),
+            "time_mean": times["mean"], "time_std": times["std"],
+            "time_q25": times["q25"], "time_median": times["median"],
+            "iterations_median": float(np.median(r.iterations)),
+            "with_sampling_median": total["median"],
+            "best_of_k": float(best_of_k),
+            "gap_mean": float(np.mean(gaps)) if gaps else math.nan,
+            "at_best": float(np.mean(np.asarray(gaps) <= OPTIMUM_RTOL)) if gaps else math.nan,
+            "optima_per_instance": float(optima),
+            "time_limit": limit,
+            "time_sgm": shifted_geometric_mean(solve),
+            "with_sampling_sgm": (shifted_geometric_mean(with_sampling)
+                                  if np.all(np.isfinite(with_sampling)) else math.nan),
+        })
     for key in ("time_sgm", "with_sampling_sgm"):
         best = min((d[key] for d in out if np.isfinite(d[key])), default=math.nan)
         for d in out:
