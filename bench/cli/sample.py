@@ -54,7 +54,7 @@ def cmd_sample(args: argparse.Namespace) -> int:
     from bench import seeds
     from bench.io import check_output_file
     from bench.running.limits import FLOAT_BYTES, require_memory
-    from bench.running.registry import create, create_problem, plugin_class
+    from bench.running.registry import create, plugin_class, user_problem
 
     if args.problems < 1 or args.per_problem < 1:
         raise ConfigError("--problems and --per-problem must be at least 1")
@@ -79,7 +79,7 @@ def cmd_sample(args: argparse.Namespace) -> int:
     problem_settings = parse_settings(args.set)
     if args.checkpoint and not problem_settings:
         problem_settings = generator.trained_problem_settings(args.problem) or {}
-    problem = create_problem(args.problem, problem_settings or None)
+    problem = user_problem(args.problem, problem_settings or None)
     try:
         reason = generator.ready(problem)
     except BenchError:

@@ -33,9 +33,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
     from bench import seeds
     from bench.errors import BenchError, PluginError
     from bench.io import check_output_file
-    from bench.running.registry import create, create_problem, default_name
+    from bench.running.registry import create, default_name, user_problem
 
-    problem = create_problem(args.problem, parse_settings(args.set))
+    problem = user_problem(args.problem, parse_settings(args.set))
     refiner_name = refiner_or_default(args.refiner)
     refiner = create("refiner", refiner_name, parse_settings(args.refiner_set))
     reason = refiner.skip()

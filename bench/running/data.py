@@ -183,9 +183,9 @@ def check(spec: GenerationSpec, out: Path, resume: bool = False) -> DatasetMeta 
     """Check names, settings, the refiner's solver (built once here, so a refused option is
     one line before any worker starts), the size and the output directory, writing nothing;
     returns the dataset's metadata when resuming one, else None."""
-    from bench.running.registry import create_problem, plugin_class
+    from bench.running.registry import plugin_class, user_problem
 
-    problem = create_problem(spec.problem, spec.problem_settings)
+    problem = user_problem(spec.problem, spec.problem_settings)
     if spec.max_final_time is not None and problem.final_time(problem.bounds()[0]) is None:
         raise ConfigError(f"problem '{problem.name}' has no final time, so max_final_time "
                           "does not apply")

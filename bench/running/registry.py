@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
 from typing import TYPE_CHECKING, Any, Literal
 
-from bench.errors import PluginLoadError, UnknownPluginError
+from bench.errors import ConfigError, PluginLoadError, UnknownPluginError
 
 if TYPE_CHECKING:
     from bench.problem import Problem
@@ -222,6 +222,59 @@ def _common(kind: str, ep: EntryPoint) -> dict[str, str]:
 def create_problem(name: str, settings: Mapping[str, Any] | None = None) -> Problem:
     """An instance of the registered problem ``name`` with validated settings."""
     return create("problem", name, settings)
+
+
+def user_problem(name: str, settings: Mapping[str, Any] | None = None) -> Problem:
+    """:func:`create_problem` for the settings a user gave a command: also settings that each
+    validate but overflow (``effector_radius=1e308``) are a ConfigError. The check builds
+    CasADi's V (a fraction of a second), so workers and tests, which rebuild a problem the
+    command has checked, skip it."""
+    problem = create_problem(name, settings)
+    if settings:
+        _check_finite(problem, name, settings)
+    return problem
+
+
+def _check_finite(problem: Problem, name: str, settings: Mapping[str, Any]) -> None:
+    """The box bounds' widths, y at the middle of its ranges, and V for it at the box's corners
+    and centre must be finite: a huge finite setting otherwise ran as rows of errors and
+    warnings (exit 0)."""
+    import warnings
+
+    import numpy as np
+
+    try:
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            what = _not_finite(problem, np)
+    except ArithmeticError:  # Python float arithmetic overflows where numpy gives inf
+        what = "an overflow"
+    if what is None:
+        return
+    given = ", ".join(f"{key}={value}" for key, value in settings.items())
+    raise ConfigError(f"problem '{name}' with {given} gives {what}: a "
+                      "setting is out of range")
+
+
+def _not_finite(problem: Problem, np: Any) -> str | None:
+    lower, upper = problem.bounds()
+    both = np.isfinite(lower) & np.isfinite(upper)
+    if not np.all(np.isfinite(upper[both] - lower[both])):
+        return "box bounds too wide to sample"
+    # y at the middle of the ranges it is drawn from (drawing one can take seconds: the
+    # quadrotor's rejection sampler)
+    space = problem.param_space()
+    y = np.array([[spec.low / 2 + spec.high / 2 for spec in space]])
+    if not np.all(np.isfinite(y)):
+        return "a non-finite parameter range"
+    zero = problem.clip(np.zeros(problem.n))
+    points = np.stack([np.where(np.isfinite(lower), lower, zero),
+                       np.where(both, lower / 2 + upper / 2, zero),
+                       np.where(np.isfinite(upper), upper, zero)])
+    # CasADi's V, not torch's: the problem has CasADi loaded already, torch costs seconds
+    if not all(np.isfinite(problem.violation_casadi(x, y[0])) for x in points):
+        return "a non-finite constraint violation"
+    return None
 
 
 def declaring(kind: str, flag: str, inherited: bool = False) -> list[str]:

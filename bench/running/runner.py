@@ -243,10 +243,10 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
          resume_dir: Path | None, on_progress: Callable[[int, int], None] | None,
          on_start: Callable[[Manifest, Path], None] | None,
          warn: Callable[[str], None]) -> Path:
-    from bench.running.registry import create_problem
+    from bench.running.registry import user_problem
 
     config = config.model_copy(update={"refiners": run_refiners(config.refiners)})
-    problem = create_problem(config.problem, config.problem_settings)
+    problem = user_problem(config.problem, config.problem_settings)
     _check_named_settings(config)
     generators, skipped = _generators(config, problem)
     _check_size(config, problem, sum(len(per_seed) for per_seed in generators.values()))
