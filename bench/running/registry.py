@@ -246,17 +246,19 @@ def _check_finite(problem: Problem, name: str, settings: Mapping[str, Any]) -> N
     try:
         with np.errstate(all="ignore"), warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            what = _not_finite(problem, np)
+            what = _not_finite(problem)
     except ArithmeticError:  # Python float arithmetic overflows where numpy gives inf
         what = "an overflow"
     if what is None:
         return
     given = ", ".join(f"{key}={value}" for key, value in settings.items())
-    raise ConfigError(f"problem '{name}' with {given} gives {what}: a "
-                      "setting is out of range")
+    raise ConfigError(f"problem '{name}' with {given} gives {what}: a setting is out of range")
 
 
-def _not_finite(problem: Problem, np: Any) -> str | None:
+def _not_finite(problem: Problem) -> str | None:
+    """What of :func:`_check_finite`'s list is not finite, or None."""
+    import numpy as np
+
     lower, upper = problem.bounds()
     both = np.isfinite(lower) & np.isfinite(upper)
     if not np.all(np.isfinite(upper[both] - lower[both])):

@@ -219,8 +219,10 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
     if resume_dir is None:
         return _run(config, execution, command, None, on_progress, on_start, warn)
     resume_dir = resume_dir.absolute()
-    with contextlib.chdir(_start_folder(read_manifest(resume_dir), warn)):
-        return _run(config, execution, command, resume_dir, on_progress, on_start, warn)
+    manifest = read_manifest(resume_dir)
+    with contextlib.chdir(_start_folder(manifest, warn)):
+        return _run(config, execution, command, (resume_dir, manifest), on_progress, on_start,
+                    warn)
 
 
 def _start_folder(manifest: Manifest, warn: Callable[[str], None]) -> Path:
@@ -240,9 +242,11 @@ def _start_folder(manifest: Manifest, warn: Callable[[str], None]) -> Path:
 
 
 def _run(config: RunConfig, execution: ExecutionSettings, command: str,
-         resume_dir: Path | None, on_progress: Callable[[int, int], None] | None,
+         resuming: tuple[Path, Manifest] | None,
+         on_progress: Callable[[int, int], None] | None,
          on_start: Callable[[Manifest, Path], None] | None,
          warn: Callable[[str], None]) -> Path:
+    """:func:`run` in the folder it works in; ``resuming``: the run's folder and manifest."""
     from bench.running.registry import user_problem
 
     config = config.model_copy(update={"refiners": run_refiners(config.refiners)})
@@ -251,9 +255,8 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
     generators, skipped = _generators(config, problem)
     _check_size(config, problem, sum(len(per_seed) for per_seed in generators.values()))
     refiner_settings = _check_refiners(config, problem)
-    if resume_dir is not None:
-        run_dir = resume_dir
-        manifest = read_manifest(run_dir)
+    if resuming is not None:
+        run_dir, manifest = resuming
     else:
         run_id = config.run_id or (datetime.now().strftime("%Y%m%d-%H%M%S")
                                    + f"-{problem.name}")
@@ -267,15 +270,12 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
                             git_commit=git_commit(), cwd=str(Path.cwd()),
                             started=datetime.now(timezone.utc).isoformat(timespec="seconds"))
     with writing_folder(run_dir, "--out"), open_workers(execution) as workers:
-        if resume_dir is None and (run_dir / MANIFEST).exists():  # made since the check
+        if resuming is None and (run_dir / MANIFEST).exists():  # made since the check
             raise _folder_exists(run_dir)
-        if resume_dir is None:
-            make_folder(run_dir / "parts")
-            make_folder(run_dir / "candidates")
+        make_folder(run_dir / "parts")
+        make_folder(run_dir / "candidates")
+        if resuming is None:
             write_atomic(run_dir / MANIFEST, manifest.model_dump_json(indent=2).encode())
-        else:
-            make_folder(run_dir / "parts")
-            make_folder(run_dir / "candidates")
         if on_start:
             on_start(manifest, run_dir)
         started = time.perf_counter()
