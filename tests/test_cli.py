@@ -97,3 +97,36 @@ def test_broken_plugins_are_listed_without_breaking_others(tmp_path):
     # using a broken plugin is a one-line error, not a traceback
     line = _one_line_error(run_bench("describe", "exploding", env=env))
     assert "broken" in line and "boom at import" in line
+
+
+def test_a_progress_bar_in_a_log_file_prints_plain_lines():
+    """rich shows a progress bar only when it stops where stderr is not a terminal: a
+    nohup'ed two-hour run left its log silent. There it now prints a plain line per task at
+    most every log_every_s seconds (60 by default), and the bar once at the end as before."""
+    import io
+
+    from rich.console import Console
+
+    from bench.cli import render
+
+    stream = io.StringIO()
+    console = Console(file=stream, force_terminal=False, soft_wrap=True)
+    bar = render.progress_bar(console, "solving", "rate", log_every_s=0.0)
+    task = bar.add_task("solve", total=8, rate="")
+    bar.start()
+    for done in (2, 4):
+        bar.update(task, completed=done, rate=f"{done} solves/s")
+    render.stop_bar(bar)
+    lines = stream.getvalue().splitlines()
+    assert lines[0].startswith("solving: 2/8 (25%), 2 solves/s, 0:00:00 elapsed, ETA ")
+    assert lines[1].startswith("solving: 4/8 (50%), 4 solves/s, 0:00:00 elapsed, ETA ")
+    assert len(lines) == 3 and "4/8" in lines[2]  # the bar itself, as rich prints it at stop
+    quiet = io.StringIO()
+    bar = render.progress_bar(Console(file=quiet, force_terminal=False), "solving")
+    task = bar.add_task("solve", total=8)
+    bar.start()
+    bar.update(task, completed=2)
+    render.stop_bar(bar)
+    assert len(quiet.getvalue().splitlines()) == 1  # under a minute: the final bar alone
+    terminal = render.progress_bar(Console(file=io.StringIO(), force_terminal=True), "x")
+    assert type(terminal).__name__ == "Progress"

@@ -20,9 +20,14 @@ def console(stderr: bool = False) -> Any:
     return out
 
 
-def progress_bar(console: Any, label: str, field: str | None = None) -> Any:
+LOG_EVERY_S = 60.0  # a progress line in a log file or pipe at most this often
+
+
+def progress_bar(console: Any, label: str, field: str | None = None,
+                 log_every_s: float = LOG_EVERY_S) -> Any:
     """A rich Progress: label, bar, done/total, an optional live field, elapsed time and ETA.
-    ``label`` may be "{task.description}", ``field`` a task field name."""
+    ``label`` may be "{task.description}", ``field`` a task field name. Where the console is
+    not a terminal, a plain line of the same every ``log_every_s`` seconds."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -36,7 +41,57 @@ def progress_bar(console: Any, label: str, field: str | None = None) -> Any:
     if field:
         columns.append(TextColumn(f"{{task.fields[{field}]}}"))
     columns += [TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn()]
-    return Progress(*columns, console=console, transient=False)
+    if console.is_terminal:
+        return Progress(*columns, console=console, transient=False)
+    return _logged_progress(Progress)(*columns, console=console, transient=False,
+                                      log=(label, field, log_every_s))
+
+
+def _logged_progress(base: Any) -> Any:
+    """rich's Progress, which shows nothing in a log file or a pipe until it stops (a
+    nohup'ed two-hour run left its log silent), printing a plain line per task at most every
+    ``log_every_s`` seconds: label, done/total, percent, the field, elapsed and ETA."""
+    import time
+
+    class LoggedProgress(base):  # type: ignore[misc, valid-type]
+        def __init__(self, *columns: Any, log: tuple[str, str | None, float],
+                     **options: Any) -> None:
+            super().__init__(*columns, **options)
+            self._label, self._field, self._every = log
+            self._last: dict[Any, float] = {}
+
+        def update(self, task_id: Any, **changes: Any) -> None:
+            super().update(task_id, **changes)
+            self._maybe_log(task_id)
+
+        def advance(self, task_id: Any, advance: float = 1) -> None:
+            super().advance(task_id, advance)
+            self._maybe_log(task_id)
+
+        def _maybe_log(self, task_id: Any) -> None:
+            now = time.monotonic()
+            if now - self._last.setdefault(task_id, now) < self._every:  # first: one interval
+                return
+            self._last[task_id] = now
+            task = next(t for t in self.tasks if t.id == task_id)
+            self.console.print(_progress_line(task, self._label, self._field), markup=False,
+                               highlight=False)
+
+    return LoggedProgress
+
+
+def _progress_line(task: Any, label: str, field: str | None) -> str:
+    from datetime import timedelta
+
+    def clock(seconds: float | None) -> str:
+        return "-:--:--" if seconds is None else str(timedelta(seconds=int(seconds)))
+
+    total = "?" if task.total is None else f"{task.total:g}"
+    share = f" ({100 * task.completed / task.total:.0f}%)" if task.total else ""
+    text = f"{label.format(task=task)}: {task.completed:g}/{total}{share}"
+    if field and task.fields.get(field):
+        text += f", {task.fields[field]}"
+    return f"{text}, {clock(task.elapsed)} elapsed, ETA {clock(task.time_remaining)}"
 
 
 def stop_bar(bar: Any) -> None:
