@@ -66,6 +66,22 @@ class ExecutionSettings(BaseModel):
                              "own (dask_local N starts N), so give one of them")
         return self
 
+    @model_validator(mode="after")
+    def _processes_fit(self) -> ExecutionSettings:
+        """Local worker processes (the pool's, or a LocalCluster's) that cannot all fit in
+        memory are refused: --workers 100000 went on to start a process per task."""
+        from bench.running.limits import WORKER_BYTES, memory_bytes, size_text
+
+        processes = self.dask_local or (None if self.scheduler else self.workers)
+        available = memory_bytes()
+        if processes and available is not None and processes * WORKER_BYTES > available:
+            flag = "--dask-local" if self.dask_local else "--workers"
+            raise ValueError(f"{flag} {processes}: that many worker processes need at least "
+                             f"{size_text(processes * WORKER_BYTES)} of memory (about "
+                             f"{size_text(WORKER_BYTES)} each); this machine has "
+                             f"{size_text(available)}: ask for fewer")
+        return self
+
     @property
     def label(self) -> str:
         if self.scheduler:

@@ -16,6 +16,9 @@ from bench.errors import ConfigError
 FLOAT_BYTES = 8
 # per row besides its vectors: status, message, times, counts, flags (pyarrow, a rough floor)
 ROW_OVERHEAD_BYTES = 128
+# a worker process, a floor: Python with numpy, CasADi and a problem built (the two-car
+# solver page's workers, with pydrake and torch loaded too, held about 390 MB each)
+WORKER_BYTES = 150e6
 
 
 def memory_bytes() -> int | None:
@@ -40,11 +43,12 @@ def require_memory(needed: float, what: str) -> None:
     """Refuse ``what`` when its arrays (``needed`` bytes) exceed this machine's memory."""
     available = memory_bytes()
     if available is not None and needed > available:
-        raise ConfigError(f"{what} needs at least {_size(needed)} of memory; this machine has "
-                          f"{_size(available)}: ask for fewer")
+        raise ConfigError(f"{what} needs at least {size_text(needed)} of memory; this machine "
+                          f"has {size_text(available)}: ask for fewer")
 
 
-def _size(nbytes: float) -> str:
+def size_text(nbytes: float) -> str:
+    """``nbytes`` in B, KB, MB, GB, TB or PB, three significant digits."""
     for unit in ("B", "KB", "MB", "GB", "TB", "PB"):
         if nbytes < 1000 or unit == "PB":
             return f"{nbytes:.3g} {unit}" if unit != "B" else f"{int(nbytes)} B"
