@@ -105,3 +105,21 @@ def test_speed_bound_is_a_violation(twocar):
 def test_horizon_is_a_setting():
     short = create_problem("twocar", {"horizon": 20})
     assert short.n == 1 + 20 * 4 and short.n_ineq == 9 * 21 + 2
+
+
+def test_the_scene_axes_name_both_cars_coordinates():
+    """Both cars are drawn in one plane; the axes said p_x1 / p_y1 (car 1's) alone."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bench.reporting.plot import _frame
+    from bench.running.registry import create_problem
+
+    problem = create_problem("twocar", {"horizon": 10})
+    scene = problem.scene(problem.sample_params(np.random.default_rng(0), 1)[0])
+    figure, ax = plt.subplots()
+    _frame(ax, scene, problem)
+    assert (ax.get_xlabel(), ax.get_ylabel()) == ("p_x1, p_x2", "p_y1, p_y2")
+    plt.close(figure)

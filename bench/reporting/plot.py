@@ -63,7 +63,9 @@ def _frame(ax: Any, scene: Scene | None, problem: Problem | None = None) -> None
     labels = scene.labels
     if labels is None and problem is not None and _is_ocp(problem) and scene.bodies:
         names = problem.state_labels()  # type: ignore[attr-defined]
-        labels = (names[scene.bodies[0][0]], names[scene.bodies[0][1]])
+        # every body's coordinate on its axis (two cars: "p_x1, p_x2"; it said p_x1 alone)
+        labels = tuple(", ".join(dict.fromkeys(names[body[axis]] for body in scene.bodies))
+                       for axis in (0, 1))
     if labels:
         ax.set_xlabel(labels[0])
         ax.set_ylabel(labels[1])
