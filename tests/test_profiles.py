@@ -8,7 +8,7 @@ import math
 import numpy as np
 import pytest
 
-from bench.reporting import profiles, tables
+from bench.reporting import profiles, table_text, tables
 from bench.reporting.timing import TIME_SHIFT_S, shifted_geometric_mean
 
 
@@ -73,7 +73,7 @@ def test_table2_ratio_to_best_counts_failures_at_the_time_limit():
     # sampling is paid on a failure too: a's attempts cost 1.5, 2.5, 10.5 and 10.5
     assert t2["a"]["with_sampling_sgm"] == pytest.approx(sgm([1.5, 2.5, 10.5, 10.5]))
     assert t2["b"]["with_sampling_sgm_ratio"] == pytest.approx(b / sgm([1.5, 2.5, 10.5, 10.5]))
-    [(title, header, cells)] = [t for t in tables.all_tables(rows, ["a", "b"], ["r"], 1e-3,
+    [(title, header, cells)] = [t for t in table_text.all_tables(rows, ["a", "b"], ["r"], 1e-3,
                                                              {"r": 10.0})
                                 if t[0].startswith("Table 2:")]
     assert "shift 0.01 s" in title

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.reporting import profiles, tables
+from bench.reporting import profiles, table_text, tables
 from bench.reporting.report import run_report
 from bench.reporting.timing import TIME_SHIFT_S
 from tests.browser import Browser, chromium_binary
@@ -141,7 +141,7 @@ def test_report_in_a_real_browser(page, run_dir, tmp_path):
         shown = browser.evaluate("""Array.from(document.querySelectorAll('table'))
             .map(t => [t.dataset.sortable, t.tBodies[0].rows.length])""")
         assert shown == [["ready", len(cells)] for _, _, cells in report.tables]
-        column = tables.TABLE2_HEADER.index("time median")
+        column = table_text.TABLE2_HEADER.index("time median")
         order = browser.evaluate(f"""(() => {{
             const t = document.getElementById('table-2'), th = t.tHead.rows[0].cells[{column}];
             const values = () => Array.from(t.tBodies[0].rows,

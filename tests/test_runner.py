@@ -15,7 +15,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from bench.reporting import tables
+from bench.reporting import table_text, tables
 from bench.running.runner import read_results
 from tests.conftest import run_bench
 
@@ -238,8 +238,8 @@ def test_markdown_layout_is_stable():
         iterations=np.zeros(8, int), objective=np.full(8, np.nan),
         sample_time_s=np.array([2e-3, 3e-3, 2e-3, 3e-3] + [np.nan] * 4),
         families={"goal": goal, "obstacles": np.array([0, 0, 0, 1, 1, 1, 0, np.inf])})
-    built = tables.all_tables(rows, ["bad", "good"], ["none"], 1e-3)
-    assert tables.render_markdown(built) == GOLDEN_TABLE1
+    built = table_text.all_tables(rows, ["bad", "good"], ["none"], 1e-3)
+    assert table_text.render_markdown(built) == GOLDEN_TABLE1
 
 
 GOLDEN_TABLE2B = """\
@@ -262,9 +262,9 @@ def test_success_by_the_starts_violation():
         refiner=np.array(["ipopt"] * 8), sample=np.array([0, 1] * 4), v_before=v,
         success=np.array([1, 1, 1, 0, 1, 0, 0, 0], bool), solve_time_s=np.ones(8),
         iterations=np.zeros(8, int), objective=np.ones(8))
-    [table2b] = [t for t in tables.all_tables(rows, ["b", "a"], ["ipopt"], 1e-3)
+    [table2b] = [t for t in table_text.all_tables(rows, ["b", "a"], ["ipopt"], 1e-3)
                  if t[0].startswith("Table 2b")]
-    assert tables.markdown_table(*table2b) == GOLDEN_TABLE2B
+    assert table_text.markdown_table(*table2b) == GOLDEN_TABLE2B
     with_nan = tables.Rows(**{**rows.__dict__, "v_before": np.where(v == np.inf, np.nan, v)})
     [b] = [r for r in tables.table2_by_violation(with_nan, ["b"], ["ipopt"], 1e-3)]
     assert b["bins"][-1] == (1, 0.0)  # a NaN start counted, as the last range says

@@ -1,7 +1,8 @@
 """The reporting wing: everything derived from a run's rows, never stored twice.
 
-* :mod:`.tables`: the paper's Tables 1 and 2 and what the paper lacks (Table 3), with the
-  shifted geometric mean of :mod:`.timing`;
+* :mod:`.tables`: the paper's Tables 1 and 2 and what the paper lacks (Tables 1b, 2b and 3),
+  with the shifted geometric mean of :mod:`.timing`; :mod:`.table_text` gives them titles,
+  headers and cells, and markdown;
 * :mod:`.profiles`: performance and data profiles, drawn by :mod:`.profile_plot`;
 * :mod:`.plot`: the run's figures (trajectories, the ECDF of V, the profiles, and the figures
   that plugins add through :meth:`bench.generator.Generator.figures`);

@@ -17,7 +17,7 @@ from pydantic import ValidationError
 
 from bench.errors import BenchError
 from bench.io import make_folder, write_atomic
-from bench.reporting import tables
+from bench.reporting import table_text
 from bench.reporting.plot import plot_run
 from bench.reporting.report import plugin_sections, provenance, run_report
 from bench.reporting.report_html import write_page
@@ -69,7 +69,7 @@ def render(run_dir: Path, out_dir: Path) -> tuple[str, str]:
               "self-contained HTML file; open it in a browser.",
               "", *(f"- {line}" for line in provenance(report)), ""]
     body = "".join(f"{section}\n\n" for section in sections)
-    body += tables.render_markdown(report.tables)
+    body += table_text.render_markdown(report.tables)
     return problem.name, "\n".join(header) + "\n" + body + "\n" + "\n\n".join(links) + "\n"
 
 

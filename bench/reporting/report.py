@@ -11,7 +11,7 @@ from typing import Any
 from bench import __version__
 from bench.io import write_atomic
 from bench.problem import Problem
-from bench.reporting import tables
+from bench.reporting import table_text, tables
 from bench.running.config import Manifest
 from bench.running.runner import read_results
 
@@ -26,7 +26,7 @@ class RunReport:
     table: Any  # the pyarrow table of results.parquet
     problem: Problem
     rows: tables.Rows
-    tables: list[tables.Table]
+    tables: list[table_text.Table]
     time_limits: dict[str, float]  # seconds per refiner of the run, from its settings
 
     @property
@@ -42,7 +42,7 @@ def run_report(run_dir: Path) -> RunReport:
     problem = create_problem(manifest.config.problem, manifest.config.problem_settings)
     rows = tables.Rows.from_table(table)
     limits = time_limits(manifest)
-    built = tables.all_tables(rows, manifest.generators, manifest.config.refiners or [],
+    built = table_text.all_tables(rows, manifest.generators, manifest.config.refiners or [],
                               problem.settings.feasibility_tol, limits)
     return RunReport(run_dir=run_dir, manifest=manifest, table=table, problem=problem,
                      rows=rows, tables=built, time_limits=limits)
@@ -120,7 +120,7 @@ def time_limits(manifest: Manifest) -> dict[str, float]:
 
 def write_tables_md(report: RunReport, plots: list[Path]) -> Path:
     """The run's tables as markdown in ``tables.md`` beside its rows, its plots linked."""
-    text = tables.render_markdown(report.tables)
+    text = table_text.render_markdown(report.tables)
     if plots:
         text += "\n" + "\n".join(f"![{f.stem}](plots/{f.name})" for f in plots) + "\n"
     target = report.run_dir / "tables.md"

@@ -1,0 +1,152 @@
+"""The tables of :mod:`bench.reporting.tables` as text: each a one-line title, a header and
+rows of cells (so two reports diff cleanly), and as markdown. ``bench run`` prints them,
+``tables.md``, the leaderboards and the HTML report show them."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+from bench.reporting.tables import (
+    Rows,
+    table1,
+    table1_families,
+    table2,
+    table2_by_violation,
+    violation_bins,
+)
+from bench.reporting.timing import TIME_SHIFT_S
+
+
+def _f(value: float, digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "-"
+    if math.isinf(value):
+        return "inf"
+    return f"{value:.{digits}f}"
+
+
+def _ci(interval: tuple[float, float], digits: int = 1) -> str:
+    low, high = interval
+    return "-" if math.isnan(low) else f"[{low:.{digits}f}, {high:.{digits}f}]"
+
+
+def _models(value: tuple[float, float] | None, digits: int = 1) -> str:
+    return "-" if value is None else f"{value[0]:.{digits}f} +- {value[1]:.{digits}f}"
+
+
+TABLE1_TITLE = ("Table 1: constraint violation V before refinement "
+                "(feasible when V < {tol:g}; per mille)")
+TABLE1_HEADER = ["rank", "generator", "samples", "V mean +- std", "V 25% quantile",
+                 "feasible (per mille)", "feasible 95% CI (problems)",
+                 "feasible across model seeds (mean +- 95% t)", "non-finite",
+                 "sampling ms / candidate"]
+TABLE1B_TITLE = ("Table 1b: V before refinement by constraint family: mean V (share of "
+                 "samples where the family holds, V < {tol:g})")
+TABLE2_TITLE = ("Table 2: refinement success and solve time in seconds "
+                "(all attempts; success = solver converged and V < {tol:g}; shifted geometric "
+                "means with shift {shift:g} s, a failure counted at the time limit, "
+                "x the best pair's)")
+TABLE2_HEADER = ["rank", "generator", "refiner", "samples", "success %",
+                 "success 95% CI (problems)", "success across model seeds (mean +- 95% t)",
+                 "time mean +- std",
+                 "time 25% quantile", "time median", "median iterations",
+                 "median sampling + solve", "shifted geo. mean time: x best (s)",
+                 "shifted geo. mean sampling + solve: x best (s)"]
+TABLE2B_TITLE = ("Table 2b: refinement success by the start's V before refinement: success % "
+                 "(starts) in each range of V")
+TABLE3_TITLE = ("Table 3: beyond the paper: best-of-K success, objective gap to the best "
+                "solution found per problem, distinct local optima per problem")
+TABLE3_HEADER = ["generator", "refiner", "best-of-K success %", "mean objective gap %",
+                 "at best found %", "local optima per problem"]
+
+
+def table1_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
+    return [[str(r["rank"]), r["generator"], str(r["samples"]),
+             f"{_f(r['v_mean'])} +- {_f(r['v_std'])}", _f(r["v_q25"]),
+             _f(r["feasible_permille"], 1), _ci(r["feasible_ci"]),
+             _models(r["feasible_models"]), str(r["nonfinite"]), _f(r["sample_ms"], 2)]
+            for r in rows]
+
+
+def table1_family_cells(families: list[str], rows: list[dict[str, Any]]) -> list[list[str]]:
+    return [[r["generator"], *(f"{_f(r[f][0])} ({_f(100 * r[f][1], 1)}%)" for f in families)]
+            for r in rows]
+
+
+def table2_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
+    def pct(interval: tuple[float, float]) -> tuple[float, float]:
+        return (100 * interval[0], 100 * interval[1])
+
+    return [[str(r["rank"]), r["generator"], r["refiner"], str(r["samples"]),
+             _f(100 * r["success"], 1), _ci(pct(r["success_ci"])),
+             _models(None if r["success_models"] is None else
+                     (100 * r["success_models"][0], 100 * r["success_models"][1])),
+             f"{_f(r['time_mean'], 3)} +- {_f(r['time_std'], 3)}", _f(r["time_q25"], 3),
+             _f(r["time_median"], 3), _f(r["iterations_median"], 0),
+             _f(r["with_sampling_median"], 3), _ratio(r["time_sgm_ratio"], r["time_sgm"]),
+             _ratio(r["with_sampling_sgm_ratio"], r["with_sampling_sgm"])] for r in rows]
+
+
+def _ratio(ratio: float, seconds: float) -> str:
+    return "-" if math.isnan(ratio) else f"{ratio:.2f} ({seconds:.3f})"
+
+
+def table2b_header(tol: float) -> list[str]:
+    names = []
+    for low, high in violation_bins(tol):
+        if low == 0.0:
+            names.append(f"V < {high:g} (feasible)")
+        elif math.isinf(high):
+            names.append(f"V >= {low:g} or non-finite")
+        else:
+            names.append(f"{low:g} <= V < {high:g}")
+    return ["generator", "refiner", *names]
+
+
+def table2b_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
+    return [[r["generator"], r["refiner"],
+             *(f"{_f(100 * ok, 1)} ({n})" if n else "-" for n, ok in r["bins"])] for r in rows]
+
+
+def table3_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
+    return [[r["generator"], r["refiner"], _f(100 * r["best_of_k"], 1),
+             _f(100 * r["gap_mean"], 3), _f(100 * r["at_best"], 1),
+             _f(r["optima_per_instance"], 2)] for r in rows]
+
+
+def markdown_table(title: str, header: list[str], cells: list[list[str]]) -> str:
+    lines = [f"### {title}", "", "| " + " | ".join(header) + " |",
+             "|" + "|".join(" --- " for _ in header) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in cells]
+    return "\n".join(lines) + "\n"
+
+
+Table = tuple[str, list[str], list[list[str]]]  # (title, header, cells)
+
+
+def all_tables(rows: Rows, generators: list[str], refiners: list[str], tol: float,
+               time_limits: Mapping[str, float] | None = None) -> list[Table]:
+    """(title, header, cells) of every table of a run; ``time_limits`` as in :func:`table2`."""
+    t1 = table1(rows, generators, tol)
+    t2 = table2(rows, generators, refiners, time_limits)
+    out = [(TABLE1_TITLE.format(tol=tol), TABLE1_HEADER, table1_cells(t1))]
+    families, by_family = table1_families(rows, [r["generator"] for r in t1], tol)
+    if by_family:
+        out.append((TABLE1B_TITLE.format(tol=tol), ["generator", *families],
+                    table1_family_cells(families, by_family)))
+    if t2:
+        out.append((TABLE2_TITLE.format(tol=tol, shift=TIME_SHIFT_S), TABLE2_HEADER,
+                    table2_cells(t2)))
+        ranked = [(r["generator"], r["refiner"]) for r in t2]
+        by_v = {(r["generator"], r["refiner"]): r
+                for r in table2_by_violation(rows, generators, refiners, tol)}
+        out.append((TABLE2B_TITLE, table2b_header(tol),
+                    table2b_cells([by_v[key] for key in ranked])))
+        out.append((TABLE3_TITLE, TABLE3_HEADER, table3_cells(t2)))
+    return out
+
+
+def render_markdown(tables: list[Table]) -> str:
+    return "\n".join(markdown_table(*t) for t in tables)
