@@ -452,3 +452,48 @@ def test_a_resume_reads_relative_paths_from_the_folder_the_run_started_in(tmp_pa
     assert moved.returncode == 0, moved.stderr
     assert (f"the folder this run was started from ({tmp_path / 'moved-away'}) is not here; "
             f"relative paths in its settings are read from {start}") in moved.stderr
+
+
+def test_an_interrupted_draw_resumes_at_the_instance_where_it_stopped(tmp_path, monkeypatch):
+    """Candidates were written only once a generator had drawn every instance, so stopping a
+    run while DDPM-500 sampled (minutes per model) lost the whole draw. The instances drawn
+    so far are now kept every PARTIAL_EVERY_S seconds and a resume draws only the rest, the
+    same candidates as a draw that was never stopped (one seed per instance)."""
+    from bench import seeds
+    from bench.running import runner
+    from bench.running.config import make_config
+    from bench.running.registry import create, create_problem
+
+    problem = create_problem("tabletop", {"horizon": 10})
+    config = make_config({"problem": "tabletop", "problems": 5, "per_problem": 3})
+    y = seeds.held_out_params(problem, config.seed, config.problems)
+    uniform = create("generator", "uniform")
+    drawn: list[int] = []
+
+    class Stops:  # uniform, counting instances, Ctrl-C at the fourth
+        def ready(self, problem):
+            return None
+
+        def sample(self, problem, y_i, k, seed):
+            if len(drawn) == 3 and stop:
+                raise KeyboardInterrupt
+            drawn.append(seed)
+            return uniform.sample(problem, y_i, k, seed)
+
+    (tmp_path / "candidates").mkdir()
+    (tmp_path / "parts").mkdir()
+    monkeypatch.setattr(runner, "PARTIAL_EVERY_S", 0.0)
+    stop = True
+    with pytest.raises(KeyboardInterrupt):
+        runner._candidates(tmp_path, problem, Stops(), y, config, 0, "uniform", [], print)
+    assert not (tmp_path / "candidates" / "s0-uniform.npy").exists()
+    assert (tmp_path / "candidates" / "s0-uniform-partial.npz").exists()
+    stop = False
+    got = runner._candidates(tmp_path, problem, Stops(), y, config, 0, "uniform", [], print)
+    assert len(drawn) == 5  # the resume drew instances 3 and 4 alone
+    fresh = tmp_path / "fresh"
+    (fresh / "candidates").mkdir(parents=True)
+    whole = runner._candidates(fresh, problem, uniform, y, config, 0, "uniform", [], print)
+    np.testing.assert_array_equal(got.x, whole.x)
+    assert np.all(np.isfinite(got.seconds))
+    assert not (tmp_path / "candidates" / "s0-uniform-partial.npz").exists()

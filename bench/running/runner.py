@@ -82,6 +82,17 @@ def _failure_file(run_dir: Path, model_seed: int, generator: str) -> Path:
     return run_dir / "candidates" / f"s{model_seed}-{generator}-failures.json"
 
 
+def _partial_file(run_dir: Path, model_seed: int, generator: str) -> Path:
+    """The candidates of the first instances drawn, while a generator is still drawing."""
+    return run_dir / "candidates" / f"s{model_seed}-{generator}-partial.npz"
+
+
+# while a generator draws, the instances drawn so far are kept at most this often: an
+# interrupted draw (DDPM-500: about 4 min per model for 100 instances x 10 on 2 cores) resumes
+# where it stopped
+PARTIAL_EVERY_S = 30.0
+
+
 # what a part file must hold to count as finished
 PART_COLUMNS = {"model_seed", "instance", "generator", "refiner", "sample", "status", "x0", "x"}
 
@@ -409,13 +420,15 @@ def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.nda
             return stored
     out = np.empty(shape)
     seconds = np.empty(config.problems)
-    failures: dict[int, str] = {}
+    partial = _partial_file(run_dir, model_seed, name)
+    first, failures = _read_partial(partial, out, seconds)
     # Set-up is not sampling: a generator loads its model (and imports) here, untimed, so the
     # first instance's time is comparable with the others'. Whether it is ready was asked
     # in _generators (a broken one skipped or refused there): this call is only the warm-up.
     with contextlib.suppress(Exception):
         generator.ready(problem)
-    for i in range(config.problems):
+    kept = time.perf_counter()
+    for i in range(first, config.problems):
         # one seed per (instance, generator, seed): any instance's candidates can be redrawn
         seed = seeds.derived_seed(i, name, config.seed, model_seed)
         started = time.perf_counter()
@@ -424,12 +437,48 @@ def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.nda
         except PluginError as err:
             out[i] = np.nan
             failures[i] = str(err)
-        seconds[i] = time.perf_counter() - started
+        now = time.perf_counter()
+        seconds[i] = now - started
+        if now - kept > PARTIAL_EVERY_S and i + 1 < config.problems:
+            _write_partial(partial, out[:i + 1], seconds[:i + 1], failures)
+            kept = time.perf_counter()
     _drop_parts_drawn_otherwise(run_dir, model_seed, name, out, keys, warn)
     save_npy_atomic(time_file, seconds)
     write_atomic(failure_file, json.dumps({str(i): m for i, m in failures.items()}).encode())
     save_npy_atomic(file, out)
+    partial.unlink(missing_ok=True)
     return _Drawn(out, seconds, failures)
+
+
+def _write_partial(file: Path, out: np.ndarray, seconds: np.ndarray,
+                   failures: dict[int, str]) -> None:
+    """The first instances' candidates, times and failures in one file, atomically."""
+    import io
+
+    buffer = io.BytesIO()
+    np.savez(buffer, candidates=out, seconds=seconds,
+             failures=np.array(json.dumps({str(i): m for i, m in failures.items()})))
+    write_atomic(file, buffer.getvalue())
+
+
+def _read_partial(file: Path, out: np.ndarray,
+                  seconds: np.ndarray) -> tuple[int, dict[int, str]]:
+    """Fill ``out`` and ``seconds`` with the instances an interrupted draw kept; returns how
+    many, and their failures. A partial file that does not fit (another size of run, a
+    damaged file) is drawn again from the first instance."""
+    if not file.exists():
+        return 0, {}
+    try:
+        with np.load(file, allow_pickle=False) as stored:
+            candidates, times = stored["candidates"], stored["seconds"]
+            failures = {int(i): str(m) for i, m in json.loads(str(stored["failures"])).items()}
+    except (OSError, ValueError, KeyError, EOFError):
+        return 0, {}
+    count = len(candidates)
+    if candidates.shape[1:] != out.shape[1:] or times.shape != (count,) or count > len(out):
+        return 0, {}
+    out[:count], seconds[:count] = candidates, times
+    return count, failures
 
 
 def _read_candidates(file: Path, shape: tuple[int, ...], time_file: Path, failure_file: Path,
