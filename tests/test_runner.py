@@ -497,3 +497,19 @@ def test_an_interrupted_draw_resumes_at_the_instance_where_it_stopped(tmp_path, 
     np.testing.assert_array_equal(got.x, whole.x)
     assert np.all(np.isfinite(got.seconds))
     assert not (tmp_path / "candidates" / "s0-uniform-partial.npz").exists()
+
+
+def test_rows_reproduce_under_todays_code(uninterrupted):
+    """benchmarks/reproduce_rows.py re-solves a run's rows from their stored starts: IPOPT,
+    deterministic, gives every row's status, x and objective back."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "reproduce_rows", Path(__file__).resolve().parents[1] / "benchmarks" / "reproduce_rows.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    report = module.reproduce(uninterrupted, "ipopt", rows=9, seed=0)
+    assert report["both_solved"] >= 1, report
+    assert report["rows"] == 9 and report["same_status"] == 9 and report["same_success"] == 9
+    assert report["max_abs_x_difference_both_solved"] == 0.0
+    assert report["status_changes"] == {}
