@@ -513,3 +513,30 @@ def test_rows_reproduce_under_todays_code(uninterrupted):
     assert report["rows"] == 9 and report["same_status"] == 9 and report["same_success"] == 9
     assert report["max_abs_x_difference_both_solved"] == 0.0
     assert report["status_changes"] == {}
+
+
+def test_the_drawing_is_followed_instance_by_instance(tmp_path):
+    """bench run drew candidates for minutes (DDPM-500: 27 min on the two-car solver page)
+    with nothing on its progress bar; on_draw now counts the instances over every generator
+    and model seed still to draw, and the CLI shows a 'drawing' bar."""
+    from bench.running import runner
+    from bench.running.config import make_config
+    from bench.running.execution import ExecutionSettings
+
+    config = make_config({"problem": "tabletop", "problem_settings": {"horizon": 10},
+                          "generators": ["uniform", "uniform[other]"], "refiners": ["none"],
+                          "problems": 3, "per_problem": 2, "out": str(tmp_path),
+                          "run_id": "r"})
+    calls: list[tuple[str, int, int]] = []
+    runner.run(config, ExecutionSettings(workers=1), on_draw=lambda *c: calls.append(c))
+    assert calls == [("uniform (model seed 0)", i, 6) for i in (1, 2, 3)] + [
+        ("uniform[other] (model seed 0)", i, 6) for i in (4, 5, 6)]
+    (tmp_path / "r" / "candidates" / "s0-uniform[other].npy").unlink()
+    calls.clear()
+    runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r",
+               on_draw=lambda *c: calls.append(c))
+    assert calls == [("uniform[other] (model seed 0)", i, 3) for i in (1, 2, 3)]
+    shown = run_bench("run", *TINY, "--problems", "1", "--per-problem", "1", "--out",
+                      str(tmp_path), "--run-id", "cli")
+    assert shown.returncode == 0, shown.stderr
+    assert "drawing uniform (model seed 0)" in shown.stderr and "refining" in shown.stderr

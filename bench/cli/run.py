@@ -152,8 +152,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     console = render.console(stderr=True)
     command = "bench " + " ".join(sys.argv[1:]) if sys.argv[1:] else "bench run"
 
-    bar = render.progress_bar(console, "refining")
-    task = bar.add_task("refine", total=None)
+    bar = render.progress_bar(console, "{task.description}")
+    tasks: dict[str, Any] = {}  # each task made when its stage starts: drawing, refining
 
     def on_start(manifest: Any, folder: Path) -> None:
         # called once names, settings and the run folder are checked: only then the bar shows
@@ -164,8 +164,15 @@ def cmd_run(args: argparse.Namespace) -> int:
                       f"{execution.label} -> {folder}{skipped}", markup=False, highlight=False)
         bar.start()
 
+    def on_draw(label: str, done: int, total: int) -> None:
+        if "draw" not in tasks:
+            tasks["draw"] = bar.add_task("drawing", total=total)
+        bar.update(tasks["draw"], completed=done, description=f"drawing {label}")
+
     def on_progress(done: int, total: int) -> None:
-        bar.update(task, completed=done, total=total)
+        if "refine" not in tasks:
+            tasks["refine"] = bar.add_task("refining", total=total)
+        bar.update(tasks["refine"], completed=done, total=total)
 
     def on_warning(message: str) -> None:
         console.print(f"warning: {message}", markup=False, highlight=False)
@@ -175,7 +182,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     try:
         run_dir = runner.run(config, execution, command=command, resume_dir=run_dir,
-                             on_progress=on_progress, on_start=on_start, on_warning=on_warning)
+                             on_progress=on_progress, on_start=on_start, on_warning=on_warning,
+                             on_draw=on_draw)
     finally:
         render.stop_bar(bar)
     _report(run_dir, plots=not args.no_plots)

@@ -218,7 +218,8 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
         resume_dir: Path | None = None,
         on_progress: Callable[[int, int], None] | None = None,
         on_start: Callable[[Manifest, Path], None] | None = None,
-        on_warning: Callable[[str], None] | None = None) -> Path:
+        on_warning: Callable[[str], None] | None = None,
+        on_draw: Callable[[str, int, int], None] | None = None) -> Path:
     """Run (or resume) the benchmark; returns the run directory.
 
     Everything a user can get wrong is checked before a folder is made or a worker starts:
@@ -228,12 +229,12 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
     whichever folder the resuming command is given in."""
     warn = on_warning or (lambda message: None)
     if resume_dir is None:
-        return _run(config, execution, command, None, on_progress, on_start, warn)
+        return _run(config, execution, command, None, on_progress, on_start, warn, on_draw)
     resume_dir = resume_dir.absolute()
     manifest = read_manifest(resume_dir)
     with contextlib.chdir(_start_folder(manifest, warn)):
         return _run(config, execution, command, (resume_dir, manifest), on_progress, on_start,
-                    warn)
+                    warn, on_draw)
 
 
 def _start_folder(manifest: Manifest, warn: Callable[[str], None]) -> Path:
@@ -256,7 +257,8 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
          resuming: tuple[Path, Manifest] | None,
          on_progress: Callable[[int, int], None] | None,
          on_start: Callable[[Manifest, Path], None] | None,
-         warn: Callable[[str], None]) -> Path:
+         warn: Callable[[str], None],
+         on_draw: Callable[[str, int, int], None] | None = None) -> Path:
     """:func:`run` in the folder it works in; ``resuming``: the run's folder and manifest."""
     from bench.running.registry import user_problem
 
@@ -291,7 +293,7 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
             on_start(manifest, run_dir)
         started = time.perf_counter()
         _run_parts(run_dir, config, problem, generators, refiner_settings, workers,
-                   on_progress, warn)
+                   on_progress, warn, on_draw)
     rows = _merge(run_dir, _all_keys(config, generators))
     manifest.finished = datetime.now(timezone.utc).isoformat(timespec="seconds")
     manifest.rows = rows
@@ -314,15 +316,29 @@ def _all_keys(config: RunConfig, generators: dict[str, list[Generator]]) -> list
 def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
                generators: dict[str, list[Generator]], refiner_settings: dict[str, Any],
                workers: Any, on_progress: Callable[[int, int], None] | None,
-               warn: Callable[[str], None]) -> None:
+               warn: Callable[[str], None],
+               on_draw: Callable[[str, int, int], None] | None = None) -> None:
     """Draw (or read back) every generator's candidates, then refine every part not yet on
-    disk: on the workers, or here for an instance whose generator failed (its rows say so)."""
+    disk: on the workers, or here for an instance whose generator failed (its rows say so).
+    ``on_draw(label, instances drawn, instances to draw)`` follows the drawing."""
     y = seeds.held_out_params(problem, config.seed, config.problems)
     keys = _all_keys(config, generators)
     _drop_unreadable_parts(run_dir, keys, config.per_problem, warn)
-    drawn = {(ms, name): _candidates(run_dir, problem, gen, y, config, ms, name, keys, warn)
-             for name, per_seed in generators.items()
-             for ms, gen in zip(config.model_seeds, per_seed, strict=False)}
+    pairs = [(ms, name, gen) for name, per_seed in generators.items()
+             for ms, gen in zip(config.model_seeds, per_seed, strict=False)]
+    to_draw = config.problems * sum(not _candidate_file(run_dir, ms, name).exists()
+                                    for ms, name, _ in pairs)
+    counted = 0
+
+    def drew(label: str, instances: int) -> None:
+        nonlocal counted
+        counted += instances
+        if on_draw:
+            on_draw(label, counted, to_draw)
+
+    drawn = {(ms, name): _candidates(run_dir, problem, gen, y, config, ms, name, keys, warn,
+                                     lambda n, label=f"{name} (model seed {ms})": drew(label, n))
+             for ms, name, gen in pairs}
     for (ms, name), got in drawn.items():  # said here, not only in the rows
         if got.failures:
             first = got.failures[min(got.failures)]
@@ -405,11 +421,14 @@ class _Drawn:
 
 def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.ndarray,
                 config: RunConfig, model_seed: int, name: str, keys: list[PartKey],
-                warn: Callable[[str], None]) -> _Drawn:
+                warn: Callable[[str], None],
+                on_drawn: Callable[[int], None] | None = None) -> _Drawn:
     """K candidates per instance, sampled once and kept with the run (a run from before the
     timing was kept has NaN seconds). An instance where the generator fails (raises, or
     returns the wrong shape or type: ``Generator.sample`` checks) has NaN candidates and its
-    failure kept beside them, so its rows say what went wrong and the run goes on."""
+    failure kept beside them, so its rows say what went wrong and the run goes on.
+    ``on_drawn(n)``: n more instances have their candidates (drawn, or read back from an
+    interrupted draw)."""
     file, time_file = _candidate_file(run_dir, model_seed, name), _time_file(run_dir,
                                                                               model_seed, name)
     failure_file = _failure_file(run_dir, model_seed, name)
@@ -422,6 +441,8 @@ def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.nda
     seconds = np.empty(config.problems)
     partial = _partial_file(run_dir, model_seed, name)
     first, failures = _read_partial(partial, out, seconds)
+    if on_drawn and first:
+        on_drawn(first)
     # Set-up is not sampling: a generator loads its model (and imports) here, untimed, so the
     # first instance's time is comparable with the others'. Whether it is ready was asked
     # in _generators (a broken one skipped or refused there): this call is only the warm-up.
@@ -439,6 +460,8 @@ def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.nda
             failures[i] = str(err)
         now = time.perf_counter()
         seconds[i] = now - started
+        if on_drawn:
+            on_drawn(1)
         if now - kept > PARTIAL_EVERY_S and i + 1 < config.problems:
             _write_partial(partial, out[:i + 1], seconds[:i + 1], failures)
             kept = time.perf_counter()
