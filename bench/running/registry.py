@@ -263,8 +263,8 @@ def _not_finite(problem: Problem) -> str | None:
     both = np.isfinite(lower) & np.isfinite(upper)
     if not np.all(np.isfinite(upper[both] - lower[both])):
         return "box bounds too wide to sample"
-    # y at the middle of the ranges it is drawn from (drawing one can take seconds: the
-    # quadrotor's rejection sampler)
+    # y at the middle of the ranges it is drawn from (drawing one can take seconds where a
+    # problem draws its obstacle layouts by rejection)
     space = problem.param_space()
     y = np.array([[spec.low / 2 + spec.high / 2 for spec in space]])
     if not np.all(np.isfinite(y)):
