@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import signal
@@ -58,9 +59,34 @@ def test_rows_hold_every_column(uninterrupted):
 def test_parts_are_refined_problem_by_problem(uninterrupted):
     """Every generator x refiner pair of a problem before the next problem, so the progress
     bar's rate (and its ETA) mixes the slow pairs with the fast ones from the start."""
-    parts = sorted((uninterrupted / "parts").glob("*.parquet"), key=lambda p: p.stat().st_mtime_ns)
-    order = [(p.stem.split("-")[-2], int(p.stem.split("-")[-1])) for p in parts]
-    assert order == [(refiner, i) for i in range(3) for refiner in ("none", "ipopt")]
+    expected = [(refiner, i) for i in range(3) for refiner in ("none", "ipopt")]
+    written = {(p.stem.split("-")[-2], int(p.stem.split("-")[-1])): p.stat().st_mtime_ns
+               for p in (uninterrupted / "parts").glob("*.parquet")}
+    assert sorted(written) == sorted(expected)
+    # File times tick coarsely (a few ms on Linux): two parts written within one tick share a
+    # time and say nothing of their order, so only strictly earlier writes are compared.
+    for a, b in itertools.combinations(expected, 2):
+        assert written[a] <= written[b], f"{b} written before {a}"
+
+
+def test_results_are_written_in_the_order_submitted_when_they_end_together():
+    """``wait`` gives the futures that ended within one poll as a set; iterated as such, two
+    parts ending together were written in either order (CI saw (none, 1) before (ipopt, 0))."""
+    from concurrent.futures import Future
+
+    from bench.running.supervision import _run_plain
+
+    class Done:  # every future has ended by the time wait() looks
+        def submit(self, fn, *args):
+            future: Future = Future()
+            future.set_result(fn(*args))
+            return future
+
+    keys = list(range(64))
+    seen: list[int] = []
+    _run_plain(Done(), list(keys), lambda key, skip: ((lambda k: k * k), (key,)),
+               lambda key, result: seen.append(key) or None, limit=len(keys))
+    assert seen == keys
 
 
 def test_a_name_given_twice_runs_once_with_a_warning(tmp_path):

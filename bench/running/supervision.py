@@ -163,6 +163,12 @@ def run_bounded(settings: ExecutionSettings, keys: Iterable[Key],
         workers.run(keys, task, on_result, margin)
 
 
+def _in_submission_order(pending: dict[Future, Any], finished: set[Future]) -> list[Future]:
+    """The futures of ``finished`` in the order they were submitted (``pending``'s): ``wait``
+    returns a set, so two tasks that end within one poll were written in either order."""
+    return [future for future in pending if future in finished]
+
+
 def _run_plain(ex: Any, keys: list[Key], task: Callable[..., Any],
                on_result: Callable[[Key, Any], None], limit: int) -> None:
     pending: dict[Future, Key] = {}
@@ -172,7 +178,7 @@ def _run_plain(ex: Any, keys: list[Key], task: Callable[..., Any],
             fn, args = task(key, {})
             pending[ex.submit(fn, *args)] = key
         finished, _ = wait(list(pending), return_when=FIRST_COMPLETED)
-        for future in finished:
+        for future in _in_submission_order(pending, finished):
             on_result(pending.pop(future), future.result())
 
 
@@ -225,7 +231,7 @@ def _drive(pool: Any, state: _State[Key], task: Callable[..., Any],
         processes.update(pool_processes(pool))
         _drain(heartbeats, state)
         broken = False
-        for future in finished:
+        for future in _in_submission_order(pending, finished):
             if future.exception() is not None and isinstance(future.exception(),
                                                              BrokenProcessPool):
                 broken = True
