@@ -289,7 +289,7 @@ BAD_INPUT: list[tuple[str, tuple[str, ...], str]] = [
                                     "{tmp}/ds"), "box bounds too wide to sample"),
     ("workers-past-memory", ("data", "--problem", "twocar", "--problems", "2", "--starts",
                              "1", "--workers", "100000", "--out", "{tmp}/ds"),
-     "--workers 100000: that many worker processes need at least"),
+     "--workers 100000 (worker processes of about 150 MB each) needs at least"),
     ("scheduler-no-port", ("data", "--problem", "twocar", "--problems", "2", "--starts", "1",
                            "--scheduler", "notanaddress", "--out", "{tmp}/ds"),
      "'notanaddress' is not a Dask scheduler address"),

@@ -70,16 +70,13 @@ class ExecutionSettings(BaseModel):
     def _processes_fit(self) -> ExecutionSettings:
         """Local worker processes (the pool's, or a LocalCluster's) that cannot all fit in
         memory are refused: --workers 100000 went on to start a process per task."""
-        from bench.running.limits import WORKER_BYTES, memory_bytes, size_text
+        from bench.running.limits import WORKER_BYTES, memory_shortfall, size_text
 
         processes = self.dask_local or (None if self.scheduler else self.workers)
-        available = memory_bytes()
-        if processes and available is not None and processes * WORKER_BYTES > available:
-            flag = "--dask-local" if self.dask_local else "--workers"
-            raise ValueError(f"{flag} {processes}: that many worker processes need at least "
-                             f"{size_text(processes * WORKER_BYTES)} of memory (about "
-                             f"{size_text(WORKER_BYTES)} each); this machine has "
-                             f"{size_text(available)}: ask for fewer")
+        flag = "--dask-local" if self.dask_local else "--workers"
+        what = f"{flag} {processes} (worker processes of about {size_text(WORKER_BYTES)} each)"
+        if processes and (shortfall := memory_shortfall(processes * WORKER_BYTES, what)):
+            raise ValueError(shortfall)
         return self
 
     @property

@@ -41,10 +41,19 @@ def memory_bytes() -> int | None:
 
 def require_memory(needed: float, what: str) -> None:
     """Refuse ``what`` when its arrays (``needed`` bytes) exceed this machine's memory."""
+    if shortfall := memory_shortfall(needed, what):
+        raise ConfigError(shortfall)
+
+
+def memory_shortfall(needed: float, what: str) -> str | None:
+    """The line refusing ``what`` (``needed`` bytes) where this machine's memory is smaller;
+    None where it fits or the memory is unknown. Raised by the caller as its kind of error
+    (a ConfigError here, a ValueError inside a pydantic validator)."""
     available = memory_bytes()
-    if available is not None and needed > available:
-        raise ConfigError(f"{what} needs at least {size_text(needed)} of memory; this machine "
-                          f"has {size_text(available)}: ask for fewer")
+    if available is None or needed <= available:
+        return None
+    return (f"{what} needs at least {size_text(needed)} of memory; this machine has "
+            f"{size_text(available)}: ask for fewer")
 
 
 def size_text(nbytes: float) -> str:
