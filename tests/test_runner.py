@@ -562,6 +562,12 @@ def test_the_drawing_is_followed_instance_by_instance(tmp_path):
     runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r",
                on_draw=lambda *c: calls.append(c))
     assert calls == [("uniform[other] (model seed 0)", i, 3) for i in (1, 2, 3)]
+    # a stored file that does not read back is drawn again and counted (the bar said 3 of 0)
+    (tmp_path / "r" / "candidates" / "s0-uniform.npy").write_bytes(b"damaged")
+    calls.clear()
+    runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r",
+               on_draw=lambda *c: calls.append(c), on_warning=lambda message: None)
+    assert calls == [("uniform (model seed 0)", i, 3) for i in (1, 2, 3)]
     shown = run_bench("run", *TINY, "--problems", "1", "--per-problem", "1", "--out",
                       str(tmp_path), "--run-id", "cli")
     assert shown.returncode == 0, shown.stderr

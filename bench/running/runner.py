@@ -326,8 +326,11 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
     _drop_unreadable_parts(run_dir, keys, config.per_problem, warn)
     pairs = [(ms, name, gen) for name, per_seed in generators.items()
              for ms, gen in zip(config.model_seeds, per_seed, strict=False)]
-    to_draw = config.problems * sum(not _candidate_file(run_dir, ms, name).exists()
-                                    for ms, name, _ in pairs)
+    # read first, so the drawing bar counts what is drawn: a stored file that does not read
+    # back is drawn again, and counted (the bar passed 100% when only absent files were)
+    stored = {(ms, name): _stored_candidates(run_dir, problem, config, ms, name, warn)
+              for ms, name, _ in pairs}
+    to_draw = config.problems * sum(got is None for got in stored.values())
     counted = 0
 
     def drew(label: str, instances: int) -> None:
@@ -336,9 +339,9 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
         if on_draw:
             on_draw(label, counted, to_draw)
 
-    drawn = {(ms, name): _candidates(run_dir, problem, gen, y, config, ms, name, keys, warn,
-                                     lambda n, label=f"{name} (model seed {ms})": drew(label, n))
-             for ms, name, gen in pairs}
+    drawn = {(ms, name): stored[ms, name] or _candidates(
+        run_dir, problem, gen, y, config, ms, name, keys, warn,
+        lambda n, label=f"{name} (model seed {ms})": drew(label, n)) for ms, name, gen in pairs}
     for (ms, name), got in drawn.items():  # said here, not only in the rows
         if got.failures:
             first = got.failures[min(got.failures)]
@@ -423,21 +426,16 @@ def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.nda
                 config: RunConfig, model_seed: int, name: str, keys: list[PartKey],
                 warn: Callable[[str], None],
                 on_drawn: Callable[[int], None] | None = None) -> _Drawn:
-    """K candidates per instance, sampled once and kept with the run (a run from before the
-    timing was kept has NaN seconds). An instance where the generator fails (raises, or
-    returns the wrong shape or type: ``Generator.sample`` checks) has NaN candidates and its
-    failure kept beside them, so its rows say what went wrong and the run goes on.
+    """K candidates per instance, sampled once and kept with the run (read back by
+    :func:`_stored_candidates`). An instance where the generator fails (raises, or returns
+    the wrong shape or type: ``Generator.sample`` checks) has NaN candidates and its failure
+    kept beside them, so its rows say what went wrong and the run goes on.
     ``on_drawn(n)``: n more instances have their candidates (drawn, or read back from an
     interrupted draw)."""
     file, time_file = _candidate_file(run_dir, model_seed, name), _time_file(run_dir,
                                                                               model_seed, name)
     failure_file = _failure_file(run_dir, model_seed, name)
-    shape = (config.problems, config.per_problem, problem.n)
-    if file.exists():
-        stored = _read_candidates(file, shape, time_file, failure_file, warn)
-        if stored is not None:
-            return stored
-    out = np.empty(shape)
+    out = np.empty((config.problems, config.per_problem, problem.n))
     seconds = np.empty(config.problems)
     partial = _partial_file(run_dir, model_seed, name)
     first, failures = _read_partial(partial, out, seconds)
@@ -471,6 +469,19 @@ def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.nda
     save_npy_atomic(file, out)
     partial.unlink(missing_ok=True)
     return _Drawn(out, seconds, failures)
+
+
+def _stored_candidates(run_dir: Path, problem: Problem, config: RunConfig, model_seed: int,
+                       name: str, warn: Callable[[str], None]) -> _Drawn | None:
+    """A generator's candidates as an earlier (interrupted) run kept them, or None where they
+    are to be drawn (absent, unreadable, or of another size). A run from before the timing
+    was kept has NaN seconds."""
+    file = _candidate_file(run_dir, model_seed, name)
+    if not file.exists():
+        return None
+    return _read_candidates(file, (config.problems, config.per_problem, problem.n),
+                            _time_file(run_dir, model_seed, name),
+                            _failure_file(run_dir, model_seed, name), warn)
 
 
 def _write_partial(file: Path, out: np.ndarray, seconds: np.ndarray,
