@@ -280,7 +280,10 @@ BAD_INPUT: list[tuple[str, tuple[str, ...], str]] = [
     ("box-range-reversed", ("describe", "quadrotor", "--set",
                             "obstacle_box=[[1,-1],[0,1],[0,1]]"), "obstacle_box.0"),
     ("setting-overflows-run", ("run", *TINY, "--set", "effector_radius=1e308", "--out",
-                               "{tmp}"), "gives a non-finite constraint violation"),
+                               "{tmp}"), "gives a constraint violation of inf"),
+    # finite in CasADi (4e301 at the box's upper corner), inf in torch's batched V
+    ("final-time-overflows", ("solve", "--problem", "twocar", "--set", "t_max=1e300"),
+     "gives a constraint violation of"),
     ("setting-overflows-python", ("solve", "--problem", "tabletop", "--set",
                                   "goal_radius=1e308"),
      "gives an overflow: a setting is out of range"),

@@ -235,6 +235,10 @@ def user_problem(name: str, settings: Mapping[str, Any] | None = None) -> Proble
     return problem
 
 
+#: the largest V a user's settings may give at a point of the box (float64 squares to 1.8e308)
+V_LIMIT = 1e150
+
+
 def _check_finite(problem: Problem, name: str, settings: Mapping[str, Any]) -> None:
     """The box bounds' widths, y at the middle of its ranges, and V for it at the box's corners
     and centre must be finite: a huge finite setting otherwise ran as rows of errors and
@@ -273,9 +277,14 @@ def _not_finite(problem: Problem) -> str | None:
     points = np.stack([np.where(np.isfinite(lower), lower, zero),
                        np.where(both, lower / 2 + upper / 2, zero),
                        np.where(np.isfinite(upper), upper, zero)])
-    # CasADi's V, not torch's: the problem has CasADi loaded already, torch costs seconds
-    if not all(np.isfinite(problem.violation_casadi(x, y[0])) for x in points):
-        return "a non-finite constraint violation"
+    # CasADi's V, not torch's: the problem has CasADi loaded already, torch costs seconds.
+    # Finite is not enough: torch's batched V squares distances, so a V near float64's
+    # square root overflows there (a final time of up to 1e300 gave V 4e301 here and inf in
+    # torch at random points of the box: every row inf, the solves errors)
+    values = [float(problem.violation_casadi(x, y[0])) for x in points]
+    if not all(abs(value) < V_LIMIT for value in values):
+        return (f"a constraint violation of {max(values, key=abs):.3g} (at most {V_LIMIT:.0e} "
+                "is scored without overflow)")
     return None
 
 
