@@ -480,6 +480,40 @@ def test_a_resume_reads_relative_paths_from_the_folder_the_run_started_in(tmp_pa
             f"relative paths in its settings are read from {start}") in moved.stderr
 
 
+def test_the_manifest_keeps_every_session_of_a_resumed_run(tmp_path, monkeypatch):
+    """A run stopped and resumed recorded only the resuming session's wall time and the first
+    commit (the two-car solver page: 2 h 22 min of its solves missing from its 'wall'). Each
+    session is kept now, an interrupted one too, and the page's header lists them."""
+    from bench.reporting.report import provenance, run_report
+    from bench.running import runner
+    from bench.running.config import make_config
+    from bench.running.execution import ExecutionSettings
+
+    config = make_config({"problem": "tabletop", "problem_settings": {"horizon": 10},
+                          "generators": ["uniform"], "refiners": ["none"], "problems": 2,
+                          "per_problem": 2, "out": str(tmp_path), "run_id": "r"})
+    real = runner._run_parts
+
+    def stopped(*args, **kwargs):
+        time.sleep(0.2)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(runner, "_run_parts", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        runner.run(config, ExecutionSettings(workers=1))
+    first = runner.read_manifest(tmp_path / "r")
+    assert [s.finished for s in first.sessions] == [False]
+    assert first.sessions[0].wall_s >= 0.2 and first.wall_s == first.sessions[0].wall_s
+    monkeypatch.setattr(runner, "_run_parts", real)
+    runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r")
+    manifest = runner.read_manifest(tmp_path / "r")
+    assert [s.finished for s in manifest.sessions] == [False, True]
+    assert manifest.wall_s == pytest.approx(sum(s.wall_s for s in manifest.sessions))
+    assert manifest.finished and manifest.rows == 4
+    header = provenance(run_report(tmp_path / "r"))[0]
+    assert " s wall in 2 sessions: " in header and "(interrupted)" in header
+
+
 def test_an_interrupted_draw_resumes_at_the_instance_where_it_stopped(tmp_path, monkeypatch):
     """Candidates were written only once a generator had drawn every instance, so stopping a
     run while DDPM-500 sampled (minutes per model) lost the whole draw. The instances drawn

@@ -48,6 +48,16 @@ def run_report(run_dir: Path) -> RunReport:
                      rows=rows, tables=built, time_limits=limits)
 
 
+def _resumes(manifest: Manifest) -> str:
+    """How the run was made where it took more than one command: each session's start, commit
+    and wall time (an interrupted one's too)."""
+    if len(manifest.sessions) < 2:
+        return ""
+    parts = [f"{s.started} at git {s.git_commit[:7]}, {s.wall_s:.0f} s"
+             + ("" if s.finished else " (interrupted)") for s in manifest.sessions]
+    return f" in {len(parts)} sessions: " + "; ".join(parts)
+
+
 def provenance(report: RunReport) -> list[str]:
     """Where the run's numbers came from, one markdown line each (inline code in backticks):
     version, run, machine, libraries, command, sizes, plugins, settings and tolerances."""
@@ -56,7 +66,7 @@ def provenance(report: RunReport) -> list[str]:
     machine = manifest.machine
     return [
         f"trajbench {__version__}, run `{manifest.run_id}` (git {manifest.git_commit}), "
-        f"finished {manifest.finished}, {manifest.wall_s:.0f} s wall",
+        f"finished {manifest.finished}, {manifest.wall_s:.0f} s wall" + _resumes(manifest),
         f"machine: {machine.get('cpu', machine.get('processor', '?'))}, "
         f"{machine.get('cpus', '?')} CPUs, GPU {machine.get('gpu', '?')}",
         f"libraries: {versions}",

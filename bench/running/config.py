@@ -68,6 +68,16 @@ class RunConfig(BaseModel):
         return self.seeds if self.seeds else [self.seed]
 
 
+class RunSession(BaseModel):
+    """One command's share of a run: its start, or a resume. Kept when the command is
+    interrupted too, so a resumed run says which commits and how much wall time made it."""
+
+    started: str
+    git_commit: str
+    wall_s: float = 0.0
+    finished: bool = False
+
+
 class Manifest(BaseModel):
     """manifest.json of a run."""
 
@@ -85,7 +95,10 @@ class Manifest(BaseModel):
     cwd: str | None = None
     finished: str | None = None
     rows: int = 0
+    # every session's wall time, interrupted ones included (runs that predate ``sessions``
+    # counted only the session that finished)
     wall_s: float = 0.0
+    sessions: list[RunSession] = []
 
 
 def variant_base(name: str) -> str:

@@ -52,6 +52,7 @@ from bench.running.config import (
     RESULTS,
     Manifest,
     RunConfig,
+    RunSession,
     run_refiners,
     variant_base,
     variant_settings,
@@ -287,19 +288,35 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
             raise _folder_exists(run_dir)
         make_folder(run_dir / "parts")
         make_folder(run_dir / "candidates")
-        if resuming is None:
-            write_atomic(run_dir / MANIFEST, manifest.model_dump_json(indent=2).encode())
+        session = RunSession(started=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                             git_commit=git_commit())
+        manifest.sessions.append(session)
+        _write_manifest(run_dir, manifest)
         if on_start:
             on_start(manifest, run_dir)
         started = time.perf_counter()
-        _run_parts(run_dir, config, problem, generators, refiner_settings, workers,
-                   on_progress, warn, on_draw)
+        try:
+            _run_parts(run_dir, config, problem, generators, refiner_settings, workers,
+                       on_progress, warn, on_draw)
+        except BaseException:  # interrupted (Ctrl-C, SIGTERM) or failed: its time is kept
+            _end_session(run_dir, manifest, session, time.perf_counter() - started)
+            raise
     rows = _merge(run_dir, _all_keys(config, generators))
     manifest.finished = datetime.now(timezone.utc).isoformat(timespec="seconds")
     manifest.rows = rows
-    manifest.wall_s = manifest.wall_s + (time.perf_counter() - started)
-    write_atomic(run_dir / MANIFEST, manifest.model_dump_json(indent=2).encode())
+    session.finished = True
+    _end_session(run_dir, manifest, session, time.perf_counter() - started)
     return run_dir
+
+
+def _end_session(run_dir: Path, manifest: Manifest, session: RunSession, wall_s: float) -> None:
+    session.wall_s = wall_s
+    manifest.wall_s += wall_s
+    _write_manifest(run_dir, manifest)
+
+
+def _write_manifest(run_dir: Path, manifest: Manifest) -> None:
+    write_atomic(run_dir / MANIFEST, manifest.model_dump_json(indent=2).encode())
 
 
 def _folder_exists(run_dir: Path) -> BenchError:
