@@ -512,6 +512,11 @@ def test_the_manifest_keeps_every_session_of_a_resumed_run(tmp_path, monkeypatch
     assert manifest.finished and manifest.rows == 4
     header = provenance(run_report(tmp_path / "r"))[0]
     assert " s wall in 2 sessions: " in header and "(interrupted)" in header
+    said: list[str] = []  # a finished run resumed again is left as it was
+    runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r",
+               on_warning=said.append)
+    assert runner.read_manifest(tmp_path / "r") == manifest
+    assert any("nothing to resume" in line for line in said)
 
 
 def test_an_interrupted_draw_resumes_at_the_instance_where_it_stopped(tmp_path, monkeypatch):

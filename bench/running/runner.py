@@ -271,6 +271,9 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
     refiner_settings = _check_refiners(config, problem)
     if resuming is not None:
         run_dir, manifest = resuming
+        if manifest.finished and _whole(run_dir, _all_keys(config, generators)):
+            warn(f"run {manifest.run_id} finished at {manifest.finished}: nothing to resume")
+            return run_dir
     else:
         run_id = config.run_id or (datetime.now().strftime("%Y%m%d-%H%M%S")
                                    + f"-{problem.name}")
@@ -307,6 +310,13 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
     session.finished = True
     _end_session(run_dir, manifest, session, time.perf_counter() - started)
     return run_dir
+
+
+def _whole(run_dir: Path, keys: list[PartKey]) -> bool:
+    """Whether a run's merged rows and every part are on disk (a finished run resumed again
+    is left as it is; one whose rows or a part were deleted is completed)."""
+    parts = run_dir / "parts"
+    return (run_dir / RESULTS).exists() and all((parts / _part_name(*k)).exists() for k in keys)
 
 
 def _end_session(run_dir: Path, manifest: Manifest, session: RunSession, wall_s: float) -> None:
