@@ -243,7 +243,9 @@ def _trajectories(problem: Problem, generators: list[str], columns: dict[str, np
         if solved:
             _paths(ax, problem, scene, x[solved], y0, color="tab:orange", lw=1.5)
         _frame(ax, scene, problem)
-        ax.set_title(f"{name}: samples (blue), refined (orange)", fontsize=9)
+        ax.set_title(name, fontsize=9)  # the name alone: long variant names ran together
+    fig.suptitle("the first held-out problem: up to five samples (blue) and their successful "
+                 "refinements (orange)", fontsize=10)
     return save_figure_atomic(fig, path)
 
 
