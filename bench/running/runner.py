@@ -271,9 +271,6 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
     refiner_settings = _check_refiners(config, problem)
     if resuming is not None:
         run_dir, manifest = resuming
-        if manifest.finished and _whole(run_dir, _all_keys(config, generators)):
-            warn(f"run {manifest.run_id} finished at {manifest.finished}: nothing to resume")
-            return run_dir
     else:
         run_id = config.run_id or (datetime.now().strftime("%Y%m%d-%H%M%S")
                                    + f"-{problem.name}")
@@ -289,6 +286,10 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
     with writing_folder(run_dir, "--out"), open_workers(execution) as workers:
         if resuming is None and (run_dir / MANIFEST).exists():  # made since the check
             raise _folder_exists(run_dir)
+        if resuming is not None and manifest.finished and _whole(run_dir, config, problem,
+                                                                 generators):
+            warn(f"run {manifest.run_id} finished at {manifest.finished}: nothing to resume")
+            return run_dir
         make_folder(run_dir / "parts")
         make_folder(run_dir / "candidates")
         session = RunSession(started=datetime.now(timezone.utc).isoformat(timespec="seconds"),
@@ -312,11 +313,17 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
     return run_dir
 
 
-def _whole(run_dir: Path, keys: list[PartKey]) -> bool:
-    """Whether a run's merged rows and every part are on disk (a finished run resumed again
-    is left as it is; one whose rows or a part were deleted is completed)."""
+def _whole(run_dir: Path, config: RunConfig, problem: Problem,
+           generators: dict[str, list[Generator]]) -> bool:
+    """Whether a run's merged rows, every part and every generator's candidates are on disk
+    and read back (a finished run resumed again is left as it is; one with any of them
+    deleted or damaged is completed)."""
+    keys = _all_keys(config, generators)
     parts = run_dir / "parts"
-    return (run_dir / RESULTS).exists() and all((parts / _part_name(*k)).exists() for k in keys)
+    return ((run_dir / RESULTS).exists()
+            and all((parts / _part_name(*k)).exists() for k in keys)
+            and all(_stored_candidates(run_dir, problem, config, ms, name, lambda _: None)
+                    is not None for ms, name in {(k[0], k[1]) for k in keys}))
 
 
 def _end_session(run_dir: Path, manifest: Manifest, session: RunSession, wall_s: float) -> None:
