@@ -296,6 +296,33 @@ def test_success_by_the_starts_violation():
     assert b["bins"][-1] == (1, 0.0)  # a NaN start counted, as the last range says
 
 
+GOLDEN_TABLE2C = """\
+### Table 2c: why refinement fails: failed attempts by the solver's status (converged, V >= 0.001: the solver's tolerance met, not the benchmark's)
+
+| generator | refiner | attempts | failed | infeasible | time_limit | converged, V >= 0.001 | stalled |
+| --- | --- | --- | --- | --- | --- | --- | --- |
+| a | ipopt | 4 | 1 (25.0%) | 0 | 1 | 0 | 0 |
+| b | ipopt | 4 | 3 (75.0%) | 1 | 0 | 1 | 1 |
+"""
+
+
+def test_failures_by_status():
+    """Table 2c counts each pair's failed attempts by status, in Table 2's order, with a
+    column only for a status some failure has (a plugin's own status last) and a converged
+    row that failed the benchmark's tolerance as such; a solved row's status is not counted."""
+    rows = tables.Rows(
+        model_seed=np.zeros(8, int), instance=np.array([0, 0, 1, 1] * 2),
+        generator=np.array(["a"] * 4 + ["b"] * 4), refiner=np.array(["ipopt"] * 8),
+        sample=np.array([0, 1] * 4), v_before=np.ones(8),
+        success=np.array([1, 1, 1, 0, 1, 0, 0, 0], bool), solve_time_s=np.ones(8),
+        iterations=np.zeros(8, int), objective=np.ones(8),
+        status=np.array(["converged", "converged", "converged", "time_limit",
+                         "converged", "infeasible", "converged", "stalled"]))
+    [table2c] = [t for t in table_text.all_tables(rows, ["b", "a"], ["ipopt"], 1e-3)
+                 if t[0].startswith("Table 2c")]
+    assert table_text.markdown_table(*table2c) == GOLDEN_TABLE2C
+
+
 def test_rows_split_v_by_constraint_family_and_time_the_sampling(uninterrupted):
     """Every row carries V before refinement per family (they add up to v_before) and the
     sampling time per candidate; Table 1b and the time columns come from them."""

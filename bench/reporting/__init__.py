@@ -1,6 +1,6 @@
 """The reporting wing: everything derived from a run's rows, never stored twice.
 
-* :mod:`.tables`: the paper's Tables 1 and 2 and what the paper lacks (Tables 1b, 2b and 3),
+* :mod:`.tables`: the paper's Tables 1 and 2 and what the paper lacks (Tables 1b, 2b, 2c and 3),
   with the shifted geometric mean of :mod:`.timing`; :mod:`.table_text` gives them titles,
   headers and cells, and markdown;
 * :mod:`.profiles`: performance and data profiles, drawn by :mod:`.profile_plot`;

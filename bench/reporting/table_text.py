@@ -14,6 +14,7 @@ from bench.reporting.tables import (
     table1_families,
     table2,
     table2_by_violation,
+    table2_failures,
     violation_bins,
 )
 from bench.reporting.timing import TIME_SHIFT_S
@@ -56,6 +57,10 @@ TABLE2_HEADER = ["rank", "generator", "refiner", "samples", "success %",
                  "shifted geo. mean sampling + solve: x best (s)"]
 TABLE2B_TITLE = ("Table 2b: refinement success by the start's V before refinement: success % "
                  "(starts) in each range of V")
+TABLE2C_TITLE = ("Table 2c: why refinement fails: failed attempts by the solver's status "
+                 "(converged, V >= {tol:g}: the solver's tolerance met, not the benchmark's)")
+# in this order, then any other status a plugin reports
+FAILURE_STATUSES = ("infeasible", "max_iter", "time_limit", "diverged", "error", "converged")
 TABLE3_TITLE = ("Table 3: beyond the paper: best-of-K success, objective gap to the best "
                 "solution found per problem, distinct local optima per problem")
 TABLE3_HEADER = ["generator", "refiner", "best-of-K success %", "mean objective gap %",
@@ -110,6 +115,19 @@ def table2b_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
              *(f"{_f(100 * ok, 1)} ({n})" if n else "-" for n, ok in r["bins"])] for r in rows]
 
 
+def table2c(rows: list[dict[str, Any]], tol: float) -> Table:
+    """Table 2c's (title, header, cells): a column per status that some failure has."""
+    seen = {status for r in rows for status in r["by_status"]}
+    statuses = [s for s in FAILURE_STATUSES if s in seen] + sorted(seen - set(FAILURE_STATUSES))
+    names = [f"converged, V >= {tol:g}" if s == "converged" else (s or "no status")
+             for s in statuses]
+    cells = [[r["generator"], r["refiner"], str(r["attempts"]),
+              f"{r['failed']} ({_f(100 * r['failed'] / r['attempts'], 1)}%)",
+              *(str(r["by_status"].get(s, 0)) for s in statuses)] for r in rows]
+    return (TABLE2C_TITLE.format(tol=tol), ["generator", "refiner", "attempts", "failed",
+                                            *names], cells)
+
+
 def table3_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
     return [[r["generator"], r["refiner"], _f(100 * r["best_of_k"], 1),
              _f(100 * r["gap_mean"], 3), _f(100 * r["at_best"], 1),
@@ -144,6 +162,9 @@ def all_tables(rows: Rows, generators: list[str], refiners: list[str], tol: floa
                 for r in table2_by_violation(rows, generators, refiners, tol)}
         out.append((TABLE2B_TITLE, table2b_header(tol),
                     table2b_cells([by_v[key] for key in ranked])))
+        failures = {(r["generator"], r["refiner"]): r
+                    for r in table2_failures(rows, generators, refiners)}
+        out.append(table2c([failures[key] for key in ranked], tol))
         out.append((TABLE3_TITLE, TABLE3_HEADER, table3_cells(t2)))
     return out
 

@@ -16,6 +16,9 @@ Every number here is computed from ``results.parquet``; nothing is stored twice.
 * Table 2b: refinement success by how far the start was from feasible (decades of V before
   refinement), so a reader sees whether a generator's success follows from how far its starts
   are from feasible (a learned start deep inside an obstacle is a poor one) or from elsewhere.
+* Table 2c: why refinement fails: the failed attempts of each pair by the solver's status
+  (infeasible, max_iter, time_limit, ...; converged but V above the tolerance), so a reader
+  sees a success rate that a time limit, and so the machine's speed, decided.
 * Beyond the paper: best-of-K success (at least one of the K candidates of an instance
   refines successfully), objective gap to the best solution found for the same instance by any
   generator and refiner of the run, distinct local optima per instance, and, with several model
@@ -43,7 +46,7 @@ _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8
 
 
 COLUMNS = ("model_seed", "instance", "generator", "refiner", "sample", "v_before", "success",
-           "solve_time_s", "iterations", "objective", "sample_time_s")
+           "solve_time_s", "iterations", "objective", "sample_time_s", "status")
 FAMILY_PREFIX = "v_before:"  # columns of V before refinement per constraint family
 
 
@@ -76,6 +79,7 @@ class Rows:
     iterations: np.ndarray
     objective: np.ndarray
     sample_time_s: np.ndarray | None = None  # NaN where a run predates the column
+    status: np.ndarray | None = None  # the refiner's status; "" where not given
     raw: np.ndarray | None = None
     families: dict[str, np.ndarray] = field(default_factory=dict)  # V before, per family
 
@@ -84,6 +88,8 @@ class Rows:
             self.raw = raw_rows(self.refiner)
         if self.sample_time_s is None:
             self.sample_time_s = np.full(len(self.instance), np.nan)
+        if self.status is None:
+            self.status = np.full(len(self.instance), "")
 
     @classmethod
     def from_table(cls, table: Any) -> Rows:
@@ -254,6 +260,21 @@ def table2_by_violation(rows: Rows, generators: list[str], refiners: list[str],
             n = int(inside.sum())
             cells.append((n, float(np.mean(r.success[inside])) if n else math.nan))
         out.append({"generator": name, "refiner": refiner, "bins": cells})
+    return out
+
+
+def table2_failures(rows: Rows, generators: list[str],
+                    refiners: list[str]) -> list[dict[str, Any]]:
+    """The failed attempts of each generator x refiner by status, one row each: ``attempts``,
+    ``failed`` and ``by_status`` (status -> failed attempts; a failed ``converged`` one met
+    the solver's tolerance and not the benchmark's)."""
+    out = []
+    for name, refiner, r in _pairs(rows.where(~rows.raw), generators, refiners):
+        failed = r.status[~r.success]
+        statuses, counts = np.unique(failed, return_counts=True)
+        out.append({"generator": name, "refiner": refiner, "attempts": len(r),
+                    "failed": len(failed),
+                    "by_status": dict(zip(statuses.tolist(), counts.tolist(), strict=True))})
     return out
 
 
