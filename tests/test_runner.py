@@ -544,6 +544,19 @@ def test_the_manifest_keeps_every_session_of_a_resumed_run(tmp_path, monkeypatch
                on_warning=said.append)
     assert runner.read_manifest(tmp_path / "r") == manifest
     assert any("nothing to resume" in line for line in said)
+    keys = ["instance", "sample", "generator", "refiner", "status", "x"]
+    rows = pq.read_table(tmp_path / "r" / "results.parquet").select(keys).to_pylist()
+    part = sorted((tmp_path / "r" / "parts").glob("*.parquet"))[0]
+    for damaged in (part, tmp_path / "r" / "results.parquet"):  # a finished run, damaged
+        damaged.write_bytes(damaged.read_bytes()[:40])
+        said.clear()
+        runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r",
+                   on_warning=said.append)
+        assert not any("nothing to resume" in line for line in said)
+        assert (f"{part} is unreadable" in " ".join(said)) == (damaged == part)
+        again = pq.read_table(tmp_path / "r" / "results.parquet").select(keys).to_pylist()
+        assert again == rows  # the damaged file made again, the same rows
+    assert len(runner.read_manifest(tmp_path / "r").sessions) == 4
 
 
 def test_an_interrupted_draw_resumes_at_the_instance_where_it_stopped(tmp_path, monkeypatch):

@@ -320,8 +320,8 @@ def _whole(run_dir: Path, config: RunConfig, problem: Problem,
     deleted or damaged is completed)."""
     keys = _all_keys(config, generators)
     parts = run_dir / "parts"
-    return ((run_dir / RESULTS).exists()
-            and all((parts / _part_name(*k)).exists() for k in keys)
+    return (_rows_on_disk(run_dir / RESULTS) == len(keys) * config.per_problem
+            and all(_part_fault(parts / _part_name(*k), config.per_problem) == "" for k in keys)
             and all(_stored_candidates(run_dir, problem, config, ms, name, lambda _: None)
                     is not None for ms, name in {(k[0], k[1]) for k in keys}))
 
@@ -428,22 +428,38 @@ def _drop_unreadable_parts(run_dir: Path, keys: list[PartKey], per_problem: int,
                            warn: Callable[[str], None]) -> None:
     """A part file that does not read back whole (damaged after it was written) is not
     finished work: it is removed, with a warning, and refined again."""
-    import pyarrow.parquet as pq
-
     for key in keys:
         file = run_dir / "parts" / _part_name(*key)
-        if not file.exists():
-            continue
-        try:
-            rows = pq.read_metadata(file).num_rows
-            names = set(pq.read_schema(file).names)
-            reason = "" if rows == per_problem and PART_COLUMNS <= names else (
-                f"{rows} rows, columns {sorted(PART_COLUMNS - names)} missing")
-        except Exception as err:  # pyarrow raises several kinds on a damaged file
-            reason = error_line(err)
-        if reason:
+        if file.exists() and (reason := _part_fault(file, per_problem)):
             warn(f"{file} is unreadable ({reason}); refining that part again")
             file.unlink()
+
+
+def _rows_on_disk(file: Path) -> int | None:
+    """The row count of a parquet file, or None when it is missing or does not read back."""
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_metadata(file).num_rows
+    except Exception:  # missing, or pyarrow's several kinds of damaged file
+        return None
+
+
+def _part_fault(file: Path, per_problem: int) -> str:
+    """What is wrong with a part file ("missing", a damaged file's error, too few rows or
+    columns), or "" when it reads back whole."""
+    import pyarrow.parquet as pq
+
+    if not file.exists():
+        return "missing"
+    try:
+        rows = pq.read_metadata(file).num_rows
+        names = set(pq.read_schema(file).names)
+    except Exception as err:  # pyarrow raises several kinds on a damaged file
+        return error_line(err)
+    if rows == per_problem and PART_COLUMNS <= names:
+        return ""
+    return f"{rows} rows, columns {sorted(PART_COLUMNS - names)} missing"
 
 
 @dataclass
