@@ -25,6 +25,7 @@ JOBS=${JOBS:-2}  # trainings side by side, one thread each
 VARIANT=${VARIANT:-}
 TRAIN_SET=${TRAIN_SET:-}  # KEY=VALUE settings of the variant, space-separated
 export VARIANT TRAIN_SET
+cores=$(nproc)  # before OMP_NUM_THREADS, which nproc obeys
 export OMP_NUM_THREADS=1
 start=$SECONDS
 minutes() { awk -v s="$1" 'BEGIN { printf "%.1f", s / 60 }'; }
@@ -62,7 +63,7 @@ for generator in $(printf '%s\n' $GENERATORS | grep -x constrained || true) \
     echo "$problem $generator $seed"
   done; done
 done | xargs -P "$JOBS" -L 1 bash -c 'train "$@"' _
-echo "rebuild took $(minutes $((SECONDS - start))) min (datasets $(minutes "$data_seconds") min) on $(nproc) cores, $JOBS trainings at a time"
+echo "rebuild took $(minutes $((SECONDS - start))) min (datasets $(minutes "$data_seconds") min) on $cores cores, $JOBS trainings at a time"
 
 [ -n "$VARIANT" ] && exit 0  # a variant ships nothing
 mkdir -p generators/checkpoints

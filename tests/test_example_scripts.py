@@ -92,5 +92,8 @@ def test_rebuild_queues_the_constrained_runs_first_and_times_each_part(tmp_path)
     assert re.fullmatch(r"dataset data/twocar-seed0: \d+\.\d min", lines[0]), out
     assert re.fullmatch(r"trained runs/twocar-constrained-seed0 in \d+\.\d min: "
                         r"held-out check: fake", lines[1]), out
-    assert re.fullmatch(r"rebuild took \d+\.\d min \(datasets \d+\.\d min\) on \d+ cores, "
+    # the machine's cores, not the 1 that nproc reports under the script's OMP_NUM_THREADS=1
+    cores = subprocess.run(["nproc"], capture_output=True, text=True, check=True,
+                           env={"PATH": "/usr/bin:/bin"}).stdout.strip()
+    assert re.fullmatch(rf"rebuild took \d+\.\d min \(datasets \d+\.\d min\) on {cores} cores, "
                         r"1 trainings at a time", lines[-1]), out
