@@ -164,7 +164,7 @@ class Problem(abc.ABC):
         presets: datasets by preset name, for ``bench data --preset NAME``: any of
             ``problems``, ``starts``, ``max_final_time`` (see :meth:`final_time`) and
             ``backoff`` (the margin solutions keep, g(x) <= -backoff: the refiner's setting of
-            that name, README "Recipe"); the preset ``default``, if any, is what ``bench
+            that name, docs/measurements/models.md#recipe); the preset ``default``, if any, is what ``bench
             data`` makes without ``--preset``. A named preset does not inherit ``default``'s.
     """
 

@@ -7,7 +7,7 @@
 # dropped as the authors did) and `bench train`'s default recipe (x_0 prediction; for constrained,
 # V scored at the predicted x_0,
 # training on the problem's symmetries, 12,000 steps at batch 256, lr 1e-3 with warm-up and
-# cosine decay; README "Recipe"), the same for both problems.
+# cosine decay; docs/measurements/models.md#recipe), the same for both problems.
 # Resumable: finished datasets and runs are kept, interrupted ones continue.
 #   bash examples/rebuild_checkpoints.sh                  # both problems, seeds 0 1 2
 #   PROBLEMS=twocar SEEDS=0 bash examples/rebuild_checkpoints.sh
@@ -15,7 +15,7 @@
 # and ships nothing; the two-car leaderboard's constrained[lambda-0.01] models:
 #   PROBLEMS=twocar GENERATORS=constrained VARIANT=lambda0.01 TRAIN_SET="lambda_vio=0.01" \
 #     bash examples/rebuild_checkpoints.sh
-# Measured on the 2-core development machine: see README.md ("Recipe").
+# Measured on the 2-core development machine: see docs/measurements/models.md#shipped-models.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PROBLEMS=${PROBLEMS:-"tabletop twocar"}

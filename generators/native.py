@@ -14,7 +14,7 @@ the values are CasADi's own up to the last bits of the math library's sin and co
 machine of its architecture.
 
 Its speed against CasADi's loop, torch and torch.compile: ``python
-benchmarks/violation_speed.py`` (README, "Sampling-time constraint handling").
+benchmarks/violation_speed.py`` (docs/measurements/guided.md#backends).
 """
 
 from __future__ import annotations

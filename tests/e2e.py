@@ -36,7 +36,7 @@ def bench(*args: str) -> Any:
 
 def make_dataset(root: Path) -> Path:
     # --backoff 0: the spec the pinned figures were made with (the default preset now backs
-    # tabletop's solutions off by 0.02; README "Recipe")
+    # tabletop's solutions off by 0.02; docs/measurements/models.md#recipe)
     bench("data", *PROBLEM, "--problems", "8", "--starts", "3", "--seed", "0",
           "--backoff", "0", "--workers", "1", "--out", str(root / "data"))
     return root / "data"

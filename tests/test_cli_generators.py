@@ -36,7 +36,7 @@ def test_describe_generator_bad_input_is_one_line():
 
 def test_sample_takes_generator_settings_as_bench_run_writes_them(tmp_path):
     """`bench sample --generator-set` takes KEY=VALUE, and NAME.KEY=VALUE as `bench run` and
-    the README write it (refused before as an unknown setting 'ddpm.sampler')."""
+    the docs write it (refused before as an unknown setting 'ddpm.sampler')."""
     out = tmp_path / "s.npz"
     result = run_bench("sample", "--problem", "tabletop", "--generator", "ddpm", "--problems",
                        "1", "--per-problem", "2", "--generator-set", "ddpm.sampler=ddim",

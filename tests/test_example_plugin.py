@@ -146,11 +146,11 @@ def test_example_plugin_solves_with_exact_stop(venv_python: Path) -> None:
     assert result["success"], result["message"]
 
 
-def test_the_readmes_generator_and_refiner_work_as_written(tmp_path):
-    """README's "A generator and a refiner, whole": its module and entry points, taken from the
-    README as they stand, registered beside trajbench (a dist-info on PYTHONPATH, what pip
-    would write), listed, crossed with IPOPT in a real run and checked for conformance."""
-    text = (REPO / "README.md").read_text()
+def test_the_docs_generator_and_refiner_work_as_written(tmp_path):
+    """docs/plugins/index.md#example: its module and pyproject, taken from the page as they
+    stand, registered beside trajbench (a dist-info on PYTHONPATH, what pip would write),
+    listed, crossed with IPOPT in a real run and checked for conformance."""
+    text = (REPO / "docs" / "plugins" / "index.md").read_text()
     example = text.split("<!-- example:plugin -->", 1)[1]
     module = example.split("```python\n", 1)[1].split("```", 1)[0]
     toml = example.split("```toml\n", 1)[1].split("```", 1)[0]

@@ -5,7 +5,7 @@ This is the failure the issue on models that learn was about. Measured on this t
 budget: the previous defaults (epsilon prediction, Adam at 8e-5 constant) put 45% of the
 samples at the right corner (chance: 25%); the default recipe 99% (x_0 prediction; v: 99%;
 epsilon with the new optimiser settings: 95% on this short horizon-10 problem, while at the
-paper's horizon 80 epsilon models stay at chance, README "Recipe").
+paper's horizon 80 epsilon models stay at chance, docs/measurements/models.md#recipe).
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """The figures benchmarks/recipe_ablation.py reports that are not the problem's own (the
-README's recipe tables quote them)."""
+the recipe tables of docs/measurements/models.md#recipe quote them)."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Settings of a diffusion run: network, noise schedule, training, hybrid loss and sampling.
 
-The defaults are a recipe that learns on a CPU, chosen by measurement (README, "Recipe"):
+The defaults are a recipe that learns on a CPU, chosen by measurement (docs/measurements/models.md#recipe):
 x_0 prediction, training on the problem's symmetries, a budget of 12,000 steps at batch 256,
 Adam at 1e-3 with a 200-step warm-up and cosine decay, a small MLP U-Net (widths 256/256, 1.49M
 parameters for n = 161; a 3 MB checkpoint with float16 weights, so trained models ship with the
@@ -98,7 +98,7 @@ class ScheduleSettings(_Frozen):
     prediction_type: PredictionType = Field(
         "sample", description="What the network predicts from (x_k, k, y): the clean sample "
         "x_0 ('sample', the default: an epsilon model ignored y where the goal is decided, "
-        "README 'Recipe'), the noise eps (the paper, eq. 4) or v = sqrt(alphabar) eps - "
+        "docs/measurements/models.md#recipe), the noise eps (the paper, eq. 4) or v = sqrt(alphabar) eps - "
         "sqrt(1 - alphabar) x_0 (Salimans and Ho 2022). Recorded in every checkpoint; "
         "checkpoints made before the setting existed are epsilon models.")
 
@@ -149,14 +149,14 @@ class TrainSettings(_Frozen):
         "it): every step maps each training row by a random element g, x -> g(x) and "
         "y -> g(y), and the normalisation spans the rows' images. A problem without "
         "symmetries trains as without. A run recorded before the setting existed trained "
-        "without (README 'Recipe').")
+        "without (docs/measurements/models.md#recipe).")
     state_loss_weight: float = Field(
         0.0, ge=0.0, le=1e6,
         description="Beyond the paper: add this weight times the mean squared difference of "
         "the states that the predicted x_0 and x_0 roll out to (each state component divided "
         "by its spread over the training rollouts), so that control errors which add up along "
-        "the path are weighed where the constraints read them; 0 is off (the paper). README "
-        "'Recipe'.")
+        "the path are weighed where the constraints read them; 0 is off (the paper). "
+        "docs/measurements/models.md#recipe.")
     val_fraction: float = Field(0.1, gt=0.0, lt=1.0, description="Rows held out for "
                                 "validation (the loss by noise level; select_best_by).")
     seed: int = Field(0, ge=0, description="Seeds the split, the network's initial weights, the "
@@ -194,7 +194,7 @@ class TrainSettings(_Frozen):
         "last", description="Which checkpoint is kept as best: the last (the end of the "
         "learning-rate decay), the lowest validation loss (the authors') or the lowest mean V "
         "of the held-out samples. May change on resume; a finished run resumed with 'last' "
-        "keeps its last checkpoint. README \"Recipe\": on tabletop the validation loss is "
+        "keeps its last checkpoint. docs/measurements/models.md#keep-last-checkpoint: on tabletop the validation loss is "
         "flat after a third of the run while the samples keep improving.")
 
     @model_validator(mode="before")
@@ -225,13 +225,13 @@ class ConstrainedTrainSettings(TrainSettings):
         "prediction at high noise, where a path's way round the obstacles is decided, is "
         "pushed out of them too; or at the one-step sample x~_{k-1} divided by mu_GT (the "
         "paper, `--preset paper`). A run recorded before the setting existed scored the "
-        "one-step sample. README 'Recipe'.")
+        "one-step sample. docs/measurements/models.md#predicted-x0.")
 
     violation_weights: dict[str, Annotated[float, Field(ge=0.0, allow_inf_nan=False)]] = Field(
         default_factory=dict, description="A weight per constraint family (as `bench "
         "describe` lists them) on its terms of V in L_vio (and in mu_GT, V's reference there), "
         "e.g. violation_weights.goal=10; a family not named weighs 1 (the paper: every term "
-        "1). The V that held-out checks and tables report stays unweighted. README 'Recipe'.")
+        "1). The V that held-out checks and tables report stays unweighted. docs/measurements/models.md#heavier-goal-term.")
 
     @staticmethod
     def as_recorded(training: dict[str, Any]) -> dict[str, Any]:
@@ -251,7 +251,7 @@ class ConstrainedTrainSettings(TrainSettings):
         "authors have none; at k = 1 mu_GT is V(x_0), about 0). With a floor at the "
         "feasibility tolerance (1e-3) the few rows with k near 1 had V / mu_GT in the hundreds "
         "and dominated the clipped gradient: the shipped two-car model's held-out V 25% "
-        "quantile was 127.5 with it and 12.7 with 1.0 (README, 'Generators').")
+        "quantile was 127.5 with it and 12.7 with 1.0 (docs/measurements/models.md#paper-silent).")
     violation_rows: int | None = Field(
         128, ge=1, le=1_000_000,
         description="Score V on at most this many (random) rows of a batch, "
@@ -297,7 +297,7 @@ class DiffusionSettings(GeneratorSettings):
     sampler: Literal["ddpm", "ddim", "dpm"] = Field(
         "ddpm", description="Reverse process: ancestral DDPM (default, the paper's; the "
         "hybrid loss trains its one-step posterior sample, and the constraint-aware model's "
-        "feasible ratio drops to 0 under DDIM-50, README 'Recipe'), DDIM (with `steps` 50 a "
+        "feasible ratio drops to 0 under DDIM-50, docs/measurements/models.md#sampler-trained-for), DDIM (with `steps` 50 a "
         "tenth of the cost, as good for the vanilla model), or DPM-Solver++ (2M), all on the "
         "model's own noise schedule.")
     steps: int | None = Field(None, ge=1, le=100_000, description="Reverse steps; None = K "
