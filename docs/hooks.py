@@ -4,7 +4,11 @@
   as they are, so the site cannot hold a copy of a page that drifts from the file
   ``bench leaderboard`` wrote.
 - ``<!-- generated:cli -->`` becomes every ``bench`` command's ``--help``, from the parser.
-- ``<!-- generated:run-config -->`` becomes the fields of a run's config file (``RunConfig``).
+- ``<!-- generated:model MODULE.CLASS -->`` becomes the fields of that pydantic model (a run's
+  config file, ``OCPSettings``).
+- A link from a docs page to ``../leaderboards/...`` (right in the Markdown source, where the
+  leaderboards sit beside docs/) is pointed at the copy the site holds.
+- Sphinx roles in docstrings (``:class:`X```) lose the role on the API pages.
 - ``<!-- generated:settings -->`` becomes the settings of every built-in plugin, from their
   pydantic models (defaults, types and descriptions as ``bench describe-*`` prints them).
 """
@@ -12,7 +16,9 @@
 from __future__ import annotations
 
 import argparse
+import importlib
 import os
+import re
 import typing
 from pathlib import Path
 from typing import Any
@@ -24,6 +30,8 @@ REPO = Path(__file__).resolve().parent.parent
 LEADERBOARDS = "leaderboards"
 KINDS = ("problem", "generator", "refiner")
 HELP_WIDTH = "100"  # argparse wraps --help to $COLUMNS
+GENERATED_MODEL = re.compile(r"<!-- generated:model ([\w.]+) -->")
+SPHINX_ROLE = re.compile(r":(?:class|meth|func|mod|attr|data|exc|obj):(?=<code>)")
 
 
 def on_files(files: Files, config: Any) -> Files:
@@ -37,14 +45,29 @@ def on_files(files: Files, config: Any) -> Files:
 def on_page_markdown(markdown: str, page: Any, config: Any, files: Files) -> str:
     if "<!-- generated:cli -->" in markdown:
         markdown = markdown.replace("<!-- generated:cli -->", cli_reference())
-    if "<!-- generated:run-config -->" in markdown:
-        from bench.running.config import RunConfig
-
-        markdown = markdown.replace("<!-- generated:run-config -->",
-                                    "\n".join(_settings_table(RunConfig)))
+    markdown = GENERATED_MODEL.sub(lambda m: "\n".join(_settings_table(_import(m[1]))),
+                                   markdown)
+    markdown = _leaderboard_links(markdown, page.file.src_uri)
     if "<!-- generated:settings -->" in markdown:
         markdown = markdown.replace("<!-- generated:settings -->", settings_reference())
     return markdown
+
+
+def on_page_content(html: str, page: Any, config: Any, files: Files) -> str:
+    return SPHINX_ROLE.sub("", html)
+
+
+def _import(dotted: str) -> Any:
+    module, _, name = dotted.rpartition(".")
+    return getattr(importlib.import_module(module), name)
+
+
+def _leaderboard_links(markdown: str, src_uri: str) -> str:
+    """``](../leaderboards/x.md)`` from docs/a/b.md names the repository's file; in the site
+    that file is ``leaderboards/x.md`` beside the pages, one level up fewer."""
+    depth = src_uri.count("/")
+    return markdown.replace("](" + "../" * (depth + 1) + LEADERBOARDS + "/",
+                            "](" + "../" * depth + LEADERBOARDS + "/")
 
 
 def cli_reference() -> str:

@@ -646,10 +646,11 @@ def _merge(run_dir: Path, keys: list[PartKey]) -> int:
     return table.num_rows
 
 
-def read_results(run_dir: Path) -> tuple[Manifest, Any]:
+def read_results(run_dir: Path | str) -> tuple[Manifest, Any]:
     """(manifest, rows) of a finished run; one clear error otherwise."""
     import pyarrow.parquet as pq
 
+    run_dir = Path(run_dir)  # a user's script passes a string as often as a Path
     manifest = read_manifest(run_dir)
     if not (run_dir / RESULTS).is_file():
         raise BenchError(f"{run_dir} has not finished; resume it with --resume {run_dir}")
