@@ -7,7 +7,6 @@ Exit code 0 when every check passed or was skipped, 1 when one failed, 2 for a u
 from __future__ import annotations
 
 import argparse
-import json
 from typing import Any
 
 from bench.cli import render
@@ -39,7 +38,8 @@ def register(sub: Any) -> None:
                    "(one epoch on the reference problem) and check the whole round trip")
     p.add_argument("--train-set", action="append", default=[], metavar="KEY=VALUE",
                    help="a training setting for --train, e.g. batch_size=32")
-    p.add_argument("--json", action="store_true", help="the reports as JSON on stdout")
+    p.add_argument("--json", action="store_true",
+                   help=f"the reports as JSON on stdout ({render.JSON_NOTE})")
     p.set_defaults(func=cmd_check)
 
 
@@ -92,7 +92,7 @@ def cmd_check(args: argparse.Namespace) -> int:
             problem_settings=problem_settings, only=only,
             train=args.train, train_settings=nested(parse_settings(args.train_set))))
     if args.json:
-        print(json.dumps([r.to_dict() for r in reports], indent=2))
+        render.print_json([r.to_dict() for r in reports], indent=2)
     else:
         render.print_check_reports(reports)
     return 0 if all(r.ok for r in reports) else EXIT_CHECK_FAILED

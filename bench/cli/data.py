@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -55,7 +54,8 @@ def register(sub: Any) -> None:
                         help="override a problem setting")
     p_data.add_argument("--refiner-set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a refiner setting")
-    p_data.add_argument("--json", action="store_true", help="with 'info': JSON output")
+    p_data.add_argument("--json", action="store_true",
+                        help=f"with 'info': JSON output ({render.JSON_NOTE})")
     add_execution_args(p_data)
     p_data.set_defaults(func=cmd_data, resume_hint="the same command with --resume "
                         "continues it")
@@ -167,7 +167,7 @@ def cmd_data_info(args: argparse.Namespace) -> int:
         raise ConfigError("usage: bench data info PATH")
     info = data.summary(Path(args.path))
     if args.json:
-        print(json.dumps(info, indent=2))
+        render.print_json(info, indent=2)
         return 0
     render.print_dataset(info)
     return 0

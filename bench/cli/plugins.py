@@ -4,29 +4,30 @@ describe-generator``: what is registered and what a problem, a refiner or a gene
 from __future__ import annotations
 
 import argparse
-import json
 from typing import Any
 
 from bench.cli import render
 from bench.cli.arguments import parse_settings
 
+JSON_HELP = f"machine-readable output ({render.JSON_NOTE})"
+
 
 def register(sub: Any) -> None:
     p_list = sub.add_parser("list", help="registered problems, generators and refiners")
     p_list.add_argument("--kind", choices=["problem", "generator", "refiner"])
-    p_list.add_argument("--json", action="store_true", help="machine-readable output")
+    p_list.add_argument("--json", action="store_true", help=JSON_HELP)
     p_list.set_defaults(func=cmd_list)
 
     p_desc = sub.add_parser("describe", help="a problem's formulation")
     p_desc.add_argument("problem", help="registered problem name (see 'bench list')")
-    p_desc.add_argument("--json", action="store_true", help="machine-readable output")
+    p_desc.add_argument("--json", action="store_true", help=JSON_HELP)
     p_desc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a problem setting, e.g. --set horizon=20")
     p_desc.set_defaults(func=cmd_describe)
 
     p_dref = sub.add_parser("describe-refiner", help="a refiner's settings and defaults")
     p_dref.add_argument("refiner", help="registered refiner name (see 'bench list')")
-    p_dref.add_argument("--json", action="store_true", help="machine-readable output")
+    p_dref.add_argument("--json", action="store_true", help=JSON_HELP)
     p_dref.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a refiner setting")
     p_dref.set_defaults(func=cmd_describe_refiner)
@@ -34,7 +35,7 @@ def register(sub: Any) -> None:
     p_dgen = sub.add_parser("describe-generator",
                             help="a generator's sampling (and training) settings and defaults")
     p_dgen.add_argument("generator", help="registered generator name (see 'bench list')")
-    p_dgen.add_argument("--json", action="store_true", help="machine-readable output")
+    p_dgen.add_argument("--json", action="store_true", help=JSON_HELP)
     p_dgen.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="override a generator setting")
     p_dgen.add_argument("--problem", help="also say whether it can sample for this problem")
@@ -47,7 +48,7 @@ def cmd_list(args: argparse.Namespace) -> int:
     kinds = [args.kind] if args.kind else list(registry.GROUPS)
     infos = {kind: registry.describe_all(kind) for kind in kinds}
     if args.json:
-        print(json.dumps({k: [vars(i) for i in v] for k, v in infos.items()}, indent=2))
+        render.print_json({k: [vars(i) for i in v] for k, v in infos.items()}, indent=2)
         return 0
     render.print_plugins(infos, registry.GROUPS)
     return 0
@@ -72,7 +73,7 @@ def cmd_describe(args: argparse.Namespace) -> int:
     problem = create("problem", args.problem, parse_settings(args.set))
     info = _described("problem", args.problem, problem)
     if args.json:
-        print(json.dumps(info, indent=2))
+        render.print_json(info, indent=2)
         return 0
     render.print_problem(info)
     return 0
@@ -85,7 +86,7 @@ def cmd_describe_generator(args: argparse.Namespace) -> int:
     problem = create_problem(args.problem) if args.problem else None
     info = generator.describe(problem)
     if args.json:
-        print(json.dumps(info, indent=2, default=str))
+        render.print_json(info, indent=2, default=str)
         return 0
     render.print_generator(info)
     return 0
@@ -97,7 +98,7 @@ def cmd_describe_refiner(args: argparse.Namespace) -> int:
     refiner = create("refiner", args.refiner, parse_settings(args.set))
     info = _described("refiner", args.refiner, refiner)
     if args.json:
-        print(json.dumps(info, indent=2, default=str))
+        render.print_json(info, indent=2, default=str)
         return 0
     render.print_refiner(info)
     return 0

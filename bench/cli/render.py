@@ -5,10 +5,43 @@ something is shown."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:  # `bench --help` stays fast: nothing heavy is imported before a command runs
     from bench.generator import ProgressUpdate
+
+
+# every --json option's help says so (print_json)
+JSON_NOTE = "strict JSON: a non-finite number, NaN or an infinity, is written null"
+
+
+def print_json(data: Any, indent: int | None = None,
+               default: Callable[[Any], Any] | None = None) -> None:
+    """A command's ``--json`` output on stdout: strict JSON (RFC 8259), which has no NaN or
+    infinity. ``json.dumps`` writes them bare, which Python reads back but ``jq``, browsers
+    and most other parsers refuse (a failed solve's objective is NaN, its V infinite), so a
+    non-finite float becomes null, wherever it is: nested in dicts, lists or tuples, a numpy
+    scalar or an array's entry. ``default`` as in :func:`json.dumps`."""
+    import json
+
+    print(json.dumps(finite_json(data), indent=indent, allow_nan=False, default=default))
+
+
+def finite_json(value: Any) -> Any:
+    """``value`` with every non-finite float (also in numpy values) replaced by None, numpy
+    values as Python's, dicts, lists and tuples copied; anything else as it is."""
+    import math
+
+    if isinstance(value, dict):
+        return {key: finite_json(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [finite_json(item) for item in value]
+    if type(value).__module__ == "numpy" and hasattr(value, "tolist"):
+        return finite_json(value.tolist())  # an array or a numpy scalar, numpy not imported
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def console(stderr: bool = False) -> Any:

@@ -46,7 +46,8 @@ def register(sub: Any) -> None:
     p_sample.add_argument("--generator-set", action="append", default=[], metavar="KEY=VALUE",
                           help="a generator setting, e.g. guidance_rescale=0, batch_size=256 (or "
                                "NAME.KEY=VALUE, as bench run takes it)")
-    p_sample.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p_sample.add_argument("--json", action="store_true",
+                          help=f"one JSON object on stdout ({render.JSON_NOTE})")
     p_sample.set_defaults(func=cmd_sample)
 
 
@@ -107,7 +108,7 @@ def cmd_sample(args: argparse.Namespace) -> int:
         write_samples(Path(args.out), x, y, violation.reshape(x.shape[:2]), info)
         info["out"] = args.out
     if args.json:
-        print(json.dumps(info))
+        render.print_json(info)
         return 0
     how = generator.sampling_note()
     render.console().print(

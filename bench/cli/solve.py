@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +19,8 @@ def register(sub: Any) -> None:
                          "default")
     p_solve.add_argument("--init", help="generator giving the start (default: the generator "
                          "that declares itself the default)")
-    p_solve.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    p_solve.add_argument("--json", action="store_true",
+                         help=f"one JSON object on stdout ({render.JSON_NOTE})")
     p_solve.add_argument("--plot", metavar="PNG", help="draw start and result")
     p_solve.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                          help="override a problem setting")
@@ -74,7 +74,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
                                           (f"{refiner.name}: {result.status}", result.x)],
                           args.plot, title=f"{problem.name}, seed {args.seed}")
     if args.json:
-        print(json.dumps(report))
+        render.print_json(report)
         return 0
     colour = "green" if result.success else "red"
     render.console().print(
