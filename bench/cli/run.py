@@ -45,6 +45,11 @@ def register_run(sub: Any) -> None:
                        metavar="NAME.KEY=VALUE", help="a setting of refiner NAME, e.g. "
                        "NAME.hessian=limited-memory")
     p_run.add_argument("--no-plots", action="store_true", help="skip the plots")
+    p_run.add_argument("--wide", action="store_true",
+                       help="print every column of the tables, however wide. Without it a "
+                       "terminal (or COLUMNS) narrower than a table gets its deciding columns "
+                       "and a line saying where the rest are; a pipe or a log file without "
+                       "COLUMNS gets every column too")
     add_execution_args(p_run)
     p_run.set_defaults(func=cmd_run, resume_hint="bench run --resume RUN_FOLDER (printed "
                        "above) continues it")
@@ -186,19 +191,25 @@ def cmd_run(args: argparse.Namespace) -> int:
                              on_draw=on_draw)
     finally:
         render.stop_bar(bar)
-    _report(run_dir, plots=not args.no_plots)
+    _report(run_dir, plots=not args.no_plots, wide=args.wide)
     return 0
 
 
-def _report(run_dir: Path, plots: bool = True) -> None:
-    """Print the run's tables, write tables.md (and plots) beside its rows."""
+def _report(run_dir: Path, plots: bool = True, wide: bool = False) -> None:
+    """Print the run's tables (their deciding columns where the terminal is too narrow, see
+    :func:`bench.cli.render.print_tables`), write tables.md (and plots) beside its rows."""
     from bench.reporting.plot import plot_run
     from bench.reporting.report import run_report, write_tables_md
 
     report = run_report(run_dir)
-    render.print_tables(report.tables)
+    left_out = render.print_tables(report.tables, wide=wide)
     write_tables_md(report, plot_run(run_dir, report) if plots else [])
-    print(f"rows: {run_dir / 'results.parquet'}; tables: {run_dir / 'tables.md'}")
+    rows, tables = run_dir / "results.parquet", run_dir / "tables.md"
+    if left_out is None:
+        print(f"rows: {rows}; tables: {tables}")
+    else:  # one line, so the way to the left-out columns is the last thing on the screen
+        print(f"rows: {rows}; every column (some left out above to fit {left_out}): {tables}, "
+              f"bench report {run_dir} (HTML) or bench run --resume {run_dir} --wide")
 
 
 def cmd_plot(args: argparse.Namespace) -> int:

@@ -171,3 +171,41 @@ def all_tables(rows: Rows, generators: list[str], refiners: list[str], tol: floa
 
 def render_markdown(tables: list[Table]) -> str:
     return "\n".join(markdown_table(*t) for t in tables)
+
+
+def _columns(header: list[str], *names: str) -> tuple[str, ...]:
+    missing = [name for name in names if name not in header]
+    if missing:  # a column renamed above and not here: fail at import, not in a user's run
+        raise AssertionError(f"compact view names columns the table lacks: {missing}")
+    return names
+
+
+# `bench run`'s compact view, for a terminal narrower than a table: the columns that decide
+# it, by the table's title up to its colon, most deciding first (a terminal too narrow even
+# for these drops them from the end). None (or a table not named): every column, which are
+# the table's data there (one per constraint family, range of V or solver status), so its
+# headers wrap first and columns go from the right only where that is not enough. Only the
+# terminal sees this: tables.md, the leaderboards and the HTML report keep every column.
+COMPACT_COLUMNS: dict[str, tuple[str, ...] | None] = {
+    "Table 1": _columns(TABLE1_HEADER, "generator", "feasible (per mille)", "V 25% quantile",
+                        "rank", "feasible 95% CI (problems)", "V mean +- std"),
+    "Table 1b": None,
+    # ranked by success, then median time; "x best" compares a pair's times with the best's
+    "Table 2": _columns(TABLE2_HEADER, "generator", "refiner", "success %", "time median",
+                        "rank", "success 95% CI (problems)", "shifted geo. mean time: x best (s)",
+                        "median sampling + solve",
+                        "shifted geo. mean sampling + solve: x best (s)"),
+    "Table 2b": None,
+    "Table 2c": None,
+    "Table 3": _columns(TABLE3_HEADER, "generator", "refiner", "best-of-K success %",
+                        "mean objective gap %", "local optima per problem"),
+}
+
+
+def compact_table(table: Table, count: int | None = None) -> Table:
+    """``table`` with only its deciding columns (:data:`COMPACT_COLUMNS`; the first ``count``
+    of them if given), in the table's order."""
+    title, header, cells = table
+    keep = COMPACT_COLUMNS.get(title.split(":", 1)[0]) or tuple(header)
+    index = [i for i, name in enumerate(header) if name in keep[:count]]
+    return title, [header[i] for i in index], [[row[i] for i in index] for row in cells]
