@@ -46,7 +46,7 @@ def register(sub: Any) -> None:
     p_data.add_argument("--backoff", type=non_negative_number,
                         help="solve with every inequality tightened to g(x) <= -BACKOFF so "
                         "that solutions keep that slack (the refiner's 'backoff' setting; "
-                        "default: the preset's, else 0; README \"Recipe\")")
+                        "default: the preset's, else 0; docs/measurements/models.md#backed-off-data)")
     p_data.add_argument("--problems-per-shard", type=count, default=4,
                         help="problems per shard file, the unit of work a worker solves and "
                         "--resume keeps (default 4)")
@@ -157,7 +157,7 @@ def _backoff(preset: float, flag: float | None, refiner_set: dict[str, Any],
                           f"keep the margin {value} asked for; drop --backoff or use a refiner "
                           "that has one (bench describe-refiner NAME)")
     return 0.0, (f"refiner '{refiner_name}' has no '{BACKOFF}' setting: its solutions keep no "
-                 f"margin (the preset asks {value}; README \"Recipe\")")
+                 f"margin (the preset asks {value}; docs/measurements/models.md#backed-off-data)")
 
 
 def cmd_data_info(args: argparse.Namespace) -> int:
