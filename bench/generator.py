@@ -54,6 +54,11 @@ class Generator(abc.ABC):
         default: the start ``bench solve`` uses when ``--init`` names none (the class's own
             declaration counts, not an inherited one).
         per_model_seed: each model seed of a run is a different model of this generator.
+        baseline: the start every other is measured against (Table 3b: the K at which a
+            generator reaches its success and objective gap); uniform sampling, the paper's.
+        ranks_candidates: the K candidates of an instance come ordered best first from a
+            screen over one draw, so using even the first costs the whole draw (Table 3b's
+            wall time counts it so).
     """
 
     name: ClassVar[str]
@@ -63,6 +68,8 @@ class Generator(abc.ABC):
     # Whether each model seed of a run (``bench run --seeds``) is a different model of this
     # generator; one that has no model (uniform sampling, retrieval) runs once per run.
     per_model_seed: ClassVar[bool] = False
+    baseline: ClassVar[bool] = False
+    ranks_candidates: ClassVar[bool] = False
 
     def __init__(self, settings: GeneratorSettings | Mapping[str, Any] | None = None) -> None:
         self.settings = coerce_settings(self.Settings, settings, "generator", self.name)

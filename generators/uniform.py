@@ -14,6 +14,7 @@ class UniformGenerator(Generator):
     name = "uniform"
     description = "Uniform in the box bounds of x (the paper's baseline)"
     default = True  # bench solve's start unless --init names another
+    baseline = True  # what learned starts are measured against (Table 3b)
 
     def _sample(self, problem: Problem, y: np.ndarray, per_problem: int,
                 rng: np.random.Generator) -> np.ndarray:

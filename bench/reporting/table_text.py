@@ -8,6 +8,8 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+from bench.reporting import best_of_k
+from bench.reporting.best_of_k import baseline_generator, ranked_generators, table_ks
 from bench.reporting.tables import (
     Rows,
     table1,
@@ -61,10 +63,16 @@ TABLE2C_TITLE = ("Table 2c: why refinement fails: failed attempts by the solver'
                  "(converged, V >= {tol:g}: the solver's tolerance met, not the benchmark's)")
 # in this order, then any other status a plugin reports
 FAILURE_STATUSES = ("infeasible", "max_iter", "time_limit", "diverged", "error", "converged")
-TABLE3_TITLE = ("Table 3: beyond the paper: best-of-K success, objective gap to the best "
-                "solution found per problem, distinct local optima per problem")
-TABLE3_HEADER = ["generator", "refiner", "best-of-K success %", "mean objective gap %",
+TABLE3_TITLE = ("Table 3: beyond the paper: objective gap to the best solution found per "
+                "problem (of the first refined sample, of the best of K, of every success), "
+                "best-of-K success, distinct local optima per problem")
+TABLE3_HEADER = ["generator", "refiner", "first sample: success %",
+                 "first sample: gap median %", "first sample: gap mean %",
+                 "best-of-K success %", "best of K: gap mean %", "every success: gap mean %",
                  "at best found %", "local optima per problem"]
+TABLE3B_TITLE = ("Table 3b: the best of the first K refined samples: success % / mean "
+                 "objective gap % / median sampling + K solves one after another (s); the "
+                 "first K at which a pair reaches {baseline}'s success and gap with all its K")
 
 
 def table1_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
@@ -128,10 +136,36 @@ def table2c(rows: list[dict[str, Any]], tol: float) -> Table:
                                             *names], cells)
 
 
-def table3_cells(rows: list[dict[str, Any]]) -> list[list[str]]:
-    return [[r["generator"], r["refiner"], _f(100 * r["best_of_k"], 1),
-             _f(100 * r["gap_mean"], 3), _f(100 * r["at_best"], 1),
-             _f(r["optima_per_instance"], 2)] for r in rows]
+def table3_cells(rows: list[dict[str, Any]],
+                 by_k: Mapping[tuple[str, str], dict[str, Any]]) -> list[list[str]]:
+    cells = []
+    for r in rows:
+        k = by_k[r["generator"], r["refiner"]]
+        cells.append([r["generator"], r["refiner"], _f(100 * k["success"][0], 1),
+                      _f(100 * k["gap_median"][0], 3), _f(100 * k["gap_mean"][0], 3),
+                      _f(100 * r["best_of_k"], 1), _f(100 * k["gap_mean"][-1], 3),
+                      _f(100 * r["gap_mean"], 3), _f(100 * r["at_best"], 1),
+                      _f(r["optima_per_instance"], 2)])
+    return cells
+
+
+def table3b(rows: list[dict[str, Any]], baseline: str | None) -> Table:
+    """Table 3b's (title, header, cells) from :func:`bench.reporting.best_of_k.curves`, in
+    ``rows``' order: a column per K of :func:`~bench.reporting.best_of_k.table_ks`."""
+    ks = table_ks(max(len(r["k"]) for r in rows))
+    cells = []
+    for r in rows:
+        cells.append([r["generator"], r["refiner"], *(
+            f"{_f(100 * r['success'][k - 1], 1)} / {_f(100 * r['gap_mean'][k - 1], 2)} / "
+            f"{_f(r['wall_median'][k - 1], 3)}" if k <= len(r["k"]) else "-" for k in ks)])
+        if baseline is not None:
+            at = r["matches_baseline_at"]
+            cells[-1].append("-" if r["baseline"] is None else
+                             f"K = {at}" if at is not None else f"not within K = {len(r['k'])}")
+    header = ["generator", "refiner", *(f"K = {k}" for k in ks)]
+    if baseline is not None:
+        header.append(f"reaches {baseline} at")
+    return TABLE3B_TITLE.format(baseline=baseline or "the baseline"), header, cells
 
 
 def markdown_table(title: str, header: list[str], cells: list[list[str]]) -> str:
@@ -165,7 +199,12 @@ def all_tables(rows: Rows, generators: list[str], refiners: list[str], tol: floa
         failures = {(r["generator"], r["refiner"]): r
                     for r in table2_failures(rows, generators, refiners)}
         out.append(table2c([failures[key] for key in ranked], tol))
-        out.append((TABLE3_TITLE, TABLE3_HEADER, table3_cells(t2)))
+        baseline = baseline_generator(generators)
+        by_k = {(r["generator"], r["refiner"]): r
+                for r in best_of_k.curves(rows, generators, refiners,
+                                          ranked_generators(generators), baseline)}
+        out.append((TABLE3_TITLE, TABLE3_HEADER, table3_cells(t2, by_k)))
+        out.append(table3b([by_k[key] for key in ranked], baseline))
     return out
 
 
@@ -197,8 +236,10 @@ COMPACT_COLUMNS: dict[str, tuple[str, ...] | None] = {
                         "shifted geo. mean sampling + solve: x best (s)"),
     "Table 2b": None,
     "Table 2c": None,
-    "Table 3": _columns(TABLE3_HEADER, "generator", "refiner", "best-of-K success %",
-                        "mean objective gap %", "local optima per problem"),
+    "Table 3": _columns(TABLE3_HEADER, "generator", "refiner", "first sample: success %",
+                        "first sample: gap median %", "first sample: gap mean %",
+                        "best of K: gap mean %", "local optima per problem"),
+    "Table 3b": None,
 }
 
 

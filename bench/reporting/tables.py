@@ -251,7 +251,7 @@ def table2_by_violation(rows: Rows, generators: list[str], refiners: list[str],
     each, ``bins`` a list of (starts, success ratio or NaN)."""
     bins = violation_bins(tol)
     out = []
-    for name, refiner, r in _pairs(rows.where(~rows.raw), generators, refiners):
+    for name, refiner, r in pairs(rows.where(~rows.raw), generators, refiners):
         cells = []
         for index, (low, high) in enumerate(bins):
             inside = (r.v_before >= low) & (r.v_before < high)
@@ -269,7 +269,7 @@ def table2_failures(rows: Rows, generators: list[str],
     ``failed`` and ``by_status`` (status -> failed attempts; a failed ``converged`` one met
     the solver's tolerance and not the benchmark's)."""
     out = []
-    for name, refiner, r in _pairs(rows.where(~rows.raw), generators, refiners):
+    for name, refiner, r in pairs(rows.where(~rows.raw), generators, refiners):
         failed = r.status[~r.success]
         statuses, counts = np.unique(failed, return_counts=True)
         out.append({"generator": name, "refiner": refiner, "attempts": len(r),
@@ -278,7 +278,7 @@ def table2_failures(rows: Rows, generators: list[str],
     return out
 
 
-def _pairs(solved: Rows, generators: list[str],
+def pairs(solved: Rows, generators: list[str],
            refiners: list[str]) -> Iterator[tuple[str, str, Rows]]:
     """(generator, refiner, its rows) of each pair in the given order that has rows."""
     for name in generators:
@@ -286,6 +286,16 @@ def _pairs(solved: Rows, generators: list[str],
             r = solved.where((solved.generator == name) & (solved.refiner == refiner))
             if len(r):
                 yield name, refiner, r
+
+
+def best_objectives(solved: Rows) -> dict[int, float]:
+    """The best objective found for each held-out instance by any successful attempt of the
+    run (every generator, refiner and model seed: each model seed sees the same instances)."""
+    best: dict[int, float] = {}
+    for i, j, ok in zip(solved.instance, solved.objective, solved.success, strict=True):
+        if ok and np.isfinite(j):
+            best[int(i)] = min(best.get(int(i), math.inf), float(j))
+    return best
 
 
 def optima_count(objectives: np.ndarray) -> int:
@@ -313,14 +323,9 @@ def table2(rows: Rows, generators: list[str], refiners: list[str],
     geometric means."""
     time_limits = time_limits or {}
     solved = rows.where(~rows.raw)
-    # The best objective found for each held-out instance by any generator, refiner and model
-    # seed of the run (every model seed sees the same instances).
-    best: dict[int, float] = {}
-    for i, j, ok in zip(solved.instance, solved.objective, solved.success, strict=True):
-        if ok and np.isfinite(j):
-            best[i] = min(best.get(i, math.inf), float(j))
+    best = best_objectives(solved)
     out = []
-    for name, refiner, r in _pairs(solved, generators, refiners):
+    for name, refiner, r in pairs(solved, generators, refiners):
         times = _finite_stats(r.solve_time_s)
         total = _finite_stats(r.sample_time_s + r.solve_time_s)
         ok = r.where(r.success)
