@@ -28,6 +28,7 @@ import tomllib
 from bench.running.runner import read_results
 from tests.conftest import run_bench, write_dist_info
 from tests.test_generators import tiny_dataset_dir
+from tests.test_leaderboard_dirty import record_commit
 
 REPO = Path(__file__).resolve().parents[1]
 PLUGINS = REPO / "tests" / "plugins"
@@ -447,6 +448,7 @@ def test_leaderboard_passes_over_one_corrupt_manifest(finished_run: Path, tmp_pa
 
     results = tmp_path / "results"
     shutil.copytree(finished_run, results / "good")
+    record_commit(results / "good")  # a clean tree's commit, however this checkout is
     shutil.copytree(finished_run, results / "bad")
     (results / "bad" / "manifest.json").write_text("{ not json")
     result = run_bench("leaderboard", "--results", str(results), "--out", str(tmp_path / "lb"))

@@ -16,6 +16,7 @@ from bench.reporting.report import run_report
 from bench.reporting.timing import TIME_SHIFT_S
 from tests.browser import Browser, chromium_binary
 from tests.conftest import run_bench
+from tests.test_leaderboard_dirty import record_commit
 
 RUN = ["--problem", "tabletop", "--set", "horizon=20", "--generator", "uniform", "--refiner",
        "ipopt", "sqp", "--problems", "3", "--per-problem", "2", "--workers", "1", "--no-plots"]
@@ -33,6 +34,7 @@ def run_dir(tmp_path_factory) -> Path:
 def board(run_dir, tmp_path_factory) -> Path:
     """``bench leaderboard`` of the run; it draws the run's plots, which ``page`` reuses."""
     out = tmp_path_factory.mktemp("boards")
+    record_commit(run_dir)  # a clean tree's commit, whether or not this checkout is clean
     result = run_bench("leaderboard", "--run", str(run_dir), "--out", str(out))
     assert result.returncode == 0, result.stderr
     return out

@@ -19,6 +19,7 @@ import pytest
 from bench.reporting import table_text, tables
 from bench.running.runner import read_results
 from tests.conftest import run_bench
+from tests.test_leaderboard_dirty import record_commit
 
 COLUMNS = {"run_id", "problem", "model_seed", "instance", "generator", "refiner", "sample",
            "row_seed", "y", "x0", "v_before", "status", "success", "message", "solve_time_s",
@@ -344,6 +345,7 @@ def test_leaderboard_and_plots_from_a_run(uninterrupted, tmp_path):
     for name in ("trajectories.png", "violation_ecdf.png", "mu_gt.png"):
         assert (uninterrupted / "plots" / name).read_bytes()[:4] == b"\x89PNG"
     out = tmp_path / "boards"
+    record_commit(uninterrupted)  # a clean tree's commit, whether or not this checkout is clean
     result = run_bench("leaderboard", "--results", str(uninterrupted.parent), "--out", str(out))
     assert result.returncode == 0, result.stderr
     page = (out / "tabletop.md").read_text()

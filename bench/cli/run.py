@@ -66,6 +66,10 @@ def register_reports(sub: Any) -> None:
     p_lead.add_argument("--out", default="leaderboards",
                         help="folder of the pages, PROBLEM.md and PROBLEM.html (default "
                         "leaderboards)")
+    p_lead.add_argument("--allow-dirty", action="store_true",
+                        help="write the page of a run made from a tree with uncommitted "
+                        "changes (refused without it: no commit reproduces it), with a "
+                        "warning at its top")
     p_lead.set_defaults(func=cmd_leaderboard)
 
 
@@ -252,6 +256,7 @@ def cmd_leaderboard(args: argparse.Namespace) -> int:
 
     check_new_folder(Path(args.out), "--out")
     for file in write_leaderboards(Path(args.results), Path(args.out), runs=args.run,
-                                   on_warning=lambda m: print(f"warning: {m}", file=sys.stderr)):
+                                   on_warning=lambda m: print(f"warning: {m}", file=sys.stderr),
+                                   allow_dirty=args.allow_dirty):
         print(file)
     return 0

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from bench.io import save_figure_atomic
 from bench.reporting.plot import _draw_scene, _frame, _paths, _pyplot
+from bench.reporting.png import save_figure
 from bench.reporting.report import RunReport
 from bench.running.columns import to_matrix
 
@@ -86,4 +86,4 @@ def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
         ax.legend(fontsize=7, loc="best")
     fig.suptitle(chosen.label, fontsize=9)
     fig.tight_layout()
-    return save_figure_atomic(fig, path)
+    return save_figure(fig, path)

@@ -18,8 +18,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench.generator import RefinedSolutions
-from bench.io import make_folder, save_figure_atomic
+from bench.io import make_folder, write_atomic
 from bench.problem import Problem, Scene
+from bench.reporting.png import compact_file, save_figure
 from bench.running.columns import to_matrix
 
 if TYPE_CHECKING:
@@ -117,7 +118,7 @@ def _time_series(axes: list[Any], problem: Any, x: np.ndarray, y: np.ndarray,
 def plot_trajectories(problem: Problem, y: np.ndarray, candidates: Sequence[tuple[str, np.ndarray]],
                       path: str | Path, title: str = "") -> Path:
     """:func:`trajectory_figure` written to the PNG ``path`` atomically."""
-    return save_figure_atomic(trajectory_figure(problem, y, candidates, title), Path(path))
+    return save_figure(trajectory_figure(problem, y, candidates, title), Path(path))
 
 
 def trajectory_figure(problem: Problem, y: np.ndarray,
@@ -171,7 +172,8 @@ def trajectory_figure(problem: Problem, y: np.ndarray,
 def plot_run(run_dir: Path, report: RunReport | None = None) -> list[Path]:
     """The run's figures, as PNGs in ``run_dir/plots``: trajectories per generator (Fig. 1),
     the ECDF of V per generator, the performance and data profiles
-    (:mod:`bench.reporting.profile_plot`), then every registered generator's own figures."""
+    (:mod:`bench.reporting.profile_plot`), then every registered generator's own figures;
+    each one encoded by :func:`bench.reporting.png.compact_png`."""
     from bench.reporting.profile_plot import plot_profiles
     from bench.reporting.report import run_report
 
@@ -204,6 +206,8 @@ def plot_run(run_dir: Path, report: RunReport | None = None) -> list[Path]:
         files.append(profiles)
     for path in _plugin_figures(problem, RefinedSolutions(x=x[solved], y=y[solved]), folder):
         if path not in files:  # a subclass inherits its parent's figures
+            if path.suffix == ".png":  # drawn by the plugin's own savefig
+                write_atomic(path, compact_file(path))
             files.append(path)
     return files
 
@@ -246,7 +250,7 @@ def _trajectories(problem: Problem, generators: list[str], columns: dict[str, np
         ax.set_title(name, fontsize=9)  # the name alone: long variant names ran together
     fig.suptitle("the first held-out problem: up to five samples (blue) and their successful "
                  "refinements (orange)", fontsize=10)
-    return save_figure_atomic(fig, path)
+    return save_figure(fig, path)
 
 
 def _states_and_controls(problem: Any, generators: list[str], columns: dict[str, np.ndarray],
@@ -280,7 +284,7 @@ def _states_and_controls(problem: Any, generators: list[str], columns: dict[str,
             _time_series(axes, problem, x[solved], y0, color="tab:orange", lw=1.2)
     fig.suptitle(f"{problem.name}: states and controls of the first held-out problem, samples "
                  "(blue) and refined (orange)", fontsize=9)
-    return save_figure_atomic(fig, path)
+    return save_figure(fig, path)
 
 
 def _violation_ecdf(generators: list[str], columns: dict[str, np.ndarray], tol: float,
@@ -298,4 +302,4 @@ def _violation_ecdf(generators: list[str], columns: dict[str, np.ndarray], tol: 
     ax.set_xlabel("violation V before refinement (values below 1e-6 drawn at 1e-6)")
     ax.set_ylabel("fraction of samples")
     ax.legend(fontsize=8)
-    return save_figure_atomic(fig, path)
+    return save_figure(fig, path)

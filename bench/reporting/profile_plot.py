@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from bench.io import save_figure_atomic
 from bench.reporting import profiles
+from bench.reporting.png import save_figure
 from bench.reporting.tables import Rows
 
 _STYLES = ("-", "--", ":", "-.")
@@ -88,4 +88,4 @@ def plot_profiles(rows: Rows, generators: Sequence[str], refiners: Sequence[str]
     axes[0][0].set_ylabel("share of attempts solved")
     axes[0][-1].legend(fontsize=8, loc="best")
     fig.tight_layout()
-    return save_figure_atomic(fig, path)
+    return save_figure(fig, path)

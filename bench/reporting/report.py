@@ -83,6 +83,22 @@ def provenance(report: RunReport) -> list[str]:
     ]
 
 
+def unreproducible(manifest: Manifest) -> str | None:
+    """Why the run's rows cannot be made again from any commit, as a phrase ("made from a
+    tree with uncommitted changes at SHA: ..."), or None: a session of the run recorded a
+    commit ending ``+dirty`` (:func:`bench.running.provenance.git_commit`) or none at all."""
+    commits = list(dict.fromkeys([manifest.git_commit,
+                                  *(s.git_commit for s in manifest.sessions)]))
+    dirty = [c.removesuffix("+dirty") for c in commits if c.endswith("+dirty")]
+    if dirty:
+        return (f"made from a tree with uncommitted changes at {', '.join(dirty)}: it cannot "
+                "be reproduced from any commit")
+    if any(c in ("", "unknown") for c in commits):
+        return ("made where git gave no commit (not a git checkout): it cannot be reproduced "
+                "from any commit")
+    return None
+
+
 def relaxation(problem: Problem) -> str:
     """V's relaxation r as one number, or per constraint family where groups set their own."""
     default = problem.settings.violation_relax

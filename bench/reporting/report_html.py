@@ -8,13 +8,17 @@ and the interaction is about 40 lines of plain JavaScript, so the page needs no 
 server and no new dependency, and can be mailed or committed as it is. (plotly's offline HTML
 would give zoomable figures, but adds a 4 MB script to every page and a dependency to the
 core install, for figures whose point is a shape one reads at a glance.)
+
+Its size is bounded: every figure is a palette PNG at most 1500 px wide
+(:func:`bench.reporting.png.compact_png`), at most :data:`DEFAULT_INSTANCES` instances are
+drawn by default, and a page given a byte ``budget`` (a leaderboard's: :data:`PAGE_BUDGET`,
+so that what is committed stays small) draws as many of its instances as keep it under that.
 """
 
 from __future__ import annotations
 
 import base64
 import html
-import io
 import re
 import tempfile
 from collections.abc import Sequence
@@ -23,10 +27,12 @@ from pathlib import Path
 from bench.io import make_folder, write_atomic
 from bench.reporting.instance_view import instances, plot_instance
 from bench.reporting.plot import plot_run
+from bench.reporting.png import compact_file
 from bench.reporting.profile_plot import plot_profiles
 from bench.reporting.report import RunReport, plugin_sections, provenance, run_report
 
 DEFAULT_INSTANCES = 10  # instances drawn for the per-instance view unless told otherwise
+PAGE_BUDGET = 1_000_000  # bytes: a leaderboard's page is kept under it (fewer instances drawn)
 PROFILE_FIGURE = "profiles.png"
 ECDF_FIGURE = "violation_ecdf.png"
 
@@ -50,6 +56,8 @@ th[aria-sort="descending"]::after { content: " \\25BC"; }
 tbody tr:nth-child(even) { background: #fafafa; }
 img { max-width: 100%; height: auto; }
 p.note { font-size: 0.9em; color: #444; max-width: 60em; }
+p.warning { border: 3px solid #b00; background: #fdd; color: #700; padding: 0.6em 1em;
+            font-size: 1.1em; font-weight: bold; }
 """
 
 # Sort a table by a column: numbers by their first value ("0.104 +- 0.090", "[84.0, 100.0]",
@@ -109,22 +117,16 @@ def _inline(text: str) -> str:
     return re.sub(r"\*\*([^*]+)\*\*", r"<strong>\1</strong>", out)
 
 
-def _compact_png(path: Path) -> bytes:
-    """The figure as a 256-colour PNG: line plots on white lose nothing visible and shrink
-    2.5-3.5x (a five-panel instance view: 265 KB to 99 KB), which keeps a page with its
-    instances near a megabyte."""
-    from PIL import Image
-
-    with Image.open(path) as image:
-        buffer = io.BytesIO()
-        image.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(
-            buffer, "PNG", optimize=True)
-    return min(buffer.getvalue(), path.read_bytes(), key=len)
+def image_tag(png: bytes, alt: str) -> str:
+    """``<img>`` of PNG bytes as a data URI."""
+    data = base64.b64encode(png).decode("ascii")
+    return f'<img src="data:image/png;base64,{data}" alt="{html.escape(alt)}">'
 
 
 def _image(path: Path, alt: str) -> str:
-    data = base64.b64encode(_compact_png(path)).decode("ascii")
-    return f'<img src="data:image/png;base64,{data}" alt="{html.escape(alt)}">'
+    """The figure in ``path``, encoded by :func:`~bench.reporting.png.compact_png` (a no-op
+    for a figure drawn here; a plugin's own PNG is made as small)."""
+    return image_tag(compact_file(path), alt)
 
 
 def _is_number(cell: str) -> bool:
@@ -165,12 +167,56 @@ _PROFILES_NOTE = (
     "Higher and further left is better.")
 
 
+def instance_section(figures: Sequence[tuple[str, str]], total: int,
+                     budget: int | None = None) -> str:
+    """The per-instance view: ``figures`` as (label, ``<img>`` tag), drawn from the run's
+    ``total`` instances; ``budget`` (bytes) when the page's budget left out the others."""
+    parts = ['<section id="instances"><h2>One instance</h2>']
+    if figures or budget is not None:
+        options = "".join(f'<option value="{j}">{html.escape(label)}</option>'
+                          for j, (label, _) in enumerate(figures))
+        drawn = (f"{len(figures)} of the run's {total} instances are drawn" if figures else
+                 f"None of the run's {total} instances is drawn")
+        if budget is not None:
+            drawn += (f", as many as keep this page under {budget / 1e6:g} MB (`bench report` "
+                      f"on the run draws {DEFAULT_INSTANCES}, or all with `--instances 0`)")
+        parts += [
+            '<p class="note">Every generator\'s samples for one held-out y (grey) and what '
+            "each refiner made of them (coloured: solid succeeded, dotted failed). "
+            f"{_inline(drawn)}.</p>",
+            f'<label for="instance-select">instance </label><select id="instance-select">'
+            f"{options}</select>",
+            *(f'<figure class="instance" data-instance="{j}">{tag}'
+              f"<figcaption>{html.escape(label)}</figcaption></figure>"
+              for j, (label, tag) in enumerate(figures)),
+        ]
+    parts.append("</section>")
+    return "\n".join(parts)
+
+
+def fit_instances(before: str, figures: Sequence[tuple[str, str]], total: int, after: str,
+                  budget: int | None = None, cut: bool = False) -> str:
+    """``before`` + the per-instance view + ``after``, with the first of ``figures`` that
+    keep the page (UTF-8) under ``budget`` bytes; all of them without a budget. ``cut``:
+    ``figures`` are already what a budget left (the page says so whatever fits now)."""
+    count = len(figures)
+    while True:
+        cut_now = budget is not None and (cut or count < len(figures))
+        cut_by = budget if cut_now else None
+        page = "\n".join([before, instance_section(figures[:count], total, cut_by), after])
+        if budget is None or count == 0 or len(page.encode()) < budget:
+            return page
+        count -= 1
+
+
 def render_page(report: RunReport, figures: Sequence[Path], instance_figures:
                 Sequence[tuple[str, Path]], sections: Sequence[str] = (),
-                generated_by: str = "bench report") -> str:
+                generated_by: str = "bench report", budget: int | None = None,
+                warning: str | None = None) -> str:
     """The page of one run: ``figures`` from :func:`~bench.reporting.plot.plot_run`,
     ``instance_figures`` as (label, PNG) for the per-instance view, ``sections`` in markdown
-    (what the run's generators add)."""
+    (what the run's generators add); with a ``budget`` (bytes) as many instances as keep the
+    page under it, with a ``warning`` (markdown) a banner at the top."""
     problem, manifest = report.problem, report.manifest
     by_name = {f.name: f for f in figures}
     title = f"trajbench report: {problem.name}, run {manifest.run_id}"
@@ -178,6 +224,8 @@ def render_page(report: RunReport, figures: Sequence[Path], instance_figures:
         "<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">',
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
         f"<title>{html.escape(title)}</title>", f"<style>{_STYLE}</style>", "</head>", "<body>",
+        *([f'<p class="warning" role="alert">Warning: {_inline(warning)}.</p>']
+          if warning else []),
         f"<header><h1>{html.escape(title)}</h1>",
         f'<p class="note">Generated by <code>{html.escape(generated_by)}</code> from the rows '
         "of one run (<code>results.parquet</code>); every number and figure below is derived "
@@ -204,27 +252,13 @@ def render_page(report: RunReport, figures: Sequence[Path], instance_figures:
     if ECDF_FIGURE in by_name:
         parts.append(_image(by_name[ECDF_FIGURE], "ECDF of the violation V before refinement"))
     parts.append("</section>")
-    parts.append('<section id="instances"><h2>One instance</h2>')
-    if instance_figures:
-        options = "".join(f'<option value="{j}">{html.escape(label)}</option>'
-                          for j, (label, _) in enumerate(instance_figures))
-        parts += [
-            '<p class="note">Every generator\'s samples for one held-out y (grey) and what '
-            "each refiner made of them (coloured: solid succeeded, dotted failed). "
-            f"{len(instance_figures)} of the run's {len(instances(report))} instances "
-            "are drawn.</p>",
-            f'<label for="instance-select">instance </label><select id="instance-select">'
-            f"{options}</select>",
-            *(f'<figure class="instance" data-instance="{j}">{_image(path, label)}'
-              f"<figcaption>{html.escape(label)}</figcaption></figure>"
-              for j, (label, path) in enumerate(instance_figures)),
-        ]
-    parts.append("</section>")
-    parts.append('<section id="figures"><h2>More figures</h2>')
-    parts += [f"<figure>{_image(f, f.stem)}<figcaption>{html.escape(f.stem)}</figcaption>"
+    after = ['<section id="figures"><h2>More figures</h2>']
+    after += [f"<figure>{_image(f, f.stem)}<figcaption>{html.escape(f.stem)}</figcaption>"
               "</figure>" for f in figures if f.name not in (PROFILE_FIGURE, ECDF_FIGURE)]
-    parts += ["</section>", f"<script>{_SCRIPT}</script>", "</body>", "</html>"]
-    return "\n".join(parts) + "\n"
+    after += ["</section>", f"<script>{_SCRIPT}</script>", "</body>", "</html>"]
+    drawn = [(label, _image(path, label)) for label, path in instance_figures]
+    return fit_instances("\n".join(parts), drawn, len(instances(report)),
+                         "\n".join(after) + "\n", budget)
 
 
 def run_figures(report: RunReport, replot: bool = False) -> list[Path]:
@@ -246,15 +280,18 @@ def run_figures(report: RunReport, replot: bool = False) -> list[Path]:
 
 def write_page(report: RunReport, target: Path, figures: Sequence[Path] | None = None,
                instance_count: int | None = DEFAULT_INSTANCES, sections: Sequence[str] = (),
-               generated_by: str = "bench report") -> Path:
+               generated_by: str = "bench report", budget: int | None = None,
+               warning: str | None = None) -> Path:
     """Write the page of ``report`` to ``target`` atomically, with ``figures`` (default
-    :func:`run_figures`) and the first ``instance_count`` instances drawn (None: all)."""
+    :func:`run_figures`) and the first ``instance_count`` instances drawn (None: all), as
+    many of them as keep the page under ``budget`` bytes if given, ``warning`` (markdown)
+    as a banner at the top."""
     figures = list(figures) if figures is not None else run_figures(report)
     chosen = instances(report)[:instance_count]
     with tempfile.TemporaryDirectory(prefix="bench-report-") as folder:
         drawn = [(item.label, plot_instance(report, item, Path(folder) / f"instance-{j}.png"))
                  for j, item in enumerate(chosen)]
-        page = render_page(report, figures, drawn, sections, generated_by)
+        page = render_page(report, figures, drawn, sections, generated_by, budget, warning)
     make_folder(target.parent)
     write_atomic(target, page.encode())
     return target
