@@ -100,7 +100,7 @@ def settings_reference() -> str:
         parts += [f"## {kind.capitalize()}s", ""]
         for name in names(kind):
             cls = plugin_class(kind, name)
-            if not cls.__module__.split(".")[0] in {"problems", "generators", "refiners"}:
+            if cls.__module__.split(".")[0] not in {"problems", "generators", "refiners"}:
                 continue  # a third-party plugin installed beside: not ours to document
             plugin = create(kind, name)
             parts += [f"### {name}", "", _cell(cls.description), "",

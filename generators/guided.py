@@ -23,6 +23,7 @@ from pydantic import Field, model_validator
 from bench.errors import ConfigError
 from bench.generator import Generator, GeneratorSettings
 from bench.problem import Problem
+from generators.composite import WrappedGenerator, WrappedSettings
 from generators.diffusion.settings import DiffusionSettings
 from generators.polish import PolishSettings, polish, polish_and_violation
 from generators.violation_gradient import Backend
@@ -243,15 +244,13 @@ class GuidedGenerator(Generator):
         return x
 
 
-class PolishedSettings(_PolishFields):
+class PolishedSettings(_PolishFields, WrappedSettings):
     base: str = Field("uniform", description="The generator whose candidates are polished.")
-    base_settings: dict[str, Any] = Field(default_factory=dict,
-                                          description="Settings of the base generator.")
     polish_steps: int = Field(50, ge=0, le=100_000, description="Projected Adam steps on V "
                               "after sampling (generators.polish).")
 
 
-class PolishedGenerator(Generator):
+class PolishedGenerator(WrappedGenerator):
     """Any registered generator's candidates after a few projected steps on V."""
 
     name = "polished"
@@ -259,34 +258,8 @@ class PolishedGenerator(Generator):
     Settings = PolishedSettings
     settings: PolishedSettings
 
-    def __init__(self, settings: PolishedSettings | dict[str, Any] | None = None) -> None:
-        super().__init__(settings)
-        from bench.running.registry import plugin_class
-
-        if self.settings.base == self.name:
-            raise ConfigError("polished: base must be another generator")
-        self.base = plugin_class("generator", self.settings.base)(
-            self.settings.base_settings or None)
-
-    def ready(self, problem: Problem) -> str | None:
-        return self.base.ready(problem)
-
-    def for_model_seed(self, seed: int) -> Generator:
-        polished = type(self)(self.settings)
-        polished.base = self.base.for_model_seed(seed)
-        return polished
-
-    @property
-    def per_model_seed(self) -> bool:  # type: ignore[override]
-        return self.base.per_model_seed
-
-    def trained_problem_settings(self, problem: str) -> dict[str, Any] | None:
-        return self.base.trained_problem_settings(problem)
-
     def sampling_note(self) -> str:
-        note = self.base.sampling_note()
-        return (f"{self.settings.base}{f' ({note})' if note else ''}, "
-                f"{self.settings.polish_steps} polish steps")
+        return f"{self.base_note()}, {self.settings.polish_steps} polish steps"
 
     def _sample(self, problem: Problem, y: np.ndarray, per_problem: int,
                 rng: np.random.Generator) -> np.ndarray:

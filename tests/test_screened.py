@@ -1,0 +1,71 @@
+"""``screened``: a pool of another generator's candidates, ranked before any solve."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from bench.errors import ConfigError
+from bench.running.registry import create, create_problem
+from bench.seeds import held_out_params
+from generators.screened import ScreenedGenerator
+
+
+def _scored(v: list[float], j: list[float]) -> SimpleNamespace:
+    """A stand-in problem whose V and J of candidate i are v[i] and j[i] (x holds i)."""
+    def violation(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.asarray(v)[x[:, 0].astype(int)]
+
+    def objective(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.asarray(j)[x[:, 0].astype(int)]
+
+    return SimpleNamespace(violation=violation, objective=objective,
+                           settings=SimpleNamespace(feasibility_tol=1e-3))
+
+
+def test_feasible_candidates_come_first_by_objective_then_the_rest_by_violation() -> None:
+    problem = _scored(v=[0.5, 0.0, 2.0, 0.0, 1e-4, 0.1], j=[1.0, 7.0, 0.5, 5.0, 6.0, 9.0])
+    x = np.arange(6, dtype=float).reshape(1, 6, 1)
+    order = ScreenedGenerator().rank(problem, x, np.zeros((1, 1)))
+    # feasible: 3 (J 5), 4 (J 6), 1 (J 7); then 5 (V 0.1), 0 (V 0.5), 2 (V 2)
+    assert order.tolist() == [[3, 4, 1, 5, 0, 2]]
+    by_v = ScreenedGenerator({"score": "violation"}).rank(problem, x, np.zeros((1, 1)))
+    assert by_v.tolist() == [[1, 3, 4, 5, 0, 2]]  # ties in draw order
+
+
+def test_a_nan_objective_ranks_last_among_the_feasible() -> None:
+    problem = _scored(v=[0.0, 0.0, 0.0], j=[float("nan"), 2.0, 1.0])
+    order = ScreenedGenerator().rank(problem, np.arange(3.0).reshape(1, 3, 1), np.zeros((1, 1)))
+    assert order.tolist() == [[2, 1, 0]]
+
+
+def test_it_returns_the_best_k_of_its_base_pool_on_a_real_problem() -> None:
+    problem = create_problem("tabletop", {"horizon": 10})
+    y = held_out_params(problem, 0, 2)
+    screened = create("generator", "screened", {"base": "uniform", "pool": 12})
+    x = screened.sample(problem, y, 4, seed=3)
+    assert x.shape == (2, 4, problem.n)
+    # the same pool, drawn as screened draws it: its base seed is the first draw of its rng
+    base_seed = int(np.random.default_rng(3).integers(0, 2**63 - 1))
+    pool = create("generator", "uniform").sample(problem, y, 12, base_seed)
+    for i in range(2):
+        v = problem.violation(pool[i], np.repeat(y[i:i + 1], 12, axis=0))
+        # uniform tabletop candidates are all infeasible: the four lowest V, in order
+        np.testing.assert_array_equal(x[i], pool[i][np.argsort(v)[:4]])
+    assert screened.ranks_candidates and screened.per_model_seed is False
+
+
+def test_a_pool_smaller_than_k_only_orders_the_draw() -> None:
+    problem = create_problem("tabletop", {"horizon": 10})
+    y = held_out_params(problem, 0, 1)
+    x = create("generator", "screened", {"base": "uniform"}).sample(problem, y, 5, seed=1)
+    base_seed = int(np.random.default_rng(1).integers(0, 2**63 - 1))
+    pool = create("generator", "uniform").sample(problem, y, 5, base_seed)
+    assert sorted(map(tuple, x[0])) == sorted(map(tuple, pool[0]))
+
+
+def test_its_base_must_be_another_generator() -> None:
+    with pytest.raises(ConfigError, match="base must be another generator"):
+        create("generator", "screened", {"base": "screened"})
