@@ -67,8 +67,16 @@ def sample_tables() -> list[table_text.Table]:
              "50.0 (8)", "0.0 (2)"]]),
         t2c,
         (table_text.TABLE3_TITLE, table_text.TABLE3_HEADER, [
-            ["constrained", "ipopt", "100.0", "0.000", "100.0", "1.00"],
-            [LONG, "ipopt[lbfgs]", "100.0", "4.217", "61.0", "2.30"]]),
+            ["constrained", "ipopt", "100.0", "0.000", "0.000", "100.0", "0.000", "0.000",
+             "100.0", "1.00"],
+            [LONG, "ipopt[lbfgs]", "97.0", "1.250", "6.731", "100.0", "0.412", "4.217", "61.0",
+             "2.30"]]),
+        (table_text.TABLE3B_TITLE.format(baseline="uniform"),
+         ["generator", "refiner", "K = 1", "K = 2", "K = 5", "K = 10", "reaches uniform at"], [
+            ["constrained", "ipopt", "100.0 / 0.00 / 0.233", "100.0 / 0.00 / 0.301",
+             "100.0 / 0.00 / 0.455", "100.0 / 0.00 / 0.702", "K = 1"],
+            [LONG, "ipopt[lbfgs]", "97.0 / 6.73 / 0.612", "99.0 / 3.10 / 1.402",
+             "100.0 / 1.02 / 3.310", "100.0 / 0.41 / 6.502", "not within K = 10"]]),
     ]
 
 
@@ -79,7 +87,7 @@ def test_run_at_120_columns_shows_the_deciding_columns_then_where_the_rest_are(t
                        env=no_colours({"COLUMNS": "120"}), timeout=300)
     assert result.returncode == 0, result.stdout + result.stderr
     run_dir, lines = tmp_path / "r", result.stdout.splitlines()
-    assert max(map(len, lines[:-1])) <= 120, max(lines[:-1], key=len)
+    assert max(map(len, lines[:-3])) <= 120, max(lines[:-3], key=len)
     assert "…" not in result.stdout  # no cell cut off
     assert "(9 of its 14 columns)" in result.stdout and "(6 of its 10 columns)" in result.stdout
     assert "success across model seeds" not in result.stdout  # a column left out
@@ -88,9 +96,13 @@ def test_run_at_120_columns_shows_the_deciding_columns_then_where_the_rest_are(t
     cells = [c.strip() for c in row.strip("│").split("│")]
     assert cells[:3] == ["1", "constrained", "ipopt"] and len(cells) == 9
     assert cells[4].startswith("[") and cells[4].endswith("]")
-    # the one last line says where every column is
-    assert str(run_dir / "tables.md") in lines[-1] and f"bench report {run_dir}" in lines[-1]
+    # the last two lines say where every column is (the run folder named in each: a
+    # default one, results/<time>-<problem>, keeps them within 120 columns too)
+    assert str(run_dir / "tables.md") in lines[-3]
+    assert "left out to fit 120" in lines[-2] and f"bench report {run_dir}" in lines[-2]
     assert f"bench run --resume {run_dir} --wide" in lines[-1]
+    assert all(len(line.replace(str(run_dir), "results/20261223-135550-twocar")) <= 120
+               for line in lines[-3:])
     # tables.md keeps every column
     assert "| " + " | ".join(TABLE2_HEADER) + " |" in (run_dir / "tables.md").read_text()
 
@@ -125,7 +137,7 @@ def test_narrow_terminals_drop_columns_rather_than_fold_cells(monkeypatch, capsy
     assert max(map(len, shown.splitlines())) <= columns and "…" not in shown
     rows = [line for line in shown.splitlines() if line.startswith("│")]
     # every body row one line, no cell folded onto a second: each names its generator
-    assert len(rows) == 12 and all("constrained" in r or LONG in r for r in rows), rows
+    assert len(rows) == 14 and all("constrained" in r or LONG in r for r in rows), rows
     # the most deciding columns stay however narrow: the names and the success
     assert sum("100.0" in r and "88.0" not in r for r in rows) >= 1
     assert render.print_tables(sample_tables(), wide=True) is None

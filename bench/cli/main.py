@@ -32,7 +32,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="bench", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser = _Parser(prog="bench", description="trajbench: which warm start, which solver? "
+                     "A benchmark of learned warm starts and NLP solvers for trajectory "
+                     "optimisation (docs: docs/index.md)")
     parser.add_argument("--version", action="store_true", help="print the version and exit")
     sub = parser.add_subparsers(dest="command", parser_class=_Parser)
     plugins.register(sub)  # list, describe, describe-refiner

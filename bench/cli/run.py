@@ -20,7 +20,7 @@ from bench.errors import BenchError, ConfigError
 
 
 def register_run(sub: Any) -> None:
-    p_run = sub.add_parser("run", help="the benchmark: generators x refiners, Tables 1 and 2")
+    p_run = sub.add_parser("run", help="the benchmark: generators x refiners, Tables 1-3")
     p_run.add_argument("--problem", help="registered problem name (see 'bench list')")
     p_run.add_argument("--generator", nargs="+", action="extend",
                        help="generators (default: every ready one)")
@@ -209,11 +209,11 @@ def _report(run_dir: Path, plots: bool = True, wide: bool = False) -> None:
     left_out = render.print_tables(report.tables, wide=wide)
     write_tables_md(report, plot_run(run_dir, report) if plots else [])
     rows, tables = run_dir / "results.parquet", run_dir / "tables.md"
-    if left_out is None:
-        print(f"rows: {rows}; tables: {tables}")
-    else:  # one line, so the way to the left-out columns is the last thing on the screen
-        print(f"rows: {rows}; every column (some left out above to fit {left_out}): {tables}, "
-              f"bench report {run_dir} (HTML) or bench run --resume {run_dir} --wide")
+    print(f"rows: {rows}; tables: {tables}")
+    if left_out is not None:  # last on the screen: the way to the columns left out
+        print(f"columns left out to fit {left_out} are in tables.md and the HTML page, "
+              f"bench report {run_dir}")
+        print(f"every column here: bench run --resume {run_dir} --wide")
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
