@@ -208,12 +208,22 @@ def _report(run_dir: Path, plots: bool = True, wide: bool = False) -> None:
     report = run_report(run_dir)
     left_out = render.print_tables(report.tables, wide=wide)
     write_tables_md(report, plot_run(run_dir, report) if plots else [])
+    run_dir = _near(run_dir)
     rows, tables = run_dir / "results.parquet", run_dir / "tables.md"
     print(f"rows: {rows}; tables: {tables}")
     if left_out is not None:  # last on the screen: the way to the columns left out
         print(f"columns left out to fit {left_out} are in tables.md and the HTML page, "
               f"bench report {run_dir}")
         print(f"every column here: bench run --resume {run_dir} --wide")
+
+
+def _near(path: Path) -> Path:
+    """``path`` relative to the working folder where it lies below it (a resumed run's folder
+    comes back absolute), so the closing lines stay short; else as it is."""
+    try:
+        return path.resolve().relative_to(Path.cwd().resolve())
+    except ValueError:
+        return path
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
