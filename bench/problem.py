@@ -164,8 +164,9 @@ class Problem(abc.ABC):
         presets: datasets by preset name, for ``bench data --preset NAME``: any of
             ``problems``, ``starts``, ``max_final_time`` (see :meth:`final_time`) and
             ``backoff`` (the margin solutions keep, g(x) <= -backoff: the refiner's setting of
-            that name, docs/measurements/models.md#recipe); the preset ``default``, if any, is what ``bench
-            data`` makes without ``--preset``. A named preset does not inherit ``default``'s.
+            that name, docs/measurements/models.md#recipe); the preset ``default``, if any, is
+            what ``bench data`` makes without ``--preset``. A named preset does not inherit
+            ``default``'s.
     """
 
     name: ClassVar[str]

@@ -18,6 +18,11 @@ from bench.problem import Problem
 
 TRAIN = 0x747261696E  # "train"
 TEST = 0x74657374  # "test"
+# "valid": the problems a recipe or a setting is chosen on, so that the test problems the
+# leaderboards report are never tuned on (``bench run --split validation``, the training
+# run's held-out checks)
+VALIDATION = 0x76616C6964
+SPLITS = {"test": TEST, "validation": VALIDATION}
 
 
 def instance_rng(stream: int, seed: int, index: int) -> np.random.Generator:
@@ -35,8 +40,9 @@ def training_params(problem: Problem, seed: int, m: int) -> np.ndarray:
     return params(problem, TRAIN, seed, range(m))
 
 
-def held_out_params(problem: Problem, seed: int, m: int) -> np.ndarray:
-    return params(problem, TEST, seed, range(m))
+def held_out_params(problem: Problem, seed: int, m: int, split: str = "test") -> np.ndarray:
+    """The first ``m`` held-out problems of ``split`` (a key of :data:`SPLITS`)."""
+    return params(problem, SPLITS[split], seed, range(m))
 
 
 def start_seed(stream: int, seed: int, index: int, start: int) -> np.random.SeedSequence:

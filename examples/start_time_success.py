@@ -5,8 +5,8 @@
 Nothing is solved: each row's start is drawn again from its seed (the dataset's own stream,
 ``bench.seeds.start_seed``) and its final time (``Problem.final_time``) is binned
 with the row's status. It is how the quadrotor's 86.2% uniform-start success at our scale was
-traced to the final-time box (docs/measurements/problems.md#the-final-time-box): starts that last long, with random controls
-all the way, are where IPOPT ends at points of local infeasibility.
+traced to the final-time box (docs/measurements/problems.md#the-final-time-box): starts that
+last long, with random controls all the way, are where IPOPT ends at points of local infeasibility.
 """
 
 from __future__ import annotations

@@ -7,9 +7,9 @@ constraint family, read from the run's rows (nothing is solved again).
 For each generator it bins the rows by the start's V in that family (the ``v_before:FAMILY``
 column that Table 1b sums) and prints how many starts fall in each bin and how often the
 refiner succeeded from them. It is how the tabletop leaderboard's "learned starts succeed less
-often than uniform ones" was traced (docs/measurements/leaderboards.md#findings): learned starts that pass through
-an obstacle end at IPOPT's points of local infeasibility about half the time, while those that
-clear every obstacle converge.
+often than uniform ones" was traced (docs/measurements/leaderboards.md#findings): learned starts
+that pass through an obstacle end at IPOPT's points of local infeasibility about half the
+time, while those that clear every obstacle converge.
 """
 
 from __future__ import annotations

@@ -2,10 +2,10 @@
 
 The same network, schedule and sampler as ``ddpm``; only training differs, with the hybrid loss
 L = L_diff + lambda * L_vio of eq. (9) (see :mod:`generators.diffusion.losses`): by default V
-is scored at the predicted x_0 (beyond the paper; docs/measurements/models.md#predicted-x0), with ``--preset paper`` or
-``violation_on=one_step`` at the paper's one-step sample x~_{k-1} divided by mu_GT. Its
-reports say whether a run shows the paper's effect against ``ddpm``, and add the mu_GT figure
-(Fig. 2) to every run's plots.
+is scored at the predicted x_0 (beyond the paper; docs/measurements/models.md#predicted-x0),
+with ``--preset paper`` or ``violation_on=one_step`` at the paper's one-step sample x~_{k-1}
+divided by mu_GT. Its reports say whether a run shows the paper's effect against ``ddpm``, and
+add the mu_GT figure (Fig. 2) to every run's plots.
 """
 
 from __future__ import annotations

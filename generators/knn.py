@@ -40,8 +40,8 @@ class KnnSettings(GeneratorSettings):
         "symmetry group (g(y) with the solutions g(x)); a problem without symmetries "
         "retrieves as without. On 200 tabletop validation problems it lowered V mean from "
         "7.96 to 5.87 and raised the feasible ratio from 78.5 to 105.5 per mille, on two-car "
-        "from 4.02 to 3.10 and from 219.5 to 246.5 (benchmarks/knn_orbit.py; docs/"
-        "measurements/models.md#the-built-in-generators).")
+        "from 4.02 to 3.10 and from 219.5 to 246.5 (benchmarks/knn_orbit.py; "
+        "docs/measurements/models.md#the-built-in-generators).")
     jitter: float = Field(0.0, ge=0.0, le=1.0, allow_inf_nan=False,
                           description="Standard deviation of Gaussian noise added to each "
                           "entry, as a fraction of its box span; 0: the solutions as stored.")

@@ -51,8 +51,9 @@ class Tabletop(OptimalControlProblem):
     state_names = ("p_x", "p_y")
     control_names = ("u_x", "u_y")
     # --preset paper: the paper's scale (Sec. 4), 2,700 problems -> ~237k solutions.
-    # default: 1,000 problems x 4 starts, ~2.7k solutions kept, 1/88 of the paper's (docs/
-    # measurements/models.md#recipe: more starts per problem or more problems did not change what models learn),
+    # default: 1,000 problems x 4 starts, ~2.7k solutions kept, 1/88 of the paper's
+    # (docs/measurements/models.md#recipe: more starts per problem or more problems did not
+    # change what models learn),
     # solved with every inequality backed off by 0.02: an optimum sits on its active
     # constraints, and a model that reproduces it lands on either side of the goal's rim
     # (docs/measurements/models.md#backed-off-data)

@@ -76,7 +76,8 @@ class IpoptSettings(RefinerSettings):
         0.0, ge=0.0, le=1e3, description="Solve with every inequality tightened to g(x) <= "
         "-backoff (in the constraint's own units): a solution keeps that slack, where an "
         "optimum otherwise sits on its active constraints. Success is still judged on the "
-        "problem's own constraints. For training data: docs/measurements/models.md#backed-off-data.")
+        "problem's own constraints. For training data: "
+        "docs/measurements/models.md#backed-off-data.")
     options: dict[str, Any] = Field(
         default_factory=dict, description="Further IPOPT options, e.g. {'mu_init': 1e-2}."
     )

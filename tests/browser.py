@@ -3,7 +3,7 @@ library: ``--remote-debugging-pipe`` makes the browser read protocol messages fr
 write them to its fd 4, NUL-separated JSON, so there is no port, no websocket and nothing to
 download (playwright and selenium would each fetch a browser of their own).
 
-Used by the report's browser test, and to take the reports page's screenshot (docs/guide/reports.md)::
+Used by the report's browser test, and to take the screenshot on docs/guide/reports.md::
 
     python -m tests.browser leaderboards/twocar.html --screenshot leaderboards/img/twocar-report.png
 """

@@ -1,7 +1,7 @@
 """Which checkpoint a training run keeps as ``best``: by default the last one (the end of the
 learning-rate decay), because on tabletop the validation loss goes flat after a third of the
-run while the samples keep improving (docs/measurements/models.md#keep-last-checkpoint); a finished run trained under another
-criterion is resumed to keep its last checkpoint."""
+run while the samples keep improving (docs/measurements/models.md#keep-last-checkpoint); a
+finished run trained under another criterion is resumed to keep its last checkpoint."""
 
 from __future__ import annotations
 

@@ -46,7 +46,8 @@ def register(sub: Any) -> None:
     p_data.add_argument("--backoff", type=non_negative_number,
                         help="solve with every inequality tightened to g(x) <= -BACKOFF so "
                         "that solutions keep that slack (the refiner's 'backoff' setting; "
-                        "default: the preset's, else 0; docs/measurements/models.md#backed-off-data)")
+                        "default: the preset's, else 0; "
+                        "docs/measurements/models.md#backed-off-data)")
     p_data.add_argument("--problems-per-shard", type=count, default=4,
                         help="problems per shard file, the unit of work a worker solves and "
                         "--resume keeps (default 4)")

@@ -32,6 +32,10 @@ def register_run(sub: Any) -> None:
                        help="candidates K per problem (default 10)")
     p_run.add_argument("--seed", type=seed, help="held-out stream and sampling seed (default 0)")
     p_run.add_argument("--seeds", type=seed, nargs="+", help="model seeds (one model each)")
+    p_run.add_argument("--split", choices=["test", "validation"],
+                       help="held-out problems of the test stream (default; what the "
+                       "leaderboards report) or the validation stream (to choose a setting "
+                       "on without tuning on the test problems)")
     p_run.add_argument("--config", help="TOML or YAML file with any of these options")
     p_run.add_argument("--resume", metavar="RUN", help="finish the run in folder RUN")
     p_run.add_argument("--out", help="folder of runs (default results)")
@@ -76,7 +80,7 @@ def register_reports(sub: Any) -> None:
 # RunConfig fields as the options that set them, for messages
 OPTION_OF = {"problem": "--problem", "generators": "--generator", "refiners": "--refiner",
              "problems": "--problems", "per_problem": "--per-problem", "seed": "--seed",
-             "seeds": "--seeds", "out": "--out", "run_id": "--run-id",
+             "seeds": "--seeds", "out": "--out", "run_id": "--run-id", "split": "--split",
              "problem_settings": "--set", "generator_settings": "--generator-set",
              "refiner_settings": "--refiner-set"}
 
@@ -91,7 +95,7 @@ def _config(args: argparse.Namespace) -> tuple[Any, Path | None, list[str]]:
     repeated = _repeated_names(values, args)
     cli = {"problem": args.problem, "generators": args.generator, "refiners": args.refiner,
            "problems": args.problems, "per_problem": args.per_problem, "seed": args.seed,
-           "seeds": args.seeds, "out": args.out, "run_id": args.run_id}
+           "seeds": args.seeds, "out": args.out, "run_id": args.run_id, "split": args.split}
     values.update({k: v for k, v in cli.items() if v is not None})
     if args.set:
         values["problem_settings"] = {**values.get("problem_settings", {}),

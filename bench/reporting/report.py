@@ -71,7 +71,8 @@ def provenance(report: RunReport) -> list[str]:
         f"{machine.get('cpus', '?')} CPUs, GPU {machine.get('gpu', '?')}",
         f"libraries: {versions}",
         f"command: `{manifest.command}`",
-        f"{config.problems} held-out problems (test seed stream, seed {config.seed}) x "
+        f"{config.problems} held-out problems ({config.split} seed stream, seed "
+        f"{config.seed}) x "
         f"{config.per_problem} samples per generator; model seeds {config.model_seeds}",
         f"generators: {', '.join(manifest.generators)}"
         + "".join(f"; skipped {k} ({v})" for k, v in manifest.skipped_generators.items()),

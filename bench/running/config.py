@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import re
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
@@ -37,6 +37,9 @@ class RunConfig(BaseModel):
     problems: int = Field(10, ge=1, description="Held-out instances M.")
     per_problem: int = Field(10, ge=1, description="Candidates K per instance and generator.")
     seed: int = Field(0, ge=0, description="Seed of the held-out stream and of sampling.")
+    split: Literal["test", "validation"] = Field(
+        "test", description="Which held-out problems: the test stream the leaderboards "
+        "report, or the validation stream to choose a setting on without touching them.")
     seeds: list[Annotated[int, Field(ge=0)]] | None = Field(
         None, description="Model seeds: one trained model per seed (each generator picks the "
         "model of a seed itself, Generator.for_model_seed); confidence intervals then run "

@@ -355,7 +355,7 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
     """Draw (or read back) every generator's candidates, then refine every part not yet on
     disk: on the workers, or here for an instance whose generator failed (its rows say so).
     ``on_draw(label, instances drawn, instances to draw)`` follows the drawing."""
-    y = seeds.held_out_params(problem, config.seed, config.problems)
+    y = seeds.held_out_params(problem, config.seed, config.problems, config.split)
     keys = _all_keys(config, generators)
     _drop_unreadable_parts(run_dir, keys, config.per_problem, warn)
     pairs = [(ms, name, gen) for name, per_seed in generators.items()

@@ -22,7 +22,7 @@ from bench.problem import Problem
 from generators.diffusion.checkpoint import HeldOutCheck, NoiseBucket
 from generators.diffusion.settings import DiffusionSettings
 
-VALIDATION_STREAM = 0x76616C6964  # "valid"; TRAIN and TEST are the other streams (bench.seeds)
+VALIDATION_STREAM = seeds.VALIDATION  # the held-out checks' problems: never the test ones
 
 
 def bucket_edges(num_steps: int, buckets: int) -> list[tuple[int, int]]:

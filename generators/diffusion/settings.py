@@ -1,14 +1,14 @@
 """Settings of a diffusion run: network, noise schedule, training, hybrid loss and sampling.
 
-The defaults are a recipe that learns on a CPU, chosen by measurement (docs/measurements/models.md#recipe):
-x_0 prediction, training on the problem's symmetries, a budget of 12,000 steps at batch 256,
-Adam at 1e-3 with a 200-step warm-up and cosine decay, a small MLP U-Net (widths 256/256, 1.49M
-parameters for n = 161; a 3 MB checkpoint with float16 weights, so trained models ship with the
-package), and sampling with the paper's
-500 ancestral DDPM steps without classifier-free guidance (w = 0). The authors' runs
-(REFERENCE-FACTS.md) differ: epsilon prediction, lr 8e-5 constant, batch 512, 200 epochs, their
-1-D U-Net (:func:`paper_network`), DDPM-500 with w = 4; ``bench train --preset paper`` trains
-that way, and ``guidance_weight=4`` samples that way.
+The defaults are a recipe that learns on a CPU, chosen by measurement
+(docs/measurements/models.md#recipe): x_0 prediction, training on the problem's symmetries, a
+budget of 12,000 steps at batch 256, Adam at 1e-3 with a 200-step warm-up and cosine decay, a
+small MLP U-Net (widths 256/256, 1.49M parameters for n = 161; a 3 MB checkpoint with float16
+weights, so trained models ship with the package), and sampling with the paper's 500 ancestral
+DDPM steps without classifier-free guidance (w = 0). The authors' runs (REFERENCE-FACTS.md)
+differ: epsilon prediction, lr 8e-5 constant, batch 512, 200 epochs, their 1-D U-Net
+(:func:`paper_network`), DDPM-500 with w = 4; ``bench train --preset paper`` trains that way,
+and ``guidance_weight=4`` samples that way.
 """
 
 from __future__ import annotations
@@ -98,7 +98,8 @@ class ScheduleSettings(_Frozen):
     prediction_type: PredictionType = Field(
         "sample", description="What the network predicts from (x_k, k, y): the clean sample "
         "x_0 ('sample', the default: an epsilon model ignored y where the goal is decided, "
-        "docs/measurements/models.md#recipe), the noise eps (the paper, eq. 4) or v = sqrt(alphabar) eps - "
+        "docs/measurements/models.md#recipe), the noise eps (the paper, eq. 4) or "
+        "v = sqrt(alphabar) eps - "
         "sqrt(1 - alphabar) x_0 (Salimans and Ho 2022). Recorded in every checkpoint; "
         "checkpoints made before the setting existed are epsilon models.")
 
@@ -194,7 +195,8 @@ class TrainSettings(_Frozen):
         "last", description="Which checkpoint is kept as best: the last (the end of the "
         "learning-rate decay), the lowest validation loss (the authors') or the lowest mean V "
         "of the held-out samples. May change on resume; a finished run resumed with 'last' "
-        "keeps its last checkpoint. docs/measurements/models.md#keep-last-checkpoint: on tabletop the validation loss is "
+        "keeps its last checkpoint. docs/measurements/models.md#keep-last-checkpoint: on "
+        "tabletop the validation loss is "
         "flat after a third of the run while the samples keep improving.")
 
     @model_validator(mode="before")
@@ -231,7 +233,8 @@ class ConstrainedTrainSettings(TrainSettings):
         default_factory=dict, description="A weight per constraint family (as `bench "
         "describe` lists them) on its terms of V in L_vio (and in mu_GT, V's reference there), "
         "e.g. violation_weights.goal=10; a family not named weighs 1 (the paper: every term "
-        "1). The V that held-out checks and tables report stays unweighted. docs/measurements/models.md#heavier-goal-term.")
+        "1). The V that held-out checks and tables report stays unweighted. "
+        "docs/measurements/models.md#heavier-goal-term.")
 
     @staticmethod
     def as_recorded(training: dict[str, Any]) -> dict[str, Any]:
@@ -297,7 +300,8 @@ class DiffusionSettings(GeneratorSettings):
     sampler: Literal["ddpm", "ddim", "dpm"] = Field(
         "ddpm", description="Reverse process: ancestral DDPM (default, the paper's; the "
         "hybrid loss trains its one-step posterior sample, and the constraint-aware model's "
-        "feasible ratio drops to 0 under DDIM-50, docs/measurements/models.md#sampler-trained-for), DDIM (with `steps` 50 a "
+        "feasible ratio drops to 0 under DDIM-50, "
+        "docs/measurements/models.md#sampler-trained-for), DDIM (with `steps` 50 a "
         "tenth of the cost, as good for the vanilla model), or DPM-Solver++ (2M), all on the "
         "model's own noise schedule.")
     steps: int | None = Field(None, ge=1, le=100_000, description="Reverse steps; None = K "
