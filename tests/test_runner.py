@@ -653,3 +653,23 @@ def test_the_drawing_is_followed_instance_by_instance(tmp_path):
                       str(tmp_path), "--run-id", "cli")
     assert shown.returncode == 0, shown.stderr
     assert "drawing uniform (model seed 0)" in shown.stderr and "refining" in shown.stderr
+
+
+def test_split_validation_draws_the_validation_problems(tmp_path):
+    """--split validation holds out the validation stream's problems (the training checks'),
+    never the test ones; the split is in the manifest and the page's header."""
+    from bench import seeds
+    from bench.reporting.report import provenance, run_report
+    from bench.running.registry import create_problem
+
+    result = run_bench("run", *TINY[:-5], "--problems", "2", "--per-problem", "1",
+                       "--refiner", "none", "--split", "validation", "--no-plots",
+                       "--out", str(tmp_path), "--run-id", "v")
+    assert result.returncode == 0, result.stderr
+    manifest, table = read_results(tmp_path / "v")
+    assert manifest.config.split == "validation"
+    problem = create_problem("tabletop", {"horizon": 20})
+    y = np.array(table["y"].to_pylist())[np.argsort(table["instance"].to_numpy())]
+    np.testing.assert_array_equal(y, seeds.params(problem, seeds.VALIDATION, 0, range(2)))
+    assert not np.allclose(y, seeds.held_out_params(problem, 0, 2))
+    assert "validation seed stream" in "\n".join(provenance(run_report(tmp_path / "v")))
