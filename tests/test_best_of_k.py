@@ -105,3 +105,16 @@ def test_an_instance_nothing_solved_has_no_gap() -> None:
     a = _curve(best_of_k.curves(failed, ["a"], ["r"]), "a")
     assert list(a["success"]) == [0.0, 0.0, 0.0]
     assert all(math.isnan(g) for g in a["gap_mean"])
+
+
+def test_the_figure_is_drawn_from_the_curves(tmp_path) -> None:
+    from PIL import Image
+
+    from bench.reporting.best_of_k_plot import plot_best_of_k
+
+    path = plot_best_of_k(best_of_k.curves(_rows(), ["a", "b"], ["r"]), tmp_path / "k.png")
+    assert path == tmp_path / "k.png"
+    with Image.open(path) as image:
+        assert image.width > 600 and image.height > 200
+    assert plot_best_of_k([], tmp_path / "none.png") is None
+    assert not (tmp_path / "none.png").exists()

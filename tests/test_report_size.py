@@ -66,7 +66,7 @@ def test_every_figure_is_a_palette_png_at_most_the_page_wide(page: str, run_dir:
 
     embedded = _pngs(page)
     files = [p.read_bytes() for p in sorted((run_dir / "plots").glob("*.png"))]
-    assert len(embedded) == 5 + 3 and len(files) == 5  # 5 run figures, 3 instances
+    assert len(embedded) == 6 + 3 and len(files) == 6  # 6 run figures, 3 instances
     for png in embedded + files:
         with Image.open(io.BytesIO(png)) as image:
             assert image.format == "PNG" and image.mode == "P"

@@ -81,6 +81,12 @@ def curves(rows: Rows, generators: list[str], refiners: list[str],
     return out
 
 
+def run_curves(rows: Rows, generators: list[str], refiners: list[str]) -> list[dict[str, Any]]:
+    """:func:`curves` of a run, its ranked and baseline generators read from their classes."""
+    return curves(rows, generators, refiners, ranked_generators(generators),
+                  baseline_generator(generators))
+
+
 def _mark_baseline(table: list[dict[str, Any]], baseline: str | None) -> None:
     for row in table:
         ref = next((r for r in table if r["generator"] == baseline

@@ -172,8 +172,10 @@ def trajectory_figure(problem: Problem, y: np.ndarray,
 def plot_run(run_dir: Path, report: RunReport | None = None) -> list[Path]:
     """The run's figures, as PNGs in ``run_dir/plots``: trajectories per generator (Fig. 1),
     the ECDF of V per generator, the performance and data profiles
-    (:mod:`bench.reporting.profile_plot`), then every registered generator's own figures;
+    (:mod:`bench.reporting.profile_plot`), the best of the first K against K and wall time
+    (:mod:`bench.reporting.best_of_k_plot`), then every registered generator's own figures;
     each one encoded by :func:`bench.reporting.png.compact_png`."""
+    from bench.reporting.best_of_k_plot import plot_best_of_k
     from bench.reporting.profile_plot import plot_profiles
     from bench.reporting.report import run_report
 
@@ -204,6 +206,9 @@ def plot_run(run_dir: Path, report: RunReport | None = None) -> list[Path]:
                              folder / "profiles.png")
     if profiles is not None:
         files.append(profiles)
+    best_of_k = plot_best_of_k(report.best_of_k, folder / "best_of_k.png")
+    if best_of_k is not None:
+        files.append(best_of_k)
     for path in _plugin_figures(problem, RefinedSolutions(x=x[solved], y=y[solved]), folder):
         if path not in files:  # a subclass inherits its parent's figures
             if path.suffix == ".png":  # drawn by the plugin's own savefig

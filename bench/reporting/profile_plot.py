@@ -37,7 +37,7 @@ def _step(ax: Any, profile: profiles.Profile, x_end: float, x_start: float,
     ax.step(xs, ys, where="post", label=profile.label, **style)
 
 
-def _styles(pairs: Sequence[profiles.Pair]) -> dict[profiles.Pair, dict[str, Any]]:
+def pair_styles(pairs: Sequence[profiles.Pair]) -> dict[profiles.Pair, dict[str, Any]]:
     import matplotlib.pyplot as plt
 
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
@@ -59,7 +59,7 @@ def plot_profiles(rows: Rows, generators: Sequence[str], refiners: Sequence[str]
     pairs = pairs_of(rows, generators, refiners)
     if not pairs:
         return None
-    styles = _styles(pairs)
+    styles = pair_styles(pairs)
     panels: list[tuple[str, str, list[profiles.Profile]]] = [
         ("performance profile: solve time", "tau (time / best time on the instance)",
          profiles.performance_profiles(rows, pairs))]

@@ -11,7 +11,7 @@ from typing import Any
 from bench import __version__
 from bench.io import write_atomic
 from bench.problem import Problem
-from bench.reporting import table_text, tables
+from bench.reporting import best_of_k, table_text, tables
 from bench.running.config import Manifest
 from bench.running.runner import read_results
 
@@ -28,6 +28,7 @@ class RunReport:
     rows: tables.Rows
     tables: list[table_text.Table]
     time_limits: dict[str, float]  # seconds per refiner of the run, from its settings
+    best_of_k: list[dict[str, Any]]  # bench.reporting.best_of_k.run_curves of the rows
 
     @property
     def tol(self) -> float:
@@ -42,10 +43,12 @@ def run_report(run_dir: Path) -> RunReport:
     problem = create_problem(manifest.config.problem, manifest.config.problem_settings)
     rows = tables.Rows.from_table(table)
     limits = time_limits(manifest)
-    built = table_text.all_tables(rows, manifest.generators, manifest.config.refiners or [],
-                              problem.settings.feasibility_tol, limits)
+    refiners = manifest.config.refiners or []
+    curves = best_of_k.run_curves(rows, manifest.generators, refiners)
+    built = table_text.all_tables(rows, manifest.generators, refiners,
+                                  problem.settings.feasibility_tol, limits, curves)
     return RunReport(run_dir=run_dir, manifest=manifest, table=table, problem=problem,
-                     rows=rows, tables=built, time_limits=limits)
+                     rows=rows, tables=built, time_limits=limits, best_of_k=curves)
 
 
 def _resumes(manifest: Manifest) -> str:
