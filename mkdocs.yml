@@ -75,6 +75,7 @@ nav:
       - Datasets and parallel runs: measurements/datasets.md
       - Generators and the shipped models: measurements/models.md
       - Sampling-time constraint handling: measurements/guided.md
+      - Learned starts and the optimum they reach: measurements/optimal-starts.md
       - Leaderboards, read: measurements/leaderboards.md
       - Failure behaviour: measurements/failures.md
       - Performance: measurements/performance.md
