@@ -169,3 +169,29 @@ def test_the_paper_preset_trains_the_authors_way_and_train_set_overrides_it(run_
                                 "--preset", "nope", "--data", str(dataset),
                                 "--out", str(tmp_path / "nope")))
     assert "no training preset 'nope'" in line and "paper" in line
+
+
+def test_training_on_the_best_solution_per_problem(run_dir, tmp_path):
+    """train.solutions=best keeps the lowest-objective kept solution of each problem: the run
+    records so, and trains on one row per problem of the dataset."""
+    from bench.running.data import load_dataset
+    from generators.diffusion.training import best_per_problem
+
+    dataset_dir = tiny_dataset_dir_for(run_dir)
+    dataset = load_dataset(dataset_dir)
+    best = best_per_problem(dataset)
+    problems = np.unique(dataset.problem_index)
+    assert len(best.x) == len(problems) < len(dataset.x)
+    for i in problems:  # each problem's row is one of its lowest objective
+        assert best.objective[best.problem_index == i][0] == dataset.objective[
+            dataset.problem_index == i].min()
+    out = tmp_path / "best"
+    result = bench("train", "--problem", "tabletop", "--generator", "ddpm", "--data",
+                   str(dataset_dir), "--out", str(out), "--epochs", "1", "--device", "cpu",
+                   "--train-set", "solutions=best", "--train-set", "batch_size=4",
+                   "--train-set", "network.mlp_dims=[32,32]", "--train-set",
+                   "held_out_problems=0")
+    assert result.returncode == 0, result.stderr
+    meta = json.loads((out / "best.json").read_text())
+    assert meta["training"]["solutions"] == "best"
+    assert meta["dataset_rows"] == len(problems)

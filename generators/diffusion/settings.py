@@ -151,6 +151,11 @@ class TrainSettings(_Frozen):
         "y -> g(y), and the normalisation spans the rows' images. A problem without "
         "symmetries trains as without. A run recorded before the setting existed trained "
         "without (docs/measurements/models.md#recipe).")
+    solutions: Literal["all", "best"] = Field(
+        "all", description="Which of a problem's kept solutions train the model: all (the "
+        "paper's: every local optimum its uniform starts reached) or best (the one of lowest "
+        "objective per problem, so the model learns the best basin, from fewer rows). "
+        "docs/measurements/optimal-starts.md#best-solutions.")
     state_loss_weight: float = Field(
         0.0, ge=0.0, le=1e6,
         description="Beyond the paper: add this weight times the mean squared difference of "

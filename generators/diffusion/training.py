@@ -15,6 +15,7 @@ same steps as one that was never interrupted.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -72,6 +73,19 @@ class TrainProgress:
 
 def seed_of(seed: int, *words: int) -> int:
     return chunk_seed(seed, int(np.random.SeedSequence(list(words)).generate_state(1)[0]))
+
+
+def best_per_problem(dataset: Any) -> Any:
+    """``dataset`` with only the lowest-objective kept solution of each problem (ties: the
+    first start), in the dataset's order (``train.solutions=best``)."""
+    order = np.lexsort((dataset.objective, dataset.problem_index))
+    first = np.ones(len(order), bool)
+    first[1:] = dataset.problem_index[order][1:] != dataset.problem_index[order][:-1]
+    keep = np.sort(order[first])
+    return dataclasses.replace(dataset, x=dataset.x[keep], y=dataset.y[keep],
+                               problem_index=dataset.problem_index[keep],
+                               objective=dataset.objective[keep],
+                               solve_time_s=dataset.solve_time_s[keep])
 
 
 def split(rows: int, val_fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -132,6 +146,8 @@ class Trainer:
     def __init__(self, problem: Problem, dataset: Any, settings: TrainSettings, out: Path,
                  generator: str, on_progress: Callable[[TrainProgress], None] | None = None,
                  command: str = "") -> None:
+        if settings.solutions == "best":
+            dataset = best_per_problem(dataset)
         self.problem, self.dataset, self.settings = problem, dataset, settings
         self._compiled_violation: Callable[[torch.Tensor, torch.Tensor], torch.Tensor] | None = None
         self._family_weights: tuple[torch.Tensor, torch.Tensor] | None = None
