@@ -183,9 +183,9 @@ def test_check_runs_from_outside_the_repository(tmp_path: Path):
 
 def test_list_shows_the_snopt_install_hint_whole():
     """A `[snopt]` extra in a reason is text, not rich markup (it used to vanish)."""
-    from bench.cli.render import _plain
+    from bench.cli.render import plain
 
-    assert _plain("pip install -e '.[snopt]'").endswith("'.\\[snopt]'")
+    assert plain("pip install -e '.[snopt]'").endswith("'.\\[snopt]'")
 
 
 def test_a_plugin_whose_every_check_was_skipped_is_not_called_conforming(capsys):

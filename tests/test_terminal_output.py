@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import tomllib
 
-from bench.cli import render
+from bench.cli import render, run_tables
 from bench.reporting import table_text
 from bench.reporting.table_text import COMPACT_COLUMNS, TABLE2_HEADER
 from tests.conftest import REPO, run_bench, write_dist_info
@@ -119,8 +119,8 @@ def test_run_at_120_columns_shows_the_deciding_columns_then_where_the_rest_are(t
 def test_a_pipe_without_columns_gets_every_column_on_long_lines(monkeypatch, capsys):
     """A log file is read in a pager or an editor: every column, however long the lines."""
     monkeypatch.delenv("COLUMNS", raising=False)  # pytest-xdist's workers set it to 80
-    assert render.tables_width() is None  # capsys: stdout is not a terminal
-    assert render.print_tables(sample_tables()) is None
+    assert run_tables.tables_width() is None  # capsys: stdout is not a terminal
+    assert run_tables.print_tables(sample_tables()) is None
     shown = capsys.readouterr().out
     assert "of its" not in shown and "…" not in shown
     header = next(line for line in shown.splitlines() if "success across" in line)
@@ -132,7 +132,7 @@ def test_a_pipe_without_columns_gets_every_column_on_long_lines(monkeypatch, cap
 @pytest.mark.parametrize("columns", [120, 100, 80])
 def test_narrow_terminals_drop_columns_rather_than_fold_cells(monkeypatch, capsys, columns):
     monkeypatch.setenv("COLUMNS", str(columns))
-    assert render.print_tables(sample_tables()) == columns
+    assert run_tables.print_tables(sample_tables()) == columns
     shown = capsys.readouterr().out
     assert max(map(len, shown.splitlines())) <= columns and "…" not in shown
     rows = [line for line in shown.splitlines() if line.startswith("│")]
@@ -140,13 +140,13 @@ def test_narrow_terminals_drop_columns_rather_than_fold_cells(monkeypatch, capsy
     assert len(rows) == 14 and all("constrained" in r or LONG in r for r in rows), rows
     # the most deciding columns stay however narrow: the names and the success
     assert sum("100.0" in r and "88.0" not in r for r in rows) >= 1
-    assert render.print_tables(sample_tables(), wide=True) is None
+    assert run_tables.print_tables(sample_tables(), wide=True) is None
     assert "success across model seeds (mean +- 95% t)" in capsys.readouterr().out
 
 
 def test_a_very_narrow_terminal_folds_cells_but_cuts_none(monkeypatch, capsys):
     monkeypatch.setenv("COLUMNS", "40")
-    render.print_tables(sample_tables())
+    run_tables.print_tables(sample_tables())
     shown = capsys.readouterr().out
     assert max(map(len, shown.splitlines())) <= 40 and "…" not in shown
 

@@ -134,7 +134,7 @@ def stop_bar(bar: Any) -> None:
         bar.stop()
 
 
-def _table(title: str, columns: tuple[str, ...], **options: Any) -> Any:
+def rich_table(title: str, columns: tuple[str, ...], **options: Any) -> Any:
     from rich.table import Table
 
     table = Table(title=title, title_justify="left", **options)
@@ -143,7 +143,7 @@ def _table(title: str, columns: tuple[str, ...], **options: Any) -> Any:
     return table
 
 
-def _plain(text: Any) -> str:
+def plain(text: Any) -> str:
     """Text from a plugin shown as it is (rich would take an install hint's ``[extra]`` for
     markup)."""
     from rich.markup import escape
@@ -155,13 +155,13 @@ def print_plugins(infos: dict[str, list[Any]], groups: dict[str, str]) -> None:
     """``bench list``: one table per kind of plugin."""
     out = console()
     for kind, rows in infos.items():
-        table = _table(f"{kind}s ({groups[kind]})", ("name", "status", "distribution",
+        table = rich_table(f"{kind}s ({groups[kind]})", ("name", "status", "distribution",
                                                     "description"))
         for info in rows:
             style = {"ok": "green", "broken": "red"}.get(info.status, "yellow")
             text = info.description if info.status == "ok" else info.reason
-            table.add_row(_plain(info.name), f"[{style}]{info.status}[/]",
-                          _plain(f"{info.distribution} {info.version}"), _plain(text))
+            table.add_row(plain(info.name), f"[{style}]{info.status}[/]",
+                          plain(f"{info.distribution} {info.version}"), plain(text))
         if not rows:
             table.add_row("-", "-", "-", "none registered")
         out.print(table)
@@ -170,19 +170,19 @@ def print_plugins(infos: dict[str, list[Any]], groups: dict[str, str]) -> None:
 def print_refiner(info: dict[str, Any]) -> None:
     """``bench describe-refiner``: its description, whether it can run, its settings."""
     out = console()
-    out.print(f"[bold]{_plain(info['name'])}[/]: {_plain(info['description'])}")
+    out.print(f"[bold]{plain(info['name'])}[/]: {plain(info['description'])}")
     if info["skip"]:
-        out.print(f"[yellow]not installed[/]: {_plain(info['skip'])}")
+        out.print(f"[yellow]not installed[/]: {plain(info['skip'])}")
     out.print(_settings_table("settings", info["settings"]))
 
 
 def print_generator(info: dict[str, Any]) -> None:
     """``bench describe-generator``: its description, readiness, settings (and training's)."""
     out = console()
-    out.print(f"[bold]{_plain(info['name'])}[/]: {_plain(info['description'])}")
+    out.print(f"[bold]{plain(info['name'])}[/]: {plain(info['description'])}")
     if "ready" in info:
         state = "[green]ready[/]" if info["ready"] is None else f"[yellow]not ready[/]: " \
-            f"{_plain(info['ready'])}"
+            f"{plain(info['ready'])}"
         out.print(f"for {info['problem']}: {state}")
     out.print(_settings_table("sampling settings (--generator-set NAME.KEY=VALUE)",
                               info["settings"]))
@@ -194,62 +194,62 @@ def print_generator(info: dict[str, Any]) -> None:
 
 
 def _settings_table(title: str, settings: dict[str, Any]) -> Any:
-    table = _table(title, ("setting", "value", "default", "meaning"))
+    table = rich_table(title, ("setting", "value", "default", "meaning"))
     for key, field in settings.items():
-        table.add_row(_plain(key), _plain(field["value"]), _plain(field["default"]),
-                      _plain(field["description"]))
+        table.add_row(plain(key), plain(field["value"]), plain(field["default"]),
+                      plain(field["description"]))
     return table
 
 
 def print_problem(info: dict[str, Any]) -> None:
     """``bench describe``: layout of x, parameters, constraints, formulation, settings."""
     out = console()
-    out.print(f"[bold]{_plain(info['name'])}[/]: {_plain(info['description'])}")
+    out.print(f"[bold]{plain(info['name'])}[/]: {plain(info['description'])}")
     out.print(f"n = {info['n']} decision variables, k = {info['k']} parameters, "
               f"horizon N = {info['horizon']}")
-    out.print(f"integrator: {_plain(info['integrator'])}")
+    out.print(f"integrator: {plain(info['integrator'])}")
     if info.get("final_time"):
-        out.print(f"final time: {_plain(info['final_time'])}")
+        out.print(f"final time: {plain(info['final_time'])}")
     for what, names, units in (("states s", "states", "state_units"),
                                ("controls u", "controls", "control_units")):
         if info.get(names):
             shown = [f"{n} [{u}]" if u else n
                      for n, u in zip(info[names], info.get(units) or [""] * len(info[names]),
                                      strict=True)]
-            out.print(f"{what}: " + _plain(", ".join(shown)))
-    layout = _table("layout of x", ("block", "indices", "shape", "components", "lower",
+            out.print(f"{what}: " + plain(", ".join(shown)))
+    layout = rich_table("layout of x", ("block", "indices", "shape", "components", "lower",
                                     "upper", "meaning"))
     for b in info["x_layout"]:
-        layout.add_row(_plain(b["name"]), f"{b['start']}..{b['start'] + b['size'] - 1}",
-                       "x".join(map(str, b["shape"])), _plain(", ".join(b["components"])),
+        layout.add_row(plain(b["name"]), f"{b['start']}..{b['start'] + b['size'] - 1}",
+                       "x".join(map(str, b["shape"])), plain(", ".join(b["components"])),
                        ", ".join(f"{v:g}" for v in b["lower"]),
-                       ", ".join(f"{v:g}" for v in b["upper"]), _plain(b["description"]))
+                       ", ".join(f"{v:g}" for v in b["upper"]), plain(b["description"]))
     out.print(layout)
-    params = _table("parameters y (sampler ranges)", ("index", "name", "low", "high",
+    params = rich_table("parameters y (sampler ranges)", ("index", "name", "low", "high",
                                                       "meaning"))
     for j, p in enumerate(info["params"]):
-        params.add_row(str(j), _plain(p["name"]), f"{p['low']:g}", f"{p['high']:g}",
-                       _plain(p["description"]))
+        params.add_row(str(j), plain(p["name"]), f"{p['low']:g}", f"{p['high']:g}",
+                       plain(p["description"]))
     out.print(params)
     cons = info["constraints"]
-    table = _table(f"constraints: {cons['n_ineq']} inequalities g <= 0, "
+    table = rich_table(f"constraints: {cons['n_ineq']} inequalities g <= 0, "
                    f"{cons['n_eq']} equalities h = 0", ("name", "kind", "count", "where",
                                                         "formula", "family"))
     for g in cons["groups"]:
-        table.add_row(_plain(g["name"]), g["kind"], str(g["count"]), _plain(g["where"]),
-                      _plain(g["formula"]), _plain(g["family"]))
+        table.add_row(plain(g["name"]), g["kind"], str(g["count"]), plain(g["where"]),
+                      plain(g["formula"]), plain(g["family"]))
     out.print(table)
-    formulas = _table("formulation in words", ("what", "formula"), show_header=False)
+    formulas = rich_table("formulation in words", ("what", "formula"), show_header=False)
     for what, text in info["formulas"].items():
-        formulas.add_row(_plain(what), _plain(text))
+        formulas.add_row(plain(what), plain(text))
     out.print(formulas)
     if info.get("symmetries"):
-        out.print(f"symmetries (train.augment): {_plain(', '.join(info['symmetries']))}; "
+        out.print(f"symmetries (train.augment): {plain(', '.join(info['symmetries']))}; "
                   f"they generate a group of {info['symmetry_group_size']}")
-    out.print("settings: " + _plain(", ".join(f"{k}={v}" for k, v in info["settings"].items())))
+    out.print("settings: " + plain(", ".join(f"{k}={v}" for k, v in info["settings"].items())))
     for name, values in info.get("presets", {}).items():
         flag = "" if name == "default" else f" --preset {name}"
-        out.print(f"dataset preset {_plain(name)} (bench data{flag}): " + _plain(", ".join(
+        out.print(f"dataset preset {plain(name)} (bench data{flag}): " + plain(", ".join(
             f"{k}={v}" for k, v in values.items())))
 
 
@@ -259,12 +259,12 @@ def print_check_reports(reports: list[Any]) -> None:
     styles = {"passed": "green", "failed": "red", "error": "red", "skipped": "yellow"}
     for report in reports:
         on = f" (on {report.tested_on})" if report.tested_on else ""
-        table = _table(f"bench check: {report.kind} '{report.name}'{on}",
+        table = rich_table(f"bench check: {report.kind} '{report.name}'{on}",
                        ("check", "result", "seconds", "what it checks / why not"))
         for r in report.results:
             why = r.doc if r.outcome == "passed" else r.message
             table.add_row(r.check, f"[{styles[r.outcome]}]{r.outcome}[/]", f"{r.seconds:.2f}",
-                          _plain(why))
+                          plain(why))
         out.print(table)
         counts = ", ".join(f"{v} {k}" for k, v in report.counts().items() if v)
         verdict = "[green]conforms[/]" if report.ok else "[red]does not conform[/]"
@@ -274,8 +274,8 @@ def print_check_reports(reports: list[Any]) -> None:
         if report.ok and not report.counts()["passed"]:
             verdict = "[yellow]not checked[/]"
         if why:
-            counts += f"; skipped: {_plain(why)}"
-        out.print(f"{report.kind} '{_plain(report.name)}': {verdict} ({counts})")
+            counts += f"; skipped: {plain(why)}"
+        out.print(f"{report.kind} '{plain(report.name)}': {verdict} ({counts})")
 
 
 def print_dataset(info: dict[str, Any]) -> None:
@@ -286,113 +286,13 @@ def print_dataset(info: dict[str, Any]) -> None:
     out.print(f"{info['problems']}/{info['problems_planned']} problems, "
               f"{info['rows']}/{info['rows_planned']} solves, {info['kept']} kept")
     out.print("statuses: " + ", ".join(f"{k} {v}" for k, v in info["status_counts"].items()))
-    table = _table("statistics", ("quantity", "mean", "std", "min", "p25", "median", "p75",
+    table = rich_table("statistics", ("quantity", "mean", "std", "min", "p25", "median", "p75",
                                   "max"))
     for label, key in (("objective (kept)", "objective"), ("solve time s", "solve_time_s")):
         stats = info[key]
         table.add_row(label, *(f"{stats[c]:.4g}" for c in
                                ("mean", "std", "min", "p25", "median", "p75", "max")))
     out.print(table)
-
-
-def tables_width() -> int | None:
-    """The width ``bench run``'s tables must fit: ``COLUMNS`` where it is set (a pipe too, so
-    ``COLUMNS=120 bench run ... | tee run.log`` fits 120), else the terminal's where stdout is
-    one. None, no bound, for a pipe or a log file without ``COLUMNS``: every table whole, each
-    line as long as its table, since a log is read later in a pager (``less -S``) or an editor,
-    grepped and diffed, where a left-out column or a cell folded at rich's 80 columns would
-    be worse than a long line."""
-    import os
-
-    from rich.console import Console
-
-    if os.environ.get("COLUMNS", "").strip().isdigit() or Console().is_terminal:
-        return Console().width
-    return None
-
-
-def print_tables(tables: list[tuple[str, list[str], list[list[str]]]],
-                 wide: bool = False) -> int | None:
-    """A run's tables, each under its title: whole where they fit :func:`tables_width` (or
-    with ``wide``, however wide they are); a table wider than that shows its deciding columns
-    (:data:`bench.reporting.table_text.COMPACT_COLUMNS`, as many as fit), its headers wrapped
-    to fit and its cells whole, never cut with an ellipsis. Returns the width columns were
-    left out to fit, None where every column was shown (so the caller can say where the full
-    tables are)."""
-    import textwrap
-
-    from rich.console import Console
-
-    room = None if wide else tables_width()
-    # unbounded: rich would fold cells at its default 80 columns; this wide, it never has to
-    out = Console(width=room or 100_000)
-    left_out = None
-    for title, header, cells in tables:
-        widths = None  # rich's own: the natural widths, where the table fits
-        if room is not None and _width(_natural_widths(header, cells)) > room:
-            title, shown, cells = _compact(title, header, cells, room)
-            if len(shown) < len(header):
-                title += f" ({len(shown)} of its {len(header)} columns)"
-                left_out = room
-            header, widths = shown, _fitted_widths(shown, cells, room)
-        # wrapped here, not by rich, whose wrapped lines keep a trailing space
-        shown_title = "\n".join(textwrap.wrap(title, room)) if room else title
-        out.print(shown_title, style="table.title", markup=False, highlight=False)
-        table = _table("", tuple(_plain(h) for h in header))
-        for i, column in enumerate(table.columns):
-            column.overflow = "fold"  # a cell wider than the room folds, never an ellipsis
-            if widths is not None:
-                column.width = widths[i]
-        for row in cells:  # a variant's name, NAME[LABEL], is text, not markup
-            table.add_row(*map(_plain, row))
-        out.print(table)
-    return left_out
-
-
-def _compact(title: str, header: list[str], cells: list[list[str]],
-             room: int) -> tuple[str, list[str], list[list[str]]]:
-    """The table's deciding columns, as many of them (most deciding first, at least
-    :data:`MIN_COMPACT`) as fit ``room`` with no cell folded."""
-    from bench.reporting.table_text import compact_table
-
-    shown = compact_table((title, header, cells))
-    count = len(shown[1])
-    while count > MIN_COMPACT and _width(_fitted_widths(shown[1], shown[2], room)) > room:
-        count -= 1
-        shown = compact_table((title, header, cells), count)
-    return shown
-
-
-MIN_COMPACT = 3  # e.g. Table 2's generator, refiner, success %: a narrower room folds them
-
-
-def _natural_widths(header: list[str], cells: list[list[str]]) -> list[int]:
-    """Each column's width (without padding) with nothing wrapped."""
-    from rich.cells import cell_len
-
-    return [max([cell_len(h), *(cell_len(row[i]) for row in cells)])
-            for i, h in enumerate(header)]
-
-
-def _width(widths: list[int]) -> int:
-    """A table's width in rich's default box: a space each side of a cell, a rule between."""
-    return sum(widths) + 3 * len(widths) + 1
-
-
-def _fitted_widths(header: list[str], cells: list[list[str]], room: int) -> list[int]:
-    """Column widths that fit ``room`` by wrapping the headers, the widest column first, never
-    narrower than a cell or a header's longest word (so cells stay one line each)."""
-    from rich.cells import cell_len
-
-    widths = _natural_widths(header, cells)
-    floors = [max([*map(cell_len, h.split()), *(cell_len(row[i]) for row in cells)], default=0)
-              for i, h in enumerate(header)]
-    while _width(widths) > room:
-        narrowable = [i for i, w in enumerate(widths) if w > floors[i]]
-        if not narrowable:  # the cells alone are too wide: rich folds them (no ellipsis)
-            break
-        widths[max(narrowable, key=lambda i: widths[i])] -= 1
-    return widths
 
 
 class TrainBar:

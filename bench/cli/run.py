@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from bench.cli import render
+from bench.cli import render, run_tables
 from bench.cli.arguments import (
     add_execution_args,
     count,
@@ -205,12 +205,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def _report(run_dir: Path, plots: bool = True, wide: bool = False) -> None:
     """Print the run's tables (their deciding columns where the terminal is too narrow, see
-    :func:`bench.cli.render.print_tables`), write tables.md (and plots) beside its rows."""
+    :func:`bench.cli.run_tables.print_tables`), write tables.md (and plots) beside its rows."""
     from bench.reporting.plot import plot_run
     from bench.reporting.report import run_report, write_tables_md
 
     report = run_report(run_dir)
-    left_out = render.print_tables(report.tables, wide=wide)
+    left_out = run_tables.print_tables(report.tables, wide=wide)
     write_tables_md(report, plot_run(run_dir, report) if plots else [])
     run_dir = _near(run_dir)
     rows, tables = run_dir / "results.parquet", run_dir / "tables.md"
