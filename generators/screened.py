@@ -3,8 +3,9 @@ promise before any solve, best first (beyond the paper; issue 37's screening).
 
 A start that a local solver refines lands in the basin it starts in, so the first candidate a
 user refines decides the local optimum one solve reaches. ``screened`` draws ``pool``
-candidates per problem from its base (at least the K asked for), scores each at the candidate
-itself, and returns the K best in order:
+candidates per problem from its base (at least the K asked for; by default 20 from ``guided``
+on the vanilla model, which keeps the vanilla model's several basins and makes its samples
+feasible), scores each at the candidate itself, and returns the K best in order:
 
 * ``objective`` (the default): the feasible candidates (V < the problem's feasibility
   tolerance) first, by their objective J(x; y) at the candidate (for the paper's problems the
@@ -19,23 +20,36 @@ whole draw to any K.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from bench.problem import Problem
 from generators.composite import WrappedGenerator, WrappedSettings
 
 
 class ScreenedSettings(WrappedSettings):
-    base: str = Field("guided", description="The generator whose candidates are screened.")
-    pool: int = Field(0, ge=0, le=100_000, description="Candidates drawn from the base per "
+    base: str = Field("guided", description="The generator whose candidates are screened. "
+                      "When neither base nor base_settings is given: guided on the vanilla "
+                      "model (base_settings {\"base\": \"ddpm\"}), the pair that reached the "
+                      "best optimum in one solve on the validation problems "
+                      "(docs/measurements/optimal-starts.md#vanilla-base).")
+    pool: int = Field(20, ge=0, le=100_000, description="Candidates drawn from the base per "
                       "problem, of which the K asked for are returned; 0 or fewer than K: K "
                       "(the screen then only orders them).")
     score: Literal["objective", "violation"] = Field(
         "objective", description="objective: the feasible candidates first by J at the "
         "candidate, then the rest by V; violation: every candidate by V alone.")
+
+
+    @model_validator(mode="before")
+    @classmethod
+    def _default_base(cls, data: Any) -> Any:
+        # the default is a pair: a base named alone takes its own defaults
+        if isinstance(data, dict) and "base" not in data and "base_settings" not in data:
+            return {**data, "base_settings": {"base": "ddpm"}}
+        return data
 
 
 class ScreenedGenerator(WrappedGenerator):

@@ -60,7 +60,8 @@ def test_it_returns_the_best_k_of_its_base_pool_on_a_real_problem() -> None:
 def test_a_pool_smaller_than_k_only_orders_the_draw() -> None:
     problem = create_problem("tabletop", {"horizon": 10})
     y = held_out_params(problem, 0, 1)
-    x = create("generator", "screened", {"base": "uniform"}).sample(problem, y, 5, seed=1)
+    x = create("generator", "screened", {"base": "uniform", "pool": 0}).sample(problem, y, 5,
+                                                                             seed=1)
     base_seed = int(np.random.default_rng(1).integers(0, 2**63 - 1))
     pool = create("generator", "uniform").sample(problem, y, 5, base_seed)
     assert sorted(map(tuple, x[0])) == sorted(map(tuple, pool[0]))
@@ -69,3 +70,11 @@ def test_a_pool_smaller_than_k_only_orders_the_draw() -> None:
 def test_its_base_must_be_another_generator() -> None:
     with pytest.raises(ConfigError, match="base must be another generator"):
         create("generator", "screened", {"base": "screened"})
+
+
+def test_the_default_is_guided_on_the_vanilla_model_and_a_named_base_takes_its_own() -> None:
+    screened = create("generator", "screened")
+    assert (screened.settings.base, screened.settings.pool) == ("guided", 20)
+    assert screened.base.settings.base == "ddpm"
+    assert create("generator", "screened", {"base": "uniform"}).settings.base_settings == {}
+    assert create("generator", "screened", {"pool": 5}).base.settings.base == "ddpm"
