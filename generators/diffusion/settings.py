@@ -154,7 +154,7 @@ class TrainSettings(_Frozen):
     solutions: Literal["all", "best"] = Field(
         "all", description="Which of a problem's kept solutions train the model: all (the "
         "paper's: every local optimum its uniform starts reached) or best (the one of lowest "
-        "objective per problem, so the model learns the best basin, from fewer rows). "
+        "objective per problem: one optimum each, from fewer rows). "
         "docs/measurements/optimal-starts.md#best-solutions.")
     state_loss_weight: float = Field(
         0.0, ge=0.0, le=1e6,
