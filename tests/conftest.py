@@ -51,6 +51,14 @@ def run_bench(*args: str, env: dict[str, str] | None = None, python: str = sys.e
                           env=full_env, timeout=timeout, check=False, cwd=cwd)
 
 
+def finished_run(out: Path, run_id: str, *args: str) -> Path:
+    """A ``bench run`` with ``args`` made into ``out/run_id``, as a user would (it must
+    succeed); its folder."""
+    result = run_bench("run", *args, "--out", str(out), "--run-id", run_id)
+    assert result.returncode == 0, result.stderr
+    return out / run_id
+
+
 def seeded_instance(problem, seed: int):
     """(y, x0) of one seeded problem instance and one uniform start in the box bounds."""
     import numpy as np

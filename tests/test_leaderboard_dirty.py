@@ -18,7 +18,7 @@ import pytest
 
 from bench.reporting.report import unreproducible
 from bench.running.config import Manifest, RunSession
-from tests.conftest import run_bench
+from tests.conftest import finished_run, run_bench
 
 TINY = ("--problem", "tabletop", "--set", "horizon=10", "--generator", "uniform",
         "--refiner", "none", "--problems", "1", "--per-problem", "2", "--workers", "1",
@@ -45,10 +45,7 @@ def record_commit(run_dir: Path, commit: str | None = None) -> Path:
 
 @pytest.fixture(scope="module")
 def made(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("runs")
-    result = run_bench("run", *TINY, "--out", str(out), "--run-id", "r")
-    assert result.returncode == 0, result.stderr
-    return out / "r"
+    return finished_run(tmp_path_factory.mktemp("runs"), "r", *TINY)
 
 
 @pytest.fixture

@@ -30,7 +30,7 @@ from bench.reporting.report_html import (
     run_figures,
     write_page,
 )
-from tests.conftest import REPO, run_bench
+from tests.conftest import REPO, finished_run, run_bench
 
 RUN = ["--problem", "tabletop", "--set", "horizon=20", "--generator", "uniform", "--refiner",
        "ipopt", "--problems", "3", "--per-problem", "2", "--workers", "1", "--no-plots"]
@@ -42,10 +42,7 @@ INSTANCE = re.compile(r'<figure class="instance" data-instance="\d+"><img src="d
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("runs")
-    result = run_bench("run", *RUN, "--out", str(out), "--run-id", "tiny")
-    assert result.returncode == 0, result.stderr
-    return out / "tiny"
+    return finished_run(tmp_path_factory.mktemp("runs"), "tiny", *RUN)
 
 
 @pytest.fixture(scope="module")
