@@ -12,7 +12,7 @@ feasible), scores each at the candidate itself, and returns the K best in order:
   final time they ask for), then the rest by V;
 * ``violation``: every candidate by V alone (ties kept in draw order).
 
-The screen costs two batched evaluations of the problem per candidate drawn; the draw is the
+The screen costs one evaluation of the problem per candidate drawn (CasADi, mapped over the pool); the draw is the
 base's sampling time, all of it counted as sampling. Since even the first returned candidate
 needs the whole pool, the generator declares ``ranks_candidates`` and Table 3b charges the
 whole draw to any K.
@@ -77,11 +77,11 @@ class ScreenedGenerator(WrappedGenerator):
     def rank(self, problem: Problem, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Each problem's candidates in x (m, P, n), best first: indices of shape (m, P)."""
         m, count, n = x.shape
-        flat_x, flat_y = x.reshape(-1, n), np.repeat(y, count, axis=0)
-        v = np.asarray(problem.violation(flat_x, flat_y), float).reshape(m, count)
+        j, v = problem.objective_and_violation(x.reshape(-1, n), np.repeat(y, count, axis=0))
+        v = v.reshape(m, count)
         if self.settings.score == "violation":
             return np.argsort(v, axis=1, kind="stable")
-        j = np.asarray(problem.objective(flat_x, flat_y), float).reshape(m, count)
+        j = j.reshape(m, count)
         feasible = v < problem.settings.feasibility_tol
         # feasible ones by J, then the others by V: lexsort's last key is the primary one
         secondary = np.where(feasible, np.nan_to_num(j, nan=np.inf), v)

@@ -21,7 +21,10 @@ def _scored(v: list[float], j: list[float]) -> SimpleNamespace:
     def objective(x: np.ndarray, y: np.ndarray) -> np.ndarray:
         return np.asarray(j)[x[:, 0].astype(int)]
 
-    return SimpleNamespace(violation=violation, objective=objective,
+    def objective_and_violation(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return objective(x, y), violation(x, y)
+
+    return SimpleNamespace(objective_and_violation=objective_and_violation,
                            settings=SimpleNamespace(feasibility_tol=1e-3))
 
 
@@ -39,6 +42,26 @@ def test_a_nan_objective_ranks_last_among_the_feasible() -> None:
     problem = _scored(v=[0.0, 0.0, 0.0], j=[float("nan"), 2.0, 1.0])
     order = ScreenedGenerator().rank(problem, np.arange(3.0).reshape(1, 3, 1), np.zeros((1, 1)))
     assert order.tolist() == [[2, 1, 0]]
+
+
+@pytest.mark.parametrize("name", ["tabletop", "twocar"])
+def test_the_screens_one_evaluation_gives_the_problems_objective_and_violation(name: str) -> None:
+    # the CasADi path (a pool) and the torch path (past SMALL_BATCH rows) agree with
+    # objective() and violation(); a non-finite row: V = inf, J NaN
+    from bench.problem import SMALL_BATCH
+
+    problem = create_problem(name)
+    lower, upper = problem.bounds()
+    rng = np.random.default_rng(0)
+    for rows in (20, SMALL_BATCH + 1):
+        x = rng.uniform(lower, upper, (rows, problem.n))
+        y = np.repeat(held_out_params(problem, 0, 1, "validation"), rows, axis=0)
+        x[3, 5] = np.nan
+        j, v = problem.objective_and_violation(x, y)
+        keep = np.arange(rows) != 3
+        np.testing.assert_allclose(j[keep], problem.objective(x, y)[keep], rtol=1e-12)
+        np.testing.assert_allclose(v[keep], problem.violation(x, y)[keep], rtol=1e-9, atol=1e-12)
+        assert v[3] == np.inf and np.isnan(j[3])
 
 
 def test_it_returns_the_best_k_of_its_base_pool_on_a_real_problem() -> None:
