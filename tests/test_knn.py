@@ -11,7 +11,7 @@ import pytest
 
 from bench.errors import BenchError
 from bench.io import write_atomic, write_table_atomic
-from bench.running import data
+from bench.running import data, shards
 from bench.running.registry import create_problem, plugin_class
 from tests.conftest import run_bench
 
@@ -36,7 +36,8 @@ def hand_made_dataset(out: Path, problem, ys: np.ndarray, solutions: list[list[t
                                ("violation", 0.0), ("solve_time_s", 0.01), ("iterations", 5)):
                 columns[key].append(value)
     out.mkdir(parents=True)
-    table = data._to_table({key: np.asarray(value) for key, value in columns.items()})
+    table = shards.to_table({key: np.asarray(value) for key, value in columns.items()}, spec,
+                            0, len(ys))
     write_table_atomic(out / data.shard_name(0, len(ys)), table)
     meta = data.DatasetMeta(spec=spec, versions={}, created="now", complete=True,
                             rows=table.num_rows, kept=table.num_rows)

@@ -3,9 +3,10 @@
 A dataset is a directory: ``metadata.json`` (a :class:`DatasetMeta`) and parquet shards, each
 holding every start of a contiguous range of problem instances, every row kept (failures
 included, with their status) and a ``kept`` flag for rows the generators train on
-(success, and final time within the optional cut-off). Every file is written atomically
-(temporary file, then rename), so a killed run leaves only whole shards and ``--resume``
-finishes the rest without losing or duplicating any.
+(success, and final time within the optional cut-off). Each shard records the dataset it was
+solved for and the problems it holds, and every reader checks them (:mod:`.shards`). Every
+file is written atomically (temporary file, then rename), so a killed run leaves only whole
+shards and ``--resume`` finishes the rest without losing or duplicating any.
 """
 
 from __future__ import annotations
@@ -32,16 +33,18 @@ from bench.io import (
     write_table_atomic,
     writing_folder,
 )
-from bench.running.columns import fixed_size_list, to_matrix
+from bench.running import shards
+from bench.running.columns import to_matrix
 from bench.running.execution import ExecutionSettings, worker_objects
 from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
 from bench.running.provenance import library_versions
+from bench.running.shards import ROW_KEYS, shard_name, shard_ranges, warn_on_stderr
 from bench.running.supervision import SETUP, Skip, open_workers
 from bench.running.tasks import call_limit, failure_row, guarded_refine, set_up
 from bench.settings import error_line, validation_message
 
 FORMAT_VERSION = 1
-METADATA = "metadata.json"
+METADATA = shards.METADATA
 
 
 class GenerationSpec(BaseModel):
@@ -85,10 +88,6 @@ class DatasetMeta(BaseModel):
 
 
 # ---- the worker side ----------------------------------------------------------------------
-ROW_KEYS = ("problem_index", "start", "y", "x", "status", "success", "kept", "objective",
-            "violation", "solve_time_s", "iterations")
-
-
 def solve_shard(spec_json: str, first: int, last: int,
                 skip: Skip | None = None) -> dict[str, np.ndarray]:
     """Solve every start of instances first..last-1 of the training stream (a worker task).
@@ -140,23 +139,7 @@ def _final_time(problem: Any, x: np.ndarray) -> float:
     return math.inf if value is None or not math.isfinite(value) else float(value)
 
 
-def _to_table(columns: dict[str, np.ndarray]) -> Any:
-    import pyarrow as pa
-
-    return pa.table({key: fixed_size_list(value, value.shape[1]) if value.ndim == 2
-                     else pa.array(value) for key, value in columns.items()})
-
-
 # ---- the dataset directory ----------------------------------------------------------------
-def shard_name(first: int, last: int) -> str:
-    return f"shard-{first:06d}-{last:06d}.parquet"
-
-
-def shard_ranges(spec: GenerationSpec) -> list[tuple[int, int]]:
-    step = spec.problems_per_shard
-    return [(i, min(i + step, spec.problems)) for i in range(0, spec.problems, step)]
-
-
 def read_meta(path: Path) -> DatasetMeta:
     """The metadata of dataset ``path``; one clear error if it is missing or corrupt."""
     file = path / METADATA
@@ -226,7 +209,7 @@ def generate(spec: GenerationSpec, out: Path, execution: ExecutionSettings,
         meta = checked or _create(spec, out)
         if on_start:
             on_start(meta)
-        _drop_unreadable_shards(out, spec, warn)
+        shards.set_aside_for_resume(out, meta.spec, warn)
         done = {p.name for p in out.glob("shard-*.parquet")}
         todo = [r for r in shard_ranges(spec) if shard_name(*r) not in done]
         total = spec.problems * spec.starts
@@ -237,7 +220,9 @@ def generate(spec: GenerationSpec, out: Path, execution: ExecutionSettings,
         spec_json = spec.model_dump_json()
 
         def write_shard(shard: tuple[int, int], columns: dict[str, np.ndarray]) -> None:
-            write_table_atomic(out / shard_name(*shard), _to_table(columns))
+            # recorded with the metadata's spec: the one every reader checks it against
+            write_table_atomic(out / shard_name(*shard),
+                               shards.to_table(columns, meta.spec, *shard))
             progress.solves += len(columns["status"])
             progress.successes += int(columns["success"].sum())
             if on_progress:
@@ -246,38 +231,7 @@ def generate(spec: GenerationSpec, out: Path, execution: ExecutionSettings,
         if todo:
             workers.run(todo, lambda shard, skip: (solve_shard, (spec_json, *shard, skip)),
                         write_shard, margin=spec.time_limit_grace_s)
-    return _finish(meta, out)
-
-
-def _drop_unreadable_shards(out: Path, spec: GenerationSpec, warn: Callable[[str], None]) -> None:
-    """A shard that does not read back whole (damaged after it was written) is not finished
-    work: it is removed, with a warning, and solved again."""
-    for first, last in shard_ranges(spec):
-        file = out / shard_name(first, last)
-        if not file.exists():
-            continue
-        reason = _shard_problem(file, (last - first) * spec.starts)
-        if reason:
-            warn(f"shard {file} is unreadable ({reason}); solving it again")
-            file.unlink()
-
-
-def _shard_problem(file: Path, rows: int | None = None) -> str:
-    """Why shard ``file`` is not a whole shard ("" if it is): unreadable, columns missing,
-    or (with ``rows``) the wrong number of rows."""
-    import pyarrow.parquet as pq
-
-    try:
-        metadata = pq.read_metadata(file)
-        names = set(pq.read_schema(file).names)
-    except Exception as err:  # pyarrow raises several kinds on a damaged file
-        return error_line(err)
-    missing = [key for key in ROW_KEYS if key not in names]
-    if missing:
-        return f"columns {', '.join(missing)} missing"
-    if rows is not None and metadata.num_rows != rows:
-        return f"{metadata.num_rows} rows, not {rows}"
-    return ""
+    return _finish(meta, out, warn)
 
 
 def _difference(key: str, made: Any, asked: Any) -> str:
@@ -352,42 +306,29 @@ def _create(spec: GenerationSpec, out: Path) -> DatasetMeta:
     return meta
 
 
-def _finish(meta: DatasetMeta, out: Path) -> DatasetMeta:
-    table = read_rows(out, meta)
+def _finish(meta: DatasetMeta, out: Path, warn: Callable[[str], None]) -> DatasetMeta:
+    contents = shards.read(out, meta.spec)
+    for note in contents.notes(out, meta.spec, incomplete=False):
+        warn(note)
+    table = contents.table
     statuses = Counter(table["status"].to_pylist())
     meta.rows = table.num_rows
     meta.kept = int(sum(table["kept"].to_pylist()))
     meta.status_counts = dict(sorted(statuses.items()))
-    meta.complete = {shard_name(*r) for r in shard_ranges(meta.spec)} <= {
-        p.name for p in out.glob("shard-*.parquet")}
+    meta.complete = not contents.missing(meta.spec)
     write_atomic(out / METADATA, meta.model_dump_json(indent=2).encode())
     return meta
 
 
-def read_rows(path: Path, meta: DatasetMeta | None = None) -> Any:
-    """All rows of a dataset as one pyarrow Table, sorted by (problem_index, start)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
+def read_rows(path: Path, meta: DatasetMeta | None = None,
+              on_warning: Callable[[str], None] = warn_on_stderr) -> Any:
+    """All rows of a dataset as one pyarrow Table, sorted by (problem_index, start); one clear
+    error for a shard that is not the dataset's own (:func:`shards.read`)."""
     meta = meta or read_meta(path)
-    tables = []
-    for file in sorted(path.glob("shard-*.parquet")):
-        reason = _shard_problem(file)
-        if not reason:
-            try:
-                tables.append(pq.read_table(file, columns=list(ROW_KEYS)))
-            except Exception as err:  # pyarrow raises several kinds on a damaged file
-                reason = error_line(err)
-        if reason:
-            raise BenchError(f"shard {file} is corrupt: {reason}")
-    if not tables:
-        raise BenchError(f"{path} has no shards yet")
-    try:
-        table = pa.concat_tables(tables)
-    except pa.ArrowInvalid as err:  # shards whose columns do not agree (one edited)
-        raise BenchError(f"{path}: shards disagree on their columns: "
-                         f"{str(err).splitlines()[0]}") from None
-    return table.sort_by([("problem_index", "ascending"), ("start", "ascending")])
+    contents = shards.read(path, meta.spec)
+    for note in contents.notes(path, meta.spec, incomplete=False):
+        on_warning(note)
+    return contents.table
 
 
 @dataclass
@@ -412,8 +353,12 @@ class Dataset:
         return digest.hexdigest()[:16]
 
 
-def load_dataset(path: str | Path, problem: Any | None = None) -> Dataset:
-    """The kept rows of dataset ``path``; refuses one made for another problem or dimension."""
+def load_dataset(path: str | Path, problem: Any | None = None,
+                 on_warning: Callable[[str], None] = warn_on_stderr) -> Dataset:
+    """The kept rows of dataset ``path``; refuses one made for another problem or dimension,
+    or holding a shard that is not its own. An incomplete one (a shard missing, whatever its
+    ``complete`` flag says) is used as it is, with a warning, as are shards written before
+    they recorded their dataset."""
     path = Path(path)
     meta = read_meta(path)
     if problem is not None:
@@ -428,8 +373,8 @@ def load_dataset(path: str | Path, problem: Any | None = None) -> Dataset:
                 for key in sorted(made.keys() | here.keys()) if made.get(key) != here.get(key))
             raise BenchError(f"{path} was made with other '{problem.name}' settings: {differ}; "
                              "they must match")
-    table = read_rows(path, meta)
-    table = table.filter(table["kept"])
+    contents = shards.read(path, meta.spec)
+    table = contents.table.filter(contents.table["kept"])
     if table.num_rows == 0:
         raise BenchError(f"{path} has no kept solutions")
     n, k = _width(table, "x", path), _width(table, "y", path)
@@ -437,6 +382,8 @@ def load_dataset(path: str | Path, problem: Any | None = None) -> Dataset:
         raise BenchError(f"{path} holds x of width {n} and y of width {k}; problem "
                          f"'{problem.name}' with these settings has n = {problem.n}, "
                          f"k = {problem.k}")
+    for note in contents.notes(path, meta.spec, incomplete=True):  # once it all checked out
+        on_warning(note)
     return Dataset(meta=meta, x=to_matrix(table["x"], n), y=to_matrix(table["y"], k),
                    problem_index=table["problem_index"].to_numpy(),
                    objective=table["objective"].to_numpy(),
@@ -455,10 +402,15 @@ def _width(table: Any, column: str, path: Path) -> int:
     return int(low)
 
 
-def summary(path: Path) -> dict[str, Any]:
-    """What ``bench data info`` prints, from the files themselves."""
+def summary(path: Path,
+            on_warning: Callable[[str], None] = warn_on_stderr) -> dict[str, Any]:
+    """What ``bench data info`` prints, from the files themselves (``complete``: every shard
+    is there, whatever the metadata's flag says)."""
     meta = read_meta(path)
-    table = read_rows(path, meta)
+    contents = shards.read(path, meta.spec)
+    for note in contents.notes(path, meta.spec, incomplete=False):
+        on_warning(note)
+    table = contents.table
     status = Counter(table["status"].to_pylist())
     kept = table.filter(table["kept"])
     objective = kept["objective"].to_numpy() if kept.num_rows else np.array([math.nan])
@@ -466,7 +418,7 @@ def summary(path: Path) -> dict[str, Any]:
     problems = len(set(table["problem_index"].to_pylist()))
     return {
         "path": str(path), "problem": meta.spec.problem, "refiner": meta.spec.refiner,
-        "seed": meta.spec.seed, "complete": meta.complete,
+        "seed": meta.spec.seed, "complete": not contents.missing(meta.spec),
         "problems": problems, "problems_planned": meta.spec.problems,
         "rows": table.num_rows, "rows_planned": meta.spec.problems * meta.spec.starts,
         "kept": kept.num_rows, "status_counts": dict(sorted(status.items())),
