@@ -5,8 +5,9 @@ This module writes the function's instruction list (the same straight-line algor
 interprets and its own code generator prints) as the body of one C loop over the rows, with
 every input and output held row-major by component, (nnz, rows), so each load and store is
 contiguous and the compiler vectorises the loop (``#pragma omp simd``). The system's C compiler
-builds it once into a shared library, cached on disk by the source's hash; it is loaded with
-ctypes, which releases the GIL while it runs.
+builds it once into a shared library, cached on disk by the source's hash with a record of
+the library's sha256 (an entry that does not match it is built again, with a warning); it is
+loaded with ctypes, which releases the GIL while it runs.
 
 The arithmetic is IEEE double, compiled without fast-math or host-specific instructions, so
 the values are CasADi's own up to the last bits of the math library's sin and cos (on the
@@ -21,9 +22,11 @@ from __future__ import annotations
 
 import ctypes
 import hashlib
+import json
 import os
 import platform
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -32,7 +35,8 @@ from typing import Any
 
 import numpy as np
 
-from bench.errors import BenchError
+from bench.errors import BenchError, OutputError
+from bench.io import write_atomic
 
 FLAGS = ("-O2", "-fopenmp-simd", "-shared", "-fPIC")
 
@@ -179,34 +183,96 @@ def densified(function: Any) -> Any:
 
 
 def _load(source: str) -> Any:
-    """The kernel of ``source`` from the disk cache, compiled there first when absent (one
-    process compiles, the others wait on its lock; the library is written atomically)."""
+    """The kernel of ``source`` from the disk cache, built there first when absent or when
+    the entry does not match its record (one process builds, the others wait on its lock).
+
+    Nothing is loaded into this process unchecked: a library mapped from a truncated file
+    kills the process with SIGBUS, so each entry is trial-loaded in a child process once when
+    built, and every later load first checks the file against the sha256 recorded then."""
     cc = compiler()
     if cc is None:
         raise NativeUnavailable("no C compiler found (set TRAJBENCH_CC, or install cc)")
     library = library_path(source, cc)
-    library.parent.mkdir(parents=True, exist_ok=True)
-    for attempt in range(2):
-        if not library.is_file():
-            with open(library.with_suffix(".lock"), "w") as lock:
-                _lock(lock)
-                if not library.is_file():
-                    _compile(cc, source, library)
-        try:
-            function = ctypes.CDLL(str(library)).kernel
-        except (OSError, AttributeError):
-            if attempt:  # a library just built that does not load
-                raise NativeUnavailable(f"the kernel built by {cc} does not load") from None
-            library.unlink(missing_ok=True)  # a damaged cache entry: build it again
-            continue
-        function.restype = None
-        return function
-    raise AssertionError("unreachable")
+    if _mismatch(library, source) is None:
+        return _open(library, cc)
+    folder = library.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        lock = open(library.with_suffix(".lock"), "w")
+    except OSError as error:
+        raise _unwritable(folder, error) from None
+    with lock:
+        _lock(lock)
+        why = _mismatch(library, source)  # again: another process may have built it meanwhile
+        if why is not None:
+            _build(cc, source, library)
+            if why != _ABSENT:
+                warn(f"the kernel cache entry {library} {why}; built it again")
+    return _open(library, cc)
+
+
+_ABSENT = "is absent"
+
+
+def warn(message: str) -> None:
+    """One warning line on stderr, as the CLI writes its own."""
+    sys.stderr.write(f"warning: {message}\n")
+    sys.stderr.flush()
+
+
+def _record_path(library: Path) -> Path:
+    return library.with_suffix(".json")
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _mismatch(library: Path, source: str) -> str | None:
+    """Why the cache entry at ``library`` may not be loaded for ``source`` (None: it may):
+    absent, no record of its hashes, or a library or source other than the recorded ones."""
+    try:
+        recorded = _record_path(library).read_bytes()
+    except OSError:
+        return _ABSENT if not library.exists() else "has no record of its sha256"
+    try:
+        record = json.loads(recorded)
+        library_hash, source_hash = record["library_sha256"], record["source_sha256"]
+    except (ValueError, TypeError, KeyError):
+        return "has a corrupt record"
+    if source_hash != _sha256(source.encode()):
+        return "records another kernel's source"
+    try:
+        content = library.read_bytes()
+    except OSError:
+        return "has a record but no library"
+    if library_hash != _sha256(content):
+        return "does not match its recorded sha256 (truncated or replaced)"
+    return None
+
+
+def _open(library: Path, cc: str) -> Any:
+    try:
+        function = ctypes.CDLL(str(library)).kernel
+    except (OSError, AttributeError) as error:
+        raise NativeUnavailable(f"the kernel built by {cc} does not load: {error}") from None
+    function.restype = None
+    return function
+
+
+def _unwritable(folder: Path, error: BaseException) -> NativeUnavailable:
+    if folder.exists() and not folder.is_dir():
+        why = "is a file, not a folder"
+    else:
+        why = f"cannot be written ({getattr(error, 'strerror', None) or error})"
+    return NativeUnavailable(f"the kernel cache {folder} {why}; set TRAJBENCH_KERNEL_CACHE to "
+                             f"a writable folder")
 
 
 def library_path(source: str, cc: str) -> Path:
     """Where the cache keeps the library of ``source`` built by ``cc``: named by the hash of
-    the source, the compiler and its version, the flags and the platform."""
+    the source, the compiler and its version, the flags and the platform. Beside it,
+    ``<name>.json`` records the sha256 of the source and of the library."""
     key = hashlib.sha256("\n".join([source, cc, _version(cc), *FLAGS, platform.machine(),
                                     sys.platform]).encode()).hexdigest()[:32]
     return cache_dir() / f"{key}.so"
@@ -222,16 +288,53 @@ def _lock(file: Any) -> None:
     fcntl.flock(file, fcntl.LOCK_EX)
 
 
-def _compile(cc: str, source: str, library: Path) -> None:
-    with tempfile.TemporaryDirectory(dir=library.parent) as work:
-        c_file, built = Path(work) / "kernel.c", Path(work) / "kernel.so"
-        c_file.write_text(source)
+def _build(cc: str, source: str, library: Path) -> None:
+    """Compile ``source`` in a folder of its own beside ``library``, load it once in a child
+    process, and only then move it into place and write its record."""
+    try:
+        with tempfile.TemporaryDirectory(dir=library.parent) as work:
+            c_file, built = Path(work) / "kernel.c", Path(work) / "kernel.so"
+            c_file.write_text(source)
+            _compile(cc, c_file, built)
+            _trial_load(cc, built)
+            record = {"source_sha256": _sha256(source.encode()),
+                      "library_sha256": _sha256(built.read_bytes()), "compiler": cc,
+                      "version": _version(cc), "flags": list(FLAGS)}
+            os.replace(built, library)
+            write_atomic(_record_path(library), json.dumps(record, indent=1).encode())
+    except (OSError, OutputError) as error:
+        raise _unwritable(library.parent, error) from None
+
+
+def _compile(cc: str, c_file: Path, built: Path) -> None:
+    try:
         done = subprocess.run([cc, *FLAGS, str(c_file), "-o", str(built), "-lm"],
                               capture_output=True, text=True)
-        if done.returncode != 0:
-            last = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
-            raise NativeUnavailable(f"the C compiler {cc} failed: {last}")
-        os.replace(built, library)
+    except OSError as error:
+        raise NativeUnavailable(f"the C compiler {cc} does not run: {error}") from None
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise NativeUnavailable(f"the C compiler {cc} failed: {last}")
+    if not built.is_file() or built.stat().st_size == 0:
+        raise NativeUnavailable(f"the C compiler {cc} exited 0 but wrote no library")
+
+
+def _trial_load(cc: str, built: Path) -> None:
+    """Load ``built`` in a child process, where a crash (SIGBUS, SIGSEGV in a constructor)
+    takes down only the child."""
+    code = "import ctypes, sys; ctypes.CDLL(sys.argv[1]).kernel"
+    try:
+        done = subprocess.run([sys.executable, "-I", "-S", "-c", code, str(built)],
+                              capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError) as error:
+        raise NativeUnavailable(f"the kernel built by {cc} could not be tried: "
+                                f"{error}") from None
+    if done.returncode != 0:
+        if done.returncode < 0:
+            why = f"the loading process died of {signal.Signals(-done.returncode).name}"
+        else:
+            why = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
+        raise NativeUnavailable(f"the kernel built by {cc} does not load: {why}")
 
 
 def _version(cc: str) -> str:

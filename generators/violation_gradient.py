@@ -21,7 +21,7 @@ Four backends compute the same numbers:
   callers that need the graph (the hybrid loss's ``compile_violation``).
 
 ``auto`` takes CasADi up to :data:`CASADI_MAX_ROWS` rows and, above, ``native`` where a C
-compiler builds the problem's kernel, else torch.
+compiler builds the problem's kernel, else torch (with one warning saying why).
 
 V_margin is V with every relaxed bound tightened by ``margin``:
 sum_i max(0, g_i - r_i + margin) + sum_j max(0, |h_j| - r_j + margin), with the problem's own
@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from bench.problem import Problem
-from generators.native import Kernel, NativeUnavailable
+from generators.native import Kernel, NativeUnavailable, warn
 
 Backend = Literal["auto", "torch", "casadi", "compiled", "native"]
 Chosen = Literal["torch", "casadi", "compiled", "native"]
@@ -75,13 +75,21 @@ def choose(backend: Backend, rows: int, problem: Problem) -> Chosen:
 
 def native_kernel(problem: Problem, strict: bool = True) -> Kernel | None:
     """The problem's native kernel (x, y, margin) -> (V, d V_margin / d x). Where it cannot be
-    built: :class:`~generators.native.NativeUnavailable` with ``strict``, else None."""
+    built: :class:`~generators.native.NativeUnavailable` with ``strict``, else None (with one
+    warning per problem and process saying why, and that torch computes V instead)."""
     built = _native(problem)
     if isinstance(built, NativeUnavailable):
         if strict:
             raise NativeUnavailable(f"backend 'native' for problem {problem.name!r}: {built}")
+        _warn_fallback(problem, built)
         return None
     return built
+
+
+@lru_cache(maxsize=32)
+def _warn_fallback(problem: Problem, why: NativeUnavailable) -> None:
+    warn(f"violation_backend auto for problem {problem.name!r} uses torch, not the native "
+         f"kernel: {why}")
 
 
 @lru_cache(maxsize=32)
