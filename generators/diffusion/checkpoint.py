@@ -2,9 +2,19 @@
 
 Reading never unpickles: tensors come from safetensors, everything else from JSON validated
 by pydantic. The JSON records a SHA-256 of the tensors and of its own content, so a damaged
-weights file, or metadata edited by hand, is reported as corrupt rather than sampled from. A
-checkpoint made for another problem, horizon or dimension, or by another generator, is
-refused with one line naming the difference.
+weights file, or metadata edited by hand, is reported as corrupt rather than sampled from;
+weights that are not finite (NaN or inf) are refused too. A checkpoint made for another
+problem, horizon or dimension, or by another generator, is refused with one line naming the
+difference.
+
+A checkpoint is written as one unit: the weights file carries its metadata in the safetensors
+header (key :data:`EMBEDDED`), and it is renamed into place before the ``.json`` beside it is
+rewritten as a readable copy. A kill or a failed write between the two leaves whole weights
+with the metadata of the weights before (or none): reading notices that the ``.json``
+describes other weights, uses the copy inside, and restores the ``.json`` with a warning. The
+``.json`` is what a user reads and edits; while it describes the same weights it is the one
+read, so an edit is checked by its checksum as before. Checkpoints written before the copy
+inside existed (the shipped ones) read from their ``.json`` alone.
 
 Format 2 added the prediction type (in ``schedule``), the evaluation history and the
 metadata checksum; a format-1 checkpoint reads as an epsilon model with its tensors checked.
@@ -15,14 +25,14 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, ValidationError, model_validator
 
-from bench.errors import BenchError
-from bench.io import write_temp
+from bench.errors import BenchError, OutputError
+from bench.io import make_folder, replace, write_atomic, write_temp
 from bench.settings import validation_message
 from generators.diffusion.normaliser import MinMaxNormaliser
 from generators.diffusion.settings import NetworkSettings, ScheduleSettings
@@ -34,6 +44,8 @@ if TYPE_CHECKING:
 
 FORMAT_VERSION = 2
 SUFFIX = ".safetensors"
+EMBEDDED = "trajbench.meta"  # the safetensors header's metadata key holding the JSON
+_MAX_HEADER = 100_000_000  # safetensors' own ceiling on a header
 
 
 class CheckpointError(BenchError):
@@ -177,34 +189,28 @@ def _byte_dtype() -> Any:
 
 
 def save(path: Path, tensors: dict[str, torch.Tensor], meta: CheckpointMeta) -> None:
-    """Write both files through temporary files and renames (a kill leaves the old pair)."""
+    """Write the weights file, its metadata inside, through a temporary file and one rename
+    (a kill leaves the old checkpoint or the new one), then the ``.json`` copy beside it."""
     from safetensors.torch import save as to_bytes
 
     tensors = {name: t.detach().cpu().contiguous() for name, t in tensors.items()}
     meta = meta.model_copy(update={"format_version": FORMAT_VERSION,
                                    "weights_sha256": tensor_digest(tensors)})
     meta = meta.model_copy(update={"meta_sha256": meta.content_digest()})
-    path.parent.mkdir(parents=True, exist_ok=True)
-    weights_tmp = write_temp(path, to_bytes(tensors))
-    json_tmp = write_temp(meta_path(path), meta.model_dump_json(indent=2).encode())
-    os.replace(weights_tmp, path)
-    os.replace(json_tmp, meta_path(path))
+    text = meta.model_dump_json(indent=2)
+    make_folder(path.parent)
+    replace(write_temp(path, to_bytes(tensors, metadata={EMBEDDED: text})), path)
+    write_atomic(meta_path(path), text.encode())
 
 
-def read_meta(path: Path) -> CheckpointMeta:
-    """The metadata of the checkpoint ``path``, without reading its tensors."""
-    if not path.is_file():
-        raise CheckpointError(f"no checkpoint at {path}")
-    file = meta_path(path)
-    if not file.is_file():
-        raise CheckpointError(f"checkpoint {path} has no metadata file {file.name}")
+def _parse(text: str, file: Path, path: Path) -> CheckpointMeta:
+    """The metadata in ``text`` (read from ``file``), validated and its checksum checked."""
     try:
-        text = file.read_text()
         meta = CheckpointMeta.model_validate_json(text)
     except ValidationError as err:
         raise CheckpointError(f"checkpoint metadata {file} is corrupt: "
                               f"{validation_message(err)}") from None
-    except (ValueError, UnicodeDecodeError, OSError) as err:
+    except ValueError as err:
         first = str(err).splitlines()[0]
         raise CheckpointError(f"checkpoint metadata {file} is corrupt: {first}") from None
     if meta.format_version > FORMAT_VERSION:
@@ -219,8 +225,70 @@ def read_meta(path: Path) -> CheckpointMeta:
     return meta
 
 
+def embedded_text(path: Path) -> str | None:
+    """The metadata JSON inside the weights file's header, or None (a checkpoint from before
+    it was carried there, or a header that cannot be read: reading the tensors reports it)."""
+    try:
+        with open(path, "rb") as fh:
+            size = int.from_bytes(fh.read(8), "little")
+            if not 0 < size <= _MAX_HEADER:
+                return None
+            text = json.loads(fh.read(size)).get("__metadata__", {}).get(EMBEDDED)
+    except (OSError, ValueError, AttributeError):
+        return None
+    return text if isinstance(text, str) else None
+
+
+def _embedded(path: Path) -> CheckpointMeta | None:
+    text = embedded_text(path)
+    if text is None:
+        return None
+    try:
+        return _parse(text, path, path)
+    except CheckpointError:
+        return None  # damaged with its tensors: reading them says so
+
+
+def read_meta(path: Path) -> CheckpointMeta:
+    """The metadata of the checkpoint ``path``, without reading its tensors: its ``.json``,
+    or the copy inside the weights file where the ``.json`` is missing or describes other
+    weights (a write interrupted between the two files; the ``.json`` is restored)."""
+    if not path.is_file():
+        raise CheckpointError(f"no checkpoint at {path}")
+    file = meta_path(path)
+    inside = _embedded(path)
+    if not file.is_file():
+        if inside is None:
+            raise CheckpointError(f"checkpoint {path} has no metadata file {file.name}")
+        return _restored(path, inside, "was missing")
+    try:
+        text = file.read_text()
+    except (UnicodeDecodeError, OSError) as err:
+        first = str(err).splitlines()[0]
+        raise CheckpointError(f"checkpoint metadata {file} is corrupt: {first}") from None
+    meta = _parse(text, file, path)
+    if inside is not None and inside.weights_sha256 != meta.weights_sha256:
+        return _restored(path, inside, "described other weights (a write interrupted "
+                         "between the two files?)")
+    return meta
+
+
+def _restored(path: Path, meta: CheckpointMeta, why: str) -> CheckpointMeta:
+    """``meta`` (the copy inside ``path``), its ``.json`` rewritten from it, with a warning."""
+    file = meta_path(path)
+    done = f"restored it from the copy inside {path.name}"
+    try:
+        write_atomic(file, embedded_text(path).encode())  # type: ignore[union-attr]
+    except OutputError:
+        done = f"using the copy inside {path.name} ({file.name} cannot be written here)"
+    print(f"warning: checkpoint {path}: its metadata file {file.name} {why}; {done}",
+          file=sys.stderr)
+    return meta
+
+
 def read(path: Path) -> tuple[dict[str, torch.Tensor], CheckpointMeta]:
-    """Tensors and metadata of the checkpoint ``path``; CheckpointError if either is damaged."""
+    """Tensors and metadata of the checkpoint ``path``; CheckpointError if either is damaged,
+    or if weights are not finite (they would sample NaN, with a valid checksum)."""
     from safetensors import SafetensorError
     from safetensors.torch import load as from_bytes
 
@@ -232,6 +300,12 @@ def read(path: Path) -> tuple[dict[str, torch.Tensor], CheckpointMeta]:
     if tensor_digest(tensors) != meta.weights_sha256:
         raise CheckpointError(f"checkpoint {path} is corrupt: its tensors do not match the "
                               f"checksum in {meta_path(path).name}")
+    if meta.role != "mu_gt":  # a table of V, not weights
+        bad = next((name for name in sorted(tensors) if tensors[name].is_floating_point()
+                    and not bool(tensors[name].isfinite().all())), None)
+        if bad is not None:
+            raise CheckpointError(f"checkpoint {path} holds weights that are not finite (NaN "
+                                  f"or inf in '{bad}'); it cannot be sampled from or resumed")
     return tensors, meta
 
 
