@@ -31,7 +31,8 @@ def register(sub: Any) -> None:
     p_train.add_argument("--out", metavar="DIR",
                          help="run directory (default runs/PROBLEM-GENERATOR-seedS)")
     p_train.add_argument("--resume", action="store_true",
-                         help="continue the run in --out from its last checkpoint")
+                         help="continue the run in --out from its last checkpoint (one whose "
+                         "last checkpoint was never written trains again from step 0)")
     p_train.add_argument("--preset", metavar="NAME", help="a named recipe of the generator "
                          "(see 'bench describe-generator'), e.g. paper; --train-set overrides")
     p_train.add_argument("--train-set", action="append", default=[], metavar="KEY=VALUE",

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from bench.errors import BenchError
+from bench.errors import BenchError, OutputError
 from bench.io import writing_folder
 from bench.problem import Problem
 from bench.symmetry import group as symmetry_group
@@ -38,6 +38,7 @@ from generators.diffusion.model import DiffusionModel, chunk_seed, ema_tensors, 
 from generators.diffusion.mu_gt import MuGTTable
 from generators.diffusion.networks import build_network, parameter_count
 from generators.diffusion.normaliser import MinMaxNormaliser
+from generators.diffusion.run_folder import BEST, LAST, MU_GT, failed_write, resume_point
 from generators.diffusion.schedule import NoiseSchedule
 from generators.diffusion.settings import (
     ConstrainedTrainSettings,
@@ -46,7 +47,6 @@ from generators.diffusion.settings import (
 )
 from generators.violation_gradient import compiled_violation, native_violation
 
-BEST, LAST, MU_GT = "best.safetensors", "last.safetensors", "mu_gt.safetensors"
 _MIN_STEPS_APART = 100  # optimiser steps between two evaluations when checkpoint_every is None
 _INIT, _EPOCH, _VALIDATION, _MU_GT, _SPLIT = range(5)
 
@@ -161,18 +161,7 @@ class Trainer:
 
     # ---- set-up ------------------------------------------------------------------------
     def _prepare(self, resume: bool) -> checkpoint.CheckpointMeta | None:
-        last = self.out / LAST
-        if resume:
-            if not last.is_file():
-                raise BenchError(f"nothing to resume in {self.out} (no {LAST})")
-            meta = checkpoint.read_meta(last)
-            self._check_resumable(meta)
-            return meta
-        if last.exists() or (self.out / BEST).exists():
-            raise BenchError(f"{self.out} already holds a training run; pass --resume to "
-                             "continue it or choose another --out")
-        self.out.mkdir(parents=True, exist_ok=True)
-        return None
+        return resume_point(self.out, resume, self._check_resumable)
 
     def _check_resumable(self, meta: checkpoint.CheckpointMeta) -> None:
         reason = checkpoint.mismatch(meta, self.problem, self.generator)
@@ -505,7 +494,10 @@ class Trainer:
         directory is this process's while it trains (a second training into it is refused),
         and one this call made is removed again if the run fails before writing to it."""
         with writing_folder(self.out, "--out"):
-            return self._run(resume)
+            try:
+                return self._run(resume)
+            except OutputError as err:
+                raise failed_write(self.out, err) from None
 
     def _run(self, resume: bool) -> Path:
         s = self.settings
