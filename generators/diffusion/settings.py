@@ -108,6 +108,8 @@ class ScheduleSettings(_Frozen):
 #: settings lack the key ran with the value here, not with today's default.
 ABSENT_MEANS: dict[str, Any] = {"augment": False}
 
+_Beta = Annotated[float, Field(ge=0.0, lt=1.0)]  # Adam's decay rates of its moment estimates
+
 
 class TrainSettings(_Frozen):
     """One training run of the vanilla model: L_diff of eq. (4) with condition dropout."""
@@ -133,15 +135,17 @@ class TrainSettings(_Frozen):
         "the dataset's size.")
     batch_size: int = Field(256, ge=1, le=1_000_000, description="Rows per step (authors: "
                             "512).")
-    lr: float = Field(1e-3, gt=0.0, description="Adam learning rate (the peak, with a "
-                      "schedule; authors: 8e-5).")
+    lr: float = Field(1e-3, gt=0.0, le=1.0, description="Adam learning rate (the peak, with "
+                      "a schedule; authors: 8e-5), in (0, 1]: Adam moves each weight by about "
+                      "lr per step.")
     lr_schedule: Literal["constant", "cosine"] = Field(
         "cosine", description="Cosine decay from `lr` to 0 over the run's steps after the "
         "warm-up, or constant (authors).")
     warmup_steps: int = Field(
         200, ge=0, le=100_000_000, description="Linear learning-rate warm-up from 0 over this many "
         "steps.")
-    betas: tuple[float, float] = Field((0.9, 0.99), description="Adam betas.")
+    betas: tuple[_Beta, _Beta] = Field(
+        (0.9, 0.99), description="Adam betas (beta_1, beta_2), each in [0, 1).")
     ema_decay: float = Field(0.995, ge=0.0, lt=1.0, description="EMA of the weights; the EMA "
                              "weights are the ones saved for sampling.")
     grad_clip: float = Field(1.0, gt=0.0, description="Gradient norm clipping.")
@@ -223,8 +227,8 @@ class ConstrainedTrainSettings(TrainSettings):
     """A run of the constraint-aware model: L = L_diff + lambda * L_vio (eq. 9), V at the
     predicted x_0 (default) or at x~_{k-1} over mu_GT (the paper; ``violation_on``)."""
 
-    lambda_vio: float = Field(0.1, ge=0.0, description="lambda of eq. (9) (authors: 0.1 with "
-                              "K_max = 500, or 1 with K_max = 100).")
+    lambda_vio: float = Field(0.1, ge=0.0, le=1e6, description="lambda of eq. (9), in [0, "
+                              "1e6] (authors: 0.1 with K_max = 500, or 1 with K_max = 100).")
     k_max: int = Field(500, ge=1, le=100_000, description="L_vio counts only steps k <= K_max.")
     violation_on: Literal["one_step", "predicted_x0"] = Field(
         "predicted_x0", description="Where L_vio scores V: beyond the paper (the default), at "
