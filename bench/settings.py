@@ -17,6 +17,11 @@ def coerce_settings(model: type[BaseModel], settings: Any, kind: str, name: str)
     if settings is None:
         settings = {}
     if isinstance(settings, Mapping):
+        from bench.values import bool_for_number
+
+        refused = bool_for_number(model, settings)
+        if refused:
+            raise ConfigError(f"invalid settings for {kind} '{name}': {refused}")
         try:
             return model(**settings)
         except ValidationError as err:

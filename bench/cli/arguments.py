@@ -74,17 +74,23 @@ def _whole(text: str, what: str) -> int:
         raise argparse.ArgumentTypeError(f"{what} is a whole number, got {text!r}") from None
 
 
-def parse_settings(pairs: Sequence[str]) -> dict[str, Any]:
-    """``KEY=VALUE`` pairs; a VALUE is read as JSON where it parses, else as a string."""
+def parse_settings(pairs: Sequence[str], flag: str = "--set") -> dict[str, Any]:
+    """``KEY=VALUE`` pairs; a VALUE is read as JSON where it parses, else as a string. A value
+    nested too deeply or too big for any setting is refused (:mod:`bench.values`)."""
+    from bench.values import check_size, too_deep
+
     out: dict[str, Any] = {}
     for pair in pairs:
         key, sep, raw = pair.partition("=")
         if not sep or not key:
-            raise ConfigError(f"--set expects KEY=VALUE, got '{pair}'")
+            raise ConfigError(f"{flag} expects KEY=VALUE, got '{pair}'")
         try:
             out[key] = json.loads(raw)
         except json.JSONDecodeError:
             out[key] = raw
+        except RecursionError:  # json's decoder recurses once per level: 50,000 ['s
+            raise ConfigError(too_deep(f"{flag} {key}")) from None
+        check_size(out[key], f"{flag} {key}")
     return out
 
 
@@ -98,7 +104,7 @@ def named_settings(pairs: Sequence[str], flag: str) -> dict[str, dict[str, Any]]
                            else pair.partition("."))
         if not dot or "=" not in rest:
             raise ConfigError(f"{flag} expects NAME.KEY=VALUE, got '{pair}'")
-        out.setdefault(name, {}).update(parse_settings([rest]))
+        out.setdefault(name, {}).update(parse_settings([rest], flag))
     return out
 
 

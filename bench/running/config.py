@@ -28,7 +28,8 @@ class RunConfig(BaseModel):
     problem: str
     problem_settings: dict[str, Any] = Field(default_factory=dict)
     generators: list[str] | None = Field(
-        None, description="None: every registered generator that is ready.")
+        None, description="None: every registered generator that is ready; a list names "
+        "at least one.")
     generator_settings: dict[str, dict[str, Any]] = Field(default_factory=dict)
     refiners: list[str] | None = Field(
         None, description="None: every refiner that declares itself a default. The identity "
@@ -57,6 +58,14 @@ class RunConfig(BaseModel):
     def _each_seed_once(cls, value: list[int] | None) -> list[int] | None:
         # a seed named twice would count one model twice in the across-model intervals
         return list(dict.fromkeys(value)) if value is not None else None
+
+    @field_validator("generators")
+    @classmethod
+    def _some_generator(cls, value: list[str] | None) -> list[str] | None:
+        if value == []:
+            raise ValueError("an empty list runs no generator: name at least one, or leave "
+                             "generators out to run every ready one")
+        return value
 
     @field_validator("run_id")
     @classmethod
@@ -150,12 +159,14 @@ def load_config_file(path: str) -> dict[str, Any]:
                           "TOML or YAML") from None
     except OSError as err:
         raise ConfigError(f"cannot read config file {path}: {err.strerror or err}") from None
+    from bench.values import check_size, too_deep
+
     try:
         if file.suffix == ".toml":
             import tomllib
 
-            return tomllib.loads(text)
-        if file.suffix in (".yaml", ".yml"):
+            loaded = tomllib.loads(text)
+        elif file.suffix in (".yaml", ".yml"):
             try:
                 import yaml
             except ModuleNotFoundError:
@@ -163,17 +174,28 @@ def load_config_file(path: str) -> dict[str, Any]:
             loaded = yaml.safe_load(text)
             if not isinstance(loaded, dict):
                 raise ConfigError(f"{path}: expected a mapping at the top level")
-            return loaded
+        else:
+            raise ConfigError(f"{path}: config files are .toml or .yaml")
     except ConfigError:
         raise
+    except RecursionError:  # both parsers recurse once per level of nesting
+        raise ConfigError(too_deep(f"{path}: a value")) from None
     except Exception as err:  # tomllib.TOMLDecodeError, yaml.YAMLError
         raise ConfigError(f"{path}: {str(err).splitlines()[0]}") from None
-    raise ConfigError(f"{path}: config files are .toml or .yaml")
+    # before anything spells it out: a YAML alias bomb loads in a millisecond and takes
+    # minutes to print
+    check_size(loaded, f"config file {path}")
+    return loaded
 
 
 def make_config(values: dict[str, Any]) -> RunConfig:
     """A validated RunConfig with its refiners resolved (:func:`run_refiners`), as a run's
     manifest stores it."""
+    from bench.values import bool_for_number
+
+    refused = bool_for_number(RunConfig, values)
+    if refused:
+        raise ConfigError(f"invalid run config: {refused}")
     try:
         config = RunConfig(**values)
     except ValidationError as err:
