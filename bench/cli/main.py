@@ -21,6 +21,9 @@ from bench.errors import BenchError
 
 EXIT_USER_ERROR = 2
 EXIT_INTERRUPTED = 130  # 128 + SIGINT, as shells report Ctrl-C
+# 128 + SIGPIPE: what a shell reports for `cat` stopped by a closed pipe, so `set -o pipefail`
+# still sees that the output was cut short, while nothing is printed
+EXIT_BROKEN_PIPE = 141
 
 
 class _Parser(argparse.ArgumentParser):
@@ -50,6 +53,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command. Output to a pipe that closes early (``bench list --json | head``) ends
+    it quietly with EXIT_BROKEN_PIPE; whatever the command had written to disk stays."""
+    try:
+        try:
+            return _main(argv)
+        finally:  # `--help` too: a closed pipe found by the last flush is caught here
+            sys.stdout.flush()
+    except BrokenPipeError:
+        # Python's advice for SIGPIPE: point stdout at devnull, so that the flush at exit
+        # finds nothing to write and prints no "Exception ignored" line
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+        return EXIT_BROKEN_PIPE
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.version:

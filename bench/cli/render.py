@@ -44,10 +44,18 @@ def finite_json(value: Any) -> Any:
     return value
 
 
-def console(stderr: bool = False) -> Any:
+def console(stderr: bool = False, **options: Any) -> Any:
+    """A rich Console; a pipe closed under it (``| head``) raises BrokenPipeError, which
+    :func:`bench.cli.main.main` ends quietly as it does for print(), where rich's own
+    handler would exit with code 1."""
     from rich.console import Console
 
-    out = Console(stderr=stderr)
+    class _Console(Console):
+        def on_broken_pipe(self) -> None:
+            self.quiet = True
+            raise BrokenPipeError
+
+    out = _Console(stderr=stderr, **options)
     if not out.is_terminal:  # a log file or a pipe: a message stays one line, however long
         out.soft_wrap = True
     return out

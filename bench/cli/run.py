@@ -55,8 +55,8 @@ def register_run(sub: Any) -> None:
                        "and a line saying where the rest are; a pipe or a log file without "
                        "COLUMNS gets every column too")
     add_execution_args(p_run)
-    p_run.set_defaults(func=cmd_run, resume_hint="bench run --resume RUN_FOLDER (printed "
-                       "above) continues it")
+    # the resume hint is set once there is a run folder to resume (cmd_run)
+    p_run.set_defaults(func=cmd_run, resume_hint=None)
 
 
 def register_reports(sub: Any) -> None:
@@ -161,6 +161,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     from bench.running import runner
 
     config, run_dir, repeated = _config(args)
+    if run_dir is not None:
+        args.resume_hint = f"bench run --resume {run_dir} continues it"
     execution = execution_settings(args)
     console = render.console(stderr=True)
     command = "bench " + " ".join(sys.argv[1:]) if sys.argv[1:] else "bench run"
@@ -170,6 +172,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     def on_start(manifest: Any, folder: Path) -> None:
         # called once names, settings and the run folder are checked: only then the bar shows
+        # interrupted from here on, the run has a folder to resume (main prints the hint)
+        args.resume_hint = f"bench run --resume {_near(folder)} continues it"
         skipped = "".join(f"\n  skipped {k}: {v}" for k, v in manifest.skipped_generators.items())
         console.print(f"run {manifest.run_id}: {config.problem}, {config.problems} problems x "
                       f"{config.per_problem} samples, generators {', '.join(manifest.generators)}"

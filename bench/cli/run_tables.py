@@ -33,11 +33,12 @@ def print_tables(tables: list[tuple[str, list[str], list[list[str]]]],
     tables are)."""
     import textwrap
 
-    from rich.console import Console
+    from bench.cli.render import console
 
     room = None if wide else tables_width()
     # unbounded: rich would fold cells at its default 80 columns; this wide, it never has to
-    out = Console(width=room or 100_000)
+    out = console(width=room or 100_000)
+    out.soft_wrap = False
     left_out = None
     for title, header, cells in tables:
         widths = None  # rich's own: the natural widths, where the table fits
