@@ -58,7 +58,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         try:
             return _main(argv)
-        finally:  # `--help` too: a closed pipe found by the last flush is caught here
+        finally:  # in the try: a pipe that closed after the last write is found here
             sys.stdout.flush()
     except BrokenPipeError:
         # Python's advice for SIGPIPE: point stdout at devnull, so that the flush at exit
