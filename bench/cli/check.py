@@ -81,16 +81,19 @@ def cmd_check(args: argparse.Namespace) -> int:
             everything = sorted(set().union(*known.values()))
             raise ConfigError(f"unknown check '{wanted}'; known: {', '.join(everything)}")
     settings = nested(parse_settings(args.set))
-    problem_settings = parse_settings(args.problem_set) or None
+    problem_settings = parse_settings(args.problem_set, "--problem-set") or None
+    train_settings = nested(parse_settings(args.train_set, "--train-set"))
     if not args.all:
-        _check_user_settings(*targets[0], settings, args.problem, problem_settings)
+        _check_user_settings(*targets[0], settings, args.problem)
+        _check_train_settings(*targets[0], args.train, train_settings)
+    _check_problem(args.problem, problem_settings, targets)
     reports = []
     for kind, name in targets:
         only = [c for c in args.only if c in known[kind]] or None
         reports.append(check_plugin(
             kind, name, settings=settings if not args.all else None, problem=args.problem,
             problem_settings=problem_settings, only=only,
-            train=args.train, train_settings=nested(parse_settings(args.train_set))))
+            train=args.train, train_settings=train_settings))
     if args.json:
         render.print_json([r.to_dict() for r in reports], indent=2)
     else:
@@ -98,23 +101,61 @@ def cmd_check(args: argparse.Namespace) -> int:
     return 0 if all(r.ok for r in reports) else EXIT_CHECK_FAILED
 
 
-def _check_user_settings(kind: str, name: str, settings: dict[str, Any], problem: str | None,
-                         problem_settings: dict[str, Any] | None) -> None:
+def _check_user_settings(kind: str, name: str, settings: dict[str, Any],
+                         problem: str | None) -> None:
     """Settings the user gave that do not validate are the user's error (one line, exit 2),
     not the plugin's failure to conform; a plugin that fails to build on valid settings is
     left to the checks to report."""
     from bench.errors import BenchError
     from bench.running import registry
 
-    checks = [(kind, name, settings)] if settings else []
-    if problem and kind != "problem":
-        checks.append(("problem", problem, problem_settings or {}))
-    for kind_, name_, values in checks:
-        try:
-            registry.create(kind_, name_, values or None)
-        except ConfigError as err:
-            hint = (" (a problem's settings go in --problem-set)"
-                    if kind_ != "problem" and problem else "")
-            raise ConfigError(f"{err}{hint}") from None
-        except BenchError:  # unknown or broken: the checks report it
-            continue
+    if not settings:
+        return
+    try:
+        registry.create(kind, name, settings)
+    except ConfigError as err:
+        hint = " (a problem's settings go in --problem-set)" if problem else ""
+        raise ConfigError(f"{err}{hint}") from None
+    except BenchError:  # broken: the checks report it
+        return
+
+
+def _check_problem(problem: str | None, problem_settings: dict[str, Any] | None,
+                   targets: list[tuple[str, str]]) -> None:
+    """``--problem`` and ``--problem-set`` are the user's choice of what to test on: a name
+    that is not a problem, a problem that does not load or settings that do not validate are
+    a usage error, never the non-conformance of the plugins under test."""
+    from bench.running import registry
+
+    if problem is None:
+        if problem_settings:  # the reference problem's own settings
+            from bench.conformance.reference import ReferenceTransfer
+
+            ReferenceTransfer(problem_settings)
+        return
+    if all(kind == "problem" for kind, _ in targets):
+        raise ConfigError("--problem names the problem a generator or refiner is checked on; "
+                          "a problem is checked on itself")
+    registry.create("problem", problem, problem_settings)
+
+
+def _check_train_settings(kind: str, name: str, train: bool,
+                          train_settings: dict[str, Any]) -> None:
+    """``--train-set`` values that cannot train are the user's error, not the plugin's."""
+    from bench.errors import BenchError
+    from bench.generator import TrainableGenerator
+    from bench.running import registry
+
+    if not train_settings:
+        return
+    if not train:
+        raise ConfigError("--train-set sets the training that --train asks for; add --train")
+    try:
+        cls = registry.plugin_class(kind, name)
+    except BenchError:  # broken: the checks report it
+        return
+    if kind != "generator" or not issubclass(cls, TrainableGenerator):
+        raise ConfigError(f"{kind} '{name}' does not train: --train-set applies to a "
+                          "trainable generator")
+    # the settings the round trip trains with (check_train_round_trip), the user's on top
+    cls.train_settings({"epochs": 1, "device": "cpu", "seed": 0, **train_settings})

@@ -17,6 +17,7 @@ from bench.refiner import Refiner, Status
 
 STATUSES = set(get_args(Status))
 STARTS = 3  # seeded uniform starts per solving check
+TIME_LIMIT_S = 0.5  # the time_limit_s that check_time_limit solves under
 
 
 @dataclass
@@ -30,11 +31,14 @@ class RefinerSubject:
     def __post_init__(self) -> None:
         self.refiner = self.make(None)
         self._solved: list[tuple[np.ndarray, Any]] | None = None
+        self.hangs = False  # a solve was stopped past its time limit: solve nothing more
 
     def runnable(self) -> None:
         reason = type(self.refiner).skip()
         if reason:
             raise Skip(f"not installed here: {reason}")
+        if self.hangs:
+            raise Skip("not run: a solve ran on past its time limit and was stopped")
 
     def solving(self) -> None:
         self.runnable()
@@ -74,6 +78,49 @@ def check_describe(subject: RefinerSubject) -> None:
     if subject.name and subject.refiner.name != subject.name:
         raise AssertionError(f"registered as '{subject.name}', name says "
                              f"'{subject.refiner.name}'")
+
+
+@check("refiner")
+def check_time_limit(subject: RefinerSubject) -> None:
+    """A solve under time_limit_s = 0.5 ends within the grace a run allows past it
+    (time_limit_grace_s, 5 s).
+
+    A refiner that ignores its own limit holds a run's worker until the run stops it, and
+    its rows say time_limit, whatever it found. The solve runs in a forked process, stopped
+    (SIGKILL) at the limit plus the grace, so a refiner that blocks signals cannot hang the
+    suite; the solver is built before, untimed, as a run builds it before its solves."""
+    import multiprocessing
+    import sys
+    import time
+
+    from bench.running.config import RunConfig
+
+    subject.runnable()
+    if "time_limit_s" not in type(subject.refiner.settings).model_fields:
+        raise Skip("its settings have no time_limit_s")
+    if "fork" not in multiprocessing.get_all_start_methods():
+        raise Skip("needs fork() to stop a solve that runs on")
+    grace = RunConfig.model_fields["time_limit_grace_s"].default
+    refiner = subject.make({"time_limit_s": TIME_LIMIT_S})
+    refiner.prepare(subject.problem)
+    y, x0 = subject.starts()[0]
+    sys.stdout.flush()  # a forked child would write what is buffered a second time
+    sys.stderr.flush()
+    child = multiprocessing.get_context("fork").Process(
+        target=refiner.refine, args=(subject.problem, y, x0), daemon=True)
+    start = time.monotonic()
+    child.start()
+    child.join(TIME_LIMIT_S + grace)
+    elapsed = time.monotonic() - start
+    if child.is_alive():
+        child.kill()
+        child.join()
+        subject.hangs = True
+        raise AssertionError(f"a solve under time_limit_s={TIME_LIMIT_S} was still running "
+                             f"{elapsed:.1f} s later (stopped): the refiner ignores its time "
+                             "limit")
+    assert child.exitcode == 0, f"the timed solve ended its process (exit code " \
+        f"{child.exitcode})"
 
 
 @check("refiner")
