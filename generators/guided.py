@@ -28,14 +28,22 @@ from generators.diffusion.settings import DiffusionSettings
 from generators.polish import PolishSettings, polish, polish_and_violation
 from generators.violation_gradient import Backend
 
+# A margin is a slack past feasibility (whose tolerance is 1e-3), in each constraint's own
+# units; one past a constraint's reach aims at points that do not exist. On tabletop (100
+# polish steps, 4 candidates) margins of 0.001-1 left V at 0, 10 left half the candidates
+# infeasible, as 1e308 did.
+MAX_MARGIN = 1.0
+MARGIN_UNITS = "in each constraint's own units"
+
 
 class _PolishFields(GeneratorSettings):
     polish_steps: int = Field(0, ge=0, le=100_000, description="Projected Adam steps on V "
                               "after sampling (generators.polish); 0: none.")
     polish_lr: float = Field(0.02, gt=0.0, le=1.0, allow_inf_nan=False,
                              description="Polish step, as a fraction of each entry's box span.")
-    polish_margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
-                                 description="Polish aims each constraint this far inside.")
+    polish_margin: float = Field(1e-3, ge=0.0, le=MAX_MARGIN, allow_inf_nan=False,
+                                 description=f"Polish aims each constraint this far inside "
+                                 f"(at most {MAX_MARGIN:g}, {MARGIN_UNITS}).")
 
     violation_backend: Backend = Field(
         "auto", description="Who computes grad V for steering and polish: native (the "
@@ -62,9 +70,9 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
                               "the problem's tuned value (TUNED: 20 for tabletop and two-car), "
                               "else 50.")
     guidance_step: float | None = Field(
-        None, ge=0.0, le=2.0, allow_inf_nan=False, description="eta: each steering step "
-        "moves the predicted x_0 by this much (root-mean-square, in the model's [-1, 1] "
-        "units) down the gradient of V; 0 samples the base model unchanged; None: the "
+        None, ge=0.0, le=2.0, allow_inf_nan=False, description="eta, in [0, 2]: each "
+        "steering step moves the predicted x_0 by this much (root-mean-square, in the model's "
+        "[-1, 1] units) down the gradient of V; 0 samples the base model unchanged; None: the "
         "problem's tuned value (TUNED: 0 for tabletop and two-car), else 0.1.")
     guidance_schedule: Literal["constant", "alphabar"] = Field(
         "constant", description="eta_k = eta, or eta * sqrt(alphabar_k) (small at high noise).")
@@ -72,8 +80,14 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
                                        "steps k <= this; None: at every step.")
     guidance_inner_steps: int = Field(1, ge=1, le=100, description="Gradient steps per "
                                       "reverse step.")
-    guidance_margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
-                                   description="Steer each constraint this far inside.")
+    guidance_margin: float = Field(1e-3, ge=0.0, le=MAX_MARGIN, allow_inf_nan=False,
+                                   description=f"Steer each constraint this far inside (at "
+                                   f"most {MAX_MARGIN:g}, {MARGIN_UNITS}).")
+    # DDIM's sigma_k = eta * (the posterior's standard deviation); past 1 the direction term
+    # sqrt(1 - alphabar_prev - sigma_k^2) takes a negative root: eta 1.5 gave every candidate
+    # NaN on tabletop, 1.0 none
+    eta: float = Field(0.0, ge=0.0, le=1.0, description="DDIM's eta in [0, 1] (0: "
+                       "deterministic, 1: DDPM's posterior variance).")
     resample_interval: int = Field(0, ge=0, le=1000, description="Resample each problem's "
                                    "candidates as particles (weights exp(-lambda V) of "
                                    "their predicted x_0) after every this many reverse "
