@@ -83,11 +83,6 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
     guidance_margin: float = Field(1e-3, ge=0.0, le=MAX_MARGIN, allow_inf_nan=False,
                                    description=f"Steer each constraint this far inside (at "
                                    f"most {MAX_MARGIN:g}, {MARGIN_UNITS}).")
-    # DDIM's sigma_k = eta * (the posterior's standard deviation); past 1 the direction term
-    # sqrt(1 - alphabar_prev - sigma_k^2) takes a negative root: eta 1.5 gave every candidate
-    # NaN on tabletop, 1.0 none
-    eta: float = Field(0.0, ge=0.0, le=1.0, description="DDIM's eta in [0, 1] (0: "
-                       "deterministic, 1: DDPM's posterior variance).")
     resample_interval: int = Field(0, ge=0, le=1000, description="Resample each problem's "
                                    "candidates as particles (weights exp(-lambda V) of "
                                    "their predicted x_0) after every this many reverse "

@@ -321,8 +321,11 @@ class DiffusionSettings(GeneratorSettings):
         "conditional model. The authors' scale 5 (null + 5 (cond - null)) is w = 4.")
     guidance_rescale: float = Field(0.7, ge=0.0, le=1.0, description="phi of guidance "
                                     "rescale (Lin et al. 2023); authors 0.7.")
-    eta: float = Field(0.0, ge=0.0, description="DDIM's eta (0: deterministic, 1: DDPM's "
-                       "posterior variance).")
+    # sigma_k = eta * (the posterior's standard deviation); past 1 the direction term
+    # sqrt(1 - alphabar_prev - sigma_k^2) takes a negative root: eta 1.5 gave every tabletop
+    # candidate NaN (exit 0), 1.0 none
+    eta: float = Field(0.0, ge=0.0, le=1.0, description="DDIM's eta in [0, 1] (0: "
+                       "deterministic, 1: DDPM's posterior variance).")
     timestep_spacing: Literal["trailing", "leading", "linspace"] = Field(
         "trailing", description="Which of the K steps a shorter sampler visits; trailing "
         "starts at k = K (identical to the full chain when steps = K).")
