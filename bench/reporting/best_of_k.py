@@ -41,14 +41,19 @@ def _instance_curves(r: Rows, best: dict[int, float], ranked: bool
     figure of the first K attempts (gap NaN where none of them succeeded)."""
     order = np.argsort(r.sample, kind="stable")
     ok = r.success[order].astype(bool)
-    objective = np.where(ok, r.objective[order], np.inf)
-    solve = np.nan_to_num(r.solve_time_s[order].astype(float), nan=0.0)
+    found = r.objective[order].astype(float)
+    # a success's non-finite objective counts as +inf (its gap is infinite), an untimed
+    # solve as an infinite time; an untimed sampling (a run before the column) as none
+    objective = np.where(ok & np.isfinite(found), found, np.inf)
+    solve = r.solve_time_s[order].astype(float)
+    solve = np.where(np.isfinite(solve), solve, np.inf)
     sample = np.nan_to_num(r.sample_time_s[order].astype(float), nan=0.0)
     success = np.logical_or.accumulate(ok)
     best_k = np.minimum.accumulate(objective)
-    reference = best.get(int(r.instance[0]), math.nan)
+    reference = best.get(int(r.instance[0]), math.inf)
     with np.errstate(invalid="ignore"):
-        gap = np.where(success, (best_k - reference) / abs(reference), np.nan)
+        gap = np.where(success, np.inf if math.isinf(reference) else
+                       (best_k - reference) / abs(reference), np.nan)
     drawn = np.full(len(sample), sample.sum()) if ranked else np.cumsum(sample)
     return success, gap, drawn + np.cumsum(solve)
 

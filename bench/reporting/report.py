@@ -4,6 +4,8 @@ problem they belong to and the tables derived from them."""
 from __future__ import annotations
 
 import json
+import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,12 +37,21 @@ class RunReport:
         return self.problem.settings.feasibility_tol
 
 
-def run_report(run_dir: Path) -> RunReport:
-    """Read the run in ``run_dir``; one clear error if it is not a finished run."""
+def warn_on_stderr(message: str) -> None:
+    print(f"warning: {message}", file=sys.stderr)
+
+
+def run_report(run_dir: Path, on_warning: Callable[[str], None] = warn_on_stderr) -> RunReport:
+    """Read the run in ``run_dir``; one clear error if it is not a finished run or its rows
+    cannot be its own, a warning for each kind of row dropped
+    (:mod:`bench.reporting.run_rows`)."""
+    from bench.reporting.run_rows import check_run_id, checked_rows
     from bench.running.registry import create_problem
 
     manifest, table = read_results(run_dir)
+    check_run_id(run_dir, manifest)
     problem = create_problem(manifest.config.problem, manifest.config.problem_settings)
+    table = checked_rows(run_dir, manifest, table, problem, on_warning)
     rows = tables.Rows.from_table(table)
     limits = time_limits(manifest)
     refiners = manifest.config.refiners or []

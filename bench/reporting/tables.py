@@ -176,6 +176,16 @@ def _finite_stats(values: np.ndarray) -> dict[str, float]:
             "q25": float(np.quantile(finite, 0.25)), "median": float(np.median(finite))}
 
 
+def _stats_with_inf(values: np.ndarray) -> dict[str, float]:
+    """:func:`_finite_stats` where every value is finite; else a non-finite value counts as
+    +inf, as in Table 1's V: the mean is inf, the spread undefined (NaN), the quantiles
+    :func:`_quantile_with_inf`."""
+    if np.all(np.isfinite(values)):
+        return _finite_stats(values)
+    return {"mean": math.inf, "std": math.nan, "q25": _quantile_with_inf(values, 0.25),
+            "median": _quantile_with_inf(values, 0.5)}
+
+
 def _quantile_with_inf(values: np.ndarray, q: float) -> float:
     """The q-quantile, a non-finite value counted as +inf (a quantile between two of them is
     inf, not numpy's inf - inf = NaN with a warning)."""
@@ -326,10 +336,11 @@ def table2(rows: Rows, generators: list[str], refiners: list[str],
     best = best_objectives(solved)
     out = []
     for name, refiner, r in pairs(solved, generators, refiners):
-        times = _finite_stats(r.solve_time_s)
-        total = _finite_stats(r.sample_time_s + r.solve_time_s)
+        times = _stats_with_inf(r.solve_time_s)
+        total = r.sample_time_s + np.where(np.isfinite(r.solve_time_s), r.solve_time_s, np.inf)
+        total = _stats_with_inf(total[~np.isnan(total)])  # NaN: a sampling not timed
         ok = r.where(r.success)
-        gaps = [(j - best[i]) / abs(best[i])
+        gaps = [(j - best[i]) / abs(best[i]) if np.isfinite(j) else math.inf
                 for i, j in zip(ok.instance, ok.objective, strict=True)]
         per_instance = [(ms, i) for ms in np.unique(r.model_seed)
                         for i in np.unique(r.instance[r.model_seed == ms])]
