@@ -46,23 +46,29 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def page(run_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> str:
-    """``bench report`` of the run (it draws the run's plots, which later tests reuse)."""
+def report_out(run_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The folder of ``bench report`` of the run: the page, and the run's figures it drew
+    (under plots/tiny: the run folder is only read)."""
     out = tmp_path_factory.mktemp("report")
     result = run_bench("report", str(run_dir), "--out", str(out))
     assert result.returncode == 0, result.stderr
-    return (out / "tiny.html").read_text(encoding="utf-8")
+    return out
+
+
+@pytest.fixture(scope="module")
+def page(report_out: Path) -> str:
+    return (report_out / "tiny.html").read_text(encoding="utf-8")
 
 
 def _pngs(text: str) -> list[bytes]:
     return [base64.b64decode(data) for data in DATA_URI.findall(text)]
 
 
-def test_every_figure_is_a_palette_png_at_most_the_page_wide(page: str, run_dir: Path):
+def test_every_figure_is_a_palette_png_at_most_the_page_wide(page: str, report_out: Path):
     from PIL import Image
 
     embedded = _pngs(page)
-    files = [p.read_bytes() for p in sorted((run_dir / "plots").glob("*.png"))]
+    files = [p.read_bytes() for p in sorted((report_out / "plots" / "tiny").glob("*.png"))]
     assert len(embedded) == 6 + 3 and len(files) == 6  # 6 run figures, 3 instances
     for png in embedded + files:
         with Image.open(io.BytesIO(png)) as image:

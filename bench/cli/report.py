@@ -16,7 +16,8 @@ def register(sub: Any) -> None:
                                       "per-instance view)")
     p.add_argument("run", nargs="+", help="run folders, e.g. results/20261213-101500-PROBLEM")
     p.add_argument("--out", default="reports",
-                   help="folder for the pages: one RUN-ID.html per run (default reports)")
+                   help="folder for the pages: one RUN-ID.html per run (RUN-ID@2.html for a "
+                        "second run of one id), the figures drawn in plots/ (default reports)")
     p.add_argument("--instances", type=count_or_zero, default=10, metavar="N",
                    help="instances drawn for the per-instance view (default 10; 0: all)")
     p.add_argument("--replot", action="store_true",

@@ -27,7 +27,13 @@ from bench.io import make_folder, write_atomic
 from bench.reporting import table_text
 from bench.reporting.plot import plot_run
 from bench.reporting.png import compact_file
-from bench.reporting.report import plugin_sections, provenance, run_report, unreproducible
+from bench.reporting.report import (
+    plugin_sections,
+    provenance,
+    run_report,
+    unreproducible,
+    warn_on_stderr,
+)
 from bench.reporting.report_html import PAGE_BUDGET, write_page
 from bench.running.config import MANIFEST, RESULTS, Manifest
 from bench.running.runner import read_manifest
@@ -59,7 +65,7 @@ def render(run_dir: Path, out_dir: Path, on_warning: Callable[[str], None] | Non
     """(problem, markdown) of the leaderboard page for one run; copies its plots and writes
     the run's HTML report beside the page, ``<problem>.html``; ``warning`` (the run cannot be
     reproduced) at the top of both."""
-    report = run_report(run_dir)
+    report = run_report(run_dir, on_warning or warn_on_stderr)
     problem = report.problem
     plots = plot_run(run_dir, report)
     sections = plugin_sections(report)
@@ -99,8 +105,20 @@ def write_leaderboards(results: Path, out_dir: Path, runs: list[str] | None = No
                                                                     on_warning).values())
     if not chosen:
         raise BenchError(f"no finished runs under {results}; make one with bench run")
+    named: dict[Path, Path] = {}
+    for run_dir in chosen:  # a run named twice (or by two paths) is one page
+        named.setdefault(run_dir.resolve(), run_dir)
+    chosen = list(named.values())
     # a run that does not read, or cannot be reproduced, is an error before any folder is made
-    warnings = {run_dir: unreproducible(read_manifest(run_dir)) for run_dir in chosen}
+    manifests = {run_dir: read_manifest(run_dir) for run_dir in chosen}
+    by_problem: dict[str, Path] = {}
+    for run_dir, manifest in manifests.items():
+        other = by_problem.setdefault(manifest.config.problem, run_dir)
+        if other != run_dir:  # their pages would be one file, the first written over
+            raise BenchError(f"runs {other} and {run_dir} are both of problem "
+                             f"{manifest.config.problem}: a leaderboard page shows one run per "
+                             "problem; pass one of them")
+    warnings = {run_dir: unreproducible(manifest) for run_dir, manifest in manifests.items()}
     refused = [(run_dir, why) for run_dir, why in warnings.items() if why]
     if refused and not allow_dirty:
         runs_said = "; ".join(f"run {run_dir} was {why}" for run_dir, why in refused)

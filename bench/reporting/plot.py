@@ -169,9 +169,10 @@ def trajectory_figure(problem: Problem, y: np.ndarray,
     return fig
 
 
-def plot_run(run_dir: Path, report: RunReport | None = None) -> list[Path]:
-    """The run's figures, as PNGs in ``run_dir/plots``: trajectories per generator (Fig. 1),
-    the ECDF of V per generator, the performance and data profiles
+def plot_run(run_dir: Path, report: RunReport | None = None,
+             folder: Path | None = None) -> list[Path]:
+    """The run's figures, as PNGs in ``folder`` (default ``run_dir/plots``): trajectories
+    per generator (Fig. 1), the ECDF of V per generator, the performance and data profiles
     (:mod:`bench.reporting.profile_plot`), the best of the first K against K and wall time
     (:mod:`bench.reporting.best_of_k_plot`), then every registered generator's own figures;
     each one encoded by :func:`bench.reporting.png.compact_png`."""
@@ -181,7 +182,7 @@ def plot_run(run_dir: Path, report: RunReport | None = None) -> list[Path]:
 
     report = report or run_report(run_dir)
     problem, table = report.problem, report.table
-    folder = run_dir / "plots"
+    folder = folder or run_dir / "plots"
     make_folder(folder)
     columns = {c: table[c].to_numpy(zero_copy_only=False)
                for c in ("model_seed", "instance", "generator", "refiner", "sample", "v_before",

@@ -21,15 +21,22 @@ import base64
 import html
 import re
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from bench.io import make_folder, write_atomic
 from bench.reporting.instance_view import instances, plot_instance
+from bench.reporting.page_names import INDEX, mark_tag, page_stems
 from bench.reporting.plot import plot_run
 from bench.reporting.png import compact_file
 from bench.reporting.profile_plot import plot_profiles
-from bench.reporting.report import RunReport, plugin_sections, provenance, run_report
+from bench.reporting.report import (
+    RunReport,
+    plugin_sections,
+    provenance,
+    run_report,
+    warn_on_stderr,
+)
 
 DEFAULT_INSTANCES = 10  # instances drawn for the per-instance view unless told otherwise
 PAGE_BUDGET = 1_000_000  # bytes: a leaderboard's page is kept under it (fewer instances drawn)
@@ -222,6 +229,7 @@ def render_page(report: RunReport, figures: Sequence[Path], instance_figures:
     title = f"trajbench report: {problem.name}, run {manifest.run_id}"
     parts = [
         "<!DOCTYPE html>", '<html lang="en">', "<head>", '<meta charset="utf-8">',
+        mark_tag(manifest),
         '<meta name="viewport" content="width=device-width, initial-scale=1">',
         f"<title>{html.escape(title)}</title>", f"<style>{_STYLE}</style>", "</head>", "<body>",
         *([f'<p class="warning" role="alert">Warning: {_inline(warning)}.</p>']
@@ -261,17 +269,22 @@ def render_page(report: RunReport, figures: Sequence[Path], instance_figures:
                          "\n".join(after) + "\n", budget)
 
 
-def run_figures(report: RunReport, replot: bool = False) -> list[Path]:
+def run_figures(report: RunReport, replot: bool = False,
+                folder: Path | None = None) -> list[Path]:
     """The run's figures: those ``bench run`` (or ``bench plot``) drew in its ``plots/``
     folder, with the profiles drawn if that folder predates them; everything drawn afresh
-    when there are none or with ``replot``. (A plugin's figure can take minutes: the
-    diffusion plugin's mu_GT curve scores V along the noise schedule.)"""
-    folder = report.run_dir / "plots"
-    drawn = sorted(f for f in folder.glob("*.png") if not f.name.startswith(".")) \
-        if folder.is_dir() else []
+    when there are none or with ``replot``. What is drawn goes to ``folder`` (default the
+    run's ``plots/``; ``bench report`` gives one under its output folder, so that the run
+    folder is only read). (A plugin's figure can take minutes: the diffusion plugin's mu_GT
+    curve scores V along the noise schedule.)"""
+    stored = report.run_dir / "plots"
+    folder = folder or stored
+    drawn = sorted(f for f in stored.glob("*.png") if not f.name.startswith(".")) \
+        if stored.is_dir() else []
     if replot or not any(f.name == ECDF_FIGURE for f in drawn):
-        return plot_run(report.run_dir, report)
+        return plot_run(report.run_dir, report, folder)
     if not any(f.name == PROFILE_FIGURE for f in drawn):
+        make_folder(folder)
         profiles = plot_profiles(report.rows, report.manifest.generators,
                                  report.manifest.config.refiners or [], folder / PROFILE_FIGURE)
         drawn += [profiles] if profiles is not None else []
@@ -286,7 +299,8 @@ def write_page(report: RunReport, target: Path, figures: Sequence[Path] | None =
     :func:`run_figures`) and the first ``instance_count`` instances drawn (None: all), as
     many of them as keep the page under ``budget`` bytes if given, ``warning`` (markdown)
     as a banner at the top."""
-    figures = list(figures) if figures is not None else run_figures(report)
+    figures = (list(figures) if figures is not None else
+               run_figures(report, folder=target.parent / "plots" / target.stem))
     chosen = instances(report)[:instance_count]
     with tempfile.TemporaryDirectory(prefix="bench-report-") as folder:
         drawn = [(item.label, plot_instance(report, item, Path(folder) / f"instance-{j}.png"))
@@ -299,22 +313,31 @@ def write_page(report: RunReport, target: Path, figures: Sequence[Path] | None =
 
 def write_reports(runs: Sequence[Path], out_dir: Path,
                   instance_count: int | None = DEFAULT_INSTANCES,
-                  replot: bool = False, command: str = "bench report") -> list[Path]:
-    """``bench report``: one page per run, ``out_dir/<run-id>.html``, and with several runs an
-    ``index.html`` that links them. Every run is read before any page is written, so a bad
-    run folder is one error and no half-written set of pages."""
-    reports = [run_report(Path(run_dir)) for run_dir in runs]
+                  replot: bool = False, command: str = "bench report",
+                  on_warning: Callable[[str], None] = warn_on_stderr) -> list[Path]:
+    """``bench report``: one page per run, ``out_dir/<run-id>.html`` (another name where that
+    is another run's page: :mod:`bench.reporting.page_names`), the figures it draws under
+    ``out_dir/plots/<page>/``, and with several runs an ``index.html`` that links each page
+    once. Every run is read before any page is written, so a bad run folder is one error and
+    no half-written set of pages; a run folder is only read."""
+    reports = [run_report(Path(run_dir), on_warning) for run_dir in runs]
+    stems = page_stems([report.manifest for report in reports], out_dir)
     written = []
-    for report in reports:
-        written.append(write_page(report, out_dir / f"{report.manifest.run_id}.html",
-                                  run_figures(report, replot), instance_count,
-                                  plugin_sections(report), command))
+    for report, stem in zip(reports, stems, strict=True):
+        run_id = report.manifest.run_id
+        if stem != run_id:
+            on_warning(f"{out_dir / (run_id + '.html')} is the page of another run with the id "
+                       f"{run_id}; the page of {report.run_dir} is {stem}.html")
+        written.append(write_page(report, out_dir / f"{stem}.html",
+                                  run_figures(report, replot, out_dir / "plots" / stem),
+                                  instance_count, plugin_sections(report), command))
     if len(written) > 1:
-        items = "".join(f'<li><a href="{html.escape(p.name)}">{html.escape(p.stem)}</a></li>'
-                        for p in written)
+        items = "".join(f'<li><a href="{html.escape(p.name)}">{html.escape(p.stem)}</a> '
+                        f"(<code>{html.escape(str(r.run_dir))}</code>)</li>"
+                        for p, r in zip(written, reports, strict=True))
         index = (f'<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8"><title>trajbench '
                  f"reports</title><style>{_STYLE}</style></head><body><h1>trajbench reports"
                  f"</h1><ul>{items}</ul></body></html>\n")
-        write_atomic(out_dir / "index.html", index.encode())
-        written.append(out_dir / "index.html")
+        write_atomic(out_dir / f"{INDEX}.html", index.encode())
+        written.append(out_dir / f"{INDEX}.html")
     return written
