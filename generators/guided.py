@@ -50,8 +50,9 @@ class _PolishFields(GeneratorSettings):
         "symbolic graph as one vectorised C loop over the rows: fastest at every batch size, "
         "built by the system's C compiler in seconds and cached on disk), torch (batched "
         "autograd), casadi (the symbolic graph per row), compiled (torch through "
-        "torch.compile, a compile of minutes), or auto (casadi up to 512 rows; above, "
-        "native where it builds, else torch).")
+        "torch.compile, a compile of minutes), auto (casadi up to 512 rows; above, "
+        "native where it builds, else torch), or fast (native at every size where it "
+        "builds, its first build waited for; else auto's choice).")
 
     def polish_settings(self) -> PolishSettings:
         return PolishSettings(steps=self.polish_steps, lr=self.polish_lr,

@@ -42,7 +42,7 @@ import torch
 from bench.problem import Problem
 from generators.native import Kernel, NativeUnavailable, warn
 
-Backend = Literal["auto", "torch", "casadi", "compiled", "native"]
+Backend = Literal["auto", "fast", "torch", "casadi", "compiled", "native"]
 Chosen = Literal["torch", "casadi", "compiled", "native"]
 # Above this many rows, torch's batched V is as fast as CasADi's per-row graph (measured on
 # the 2-core development machine: even near 1,000 rows on both problems).
@@ -65,7 +65,13 @@ def choose(backend: Backend, rows: int, problem: Problem) -> Chosen:
     built, torch. Small batches keep CasADi, so that runs of them (``bench run`` samples 10
     rows at a time) never wait on a compiler unasked: at 10 rows the kernel saves about 1 ms a
     call, so its build (seconds to minutes) pays after some 10,000 calls; ``native`` asks for
-    it at every size."""
+    it at every size. ``fast``: the native kernel at every size where it builds (its first
+    build is waited for, once per problem and machine), else what ``auto`` chooses."""
+    if backend == "fast":
+        if native_kernel(problem, strict=False, asked="fast",
+                         fallback="auto's choice") is not None:
+            return "native"
+        backend = "auto"
     if backend != "auto":
         return backend
     if rows <= CASADI_MAX_ROWS:
@@ -73,23 +79,25 @@ def choose(backend: Backend, rows: int, problem: Problem) -> Chosen:
     return "native" if native_kernel(problem, strict=False) is not None else "torch"
 
 
-def native_kernel(problem: Problem, strict: bool = True) -> Kernel | None:
+def native_kernel(problem: Problem, strict: bool = True, asked: str = "auto",
+                  fallback: str = "torch") -> Kernel | None:
     """The problem's native kernel (x, y, margin) -> (V, d V_margin / d x). Where it cannot be
     built: :class:`~generators.native.NativeUnavailable` with ``strict``, else None (with one
-    warning per problem and process saying why, and that torch computes V instead)."""
+    warning per problem and process saying why: the backend ``asked`` uses ``fallback``)."""
     built = _native(problem)
     if isinstance(built, NativeUnavailable):
         if strict:
             raise NativeUnavailable(f"backend 'native' for problem {problem.name!r}: {built}")
-        _warn_fallback(problem, built)
+        _warn_fallback(problem, built, asked, fallback)
         return None
     return built
 
 
 @lru_cache(maxsize=32)
-def _warn_fallback(problem: Problem, why: NativeUnavailable) -> None:
-    warn(f"violation_backend auto for problem {problem.name!r} uses torch, not the native "
-         f"kernel: {why}")
+def _warn_fallback(problem: Problem, why: NativeUnavailable, asked: str,
+                   fallback: str) -> None:
+    warn(f"violation_backend {asked} for problem {problem.name!r} uses {fallback}, not the "
+         f"native kernel: {why}")
 
 
 @lru_cache(maxsize=32)
