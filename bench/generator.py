@@ -198,6 +198,11 @@ class TrainableGenerator(Generator):
     @classmethod
     def train_settings(cls, values: Mapping[str, Any] | None = None) -> BaseModel:
         """``TrainSettings`` from plain values, or one clear ConfigError."""
+        from bench.values import bool_for_number
+
+        found = bool_for_number(cls.TrainSettings, values or {})
+        if found:
+            raise ConfigError(f"invalid training settings for generator '{cls.name}': {found}")
         try:
             return cls.TrainSettings(**(values or {}))
         except ValidationError as err:

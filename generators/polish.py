@@ -37,15 +37,17 @@ class PolishSettings(BaseModel):
     steps: int = Field(0, ge=0, le=100_000, description="Projected Adam steps on V; 0: none.")
     lr: float = Field(0.02, gt=0.0, le=1.0, allow_inf_nan=False,
                       description="Adam's step, as a fraction of each entry's box span.")
-    margin: float = Field(1e-3, ge=0.0, allow_inf_nan=False,
+    margin: float = Field(1e-3, ge=0.0, le=1.0, allow_inf_nan=False,
                           description="Aim each constraint this far inside its relaxed bound "
-                          "(in the units of g and h), so polished candidates hold strictly.")
+                          "(in the units of g and h, at most 1), so polished candidates hold "
+                          "strictly.")
     backend: Backend = Field(
         "auto", description="Who computes grad V: native (the symbolic graph as one "
         "vectorised C loop over the rows, fastest at every size; needs a C compiler), torch "
         "(batched autograd), casadi (the symbolic graph per row), compiled (torch through "
-        "torch.compile), or auto (casadi up to 512 rows; above, native where it "
-        "builds, else torch).")
+        "torch.compile), auto (casadi up to 512 rows; above, native where it "
+        "builds, else torch), or fast (native at every size where it builds, else auto's "
+        "choice).")
 
 
 def polish(problem: Problem, x: np.ndarray, y: np.ndarray, settings: PolishSettings,

@@ -145,3 +145,13 @@ def test_a_checkpoint_with_non_finite_weights_is_refused(tmp_path: Path):
     ckpt.meta_path(path).write_text(meta.model_dump_json())
     line = one_line_error(run_bench(*SAMPLE, "--checkpoint", str(path), env=ENV))
     assert str(path) in line and "not finite" in line and name in line, line
+
+
+@pytest.mark.parametrize("values", [{"epochs": True}, {"steps": False}, {"betas": [0.9, True]}])
+def test_true_or_false_is_no_training_count(values: dict) -> None:
+    """`--train-set epochs=true` was read as 1 epoch (pydantic takes true for 1)."""
+    from bench.errors import ConfigError
+    from generators.ddpm import DDPMGenerator
+
+    with pytest.raises(ConfigError, match="is not a number"):
+        DDPMGenerator.train_settings(values)
