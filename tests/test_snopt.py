@@ -220,32 +220,42 @@ def test_a_quick_solve_does_not_shrink_the_minor_iteration_budget(problems):
 
 
 @needs_pydrake
-def test_ctrl_c_in_a_callback_is_not_swallowed(problems):
-    """Ctrl-C (here a SIGINT that a SIGALRM handler sends, at three moments of a solve of
-    seconds) lands inside or on entry to an evaluator; pydrake may re-raise it as a
-    RuntimeError or return as if nothing happened, and the refiner raises KeyboardInterrupt
-    either way. (A handler that raised KeyboardInterrupt itself on entry to an evaluator was
-    lost about once in three runs.)"""
+def test_ctrl_c_in_a_callback_is_not_swallowed(problems, monkeypatch):
+    """Ctrl-C (a real SIGINT to this process, sent from inside the evaluators at their 1st,
+    10th and 200th call of a solve of seconds: where a Ctrl-C lands while SNOPT runs)
+    reaches Python's handler inside an evaluator; pydrake may re-raise it as a RuntimeError
+    or return as if nothing happened, and the refiner raises KeyboardInterrupt either way.
+    The moment is counted, not timed, so the test is the same on any machine (a timer at
+    0.2-0.5 s, as before, once did not raise on a loaded machine)."""
     import os
     import signal
+
+    from refiners.snopt import evaluators
 
     problem = problems["twocar"]
     refiner = SnoptRefiner({"time_limit_s": 60.0})
     refiner.prepare(problem)
     y, x0 = seeded_instance(problem, 0)  # a solve of seconds
+    clock = evaluators.time.perf_counter
 
-    def _interrupt(signum, frame):
-        os.kill(os.getpid(), signal.SIGINT)
+    class Clock:  # the evaluators read the clock once per call (their deadline)
+        calls, at = 0, 0
 
-    previous = signal.signal(signal.SIGALRM, _interrupt)
-    try:
-        for delay in (0.2, 0.35, 0.5):
-            signal.setitimer(signal.ITIMER_REAL, delay)
-            with pytest.raises(KeyboardInterrupt):
-                refiner.refine(problem, y, x0)
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, previous)
+        @classmethod
+        def perf_counter(cls) -> float:
+            cls.calls += 1
+            if cls.calls == cls.at:
+                os.kill(os.getpid(), signal.SIGINT)
+            return clock()
+
+    monkeypatch.setattr(evaluators, "time", Clock)
+    assert callable(signal.getsignal(signal.SIGINT))  # Python's handler, as under the CLI
+    for at in (1, 10, 200):
+        Clock.calls, Clock.at = 0, at
+        with pytest.raises(KeyboardInterrupt):
+            refiner.refine(problem, y, x0)
+        assert Clock.calls >= at
+    Clock.at = -1
     assert refiner.refine(problem, *seeded_instance(problem, 1)).success  # still usable
 
 
