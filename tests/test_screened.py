@@ -96,8 +96,27 @@ def test_its_base_must_be_another_generator() -> None:
 
 
 def test_the_default_is_guided_on_the_vanilla_model_and_a_named_base_takes_its_own() -> None:
+    from generators.screened import RECIPE
+
     screened = create("generator", "screened")
     assert (screened.settings.base, screened.settings.pool) == ("guided", 20)
-    assert screened.base.settings.base == "ddpm"
+    assert screened.settings.base_settings == RECIPE
+    base = screened.base.resolved(create_problem("tabletop"))  # the tuned sampler, 5 steps
+    assert (base.base, base.sampler, base.steps, base.polish_steps, base.redraw,
+            base.violation_backend) == ("ddpm", "dpm", 5, 100, 2, "fast")
     assert create("generator", "screened", {"base": "uniform"}).settings.base_settings == {}
     assert create("generator", "screened", {"pool": 5}).base.settings.base == "ddpm"
+
+
+@pytest.mark.parametrize("name", ["tabletop", "twocar"])
+def test_the_leaderboard_configs_screen_with_the_recipe_and_each_seeds_model(name: str) -> None:
+    import tomllib
+    from pathlib import Path
+
+    from generators.screened import RECIPE
+
+    config = Path(__file__).resolve().parents[1] / "leaderboards" / "configs" / f"{name}.toml"
+    settings = tomllib.loads(config.read_text())["generator_settings"]["screened"]
+    base = dict(settings["base_settings"])
+    assert base.pop("checkpoint") == f"runs/{name}-ddpm-seed{{seed}}/best.safetensors"
+    assert base == RECIPE
