@@ -303,46 +303,49 @@ class Problem(abc.ABC):
         )
 
     @cached_property
-    def _casadi_violation(self) -> ca.Function:
-        """(w, y) -> (J, V) through the CasADi graph: V's formula of :meth:`violation`."""
+    def _casadi_jgh(self) -> ca.Function:
+        """(w, y) -> (J, g, h) through the CasADi graph."""
         import casadi as ca
 
         nlp = self.symbolic()
-        relax_ineq, relax_eq = self.relaxations()
-        value = ca.SX(0)
-        if relax_ineq.size:
-            value += ca.sum1(ca.fmax(nlp.ineq - ca.DM(relax_ineq), 0))
-        if relax_eq.size:
-            value += ca.sum1(ca.fmax(ca.fabs(nlp.eq) - ca.DM(relax_eq), 0))
-        return ca.Function("JV", [nlp.w, nlp.y], [nlp.objective, value])
+        return ca.Function("JGH", [nlp.w, nlp.y], [nlp.objective, nlp.ineq, nlp.eq])
+
+    def _casadi_mapped(self, rows: int) -> ca.Function:
+        mapped = self.__dict__.setdefault("_casadi_maps", {})
+        if rows not in mapped:
+            mapped[rows] = self._casadi_jgh.map(rows)
+        return mapped[rows]
 
     def violation_casadi(self, x: np.ndarray, y: np.ndarray) -> float:
         """V(x, y) of one candidate through the CasADi graph (NaN input gives +inf)."""
         x, y = self._check_single(x, y)
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
-            return math.inf
-        value = float(self._casadi_violation(x, y)[1])
-        return value if math.isfinite(value) else math.inf
+        return float(self.objective_and_violation(x[None], y[None])[1][0])
 
     def objective_and_violation(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray,
                                                                              np.ndarray]:
         """(J (B,), V (B,)) of a batch from one evaluation: the values of :meth:`objective`
-        and :meth:`violation` (a non-finite row: V = +inf, J NaN). Up to
-        ``SMALL_BATCH`` rows through the CasADi graph mapped over the rows (a pool of
-        candidates scored before a solve: ~10x faster than the torch rollout there), more
+        and :meth:`violation` (a non-finite row, or a NaN constraint value: V = +inf; a
+        non-finite row: J NaN). Up to ``SMALL_BATCH`` rows, J, g and h through the CasADi
+        graph mapped over the rows (a pool of candidates scored before a solve: ~10x faster
+        than the torch rollout there) and V from them by :meth:`violation_of`; more rows
         through torch."""
+        import torch
+
         xt, yt = self._check_batch(x, y)
         x, y = xt.numpy(), yt.numpy()
         finite = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
         if len(x) > SMALL_BATCH:
-            objective = np.asarray(self.objective(x, y), float)
-            value = np.asarray(self.violation(x, y), float)
+            objective = np.asarray(self.objective(xt, yt).detach().numpy(), float)
+            value = np.asarray(self.violation(xt, yt).detach().numpy(), float)
         elif len(x) == 0:
             return np.zeros(0), np.zeros(0)
         else:
-            j, v = self._casadi_violation.map(len(x))(np.where(finite[:, None], x, 0.0).T,
-                                                      np.where(finite[:, None], y, 0.0).T)
-            objective, value = np.asarray(j, float).ravel(), np.asarray(v, float).ravel()
+            j, g, h = self._casadi_mapped(len(x))(np.where(finite[:, None], x, 0.0).T,
+                                                  np.where(finite[:, None], y, 0.0).T)
+            objective = np.asarray(j, float).ravel()
+            ineq = torch.as_tensor(np.asarray(g, float).reshape(self.n_ineq, len(x)).T)
+            eq = torch.as_tensor(np.asarray(h, float).reshape(self.n_eq, len(x)).T)
+            value = self.violation_of(ineq, eq).numpy()  # NaN where a g or h is NaN
         value = np.where(finite & ~np.isnan(value), value, math.inf)
         return np.where(finite, objective, math.nan), value
 

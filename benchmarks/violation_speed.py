@@ -56,7 +56,7 @@ def _report(name: str, batch: int, repeats: int) -> None:
     y = problem.sample_params(rng, batch)
     lower, upper = problem.bounds()
     x = rng.uniform(lower, upper, size=(batch, problem.n))
-    fn = problem._casadi_violation  # the compiled CasADi V itself
+    fn = problem._casadi_jgh  # the compiled CasADi J, g, h themselves
     baseline = median_ms(lambda: [fn(x[i], y[i]) for i in range(batch)],
                         max(3, repeats // 5))
     print(f"{name:10s} {'casadi loop (baseline)':28s} {baseline:9.2f} {1.0:9.2f}")

@@ -152,6 +152,13 @@ class GuidedGenerator(Generator):
         self.base = cls({key: getattr(self.settings, key) for key in own})
 
     def ready(self, problem: Problem) -> str | None:
+        """The base's readiness; with ``violation_backend=fast``, the native kernel is built
+        here (seconds, once per problem and machine), so that no draw's timed sampling
+        waits on the compiler."""
+        if self.settings.violation_backend == "fast":
+            from generators.violation_gradient import native_kernel
+
+            native_kernel(problem, strict=False, asked="fast", fallback="auto's choice")
         return self.base.ready(problem)
 
     def for_model_seed(self, seed: int) -> Generator:

@@ -38,8 +38,8 @@ from generators.composite import WrappedGenerator, WrappedSettings
 # the native kernel where it builds. On 100 validation problems x 10 (seed-0 models) its first
 # refined sample matched the earlier DPM-20 / 100-step pool's objective gap at half its time
 # (docs/measurements/optimal-starts.md#fast-pool).
-RECIPE: dict[str, Any] = {"base": "ddpm", "steps": 5, "polish_steps": 100, "redraw": 2,
-                          "violation_backend": "fast"}
+RECIPE: dict[str, Any] = {"base": "ddpm", "sampler": "dpm", "steps": 5, "polish_steps": 100,
+                          "redraw": 2, "violation_backend": "fast"}
 
 
 class ScreenedSettings(WrappedSettings):

@@ -71,12 +71,18 @@ def choose(backend: Backend, rows: int, problem: Problem) -> Chosen:
         if native_kernel(problem, strict=False, asked="fast",
                          fallback="auto's choice") is not None:
             return "native"
-        backend = "auto"
-    if backend != "auto":
+        asked = "fast"
+    elif backend != "auto":
         return backend
+    else:
+        asked = "auto"
     if rows <= CASADI_MAX_ROWS:
         return "casadi"
-    return "native" if native_kernel(problem, strict=False) is not None else "torch"
+    # where fast found no kernel it has warned; this is the same cached build, and the same
+    # warning's key, so it says nothing twice
+    fallback = "auto's choice" if asked == "fast" else "torch"
+    kernel = native_kernel(problem, strict=False, asked=asked, fallback=fallback)
+    return "native" if kernel is not None else "torch"
 
 
 def native_kernel(problem: Problem, strict: bool = True, asked: str = "auto",

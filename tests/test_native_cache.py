@@ -178,6 +178,27 @@ def test_where_the_kernel_cannot_be_built_auto_uses_torch_and_native_says_why(fa
     assert fault in str(refused.value) and "\n" not in str(refused.value)
 
 
+@pytest.mark.parametrize("fault", ["cache-read-only"], indirect=True)
+def test_where_the_kernel_cannot_be_built_fast_is_autos_choice_with_one_warning(fault, capsys):
+    problem = create_problem("tabletop", {"horizon": 7})
+    assert [vg.choose("fast", rows, problem) for rows in (20, 4096, 20)] == [
+        "casadi", "torch", "casadi"]
+    (warning,) = capsys.readouterr().err.splitlines()  # once, not once per choice
+    assert warning.startswith("warning: violation_backend fast for problem 'tabletop' uses "
+                              "auto's choice, not the native kernel: ") and fault in warning
+
+
+def test_fast_is_the_native_kernel_at_any_size_where_it_builds(tmp_path, monkeypatch):
+    monkeypatch.setenv("TRAJBENCH_KERNEL_CACHE", str(tmp_path / "kernels"))
+    vg._native.cache_clear()
+    try:
+        problem = create_problem("tabletop", {"horizon": 7})
+        assert vg.choose("fast", 20, problem) == "native"
+        assert vg.choose("auto", 20, problem) == "casadi"  # auto waits on no compiler here
+    finally:
+        vg._native.cache_clear()
+
+
 def test_bench_sample_above_512_rows_with_an_unwritable_cache_uses_torch():
     """A read-only home on a cluster: bench sample with auto above 512 rows exited 2 on the
     lock file; it samples, with torch, and says so once."""

@@ -6,6 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import torch
 
 from bench.errors import ConfigError
 from bench.running.registry import create, create_problem
@@ -59,9 +60,36 @@ def test_the_screens_one_evaluation_gives_the_problems_objective_and_violation(n
         x[3, 5] = np.nan
         j, v = problem.objective_and_violation(x, y)
         keep = np.arange(rows) != 3
-        np.testing.assert_allclose(j[keep], problem.objective(x, y)[keep], rtol=1e-12)
-        np.testing.assert_allclose(v[keep], problem.violation(x, y)[keep], rtol=1e-9, atol=1e-12)
+        xt, yt = torch.as_tensor(x), torch.as_tensor(y)  # torch in: the torch path
+        np.testing.assert_allclose(j[keep], problem.objective(xt, yt).numpy()[keep], rtol=1e-12)
+        np.testing.assert_allclose(v[keep], problem.violation(xt, yt).numpy()[keep], rtol=1e-9,
+                                   atol=1e-12)
         assert v[3] == np.inf and np.isnan(j[3])
+        np.testing.assert_array_equal(problem.violation(x, y), v)  # numpy in: this value
+
+
+def test_a_nan_constraint_value_is_infeasible_on_both_paths() -> None:
+    # CasADi's fmax(NaN, 0) is 0: V computed inside the graph called a NaN constraint
+    # satisfied; V from g and h by violation_of keeps the NaN, which becomes +inf
+    problem = create_problem("tabletop", {"horizon": 10})
+    lower, upper = problem.bounds()
+    x = np.random.default_rng(0).uniform(lower, upper, (2, problem.n))
+    y = np.repeat(held_out_params(problem, 0, 1), 2, axis=0)
+    nan_g = np.zeros((problem.n_ineq, 2))
+    nan_g[0, 1] = np.nan
+    real = problem._casadi_mapped(2)
+
+    class NanInG:
+        def __call__(self, *args):
+            j, g, h = real(*args)
+            return j, np.asarray(g) + nan_g, h
+
+    problem._casadi_maps[2] = NanInG()
+    try:
+        _, v = problem.objective_and_violation(x, y)
+        assert np.isfinite(v[0]) and v[1] == np.inf
+    finally:
+        del problem._casadi_maps[2]
 
 
 def test_it_returns_the_best_k_of_its_base_pool_on_a_real_problem() -> None:

@@ -118,7 +118,10 @@ def check_casadi_matches_torch(subject: ProblemSubject) -> None:
         y = problem.sample_params(rng, 3)
         x = candidates(problem, rng, 3, spread=(0.5, 1.0, 1.5)[seed % 3])
         objective, ineq, eq = problem.evaluate(x, y)
-        violation = problem.violation(x, y)
+        import torch
+
+        # torch in: the batched torch V (numpy in takes the CasADi path below 512 rows)
+        violation = problem.violation(torch.as_tensor(x), torch.as_tensor(y)).detach().numpy()
         for i in range(len(x)):
             where = f"seed {seed}, candidate {i}"
             _close(objective[i], float(f["objective"](x[i], y[i])), f"J ({where})")
