@@ -331,7 +331,11 @@ def _trial_load(cc: str, built: Path) -> None:
                                 f"{error}") from None
     if done.returncode != 0:
         if done.returncode < 0:
-            why = f"the loading process died of {signal.Signals(-done.returncode).name}"
+            try:
+                name = signal.Signals(-done.returncode).name
+            except ValueError:  # a signal with no name here
+                name = f"signal {-done.returncode}"
+            why = f"the loading process died of {name}"
         else:
             why = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
         raise NativeUnavailable(f"the kernel built by {cc} does not load: {why}")

@@ -210,3 +210,17 @@ def test_a_read_only_run_gets_a_page_and_stays_as_it_was(run: Path, tmp_path: Pa
         for path in [archived, *archived.rglob("*")]:
             path.chmod(path.stat().st_mode | stat.S_IWUSR)
     assert os.access(archived, os.W_OK)
+
+
+def test_a_page_from_before_the_run_mark_is_written_over_by_its_own_run_only(tmp_path: Path):
+    """Pages written before they carried their run's mark: `bench report` into the same
+    folder wrote RUN-ID@2.html beside the stale page, calling it another run's."""
+    from bench.reporting.page_names import _free_for
+
+    page = tmp_path / "leaderboard-tabletop.html"
+    page.write_text('<!DOCTYPE html>\n<html lang="en">\n<head>\n<meta charset="utf-8">\n'
+                    "<title>trajbench report: tabletop, run leaderboard-tabletop</title>\n")
+    assert _free_for(page, "leaderboard-tabletop 2026-12-20T10:00:00")
+    assert not _free_for(page, "leaderboard-twocar 2026-12-20T10:00:00")
+    page.write_text("<html><head><title>someone else's page</title></head></html>")
+    assert not _free_for(page, "leaderboard-tabletop 2026-12-20T10:00:00")

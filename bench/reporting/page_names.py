@@ -22,6 +22,8 @@ from bench.running.config import Manifest
 
 INDEX = "index"
 _MARK = re.compile(r'<meta name="trajbench-run" content="([^"]*)">')
+# the title of a report page written before the mark (a run id has no space or comma)
+_OLD_TITLE = re.compile(r"<title>trajbench report: [^<]*, run ([^<\s]+)</title>")
 _HEAD_BYTES = 4096  # the tag is in a page's head, before its title
 
 
@@ -46,7 +48,10 @@ def _free_for(path: Path, mark: str) -> bool:
     except OSError:  # a folder, or a file this process may not read: not ours
         return False
     found = _MARK.search(head)
-    return found is not None and html.unescape(found.group(1)) == mark
+    if found is None:  # a page from before pages carried their run's mark: its title's run id
+        title = _OLD_TITLE.search(head)
+        return title is not None and html.unescape(title.group(1)) == mark.split(" ", 1)[0]
+    return html.unescape(found.group(1)) == mark
 
 
 def page_stems(manifests: Sequence[Manifest], out_dir: Path) -> list[str]:

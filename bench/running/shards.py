@@ -212,7 +212,13 @@ class Contents:
                        f"{METADATA} (only the problems they hold are checked)")
         missing = self.missing(spec)
         if incomplete and missing:
-            gaps = ", ".join(_problems(*r) for r in missing)
+            merged: list[list[int]] = []  # adjacent ranges as one: "problems 24-499"
+            for first, last in missing:
+                if merged and merged[-1][1] == first:
+                    merged[-1][1] = last
+                else:
+                    merged.append([first, last])
+            gaps = ", ".join(_problems(first, last) for first, last in merged)
             there = sum(s.last - s.first for s in self.shards)
             out.append(f"{path} is incomplete: no shard holds {gaps}; using the {there} of "
                        f"its {spec.problems} problems that are there (bench data --resume "
