@@ -32,7 +32,6 @@ from pydantic import Field, model_validator
 from bench.problem import Problem
 from generators.composite import WrappedGenerator, WrappedSettings
 
-
 # The default base (when neither base nor base_settings is given): guided on the vanilla
 # model, by DPM-Solver++ with 5 steps, 100 polish steps and 2 redraw rounds, V's gradient from
 # the native kernel where it builds. On 100 validation problems x 10 (seed-0 models) its first

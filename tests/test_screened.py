@@ -138,8 +138,9 @@ def test_the_default_is_guided_on_the_vanilla_model_and_a_named_base_takes_its_o
 
 @pytest.mark.parametrize("name", ["tabletop", "twocar"])
 def test_the_leaderboard_configs_screen_with_the_recipe_and_each_seeds_model(name: str) -> None:
-    import tomllib
     from pathlib import Path
+
+    import tomllib
 
     from generators.screened import RECIPE
 

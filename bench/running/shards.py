@@ -9,8 +9,9 @@ the dataset reaches, not what a row holds), its rows are every start of exactly 
 it records, those lie inside the metadata's problems, no other shard holds any of them, and it
 is one of the dataset's shards (its range one of :func:`shard_ranges`, its name that range's).
 A reader (``bench data info``, :func:`bench.running.data.load_dataset`, so ``bench train`` and
-any generator that reads a dataset) refuses any other with one error naming the file; ``bench data --resume`` sets it
-aside (renamed ``NAME.rejected``) with a warning and solves what is then missing.
+any generator that reads a dataset) refuses any other with one error naming the file;
+``bench data --resume`` sets it aside (renamed ``NAME.rejected``) with a warning and solves
+what is then missing.
 
 Shards written before the record carry none: they are taken on the metadata's word, the
 problems they hold read from their rows and checked as above, with one warning.
