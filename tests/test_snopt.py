@@ -249,12 +249,18 @@ def test_ctrl_c_in_a_callback_is_not_swallowed(problems, monkeypatch):
             return clock()
 
     monkeypatch.setattr(evaluators, "time", Clock)
-    assert callable(signal.getsignal(signal.SIGINT))  # Python's handler, as under the CLI
-    for at in (1, 10, 200):
-        Clock.calls, Clock.at = 0, at
-        with pytest.raises(KeyboardInterrupt):
-            refiner.refine(problem, y, x0)
-        assert Clock.calls >= at
+    # Python's own SIGINT handler, as a terminal's bench has: a process started in the
+    # background by a non-interactive shell (a CI job, `cmd &`) inherits SIGINT ignored, and
+    # the SIGINT never arrives (what made the timed version fail now and then)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        for at in (1, 10, 200):
+            Clock.calls, Clock.at = 0, at
+            with pytest.raises(KeyboardInterrupt):
+                refiner.refine(problem, y, x0)
+            assert Clock.calls >= at
+    finally:
+        signal.signal(signal.SIGINT, previous)
     Clock.at = -1
     assert refiner.refine(problem, *seeded_instance(problem, 1)).success  # still usable
 
