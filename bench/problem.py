@@ -379,13 +379,16 @@ class Problem(abc.ABC):
         V = 0 exactly, and V is in the units of their figures. Equalities are relaxed like
         inequalities: V = 0 means every g_i <= r_i and every |h_j| <= r_j. A candidate with a
         non-finite entry has V = +inf (counted infeasible). A numpy batch of up to
-        ``SMALL_BATCH`` rows is evaluated through the CasADi graph (the same V, several times
-        faster than the torch rollout at a few rows); a larger one, or torch in, through torch.
+        ``SMALL_BATCH`` rows is evaluated through the CasADi graph where this process has
+        built it already (a refiner, polish or a screen did: the same V, several times faster
+        than the torch rollout at a few rows; building it costs 0.5-3 s, which a process that
+        only scores should not pay); otherwise, and for torch in, through torch.
         """
         import torch
 
         as_numpy = isinstance(x, np.ndarray)
-        if as_numpy and np.ndim(x) == 2 and len(x) <= SMALL_BATCH:
+        if (as_numpy and np.ndim(x) == 2 and len(x) <= SMALL_BATCH
+                and "_symbolic" in self.__dict__):
             return self.objective_and_violation(x, y)[1]
         xt, yt = self._check_batch(x, y)
         _, ineq, eq = self._evaluate_torch(xt, yt)
