@@ -13,9 +13,11 @@ plugins whose class declares a flag (a refiner's ``identity`` or ``default``, a 
 from __future__ import annotations
 
 import difflib
+import functools
+import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
-from importlib.metadata import EntryPoint, entry_points
+from importlib.metadata import EntryPoint, EntryPoints, entry_points
 from typing import TYPE_CHECKING, Any, Literal
 
 from bench.errors import ConfigError, PluginLoadError, UnknownPluginError
@@ -45,13 +47,21 @@ class PluginInfo:
     reason: str = ""
 
 
+@functools.lru_cache(maxsize=4)
+def _entry_points(path: tuple[str, ...]) -> EntryPoints:
+    """Every entry point on ``path`` (``sys.path``): reading ~200 distributions' metadata costs
+    ~20 ms, and a command asks once per plugin it names; a changed ``sys.path`` reads again."""
+    del path  # the cache key: entry_points() reads sys.path itself
+    return entry_points()
+
+
 def _scan(kind: str) -> tuple[dict[str, EntryPoint], list[EntryPoint]]:
     """Entry points of ``kind`` by name, and those shadowed by an earlier one of that name."""
     if kind not in GROUPS:
         raise UnknownPluginError(_unknown_message("plugin kind", kind, list(GROUPS)))
     found: dict[str, EntryPoint] = {}
     shadowed: list[EntryPoint] = []
-    for ep in entry_points(group=GROUPS[kind]):
+    for ep in _entry_points(tuple(sys.path)).select(group=GROUPS[kind]):
         # The first on sys.path wins, as for imports. The same distribution seen twice (a venv
         # over system site-packages) is no conflict; another one claiming the name is.
         first = found.setdefault(ep.name, ep)
@@ -211,6 +221,16 @@ def create(kind: str, name: str, settings: Mapping[str, Any] | None = None) -> A
     except Exception as err:  # the plugin's own __init__ failed
         raise PluginLoadError(f"{kind} '{name}' is broken: cannot be built: "
                               f"{first_line(err)}") from err
+
+
+def origin(kind: str, name: str) -> tuple[str, str]:
+    """(distribution, version) of the package that registered plugin ``name``; ("?", "?") for
+    a name not registered."""
+    ep = _registered(kind).get(name)
+    if ep is None:
+        return "?", "?"
+    common = _common(kind, ep)
+    return common["distribution"], common["version"]
 
 
 def _common(kind: str, ep: EntryPoint) -> dict[str, str]:
