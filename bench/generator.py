@@ -59,6 +59,8 @@ class Generator(abc.ABC):
         ranks_candidates: the K candidates of an instance come ordered best first from a
             screen over one draw, so using even the first costs the whole draw (Table 3b's
             wall time counts it so).
+        libraries: distributions whose versions a run's manifest records beside the core's
+            (e.g. ``("diffusers",)`` for a sampler library): what it takes to reproduce it.
     """
 
     name: ClassVar[str]
@@ -70,6 +72,7 @@ class Generator(abc.ABC):
     per_model_seed: ClassVar[bool] = False
     baseline: ClassVar[bool] = False
     ranks_candidates: ClassVar[bool] = False
+    libraries: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, settings: GeneratorSettings | Mapping[str, Any] | None = None) -> None:
         self.settings = coerce_settings(self.Settings, settings, "generator", self.name)
@@ -95,6 +98,11 @@ class Generator(abc.ABC):
         return info
 
     # ---- hooks the core calls; each does nothing unless a plugin says otherwise --------------
+    def effective_settings(self, problem: Problem) -> dict[str, Any]:
+        """The settings this generator samples ``problem`` with, after every default a plugin
+        resolves per problem (a run's manifest records them); by default its settings."""
+        return self.settings.model_dump(mode="json")
+
     def for_model_seed(self, seed: int) -> Generator:
         """The generator of model seed ``seed`` in a run over several trained models (``bench
         run --seeds``); by default a fresh one with the same settings."""

@@ -82,6 +82,8 @@ class Refiner(abc.ABC):
         default: the refiner a command uses when none is named (``bench solve``, ``bench
             data``; ``bench run`` runs each default one). Only the class's own declaration
             counts, so a subclass of a default refiner is not a default too.
+        libraries: distributions whose versions a run's manifest records beside the core's
+            (the solver library, e.g. ``("osqp",)``): what it takes to reproduce its numbers.
     """
 
     name: ClassVar[str]
@@ -89,10 +91,16 @@ class Refiner(abc.ABC):
     Settings: ClassVar[type[RefinerSettings]] = RefinerSettings
     identity: ClassVar[bool] = False
     default: ClassVar[bool] = False
+    libraries: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, settings: RefinerSettings | Mapping[str, Any] | None = None) -> None:
         self.settings = coerce_settings(self.Settings, settings, "refiner", self.name)
         self._prepared: dict[int, tuple[Problem, Any, float]] = {}
+
+    def effective_settings(self, problem: Problem) -> dict[str, Any]:
+        """The settings this refiner solves ``problem`` with, after every default it resolves
+        per problem (a run's manifest records them); by default its settings."""
+        return self.settings.model_dump(mode="json")
 
     @classmethod
     def skip(cls) -> str | None:

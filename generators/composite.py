@@ -45,6 +45,15 @@ class WrappedGenerator(Generator):
     def per_model_seed(self) -> bool:  # type: ignore[override]
         return self.base.per_model_seed
 
+    @property
+    def libraries(self) -> tuple[str, ...]:  # type: ignore[override]
+        return self.base.libraries
+
+    def effective_settings(self, problem: Problem) -> dict[str, Any]:
+        """Its own settings, the base's as the base resolves them for ``problem``."""
+        return {**self.settings.model_dump(mode="json"),
+                "base_settings": self.base.effective_settings(problem)}
+
     def trained_problem_settings(self, problem: str) -> dict[str, Any] | None:
         return self.base.trained_problem_settings(problem)
 

@@ -41,6 +41,7 @@ class DDPMGenerator(TrainableGenerator):
 
     name = "ddpm"
     per_model_seed = True  # each model seed of a run is another trained model
+    libraries = ("diffusers",)
     # The authors' training (REFERENCE-FACTS.md); our default recipe is the module docstring's.
     train_presets: ClassVar[dict[str, dict[str, Any]]] = {"paper": {
         "schedule": {"prediction_type": "epsilon"}, "lr": 8e-5, "lr_schedule": "constant",

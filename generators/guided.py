@@ -141,6 +141,7 @@ class GuidedGenerator(Generator):
 
     name = "guided"
     per_model_seed = True
+    libraries = ("diffusers",)
     description = "A diffusion model steered by grad V while sampling, then polished"
     Settings = GuidedSettings
     settings: GuidedSettings
@@ -188,6 +189,9 @@ class GuidedGenerator(Generator):
             raise ConfigError(f"guided: the tuned sampler for {problem.name} is dpm, which "
                               "cannot resample; set sampler=ddpm (or ddim with eta > 0)")
         return resolved
+
+    def effective_settings(self, problem: Problem) -> dict[str, Any]:
+        return self.resolved(problem).model_dump(mode="json")
 
     def step(self, problem: Problem) -> float:
         """eta for ``problem``: the setting, else the problem's tuned value."""

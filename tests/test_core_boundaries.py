@@ -30,7 +30,7 @@ BUILTIN_NAMES = ("none", "ipopt", "sqp", "snopt", "uniform", "ddpm", "constraine
 ENGLISH_WORDS = {"none", "uniform", "constrained"}
 # (file, string): the word, not the plugin. A manifest records "gpu": "none" when there is
 # no GPU.
-NOT_PLUGIN_NAMES = {("bench/running/provenance.py", "none")}
+NOT_PLUGIN_NAMES = {("bench/provenance.py", "none")}
 
 # The wings, lowest first; a module imports only from its own wing or a lower one.
 WINGS = ["base", "bench.running", "bench.reporting", "bench.conformance", "bench.cli"]

@@ -146,12 +146,14 @@ def test_the_page_lists_the_family_columns_of_every_builtin_problem() -> None:
 
 
 def test_the_page_lists_every_field_of_the_manifest() -> None:
-    from bench.running.config import Manifest, RunConfig, RunSession
+    from bench.running.config import Manifest, PluginRecord, RunConfig, RunSession
 
     _compare(set(_table("## manifest.json")), set(Manifest.model_fields), "manifest.json")
     _compare(set(_table("### config")), set(RunConfig.model_fields), "the manifest's config")
     _compare(set(_table("### sessions")), set(RunSession.model_fields),
              "the manifest's sessions")
+    _compare(set(_table("### plugins")), set(PluginRecord.model_fields),
+             "the manifest's plugin records")
 
 
 def test_the_page_lists_every_field_and_column_of_a_dataset() -> None:

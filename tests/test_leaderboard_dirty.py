@@ -1,7 +1,7 @@
 """`bench leaderboard` publishes only runs that a commit reproduces (issue 40, item 4).
 
 A run's manifest records the commit it was made at, ``<sha>+dirty`` when the tree had
-uncommitted changes (:func:`bench.running.provenance.git_commit`). A test run from a
+uncommitted changes (:func:`bench.provenance.git_commit`). A test run from a
 developer's uncommitted tree records ``+dirty`` and one from a clean clone (CI) does not, so
 these tests, and every other test that makes a leaderboard, write the recorded commit
 explicitly (:func:`record_commit`) instead of depending on the checkout they run from.

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import os
 import signal
 import subprocess
@@ -55,6 +56,45 @@ def test_rows_hold_every_column(uninterrupted):
     for key in ("config", "versions", "machine", "git_commit", "started", "finished"):
         assert manifest[key]
     assert (uninterrupted / "tables.md").read_text().startswith("### Table 1:")
+
+
+def test_the_manifest_records_what_each_plugin_ran_with(uninterrupted):
+    """Every setting, defaults included, not only those typed (issue 39); where the plugin
+    came from; an identity refiner and each time limit, which reporting reads from here."""
+    from bench.reporting.report import time_limits
+    from bench.running.runner import read_manifest
+
+    manifest = read_manifest(uninterrupted)
+    assert manifest.config.refiner_settings == {}  # nothing typed
+    ipopt = manifest.plugins["refiner"]["ipopt"]
+    assert (ipopt.plugin, ipopt.distribution, ipopt.identity) == ("ipopt", "trajbench", False)
+    assert ipopt.settings["linear_solver"] == "mumps" and ipopt.time_limit_s == 10.0
+    assert manifest.plugins["refiner"]["none"].identity
+    assert set(manifest.plugins["generator"]) == {"uniform"}
+    manifest.plugins["refiner"]["ipopt"].time_limit_s = None  # read from the record: none
+    assert time_limits(manifest) == {"none": 10.0, "ipopt": math.inf}
+    manifest.plugins = {}  # a run that predates the records: the refiner is asked
+    assert time_limits(manifest)["ipopt"] == 10.0
+
+
+def test_a_plugin_records_the_settings_it_resolves_and_its_libraries():
+    """``guided`` with nothing typed samples two-car with its tuned sampler: the record says
+    so (a default run recorded ``{}``); a composite records its base's resolved settings;
+    a refiner's solver library is in its record and the run's versions."""
+    from bench.running import registry
+    from bench.running.config import RunConfig
+    from bench.running.runner import _generator_records, _libraries, _refiner_record
+
+    problem = registry.create_problem("twocar")
+    config = RunConfig(problem="twocar", generators=["guided", "polished"])
+    records = _generator_records(config, problem, {"guided": [], "polished": []})
+    guided = records["guided"].settings
+    assert (guided["sampler"], guided["steps"], guided["guidance_step"]) == ("dpm", 20, 0.0)
+    assert records["guided"].libraries.keys() == {"diffusers"}
+    assert records["polished"].settings["base_settings"] == {}  # uniform: nothing to resolve
+    sqp = _refiner_record("sqp", registry.plugin_class("refiner", "sqp")(), problem)
+    assert sqp.libraries.keys() == {"osqp"} and sqp.settings["qp_backend"] == "osqp"
+    assert "osqp" in _libraries({"refiner": {"sqp": sqp}})
 
 
 def test_parts_are_refined_problem_by_problem(uninterrupted):

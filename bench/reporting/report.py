@@ -4,6 +4,7 @@ problem they belong to and the tables derived from them."""
 from __future__ import annotations
 
 import json
+import math
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -52,7 +53,7 @@ def run_report(run_dir: Path, on_warning: Callable[[str], None] = warn_on_stderr
     check_run_id(run_dir, manifest)
     problem = create_problem(manifest.config.problem, manifest.config.problem_settings)
     table = checked_rows(run_dir, manifest, table, problem, on_warning)
-    rows = tables.Rows.from_table(table)
+    rows = tables.Rows.from_table(table, tables.run_identity_refiners(manifest))
     limits = time_limits(manifest)
     refiners = manifest.config.refiners or []
     curves = best_of_k.run_curves(rows, manifest.generators, refiners)
@@ -101,7 +102,7 @@ def provenance(report: RunReport) -> list[str]:
 def unreproducible(manifest: Manifest) -> str | None:
     """Why the run's rows cannot be made again from any commit, as a phrase ("made from a
     tree with uncommitted changes at SHA: ..."), or None: a session of the run recorded a
-    commit ending ``+dirty`` (:func:`bench.running.provenance.git_commit`) or none at all."""
+    commit ending ``+dirty`` (:func:`bench.provenance.git_commit`) or none at all."""
     commits = list(dict.fromkeys([manifest.git_commit,
                                   *(s.git_commit for s in manifest.sessions)]))
     dirty = [c.removesuffix("+dirty") for c in commits if c.endswith("+dirty")]
@@ -142,14 +143,20 @@ def plugin_sections(report: RunReport) -> list[str]:
 
 
 def time_limits(manifest: Manifest) -> dict[str, float]:
-    """Each refiner's time limit in the run's settings; a refiner uninstalled since the run
-    gets the default (:func:`bench.reporting.tables.default_time_limit`)."""
+    """Each refiner's time limit, as its manifest recorded it (inf for none). A run that
+    predates the records asks the refiner now; one uninstalled since gets the default
+    (:func:`bench.reporting.tables.default_time_limit`)."""
     from bench.errors import BenchError
     from bench.running.config import variant_base, variant_settings
     from bench.running.registry import plugin_class
 
+    records = manifest.plugins.get("refiner", {})
     out = {}
     for name in manifest.config.refiners or []:
+        if name in records:
+            limit = records[name].time_limit_s
+            out[name] = math.inf if limit is None else limit
+            continue
         try:
             refiner = plugin_class("refiner", variant_base(name))(
                 variant_settings(manifest.config.refiner_settings, name) or None)

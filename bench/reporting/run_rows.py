@@ -56,13 +56,14 @@ def checked_rows(run_dir: Path, manifest: Manifest, table: Any, problem: Problem
                          f"bench run --resume {run_dir} merges the run's parts again")
     _check_problem(file, manifest, table, problem)
     _check_widths(file, table, problem)
-    from bench.reporting.tables import identity_refiners
+    from bench.reporting.tables import run_identity_refiners
 
+    identity = run_identity_refiners(manifest)
     keep = np.ones(table.num_rows, bool)
     refiners = manifest.config.refiners
     for kind, listed in (("generator", manifest.generators),
                          ("refiner", None if refiners is None else  # the raw rows are always
-                          [*refiners, *sorted(identity_refiners() - set(refiners))])):
+                          [*refiners, *sorted(identity - set(refiners))])):
         if listed is None:  # a manifest that predates the list: nothing to tell apart
             continue
         values = _column(table, kind)
@@ -82,7 +83,7 @@ def checked_rows(run_dir: Path, manifest: Manifest, table: Any, problem: Problem
                          f"({', '.join(manifest.generators)}), so there is nothing to report")
     if not keep.all():
         table = table.filter(keep)
-    _warn_nonfinite(file, table, warn)
+    _warn_nonfinite(file, table, identity, warn)
     return table
 
 
@@ -163,10 +164,11 @@ def _repeats(table: Any) -> np.ndarray:
     return out
 
 
-def _warn_nonfinite(file: Path, table: Any, warn: Callable[[str], None]) -> None:
+def _warn_nonfinite(file: Path, table: Any, identity: frozenset[str],
+                    warn: Callable[[str], None]) -> None:
     from bench.reporting.tables import raw_rows
 
-    refined = ~raw_rows(_column(table, "refiner"))
+    refined = ~raw_rows(_column(table, "refiner"), identity)
     success = _column(table, "success").astype(bool)
     objective = _column(table, "objective").astype(float)
     times = _column(table, "solve_time_s").astype(float)

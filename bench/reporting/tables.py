@@ -28,14 +28,17 @@ Every number here is computed from ``results.parquet``; nothing is stored twice.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Collection, Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import cache
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bench.reporting.timing import penalised_times, shifted_geometric_mean
+
+if TYPE_CHECKING:
+    from bench.running.config import Manifest
 
 BOOTSTRAP_RESAMPLES = 1000
 OPTIMUM_RTOL = 1e-4  # two solutions with objectives this close count as one local optimum
@@ -58,9 +61,19 @@ def identity_refiners() -> frozenset[str]:
     return frozenset(declaring("refiner", "identity", inherited=True))
 
 
-def raw_rows(refiner: np.ndarray) -> np.ndarray:
-    """Which rows are raw candidates: those of an identity refiner."""
-    return np.isin(refiner, sorted(identity_refiners()))
+def run_identity_refiners(manifest: Manifest) -> frozenset[str]:
+    """The identity refiners of a run, as its manifest recorded them; for a run that predates
+    the records, those registered now (:func:`identity_refiners`)."""
+    records = manifest.plugins.get("refiner")
+    if not records:
+        return identity_refiners()
+    return frozenset(name for name, record in records.items() if record.identity)
+
+
+def raw_rows(refiner: np.ndarray, identity: Collection[str] | None = None) -> np.ndarray:
+    """Which rows are raw candidates: those of an identity refiner (``identity``, by default
+    those registered)."""
+    return np.isin(refiner, sorted(identity_refiners() if identity is None else identity))
 
 
 @dataclass
@@ -92,15 +105,18 @@ class Rows:
             self.status = np.full(len(self.instance), "")
 
     @classmethod
-    def from_table(cls, table: Any) -> Rows:
+    def from_table(cls, table: Any, identity: Collection[str] | None = None) -> Rows:
+        """The rows of ``table``; ``identity``: the run's identity refiners (by default
+        those registered, :func:`raw_rows`)."""
         def col(name: str) -> np.ndarray:
             return np.asarray(table[name].to_numpy(zero_copy_only=False))
 
         present = set(table.column_names)
         families = {name.removeprefix(FAMILY_PREFIX): col(name) for name in table.column_names
                     if name.startswith(FAMILY_PREFIX)}
-        return cls(**{name: col(name) for name in COLUMNS if name in present},
-                   families=families)
+        columns = {name: col(name) for name in COLUMNS if name in present}
+        return cls(**columns, families=families,
+                   raw=raw_rows(columns["refiner"], identity) if identity is not None else None)
 
     def where(self, mask: np.ndarray) -> Rows:
         return Rows(**{k: getattr(self, k)[mask] for k in (*COLUMNS, "raw")},

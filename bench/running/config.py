@@ -90,6 +90,21 @@ class RunSession(BaseModel):
     finished: bool = False
 
 
+class PluginRecord(BaseModel):
+    """What a run's manifest keeps of one of its generators or refiners: enough to read its
+    rows without the plugin installed, and to see what exactly it ran."""
+
+    plugin: str  # the registered plugin a run name (or variant NAME[LABEL]) stands for
+    distribution: str = ""  # the package that registered it, and its version
+    version: str = ""
+    # every setting it ran with, after the defaults it resolves per problem (a problem-tuned
+    # sampler, say), not only those a user typed
+    settings: dict[str, Any] = {}
+    libraries: dict[str, str] = {}  # versions of the libraries it declares
+    identity: bool = False  # a refiner whose rows are the raw candidates
+    time_limit_s: float | None = None  # a refiner's limit per solve
+
+
 class Manifest(BaseModel):
     """manifest.json of a run."""
 
@@ -111,6 +126,8 @@ class Manifest(BaseModel):
     # counted only the session that finished)
     wall_s: float = 0.0
     sessions: list[RunSession] = []
+    # kind ("generator", "refiner") -> run name -> its record; empty in runs that predate it
+    plugins: dict[str, dict[str, PluginRecord]] = {}
 
 
 def variant_base(name: str) -> str:

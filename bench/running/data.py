@@ -33,11 +33,11 @@ from bench.io import (
     write_table_atomic,
     writing_folder,
 )
+from bench.provenance import library_versions
 from bench.running import shards
 from bench.running.columns import to_matrix
 from bench.running.execution import ExecutionSettings, worker_objects
 from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
-from bench.running.provenance import library_versions
 from bench.running.shards import ROW_KEYS, shard_name, shard_ranges, warn_on_stderr
 from bench.running.supervision import SETUP, Skip, open_workers
 from bench.running.tasks import call_limit, failure_row, guarded_refine, set_up
@@ -300,7 +300,10 @@ def _parsed(plugin: Any, values: dict[str, Any], kind: str) -> dict[str, Any]:
 
 def _create(spec: GenerationSpec, out: Path) -> DatasetMeta:
     make_folder(out)
-    meta = DatasetMeta(spec=spec, versions=library_versions(),
+    from bench.running.registry import plugin_class
+
+    libraries = plugin_class("refiner", spec.refiner).libraries  # its solver's library
+    meta = DatasetMeta(spec=spec, versions=library_versions(libraries),
                        created=datetime.now(timezone.utc).isoformat(timespec="seconds"))
     write_atomic(out / METADATA, meta.model_dump_json(indent=2).encode())
     return meta

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -46,11 +47,14 @@ from bench.io import (
     writing_folder,
 )
 from bench.problem import Problem
+from bench.provenance import git_commit, library_versions, machine_info
+from bench.refiner import Refiner
 from bench.running.columns import fixed_size_list, to_matrix
 from bench.running.config import (
     MANIFEST,
     RESULTS,
     Manifest,
+    PluginRecord,
     RunConfig,
     RunSession,
     run_refiners,
@@ -59,7 +63,6 @@ from bench.running.config import (
 )
 from bench.running.execution import ExecutionSettings
 from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
-from bench.running.provenance import git_commit, library_versions, machine_info
 from bench.running.supervision import Skip, open_workers
 from bench.running.tasks import RefineJob, failed_part, refine_part
 from bench.settings import error_line
@@ -131,6 +134,27 @@ def _generators(config: RunConfig,
     return ready, skipped
 
 
+def _record(kind: str, name: str, plugin: Generator | Refiner, problem: Problem,
+            **extra: Any) -> PluginRecord:
+    """The manifest's record of run name ``name``: where its plugin came from and every
+    setting it runs ``problem`` with."""
+    from bench.running.registry import origin
+
+    base = variant_base(name)
+    distribution, version = origin(kind, base)
+    try:
+        settings = plugin.effective_settings(problem)
+    except BenchError:
+        raise
+    except Exception as err:  # a plugin's hook: its failure names it
+        raise PluginError(f"{kind} '{name}' could not say its settings: "
+                          f"{first_line(err)}") from err
+    return PluginRecord(plugin=base, distribution=distribution, version=version,
+                        settings=settings,
+                        libraries=library_versions(plugin.libraries, core=False),
+                        **extra)
+
+
 def _generator_seeds(cls: type[Generator], name: str, config: RunConfig,
                      problem: Problem) -> tuple[list[Generator], str | None]:
     """The generator of each model seed, or why it is not ready."""
@@ -176,13 +200,13 @@ def _check_named_settings(config: RunConfig) -> None:
                                   f"({kind}s: {', '.join(used)})")
 
 
-def _check_refiners(config: RunConfig, problem: Problem) -> dict[str, dict[str, Any]]:
-    """Each refiner's settings, after building its solver once here (:meth:`Refiner.
-    preflight`): an unknown option or a solver that cannot be built is one line before any
-    worker starts or any folder is made."""
+def _check_refiners(config: RunConfig, problem: Problem) -> dict[str, Refiner]:
+    """Each refiner, after building its solver once here (:meth:`Refiner.preflight`): an
+    unknown option or a solver that cannot be built is one line before any worker starts or
+    any folder is made."""
     from bench.running.registry import plugin_class
 
-    settings = {}
+    refiners = {}
     for name in config.refiners or []:
         refiner = plugin_class("refiner", variant_base(name))(
             variant_settings(config.refiner_settings, name) or None)
@@ -190,8 +214,25 @@ def _check_refiners(config: RunConfig, problem: Problem) -> dict[str, dict[str, 
         if reason:
             raise BenchError(f"refiner '{name}' is not installed: {reason}")
         refiner.preflight(problem)
-        settings[name] = refiner.settings.model_dump(mode="json")
-    return settings
+        refiners[name] = refiner
+    return refiners
+
+
+def _refiner_record(name: str, refiner: Refiner, problem: Problem) -> PluginRecord:
+    limit = float(getattr(refiner.settings, "time_limit_s", math.inf))
+    return _record("refiner", name, refiner, problem, identity=refiner.identity,
+                   time_limit_s=limit if math.isfinite(limit) else None)
+
+
+def _generator_records(config: RunConfig, problem: Problem,
+                       generators: dict[str, list[Generator]]) -> dict[str, PluginRecord]:
+    """Each ready generator's record; a per-model-seed setting (a checkpoint's ``{seed}``)
+    as configured, before any seed filled it in."""
+    from bench.running.registry import plugin_class
+
+    return {name: _record("generator", name, plugin_class("generator", variant_base(name))(
+        variant_settings(config.generator_settings, name) or None), problem)
+        for name in generators}
 
 
 def _check_size(config: RunConfig, problem: Problem, generators: int) -> None:
@@ -268,9 +309,16 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
     _check_named_settings(config)
     generators, skipped = _generators(config, problem)
     _check_size(config, problem, sum(len(per_seed) for per_seed in generators.values()))
-    refiner_settings = _check_refiners(config, problem)
+    refiners = _check_refiners(config, problem)
+    plugins = {"generator": _generator_records(config, problem, generators),
+               "refiner": {name: _refiner_record(name, refiner, problem)
+                           for name, refiner in refiners.items()}}
+    refiner_settings = {name: refiner.settings.model_dump(mode="json")
+                        for name, refiner in refiners.items()}
     if resuming is not None:
         run_dir, manifest = resuming
+        if not manifest.plugins:  # a run that predates the records gets them now
+            manifest.plugins = plugins
     else:
         run_id = config.run_id or (datetime.now().strftime("%Y%m%d-%H%M%S")
                                    + f"-{problem.name}")
@@ -280,7 +328,8 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
         check_new_folder(run_dir, "--out")
         manifest = Manifest(config=config, run_id=run_id, command=command,
                             generators=list(generators), skipped_generators=skipped,
-                            versions=library_versions(), machine=machine_info(),
+                            versions=library_versions(_libraries(plugins)),
+                            machine=machine_info(), plugins=plugins,
                             git_commit=git_commit(), cwd=str(Path.cwd()),
                             started=datetime.now(timezone.utc).isoformat(timespec="seconds"))
     with writing_folder(run_dir, "--out"), open_workers(execution) as workers:
@@ -311,6 +360,11 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
     session.finished = True
     _end_session(run_dir, manifest, session, time.perf_counter() - started)
     return run_dir
+
+
+def _libraries(plugins: dict[str, dict[str, PluginRecord]]) -> list[str]:
+    return [library for records in plugins.values() for record in records.values()
+            for library in record.libraries]
 
 
 def _whole(run_dir: Path, config: RunConfig, problem: Problem,

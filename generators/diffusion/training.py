@@ -296,16 +296,9 @@ class Trainer:
     # ---- checkpoints -------------------------------------------------------------------
     def _meta(self, role: str, epochs: int, steps: int, best_epoch: int | None,
               history: list[checkpoint.Evaluation]) -> checkpoint.CheckpointMeta:
-        from importlib.metadata import PackageNotFoundError, version
+        from bench.provenance import library_versions
 
-        from bench.data import library_versions
-
-        versions = library_versions()
-        for name in ("diffusers", "safetensors"):
-            try:
-                versions[name] = version(name)
-            except PackageNotFoundError:
-                continue
+        versions = library_versions(("diffusers", "safetensors"))
         return checkpoint.CheckpointMeta(
             role=role, generator=self.generator, problem=self.problem.name,
             problem_settings=self.problem.settings.model_dump(mode="json"),

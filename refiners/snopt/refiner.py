@@ -64,6 +64,7 @@ class SnoptRefiner(Refiner):
     name = "snopt"
     description = "SNOPT (sparse SQP, the paper's solver) via pydrake; multiple or single shooting"
     Settings = SnoptSettings
+    libraries = ("drake",)
     settings: SnoptSettings
 
     @classmethod

@@ -70,6 +70,7 @@ class SqpRefiner(Refiner):
     name = "sqp"
     description = "SQP (l1-merit line search) with OSQP QPs set up once and updated in place"
     Settings = SqpSettings
+    libraries = ("osqp",)
     settings: SqpSettings
 
     def build(self, problem: Problem) -> Built:

@@ -6,17 +6,23 @@ from __future__ import annotations
 import os
 import platform
 import subprocess
+from collections.abc import Iterable
 from pathlib import Path
 
 from bench import __version__
 
+# What the core itself computes with; a plugin names its own (``libraries`` on its class).
+CORE_LIBRARIES = ("numpy", "torch", "casadi", "pyarrow")
 
-def library_versions() -> dict[str, str]:
-    """Versions that matter for reproducing a number."""
+
+def library_versions(extra: Iterable[str] = (), core: bool = True) -> dict[str, str]:
+    """Versions that matter for reproducing a number: Python, trajbench and the core's
+    libraries (unless ``core`` is False), then ``extra`` (the libraries the plugins at work
+    declare); one not installed is left out."""
     from importlib.metadata import PackageNotFoundError, version
 
-    out = {"trajbench": __version__, "python": platform.python_version()}
-    for name in ("numpy", "torch", "casadi", "osqp", "pyarrow", "drake"):
+    out = {"trajbench": __version__, "python": platform.python_version()} if core else {}
+    for name in dict.fromkeys([*(CORE_LIBRARIES if core else ()), *extra]):
         try:
             out[name] = version(name)
         except PackageNotFoundError:
