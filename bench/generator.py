@@ -240,7 +240,7 @@ class TrainableGenerator(Generator):
     def train(self, problem: Problem, dataset: Any, settings: BaseModel, out: Path,
               resume: bool = False, on_progress: Callable[[Any], None] | None = None,
               command: str = "") -> TrainSummary:
-        """Train on ``dataset`` (a :class:`bench.data.Dataset`) and say what was kept.
+        """Train on ``dataset`` (a :class:`bench.dataset.Dataset`) and say what was kept.
 
         Writes its checkpoints into the directory ``out``; with ``resume`` it continues the run
         found there. ``command`` is recorded in the checkpoint as the command that made it.

@@ -22,8 +22,8 @@ def median_ms(fn: Callable[[], object], repeats: int) -> float:
 
 def ipopt_dataset_spec(problem_name: str, problems: int, starts: int, problems_per_shard: int):
     """The seeded dataset work (seed 0, IPOPT with its defaults) the throughput scripts time."""
+    from bench.registry import create_problem, plugin_class
     from bench.running import data
-    from bench.running.registry import create_problem, plugin_class
 
     problem = create_problem(problem_name)
     refiner = plugin_class("refiner", "ipopt")()

@@ -58,9 +58,9 @@ def main() -> int:
     parser.add_argument("--json", metavar="FILE")
     args = parser.parse_args()
 
+    from bench import dataset as data
     from bench import seeds
-    from bench.running import data
-    from bench.running.registry import create_problem, plugin_class
+    from bench.registry import create_problem, plugin_class
     from generators.diffusion.evaluation import VALIDATION_STREAM
     from generators.diffusion.settings import DiffusionSettings
 

@@ -35,7 +35,7 @@ def score_run(job: dict[str, Any]) -> dict[str, Any]:
     import torch
     from recipe_ablation import score
 
-    from bench.running.registry import create_problem, plugin_class
+    from bench.registry import create_problem, plugin_class
     from generators.diffusion import checkpoint
 
     torch.set_num_threads(1)

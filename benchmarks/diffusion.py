@@ -34,8 +34,7 @@ from types import SimpleNamespace
 import numpy as np
 import torch
 
-from bench import seeds
-from bench.running import registry
+from bench import registry, seeds
 from generators.diffusion.networks import build_network, parameter_count
 from generators.diffusion.settings import (
     ConstrainedTrainSettings,

@@ -78,7 +78,7 @@ def main() -> int:
     import torch
 
     from bench import seeds
-    from bench.running.registry import create_problem, plugin_class
+    from bench.registry import create_problem, plugin_class
     from generators.diffusion.evaluation import VALIDATION_STREAM
 
     torch.set_num_threads(args.threads)

@@ -54,7 +54,7 @@ def main() -> int:
     args = parser.parse_args()
 
     from bench import seeds
-    from bench.running.registry import create_problem, plugin_class
+    from bench.registry import create_problem, plugin_class
     from bench.symmetry import group
     from generators.diffusion.evaluation import VALIDATION_STREAM
 

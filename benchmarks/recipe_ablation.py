@@ -75,14 +75,15 @@ def merged(base: dict[str, Any], change: dict[str, Any]) -> dict[str, Any]:
 def subset(path: Path, problems: int, starts: int, problem: Any, best_only: bool = False) -> Any:
     """The kept rows of the first ``problems`` instances and ``starts`` starts of a dataset;
     with ``best_only``, each problem's lowest-objective row alone (one local optimum per y)."""
+    from bench.columns import to_matrix
+    from bench.dataset import Dataset, read_rows
     from bench.running import data
-    from bench.running.columns import to_matrix
 
     meta = data.read_meta(path)
     if problems > meta.spec.problems or starts > meta.spec.starts:
         raise SystemExit(f"{path} has {meta.spec.problems} x {meta.spec.starts}; "
                          f"{problems} x {starts} asked for")
-    table = data.read_rows(path, meta)
+    table = read_rows(path, meta)
     index = table["problem_index"].to_numpy()
     start = table["start"].to_numpy()
     keep = table["kept"].to_numpy() & (index < problems) & (start < starts)
@@ -93,7 +94,7 @@ def subset(path: Path, problems: int, starts: int, problem: Any, best_only: bool
         first = order[np.r_[True, index[order][1:] != index[order][:-1]]]
         table = table.take(np.sort(first))
     n, k = len(table["x"][0]), len(table["y"][0])
-    return data.Dataset(meta=meta, x=to_matrix(table["x"], n), y=to_matrix(table["y"], k),
+    return Dataset(meta=meta, x=to_matrix(table["x"], n), y=to_matrix(table["y"], k),
                         problem_index=table["problem_index"].to_numpy(),
                         objective=table["objective"].to_numpy(),
                         solve_time_s=table["solve_time_s"].to_numpy())
@@ -138,8 +139,8 @@ def refined(problem: Any, x: np.ndarray, y: np.ndarray, per_problem: int, refine
     succeeds (converged and V < the problem's tolerance, as Table 2 counts it), the median
     solve seconds, and the distinct local optima per problem among the successes (Table 3's
     count)."""
+    from bench.registry import plugin_class
     from bench.reporting.tables import optima_count
-    from bench.running.registry import plugin_class
 
     solver = plugin_class("refiner", refiner)(settings)
     solver.prepare(problem)
@@ -171,7 +172,7 @@ def train_and_score(job: dict[str, Any]) -> dict[str, Any]:
     """One (variant, seed): train in a temporary folder, score every sampling variant."""
     import torch
 
-    from bench.running.registry import create_problem, plugin_class
+    from bench.registry import create_problem, plugin_class
 
     torch.set_num_threads(1)
     problem = create_problem(job["problem"])
@@ -317,7 +318,7 @@ def main() -> int:
     args = parser.parse_args()
     if args.refine:  # a wrong name is one line now, not a crash after the trainings
         from bench.errors import BenchError
-        from bench.running.registry import plugin_class
+        from bench.registry import plugin_class
 
         try:
             reason = plugin_class("refiner", args.refine).skip()

@@ -23,8 +23,10 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-from bench import seeds  # noqa: E402
-from bench.running import registry  # noqa: E402
+from bench import (
+    registry,  # noqa: E402
+    seeds,  # noqa: E402
+)
 
 VARIANTS: dict[str, tuple[str, dict]] = {
     "ipopt-exact": ("ipopt", {}),

@@ -40,7 +40,7 @@ def main() -> None:
 
     import torch
 
-    from bench.running.registry import create_problem, plugin_class
+    from bench.registry import create_problem, plugin_class
 
     torch.set_num_threads(1)
     problem = create_problem("tabletop")

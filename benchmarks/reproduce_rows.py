@@ -30,8 +30,8 @@ def reproduce(run: Path, refiner_name: str, rows: int, seed: int) -> dict[str, A
     """Re-solve ``rows`` rows of ``refiner_name`` drawn at random (``seed``) from ``run``."""
     import pyarrow.parquet as pq
 
+    from bench.registry import create_problem, plugin_class
     from bench.running.config import variant_base, variant_settings
-    from bench.running.registry import create_problem, plugin_class
     from bench.running.runner import read_manifest
 
     manifest = read_manifest(run)

@@ -12,7 +12,7 @@ import argparse
 
 import numpy as np
 
-from bench.running.registry import create_problem
+from bench.registry import create_problem
 
 # Li et al., Table 1, row "Uniform": mean, std, 25% quantile, feasible ratio (per mille).
 PAPER_UNIFORM = {"tabletop": (32.20, 3.73, 29.66, 0.0), "twocar": (545.66, 294.71, 353.96, 0.0)}

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from _timing import median_ms
 
-from bench.running import registry
+from bench import registry
 
 
 def main() -> None:

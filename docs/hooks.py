@@ -93,7 +93,7 @@ def cli_reference() -> str:
 
 def settings_reference() -> str:
     """A table per built-in plugin: each setting, its type, default and meaning."""
-    from bench.running.registry import create, names, plugin_class
+    from bench.registry import create, names, plugin_class
 
     parts: list[str] = []
     for kind in KINDS:

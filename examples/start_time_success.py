@@ -17,8 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
-from bench import seeds
-from bench.running import data, registry
+from bench import registry, seeds
+from bench.dataset import read_rows
+from bench.running import data
 
 
 def main() -> None:
@@ -33,7 +34,7 @@ def main() -> None:
     lower, upper = problem.bounds()
     if problem.final_time(lower) is None or problem.final_time(lower) == problem.final_time(upper):
         raise SystemExit(f"problem '{problem.name}' has no free final time; nothing to bin")
-    table = data.read_rows(args.dataset, meta)
+    table = read_rows(args.dataset, meta)
     index = table["problem_index"].to_numpy()
     start = table["start"].to_numpy()
     status = np.array(table["status"].to_pylist())

@@ -26,7 +26,7 @@ class WrappedGenerator(Generator):
 
     def __init__(self, settings: WrappedSettings | dict[str, Any] | None = None) -> None:
         super().__init__(settings)
-        from bench.running.registry import plugin_class
+        from bench.registry import plugin_class
 
         if self.settings.base == self.name:
             raise ConfigError(f"{self.name}: base must be another generator")

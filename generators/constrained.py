@@ -39,7 +39,7 @@ class ConstrainedGenerator(DDPMGenerator):
         vanilla one on feasible ratio and on the 25% quantile of V before refinement (nothing
         when the run lacks either). With two or more model seeds of each, the verdict comes
         from the difference's 95% Welch interval across seeds, not from the pooled figures."""
-        from bench.reporting.tables import difference_ci
+        from bench.stats import difference_ci
 
         rows = {r["generator"]: r for r in table1}
         ours, vanilla = cls.name, DDPMGenerator.name

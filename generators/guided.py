@@ -126,7 +126,7 @@ DEFAULT_STEP = 0.1
 
 
 def _base_class(name: str) -> type:
-    from bench.running.registry import plugin_class
+    from bench.registry import plugin_class
     from generators.ddpm import DDPMGenerator
 
     cls = plugin_class("generator", name)

@@ -90,7 +90,7 @@ class KnnGenerator(Generator):
         if self.settings.data is None:
             raise BenchError(f"knn needs a dataset of {problem.name}: pass data=PATH (make one "
                              f"with: bench data --problem {problem.name})")
-        from bench.running.data import load_dataset
+        from bench.dataset import load_dataset
 
         dataset = load_dataset(Path(self.settings.data), problem)
         low, high = _param_ranges(problem)

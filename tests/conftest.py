@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from bench.running import registry
+from bench import registry
 
 # Results must not depend on how many BLAS threads a machine has (see issue 3 notes).
 torch.set_num_threads(1)

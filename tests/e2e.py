@@ -53,9 +53,9 @@ def train(data: Path, out: Path) -> Path:
 
 def train_in_process(data: Path, out: Path) -> Path:
     """What :func:`train` runs, in this process (so a benchmark can perturb it)."""
+    from bench import dataset as datasets
     from bench.cli.arguments import nested
-    from bench.running import data as datasets
-    from bench.running.registry import create_problem
+    from bench.registry import create_problem
     from generators.ddpm import DDPMGenerator
 
     meta = datasets.read_meta(data)
@@ -69,7 +69,7 @@ def train_in_process(data: Path, out: Path) -> Path:
 def held_out_violation(checkpoint: Path) -> np.ndarray:
     """V of the ``RUN_PROBLEMS x RUN_PER_PROBLEM`` candidates ``bench run`` would draw."""
     from bench import seeds
-    from bench.running.registry import create_problem, plugin_class
+    from bench.registry import create_problem, plugin_class
 
     problem = create_problem("tabletop", {"horizon": 10})
     generator = plugin_class("generator", "ddpm")({"checkpoint": str(checkpoint), **SAMPLING})
@@ -122,8 +122,8 @@ def refine_stored_candidates(run_dir: Path, generator: str, noise_scale: float,
     after adding N(0, (noise_scale * box span)^2) to them (the runner's own worker task)."""
     import pyarrow as pa
 
+    from bench.registry import create_problem
     from bench.reporting import tables
-    from bench.running.registry import create_problem
     from bench.running.runner import _part_table, read_results
     from bench.running.tasks import RefineJob, refine_part
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bench.running import registry
+from bench import registry
 from tests.conftest import seeded_instance
 
 BACKOFF = 0.01

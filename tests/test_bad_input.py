@@ -18,12 +18,12 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
-import tomllib
 
 from bench.running.runner import read_results
 from tests.conftest import run_bench, write_dist_info
@@ -524,9 +524,9 @@ def test_data_keeps_a_row_for_every_refiner_exception(faults, tmp_path):
     succeeded(run_bench("data", "--problem", "tabletop", "--set", "horizon=10", "--problems",
                         "2", "--starts", "2", "--refiner", "fault_raise", "--workers", "1",
                         "--out", str(out), env=faults))
-    from bench.running import data
+    from bench.dataset import read_rows
 
-    table = data.read_rows(out)
+    table = read_rows(out)
     assert table.num_rows == 4
     assert set(table["status"].to_pylist()) == {"error"}
 

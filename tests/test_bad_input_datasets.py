@@ -1,7 +1,7 @@
 """Datasets whose shards are not all their own (issue 42), through the real CLI.
 
 Each shard records the fingerprint of the spec it was solved for and the problems it holds
-(:mod:`bench.running.shards`). Every reader checks them: a shard from another dataset, one
+(:mod:`bench.shards`). Every reader checks them: a shard from another dataset, one
 outside the metadata's problems, two that overlap, or one whose rows are not the problems it
 records is one line and exit 2 on ``bench data info``, ``bench train`` and the ``knn``
 generator, and on ``bench data --resume`` a warning, the shard set aside and its problems
@@ -18,9 +18,9 @@ from pathlib import Path
 
 import pytest
 
+from bench.dataset import METADATA, load_dataset, read_rows
 from bench.errors import BenchError
-from bench.running import data
-from bench.running.registry import create_problem
+from bench.registry import create_problem
 from tests.conftest import run_bench
 from tests.test_bad_input import one_line_error, succeeded
 
@@ -45,7 +45,7 @@ def _copy(source: Path, tmp_path: Path) -> Path:
 
 
 def _rows(path: Path) -> dict[str, list]:
-    table = data.read_rows(path)
+    table = read_rows(path)
     return {c: table[c].to_pylist() for c in ("problem_index", "start", "status", "x", "y")}
 
 
@@ -107,13 +107,13 @@ def test_resume_solves_a_shard_swapped_for_another_seeds_again(made, tmp_path):
 def test_metadata_claiming_fewer_problems_than_the_shards_hold_is_refused(made, tmp_path):
     """metadata.json edited to 2 problems over 4 problems' shards: info said "4/2 problems"."""
     ds = _copy(made[0], tmp_path)
-    meta = json.loads((ds / data.METADATA).read_text())
+    meta = json.loads((ds / METADATA).read_text())
     meta["spec"]["problems"] = 2
-    (ds / data.METADATA).write_text(json.dumps(meta))
+    (ds / METADATA).write_text(json.dumps(meta))
     line = one_line_error(run_bench("data", "info", str(ds)))
     assert SECOND in line and "problems 2-3" in line and "2 problems" in line, line
     with pytest.raises(BenchError, match=SECOND):
-        data.load_dataset(ds, create_problem("tabletop", {"horizon": 10}))
+        load_dataset(ds, create_problem("tabletop", {"horizon": 10}))
     # resumed as the metadata now says (2 problems): the shard beyond them is set aside
     stderr = _resume(ds, "--problems", "2")
     assert f"warning: shard {ds / SECOND}" in stderr, stderr
@@ -128,7 +128,7 @@ def test_overlapping_shards_are_refused(made, tmp_path):
     line = one_line_error(run_bench("data", "info", str(ds)))
     assert FIRST in line and copy.name in line and "overlap" in line, line
     with pytest.raises(BenchError, match="overlap"):
-        data.load_dataset(ds)
+        load_dataset(ds)
     stderr = _resume(ds)
     assert f"warning: shard {copy}" in stderr, stderr
     assert _rows(ds) == _rows(made[0])
@@ -165,13 +165,13 @@ def test_a_dataset_from_before_fingerprints_loads_with_a_warning(made, tmp_path,
     stderr = succeeded(result)
     assert len(stderr.splitlines()) == 1 and "fingerprint" in stderr, stderr
     assert json.loads(result.stdout)["rows"] == 8
-    dataset = data.load_dataset(ds, create_problem("tabletop", {"horizon": 10}))
+    dataset = load_dataset(ds, create_problem("tabletop", {"horizon": 10}))
     assert len(dataset.x) == _info(made[0])["kept"]
     assert "fingerprint" in capsys.readouterr().err
     # an old shard outside the metadata's problems is still refused
-    meta = json.loads((ds / data.METADATA).read_text())
+    meta = json.loads((ds / METADATA).read_text())
     meta["spec"]["problems"] = 2
-    (ds / data.METADATA).write_text(json.dumps(meta))
+    (ds / METADATA).write_text(json.dumps(meta))
     assert SECOND in one_line_error(run_bench("data", "info", str(ds)))
 
 
@@ -186,7 +186,7 @@ def test_an_incomplete_dataset_is_used_with_a_warning(made, tmp_path):
 
 
 def test_the_page_lists_every_field_of_a_shards_record() -> None:
-    from bench.running.shards import ShardRecord
+    from bench.shards import ShardRecord
     from tests.test_docs_run_folder import _compare, _table
 
     _compare(set(_table("### Shard metadata")), set(ShardRecord.model_fields),

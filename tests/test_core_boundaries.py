@@ -34,9 +34,6 @@ NOT_PLUGIN_NAMES = {("bench/provenance.py", "none")}
 
 # The wings, lowest first; a module imports only from its own wing or a lower one.
 WINGS = ["base", "bench.running", "bench.reporting", "bench.conformance", "bench.cli"]
-# Old paths kept for plugins written against them: only re-exports, imported by nothing in
-# bench/ (they may import a wing, which is why they are listed).
-COMPAT = {"bench.data"}
 
 
 def _modules() -> dict[str, Path]:
@@ -161,21 +158,24 @@ def test_wings_only_import_downward():
         for line, module in _imports(name, path):
             if module not in MODULES or module == name:
                 continue
-            if module in COMPAT:
-                offenders.append(f"{name}:{line} imports the compatibility module {module}")
-            elif name not in COMPAT and _wing(module) > _wing(name):
+            if _wing(module) > _wing(name):
                 offenders.append(f"{name} ({WINGS[_wing(name)]}):{line} imports {module} "
                                  f"({WINGS[_wing(module)]})")
     assert not offenders, "\n".join(offenders)
 
 
-@pytest.mark.parametrize("name", sorted(COMPAT))
-def test_compatibility_modules_only_reexport(name):
-    body = _tree(MODULES[name]).body
-    kinds = {type(node).__name__ for node in body[1:]}  # after the docstring
-    assert kinds <= {"ImportFrom", "Assign"}, kinds
-    assert all(not isinstance(node, ast.Assign) or node.targets[0].id == "__all__"
-               for node in body[1:])
+def test_plugins_import_only_the_base_modules():
+    """A plugin (the built-ins as much as a third party's) is written against the base
+    modules, ``bench/*.py``: never the run machinery, the reporting or the CLI (issue 39)."""
+    offenders = []
+    for package in sorted(PLUGIN_PACKAGES):
+        for path in _plugin_files(package):
+            parts = path.relative_to(REPO).with_suffix("").parts
+            name = ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+            for line, module in _imports(name, path):
+                if module.split(".")[0] == "bench" and _wing(module) > 0:
+                    offenders.append(f"{path.relative_to(REPO)}:{line} imports {module}")
+    assert not offenders, "\n".join(offenders)
 
 
 def test_every_wing_has_modules():
@@ -242,8 +242,8 @@ def test_builtins_register_through_entry_points():
 def test_the_defaults_the_core_uses_are_the_plugins_own_word():
     """bench run / solve / data defaults, Table 1's raw rows and the problem presets: each is
     a class attribute of a built-in plugin, found through the registry."""
+    from bench.registry import create_problem, declaring, default_name, plugin_class
     from bench.running.config import run_refiners
-    from bench.running.registry import create_problem, declaring, default_name, plugin_class
 
     assert declaring("refiner", "identity", inherited=True) == ["none"]
     assert default_name("refiner", "--refiner") == "ipopt"

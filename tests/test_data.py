@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 
 from bench import seeds
+from bench.dataset import load_dataset, read_rows
 from bench.errors import BenchError
 from bench.io import LOCK
+from bench.registry import create_problem
 from bench.running import data
 from bench.running.execution import ExecutionSettings
-from bench.running.registry import create_problem
 from tests.conftest import run_bench
 
 SMALL = {"horizon": 20}
@@ -26,7 +27,7 @@ SMALL = {"horizon": 20}
 
 def _spec(problems: int = 6, starts: int = 2, per_shard: int = 2, **extra) -> data.GenerationSpec:
     problem = create_problem("tabletop", SMALL)
-    from bench.running.registry import plugin_class
+    from bench.registry import plugin_class
 
     # what `bench data --problem tabletop` asks of IPOPT: the default preset's margin
     refiner = plugin_class("refiner", "ipopt")({"backoff": problem.presets["default"]["backoff"]})
@@ -37,7 +38,7 @@ def _spec(problems: int = 6, starts: int = 2, per_shard: int = 2, **extra) -> da
 
 
 def _rows(path: Path) -> dict[str, list]:
-    table = data.read_rows(path)
+    table = read_rows(path)
     columns = ("problem_index", "start", "status", "kept", "objective", "x", "y")
     return {c: table[c].to_pylist() for c in columns}
 
@@ -134,21 +135,21 @@ def test_info_reports_what_is_in_the_files(one_worker):
 
 def test_loaded_dataset_holds_the_kept_solutions(one_worker):
     problem = create_problem("tabletop", SMALL)
-    dataset = data.load_dataset(one_worker, problem)
+    dataset = load_dataset(one_worker, problem)
     assert dataset.x.shape == (dataset.meta.kept, problem.n)
     assert dataset.y.shape == (dataset.meta.kept, problem.k)
     assert np.all(problem.violation(dataset.x, dataset.y) < 1e-3)
     with pytest.raises(BenchError, match="other 'tabletop' settings"):
-        data.load_dataset(one_worker, create_problem("tabletop"))
+        load_dataset(one_worker, create_problem("tabletop"))
     with pytest.raises(BenchError, match="of 'tabletop', not 'twocar'"):
-        data.load_dataset(one_worker, create_problem("twocar"))
+        load_dataset(one_worker, create_problem("twocar"))
 
 
 def test_final_time_cut_off_drops_slow_solutions(tmp_path):
     out = tmp_path / "ds"
     meta = data.generate(_spec(problems=2, per_shard=2, max_final_time=5.2), out,
                          ExecutionSettings(workers=1))
-    table = data.read_rows(out)
+    table = read_rows(out)
     for t, success, kept in zip([x[0] for x in table["x"].to_pylist()],
                                 table["success"].to_pylist(), table["kept"].to_pylist(),
                                 strict=True):

@@ -11,7 +11,7 @@ import torch
 
 from bench import seeds
 from bench.errors import BenchError
-from bench.running.registry import create_problem
+from bench.registry import create_problem
 from generators.diffusion import losses
 from generators.diffusion.guidance import guided_noise
 from generators.diffusion.mu_gt import MuGTTable, estimate, k_grid

@@ -174,7 +174,7 @@ def test_the_paper_preset_trains_the_authors_way_and_train_set_overrides_it(run_
 def test_training_on_the_best_solution_per_problem(run_dir, tmp_path):
     """train.solutions=best keeps the lowest-objective kept solution of each problem: the run
     records so, and trains on one row per problem of the dataset."""
-    from bench.running.data import load_dataset
+    from bench.dataset import load_dataset
     from generators.diffusion.training import best_per_problem
 
     dataset_dir = tiny_dataset_dir_for(run_dir)

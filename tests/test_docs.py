@@ -103,7 +103,7 @@ def test_no_code_points_to_a_readme_section() -> None:
 
 def test_the_generated_reference_lists_every_builtin_plugin_and_command(site: Path) -> None:
     from bench.cli.main import build_parser
-    from bench.running.registry import names, plugin_class
+    from bench.registry import names, plugin_class
 
     settings = (site / "reference" / "settings" / "index.html").read_text(encoding="utf-8")
     for kind in ("problem", "generator", "refiner"):

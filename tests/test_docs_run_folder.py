@@ -6,7 +6,7 @@ The row schema has no list of its own in the code: ``bench.running.runner._part_
 every row of a run (parts and the merged ``results.parquet`` alike). It is called here on two
 made-up failure rows of one two-car instance (no solve), and its table is compared with the
 page's, names and arrow types. The manifest's and the dataset's fields come from their
-pydantic models, the dataset's columns from ``bench.running.data.ROW_KEYS``. The page's Python
+pydantic models, the dataset's columns from ``bench.shards.ROW_KEYS``. The page's Python
 recipes are run against a run folder holding that table.
 """
 
@@ -70,8 +70,8 @@ def part() -> tuple[Any, Any]:
     """(problem, the part table of two made-up rows): sample 0 a failure from a finite
     candidate, sample 1 from a NaN one (a generator's failure)."""
     from bench import seeds
+    from bench.registry import create_problem
     from bench.running import runner
-    from bench.running.registry import create_problem
     from bench.running.tasks import failure_row
 
     problem = create_problem("twocar", {})
@@ -133,7 +133,7 @@ def test_the_columns_parts_need_and_the_tables_read_are_marked_so() -> None:
 
 
 def test_the_page_lists_the_family_columns_of_every_builtin_problem() -> None:
-    from bench.running.registry import create_problem, names, plugin_class
+    from bench.registry import create_problem, names, plugin_class
 
     documented = _table("### Family columns")
     builtin = [name for name in names("problem")
@@ -157,7 +157,8 @@ def test_the_page_lists_every_field_of_the_manifest() -> None:
 
 
 def test_the_page_lists_every_field_and_column_of_a_dataset() -> None:
-    from bench.running.data import ROW_KEYS, DatasetMeta, GenerationSpec
+    from bench.dataset import DatasetMeta, GenerationSpec
+    from bench.shards import ROW_KEYS
 
     _compare(set(_table("### metadata.json")), set(DatasetMeta.model_fields),
              "a dataset's metadata.json")

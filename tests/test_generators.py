@@ -14,10 +14,11 @@ import pytest
 import torch
 
 from bench import seeds
+from bench.dataset import METADATA, load_dataset
 from bench.errors import BenchError
+from bench.registry import create_problem, plugin_class
 from bench.running import data
 from bench.running.execution import ExecutionSettings
-from bench.running.registry import create_problem, plugin_class
 
 SMALL = {"horizon": 10}
 # The default (shipped) network on a short run: 300 real optimiser steps in a few seconds.
@@ -35,7 +36,7 @@ def tiny_dataset_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real dataset: 6 tabletop problems (horizon 10) x 4 uniform starts solved by IPOPT,
     made once per test session and shared by the diffusion test files."""
     out = tmp_path_factory.getbasetemp() / "tiny-tabletop-dataset"
-    if not (out / data.METADATA).exists() or not data.read_meta(out).complete:
+    if not (out / METADATA).exists() or not data.read_meta(out).complete:
         shutil.rmtree(out, ignore_errors=True)
         problem = create_problem("tabletop", SMALL)
         refiner = plugin_class("refiner", "ipopt")()
@@ -54,7 +55,7 @@ def problem():
 
 @pytest.fixture(scope="module")
 def dataset(problem, tmp_path_factory):
-    ds = data.load_dataset(tiny_dataset_dir(tmp_path_factory), problem)
+    ds = load_dataset(tiny_dataset_dir(tmp_path_factory), problem)
     assert len(ds.x) >= 8, "IPOPT should solve most tiny tabletop starts"
     return ds
 

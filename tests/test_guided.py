@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from bench import seeds
-from bench.running.registry import create_problem, plugin_class
+from bench.registry import create_problem, plugin_class
 from generators.diffusion.model import DiffusionModel
 from generators.diffusion.steering import ConstraintSteering
 from generators.polish import PolishSettings, polish

@@ -9,10 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from bench import shards
+from bench.dataset import METADATA
 from bench.errors import BenchError
 from bench.io import write_atomic, write_table_atomic
-from bench.running import data, shards
-from bench.running.registry import create_problem, plugin_class
+from bench.registry import create_problem, plugin_class
+from bench.running import data
 from tests.conftest import run_bench
 
 SETTINGS = {"horizon": 10}
@@ -41,7 +43,7 @@ def hand_made_dataset(out: Path, problem, ys: np.ndarray, solutions: list[list[t
     write_table_atomic(out / data.shard_name(0, len(ys)), table)
     meta = data.DatasetMeta(spec=spec, versions={}, created="now", complete=True,
                             rows=table.num_rows, kept=table.num_rows)
-    write_atomic(out / data.METADATA, meta.model_dump_json().encode())
+    write_atomic(out / METADATA, meta.model_dump_json().encode())
     return out
 
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from bench import seeds
-from bench.running.registry import create_problem, plugin_class
+from bench.registry import create_problem, plugin_class
 
 CORNERS = np.array([[1.0, 1.0], [1.0, 9.0], [9.0, 1.0], [9.0, 9.0]])
 # Only the size of the run is changed; prediction type, learning-rate schedule, guidance
@@ -27,6 +27,7 @@ SIZE = {"network": {"mlp_dims": [64, 64], "groups": 8, "time_dim": 16, "time_emb
 @pytest.fixture(scope="module")
 def tiny_tabletop(tmp_path_factory):
     """60 tabletop problems at horizon 10 x 2 uniform starts, solved by IPOPT."""
+    from bench.dataset import load_dataset
     from bench.running import data
     from bench.running.execution import ExecutionSettings
 
@@ -39,7 +40,7 @@ def tiny_tabletop(tmp_path_factory):
                                seed=0, problems=60, starts=2, problems_per_shard=60)
     out = tmp_path_factory.mktemp("learning") / "data"
     data.generate(spec, out, ExecutionSettings(workers=1))
-    return problem, data.load_dataset(out, problem)
+    return problem, load_dataset(out, problem)
 
 
 def right_corner_share(problem, generator, problems: int = 20, per_problem: int = 5) -> float:

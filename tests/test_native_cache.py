@@ -26,7 +26,7 @@ import torch
 
 from bench import seeds
 from bench.errors import BenchError
-from bench.running.registry import create_problem
+from bench.registry import create_problem
 from generators import native
 from generators import violation_gradient as vg
 from tests.conftest import run_bench

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from bench.running import registry
+from bench import registry
 
 G = 9.81
 

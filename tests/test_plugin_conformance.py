@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
+from bench import registry
 from bench.conformance import check_plugin
-from bench.running import registry
 from tests.conftest import run_bench
 
 BROKEN_PLUGINS = textwrap.dedent('''\

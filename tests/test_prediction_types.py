@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from bench import seeds
-from bench.running.registry import create_problem
+from bench.registry import create_problem
 from generators.diffusion import checkpoint, losses
 from generators.diffusion.networks import build_network
 from generators.diffusion.normaliser import MinMaxNormaliser
@@ -180,9 +180,9 @@ def _tiny_checkpoint(problem, batch, tmp_path, kind: str):
     from generators.ddpm import DDPMGenerator
 
     x, y, _ = batch
-    from bench.running import data
+    from bench.dataset import Dataset
 
-    dataset = data.Dataset(meta=None, x=x, y=y, problem_index=np.arange(len(x)),
+    dataset = Dataset(meta=None, x=x, y=y, problem_index=np.arange(len(x)),
                            objective=x[:, 0], solve_time_s=np.zeros(len(x)))
     settings = DDPMGenerator.train_settings({
         "network": TINY.model_dump(), "schedule": {"prediction_type": kind}, "epochs": 1,

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
+from bench import registry
 from bench.conformance import ReferenceTransfer, check_plugin, checks, run_check
 from bench.conformance.problems import ProblemSubject, candidates
 from bench.errors import ConfigError
 from bench.ocp import OptimalControlProblem
-from bench.running import registry
 
 PROBLEM_CHECKS = checks("problem")
 

@@ -8,7 +8,7 @@ import importlib.util
 import numpy as np
 import pytest
 
-from bench.running.registry import create_problem
+from bench.registry import create_problem
 from tests.conftest import REPO
 
 
@@ -36,7 +36,7 @@ def test_spread_is_zero_for_one_path_and_a_uniform_std_for_uniform_samples(ablat
 
 def test_refined_counts_successes_solve_times_and_optima_of_warm_starts(ablation):
     from bench import seeds
-    from bench.running.registry import plugin_class
+    from bench.registry import plugin_class
     from generators.diffusion.evaluation import VALIDATION_STREAM
 
     problem = create_problem("twocar", {})

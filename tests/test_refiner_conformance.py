@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bench import registry
 from bench.conformance.kkt import kkt_report
-from bench.running import registry
 from tests.conftest import seeded_instance
 
 PROBLEMS = ("tabletop", "twocar")

@@ -81,7 +81,7 @@ def test_a_plugin_records_the_settings_it_resolves_and_its_libraries():
     """``guided`` with nothing typed samples two-car with its tuned sampler: the record says
     so (a default run recorded ``{}``); a composite records its base's resolved settings;
     a refiner's solver library is in its record and the run's versions."""
-    from bench.running import registry
+    from bench import registry
     from bench.running.config import RunConfig
     from bench.running.runner import _generator_records, _libraries, _refiner_record
 
@@ -154,7 +154,7 @@ def test_a_name_given_twice_runs_once_with_a_warning(tmp_path):
 
 
 def test_each_row_can_be_reproduced_alone(uninterrupted):
-    from bench.running.registry import create_problem, plugin_class
+    from bench.registry import create_problem, plugin_class
 
     table = pq.read_table(uninterrupted / "results.parquet")
     problem = create_problem("tabletop", {"horizon": 20})
@@ -399,7 +399,7 @@ def test_leaderboard_and_plots_from_a_run(uninterrupted, tmp_path):
 def test_leaderboard_states_whether_the_papers_effect_shows():
     """The diffusion plugin adds the line through Generator.report_sections; the core only
     asks each generator of the run."""
-    from bench.running.registry import plugin_class
+    from bench.registry import plugin_class
 
     effect = plugin_class("generator", "constrained").report_sections
 
@@ -453,8 +453,8 @@ def test_the_papers_effect_across_seeds_is_a_welch_interval():
     difference (here checked against scipy's own Welch t-test), not the pooled figures."""
     from scipy import stats
 
-    from bench.reporting.tables import difference_ci
-    from bench.running.registry import plugin_class
+    from bench.registry import plugin_class
+    from bench.stats import difference_ci
 
     a, b = [60.0, 75.0, 70.0], [40.0, 65.0, 50.0]
     diff, low, high = difference_ci(a, b)
@@ -512,7 +512,7 @@ def test_a_resume_reads_relative_paths_from_the_folder_the_run_started_in(tmp_pa
     """`--generator-set knn.data=data` names a folder relative to where the run started; a
     resume from elsewhere read it from there (a missing dataset, or another one of that
     name), and now reads it from the start folder, saying so."""
-    from bench.running.registry import create_problem
+    from bench.registry import create_problem
     from tests.test_knn import hand_made_dataset
 
     problem = create_problem("tabletop", {"horizon": 20})
@@ -607,9 +607,9 @@ def test_an_interrupted_draw_resumes_at_the_instance_where_it_stopped(tmp_path, 
     so far are now kept every PARTIAL_EVERY_S seconds and a resume draws only the rest, the
     same candidates as a draw that was never stopped (one seed per instance)."""
     from bench import seeds
+    from bench.registry import create, create_problem
     from bench.running import runner
     from bench.running.config import make_config
-    from bench.running.registry import create, create_problem
 
     problem = create_problem("tabletop", {"horizon": 10})
     config = make_config({"problem": "tabletop", "problems": 5, "per_problem": 3})
@@ -699,8 +699,8 @@ def test_split_validation_draws_the_validation_problems(tmp_path):
     """--split validation holds out the validation stream's problems (the training checks'),
     never the test ones; the split is in the manifest and the page's header."""
     from bench import seeds
+    from bench.registry import create_problem
     from bench.reporting.report import provenance, run_report
-    from bench.running.registry import create_problem
 
     result = run_bench("run", *TINY[:-5], "--problems", "2", "--per-problem", "1",
                        "--refiner", "none", "--split", "validation", "--no-plots",

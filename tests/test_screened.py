@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from bench.errors import ConfigError
-from bench.running.registry import create, create_problem
+from bench.registry import create, create_problem
 from bench.seeds import held_out_params
 from generators.screened import ScreenedGenerator
 
@@ -138,9 +138,8 @@ def test_the_default_is_guided_on_the_vanilla_model_and_a_named_base_takes_its_o
 
 @pytest.mark.parametrize("name", ["tabletop", "twocar"])
 def test_the_leaderboard_configs_screen_with_the_recipe_and_each_seeds_model(name: str) -> None:
-    from pathlib import Path
-
     import tomllib
+    from pathlib import Path
 
     from generators.screened import RECIPE
 

@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from safetensors.numpy import load_file
 
-from bench.running import data
-from bench.running.registry import create_problem, plugin_class
+from bench.dataset import load_dataset
+from bench.registry import create_problem, plugin_class
 from tests.test_generators import FAST, RUN, SMALL, TINY_NET, tiny_dataset_dir
 
 SETTINGS = {**RUN, "network": TINY_NET, "epochs": 3, "checkpoint_every": 1,
@@ -24,7 +24,7 @@ def problem():
 
 @pytest.fixture(scope="module")
 def dataset(problem, tmp_path_factory):
-    return data.load_dataset(tiny_dataset_dir(tmp_path_factory), problem)
+    return load_dataset(tiny_dataset_dir(tmp_path_factory), problem)
 
 
 def _same_weights(best, last):

@@ -15,8 +15,8 @@ import textwrap
 import numpy as np
 import pytest
 
+from bench import registry
 from bench.conformance.kkt import kkt_report
-from bench.running import registry
 from refiners.snopt import NOT_INSTALLED, SnoptRefiner, message_of, status_of
 from tests.conftest import REPO, seeded_instance
 
@@ -321,7 +321,7 @@ def test_without_pydrake_the_module_imports_and_skip_says_why():
     result = _run_without_pydrake("""
         import json
         from bench.errors import ConfigError
-        from bench.running.registry import create_problem, plugin_class
+        from bench.registry import create_problem, plugin_class
         cls = plugin_class("refiner", "snopt")
         out = {"skip": cls.skip(), "pydrake_imported": "pydrake" in sys.modules
                and sys.modules["pydrake"] is not None}

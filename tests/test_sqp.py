@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from bench import registry
 from bench.conformance.kkt import kkt_report
-from bench.running import registry
 from refiners.sqp import CvxpyQp, OsqpQp, SqpRefiner, evaluate
 from tests.conftest import seeded_instance
 

@@ -14,7 +14,7 @@ import torch
 from bench.conformance.core import registered, run_check
 from bench.conformance.problems import ProblemSubject
 from bench.errors import BenchError
-from bench.running.registry import create_problem, plugin_class
+from bench.registry import create_problem, plugin_class
 from bench.symmetry import Symmetry, close, group
 from problems.tabletop import Tabletop
 
@@ -160,6 +160,7 @@ def test_the_augmenter_maps_normalised_rows_as_the_symmetry_maps_raw_ones(name):
 def test_augmented_training_records_it_and_trains(tmp_path):
     """A real run with augment on tabletop: the checkpoint says so, the normalisation spans
     the images (u_x and u_y ranges symmetric and equal), and the steps see mapped rows."""
+    from bench.dataset import load_dataset
     from bench.running import data
     from bench.running.execution import ExecutionSettings
     from generators.diffusion import checkpoint, training
@@ -173,7 +174,7 @@ def test_augmented_training_records_it_and_trains(tmp_path):
                                refiner_settings=refiner.settings.model_dump(mode="json"),
                                seed=0, problems=4, starts=2, problems_per_shard=4)
     data.generate(spec, tmp_path / "data", ExecutionSettings(workers=1))
-    dataset = data.load_dataset(tmp_path / "data", problem)
+    dataset = load_dataset(tmp_path / "data", problem)
     settings = TrainSettings(network=TINY_NET, steps=3, batch_size=8, held_out_problems=0,
                              device="cpu", augment=True)
     trainer = training.Trainer(problem, dataset, settings, tmp_path / "run", "ddpm")

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from bench.running.registry import create_problem
+from bench.registry import create_problem
 from problems.tabletop import CORNERS
 
 GOAL = (9.0, 9.0)

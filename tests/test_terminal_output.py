@@ -6,10 +6,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import tomllib
 
 import numpy as np
 import pytest
-import tomllib
 
 from bench.cli import render, run_tables
 from bench.reporting import table_text

@@ -13,7 +13,7 @@ import math
 import numpy as np
 import pytest
 
-from bench.running.registry import create_problem
+from bench.registry import create_problem
 
 CLEAR_OBSTACLES = np.array([2.0, 5.0, 8.0, 5.0, 0.5, 0.5])  # off both diagonals
 T = 20.0
@@ -114,8 +114,8 @@ def test_the_scene_axes_name_both_cars_coordinates():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from bench.registry import create_problem
     from bench.reporting.plot import _frame
-    from bench.running.registry import create_problem
 
     problem = create_problem("twocar", {"horizon": 10})
     scene = problem.scene(problem.sample_params(np.random.default_rng(0), 1)[0])

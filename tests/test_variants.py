@@ -32,7 +32,7 @@ def test_a_variant_names_its_plugin_and_starts_from_its_settings():
 
 
 def test_the_runner_builds_a_variant_with_the_settings_merged():
-    from bench.running.registry import create_problem
+    from bench.registry import create_problem
     from bench.running.runner import _generators
 
     config = RunConfig(problem="tabletop", generators=["ddpm", "ddpm[one-step]"],

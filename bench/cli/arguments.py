@@ -149,6 +149,6 @@ def execution_settings(args: argparse.Namespace) -> Any:
 
 def refiner_or_default(name: str | None) -> str:
     """``name``, or the refiner that declares itself the default."""
-    from bench.running.registry import default_name
+    from bench.registry import default_name
 
     return name or default_name("refiner", "--refiner")

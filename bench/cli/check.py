@@ -45,7 +45,7 @@ def register(sub: Any) -> None:
 
 def resolve_kind(name: str, kind: str | None) -> str:
     """The kind ``name`` is registered as; one clear error when it is none or ambiguous."""
-    from bench.running import registry
+    from bench import registry
 
     if kind:
         if name not in registry.names(kind):
@@ -65,8 +65,8 @@ def resolve_kind(name: str, kind: str | None) -> str:
 
 
 def cmd_check(args: argparse.Namespace) -> int:
+    from bench import registry
     from bench.conformance import check_plugin, checks
-    from bench.running import registry
 
     if bool(args.name) == bool(args.all):
         raise ConfigError("bench check needs a plugin name or --all")
@@ -106,8 +106,8 @@ def _check_user_settings(kind: str, name: str, settings: dict[str, Any],
     """Settings the user gave that do not validate are the user's error (one line, exit 2),
     not the plugin's failure to conform; a plugin that fails to build on valid settings is
     left to the checks to report."""
+    from bench import registry
     from bench.errors import BenchError
-    from bench.running import registry
 
     if not settings:
         return
@@ -125,7 +125,7 @@ def _check_problem(problem: str | None, problem_settings: dict[str, Any] | None,
     """``--problem`` and ``--problem-set`` are the user's choice of what to test on: a name
     that is not a problem, a problem that does not load or settings that do not validate are
     a usage error, never the non-conformance of the plugins under test."""
-    from bench.running import registry
+    from bench import registry
 
     if problem is None:
         if problem_settings:  # the reference problem's own settings
@@ -142,9 +142,9 @@ def _check_problem(problem: str | None, problem_settings: dict[str, Any] | None,
 def _check_train_settings(kind: str, name: str, train: bool,
                           train_settings: dict[str, Any]) -> None:
     """``--train-set`` values that cannot train are the user's error, not the plugin's."""
+    from bench import registry
     from bench.errors import BenchError
     from bench.generator import TrainableGenerator
-    from bench.running import registry
 
     if not train_settings:
         return

@@ -71,8 +71,8 @@ def cmd_data(args: argparse.Namespace) -> int:
         raise ConfigError("bench data needs --problem (see 'bench list')")
     from pydantic import ValidationError
 
+    from bench.registry import create, create_problem
     from bench.running import data
-    from bench.running.registry import create, create_problem
     from bench.settings import validation_message
 
     problem = create_problem(args.problem, parse_settings(args.set))
@@ -142,7 +142,7 @@ def _backoff(preset: float, flag: float | None, refiner_set: dict[str, Any],
     else the preset's; and a warning where the preset asks one of a refiner that has no
     ``backoff`` setting (its solutions then keep none). Asked for explicitly of such a
     refiner, it is an error."""
-    from bench.running.registry import plugin_class
+    from bench.registry import plugin_class
 
     given = refiner_set.get(BACKOFF)
     if flag is not None and given is not None and given != flag:

@@ -43,7 +43,7 @@ def register(sub: Any) -> None:
 
 
 def cmd_list(args: argparse.Namespace) -> int:
-    from bench.running import registry
+    from bench import registry
 
     kinds = [args.kind] if args.kind else list(registry.GROUPS)
     infos = {kind: registry.describe_all(kind) for kind in kinds}
@@ -68,7 +68,7 @@ def _described(kind: str, name: str, plugin: Any) -> dict[str, Any]:
 
 
 def cmd_describe(args: argparse.Namespace) -> int:
-    from bench.running.registry import create
+    from bench.registry import create
 
     problem = create("problem", args.problem, parse_settings(args.set))
     info = _described("problem", args.problem, problem)
@@ -80,7 +80,7 @@ def cmd_describe(args: argparse.Namespace) -> int:
 
 
 def cmd_describe_generator(args: argparse.Namespace) -> int:
-    from bench.running.registry import create_problem, plugin_class
+    from bench.registry import create_problem, plugin_class
 
     generator = plugin_class("generator", args.generator)(parse_settings(args.set) or None)
     problem = create_problem(args.problem) if args.problem else None
@@ -93,7 +93,7 @@ def cmd_describe_generator(args: argparse.Namespace) -> int:
 
 
 def cmd_describe_refiner(args: argparse.Namespace) -> int:
-    from bench.running.registry import create
+    from bench.registry import create
 
     refiner = create("refiner", args.refiner, parse_settings(args.set))
     info = _described("refiner", args.refiner, refiner)

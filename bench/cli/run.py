@@ -254,7 +254,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 def _training_figures(run: Path) -> list[Path]:
     from bench.generator import TrainableGenerator
-    from bench.running.registry import names, plugin_class
+    from bench.registry import names, plugin_class
 
     for name in names("generator"):
         try:

@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import io
 import json
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -16,6 +15,7 @@ import numpy as np
 from bench.cli import render
 from bench.cli.arguments import count, finite_number, parse_settings, seed
 from bench.errors import BenchError, ConfigError, PluginError
+from bench.stats import violation_stats
 
 # Options that set the generator setting of the same name (shortcuts for --generator-set).
 SETTING_OPTIONS = ("checkpoint", "sampler", "steps", "guidance_weight", "device")
@@ -54,8 +54,8 @@ def register(sub: Any) -> None:
 def cmd_sample(args: argparse.Namespace) -> int:
     from bench import seeds
     from bench.io import check_output_file
+    from bench.registry import create, plugin_class, user_problem
     from bench.running.limits import FLOAT_BYTES, require_memory
-    from bench.running.registry import create, plugin_class, user_problem
 
     if args.problems < 1 or args.per_problem < 1:
         raise ConfigError("--problems and --per-problem must be at least 1")
@@ -122,14 +122,11 @@ def cmd_sample(args: argparse.Namespace) -> int:
 
 
 def violation_summary(violation: np.ndarray, tol: float) -> dict[str, float]:
-    """Mean, std, 25% quantile and feasible ratio (per mille, V < tol): the paper's Table 1;
-    and the median, which the follow-up (DiffuSolve) reports beside the mean."""
-    v = np.asarray(violation, dtype=float).reshape(-1)
-    finite = v[np.isfinite(v)]
-    return {"mean": float(np.mean(v)), "std": float(np.std(v)),
-            "p25": float(np.quantile(finite, 0.25)) if finite.size else math.inf,
-            "median": float(np.median(v)) if v.size else math.inf,
-            "feasible_per_mille": 1e3 * float(np.mean(v < tol))}
+    """Table 1's statistics of V (:func:`bench.stats.violation_stats`, a non-finite V counted
+    as +inf) under the names ``bench sample --json`` has always printed."""
+    v = violation_stats(violation, tol)
+    return {"mean": v["mean"], "std": v["std"], "p25": v["q25"], "median": v["median"],
+            "feasible_per_mille": v["feasible_permille"]}
 
 
 def write_samples(path: Path, x: np.ndarray, y: np.ndarray, violation: np.ndarray,
@@ -145,7 +142,7 @@ def write_samples(path: Path, x: np.ndarray, y: np.ndarray, violation: np.ndarra
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    from bench.running.columns import fixed_size_list
+    from bench.columns import fixed_size_list
 
     m, per, n = x.shape
     table = pa.table({

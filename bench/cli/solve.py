@@ -33,7 +33,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     from bench import seeds
     from bench.errors import BenchError, PluginError
     from bench.io import check_output_file
-    from bench.running.registry import create, default_name, user_problem
+    from bench.registry import create, default_name, user_problem
 
     problem = user_problem(args.problem, parse_settings(args.set))
     refiner_name = refiner_or_default(args.refiner)

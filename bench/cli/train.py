@@ -45,7 +45,7 @@ def register(sub: Any) -> None:
 def trainable(name: str) -> Any:
     """The class of generator ``name``; one clear error if it cannot be trained."""
     from bench.generator import TrainableGenerator
-    from bench.running.registry import names, plugin_class
+    from bench.registry import names, plugin_class
 
     cls = plugin_class("generator", name)
     if not issubclass(cls, TrainableGenerator):
@@ -56,7 +56,7 @@ def trainable(name: str) -> Any:
 
 
 def _is_trainable(name: str, base: type) -> bool:
-    from bench.running.registry import plugin_class
+    from bench.registry import plugin_class
 
     try:
         return issubclass(plugin_class("generator", name), base)
@@ -65,9 +65,9 @@ def _is_trainable(name: str, base: type) -> bool:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from bench import dataset as data
     from bench.io import check_new_folder
-    from bench.running import data
-    from bench.running.registry import create_problem
+    from bench.registry import create_problem
 
     create_problem(args.problem)  # an unknown name fails first, with its suggestion
     cls = trainable(args.generator)

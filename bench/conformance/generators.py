@@ -150,8 +150,8 @@ def check_training_settings(subject: GeneratorSubject) -> None:
 
 def reference_dataset(problem: Any, rows: int) -> Any:
     """A training set of the reference problem's exact optima (no solver involved)."""
+    from bench.dataset import Dataset, DatasetMeta, GenerationSpec
     from bench.provenance import library_versions
-    from bench.running.data import Dataset, DatasetMeta, GenerationSpec
 
     y = problem.sample_params(np.random.default_rng(0), rows)
     optima = [problem.optimum(row) for row in y]

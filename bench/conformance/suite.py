@@ -22,7 +22,7 @@ def checks(kind: Kind) -> list[Check]:
 
 def _loaded(kind: Kind, target: str | type) -> tuple[str, type]:
     """(name, class) of a registered name or a class, checked as the registry checks it."""
-    from bench.running import registry
+    from bench import registry
 
     if isinstance(target, str):
         return target, registry.plugin_class(kind, target)
@@ -43,7 +43,7 @@ def _maker(kind: Kind, name: str, cls: type, base: Mapping[str, Any] | None) -> 
 def _problem(problem: str | Problem | None, settings: Mapping[str, Any] | None) -> Problem:
     """The problem a generator or a refiner is checked on: a registered one, an instance, or
     (by default) the suite's reference problem."""
-    from bench.running.registry import create_problem
+    from bench.registry import create_problem
 
     if isinstance(problem, Problem):
         return problem

@@ -110,7 +110,7 @@ def _mark_baseline(table: list[dict[str, Any]], baseline: str | None) -> None:
 
 @cache
 def _declaring(flag: str, inherited: bool) -> frozenset[str]:
-    from bench.running.registry import declaring
+    from bench.registry import declaring
 
     return frozenset(declaring("generator", flag, inherited))
 

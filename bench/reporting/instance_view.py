@@ -9,10 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.columns import to_matrix
 from bench.reporting.plot import _draw_scene, _frame, _paths, _pyplot
 from bench.reporting.png import save_figure
 from bench.reporting.report import RunReport
-from bench.running.columns import to_matrix
 
 _COLUMNS = 3  # panels per row: a page's width holds three legibly
 

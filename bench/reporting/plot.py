@@ -17,11 +17,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bench.columns import to_matrix
 from bench.generator import RefinedSolutions
 from bench.io import make_folder, write_atomic
 from bench.problem import Problem, Scene
 from bench.reporting.png import compact_file, save_figure
-from bench.running.columns import to_matrix
 
 if TYPE_CHECKING:
     from bench.reporting.report import RunReport
@@ -220,7 +220,7 @@ def plot_run(run_dir: Path, report: RunReport | None = None,
 
 def _plugin_figures(problem: Problem, solutions: RefinedSolutions, folder: Path) -> list[Path]:
     from bench.errors import BenchError
-    from bench.running.registry import names, plugin_class
+    from bench.registry import names, plugin_class
 
     out: list[Path] = []
     for name in names("generator"):

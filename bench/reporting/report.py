@@ -46,8 +46,8 @@ def run_report(run_dir: Path, on_warning: Callable[[str], None] = warn_on_stderr
     """Read the run in ``run_dir``; one clear error if it is not a finished run or its rows
     cannot be its own, a warning for each kind of row dropped
     (:mod:`bench.reporting.run_rows`)."""
+    from bench.registry import create_problem
     from bench.reporting.run_rows import check_run_id, checked_rows
-    from bench.running.registry import create_problem
 
     manifest, table = read_results(run_dir)
     check_run_id(run_dir, manifest)
@@ -129,7 +129,7 @@ def relaxation(problem: Problem) -> str:
 def plugin_sections(report: RunReport) -> list[str]:
     """What the run's generators add to its page, in the run's generator order."""
     from bench.errors import BenchError
-    from bench.running.registry import plugin_class
+    from bench.registry import plugin_class
 
     table1 = tables.table1(report.rows, report.manifest.generators, report.tol)
     out: list[str] = []
@@ -147,8 +147,8 @@ def time_limits(manifest: Manifest) -> dict[str, float]:
     predates the records asks the refiner now; one uninstalled since gets the default
     (:func:`bench.reporting.tables.default_time_limit`)."""
     from bench.errors import BenchError
+    from bench.registry import plugin_class
     from bench.running.config import variant_base, variant_settings
-    from bench.running.registry import plugin_class
 
     records = manifest.plugins.get("refiner", {})
     out = {}

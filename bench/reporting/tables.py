@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from bench.reporting.timing import penalised_times, shifted_geometric_mean
+from bench.stats import quantile_with_inf, stats_with_inf, violation_stats
 
 if TYPE_CHECKING:
     from bench.running.config import Manifest
@@ -56,7 +57,7 @@ FAMILY_PREFIX = "v_before:"  # columns of V before refinement per constraint fam
 @cache
 def identity_refiners() -> frozenset[str]:
     """Registered refiners that return the candidate unchanged (``Refiner.identity``)."""
-    from bench.running.registry import declaring
+    from bench.registry import declaring
 
     return frozenset(declaring("refiner", "identity", inherited=True))
 
@@ -157,57 +158,12 @@ def by_model(rows: Rows, metric: Callable[[Rows], float]) -> dict[int, float]:
     return {int(m): metric(rows.where(rows.model_seed == m)) for m in np.unique(rows.model_seed)}
 
 
-def difference_ci(a: list[float], b: list[float]) -> tuple[float, float, float] | None:
-    """mean(a) - mean(b) and its 95% Welch interval (independent models on each side: the
-    variances need not agree, the degrees of freedom are Welch-Satterthwaite's); None unless
-    both sides have at least two values."""
-    from scipy import stats
-
-    a_, b_ = np.asarray(a, float), np.asarray(b, float)
-    if len(a_) < 2 or len(b_) < 2 or not (np.isfinite(a_).all() and np.isfinite(b_).all()):
-        return None
-    va, vb = a_.var(ddof=1) / len(a_), b_.var(ddof=1) / len(b_)
-    diff = float(a_.mean() - b_.mean())
-    se = math.sqrt(va + vb)
-    if se == 0.0:
-        return diff, diff, diff
-    dof = (va + vb) ** 2 / (va**2 / (len(a_) - 1) + vb**2 / (len(b_) - 1))
-    half = float(stats.t.ppf(0.975, dof)) * se
-    return diff, diff - half, diff + half
-
-
 def feasible_permille(tol: float) -> Callable[[Rows], float]:
     return lambda r: 1000.0 * float(np.mean(r.v_before < tol))
 
 
 def success_ratio(r: Rows) -> float:
     return float(np.mean(r.success))
-
-
-def _finite_stats(values: np.ndarray) -> dict[str, float]:
-    finite = values[np.isfinite(values)]
-    if finite.size == 0:
-        return {"mean": math.nan, "std": math.nan, "q25": math.nan, "median": math.nan}
-    return {"mean": float(finite.mean()), "std": float(finite.std()),
-            "q25": float(np.quantile(finite, 0.25)), "median": float(np.median(finite))}
-
-
-def _stats_with_inf(values: np.ndarray) -> dict[str, float]:
-    """:func:`_finite_stats` where every value is finite; else a non-finite value counts as
-    +inf, as in Table 1's V: the mean is inf, the spread undefined (NaN), the quantiles
-    :func:`_quantile_with_inf`."""
-    if np.all(np.isfinite(values)):
-        return _finite_stats(values)
-    return {"mean": math.inf, "std": math.nan, "q25": _quantile_with_inf(values, 0.25),
-            "median": _quantile_with_inf(values, 0.5)}
-
-
-def _quantile_with_inf(values: np.ndarray, q: float) -> float:
-    """The q-quantile, a non-finite value counted as +inf (a quantile between two of them is
-    inf, not numpy's inf - inf = NaN with a warning)."""
-    with np.errstate(invalid="ignore"):
-        value = float(np.quantile(np.where(np.isfinite(values), values, np.inf), q))
-    return math.inf if math.isnan(value) else value
 
 
 def table1(rows: Rows, generators: list[str], tol: float) -> list[dict[str, Any]]:
@@ -218,21 +174,17 @@ def table1(rows: Rows, generators: list[str], tol: float) -> list[dict[str, Any]
         r = raw.where(raw.generator == name)
         if not len(r):
             continue
-        v = r.v_before
-        nonfinite = int(np.sum(~np.isfinite(v)))
-        stats = _finite_stats(v)
+        v = violation_stats(r.v_before, tol)
         out.append({
-            "generator": name, "samples": len(r), "nonfinite": nonfinite,
-            "v_mean": stats["mean"] if nonfinite == 0 else math.inf,
-            "v_std": stats["std"] if nonfinite == 0 else math.nan,
-            "v_q25": _quantile_with_inf(v, 0.25),
-            "feasible_permille": feasible_permille(tol)(r),
+            "generator": name, "samples": v["samples"], "nonfinite": v["nonfinite"],
+            "v_mean": v["mean"], "v_std": v["std"], "v_q25": v["q25"],
+            "feasible_permille": v["feasible_permille"],
             "feasible_ci": bootstrap_ci(r, feasible_permille(tol)),
             "feasible_models": across_models(r, feasible_permille(tol)),
             "by_model": {
                 "feasible_permille": by_model(r, feasible_permille(tol)),
-                "v_q25": by_model(r, lambda m: _quantile_with_inf(m.v_before, 0.25)),
-                "v_mean": by_model(r, lambda m: _finite_stats(m.v_before)["mean"]),
+                "v_q25": by_model(r, lambda m: quantile_with_inf(m.v_before, 0.25)),
+                "v_mean": by_model(r, lambda m: stats_with_inf(m.v_before)["mean"]),
             },
             "sample_ms": _mean_or_nan(1e3 * r.sample_time_s),
         })
@@ -352,9 +304,9 @@ def table2(rows: Rows, generators: list[str], refiners: list[str],
     best = best_objectives(solved)
     out = []
     for name, refiner, r in pairs(solved, generators, refiners):
-        times = _stats_with_inf(r.solve_time_s)
+        times = stats_with_inf(r.solve_time_s)
         total = r.sample_time_s + np.where(np.isfinite(r.solve_time_s), r.solve_time_s, np.inf)
-        total = _stats_with_inf(total[~np.isnan(total)])  # NaN: a sampling not timed
+        total = stats_with_inf(total[~np.isnan(total)])  # NaN: a sampling not timed
         ok = r.where(r.success)
         gaps = [(j - best[i]) / abs(best[i]) if np.isfinite(j) else math.inf
                 for i, j in zip(ok.instance, ok.objective, strict=True)]

@@ -155,7 +155,7 @@ def variant_settings(by_name: dict[str, dict[str, Any]], name: str) -> dict[str,
 def run_refiners(requested: list[str] | None) -> list[str]:
     """The refiners a run uses: the identity refiner first (its rows are the raw candidates),
     then ``requested`` in order without repeats, or every default refiner if None."""
-    from bench.running.registry import declaring
+    from bench.registry import declaring
 
     identity = declaring("refiner", "identity", inherited=True)[:1]
     chosen = declaring("refiner", "default") if requested is None else requested

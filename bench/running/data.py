@@ -1,29 +1,30 @@
-"""Training datasets: locally optimal solutions of P_y from uniform random starts (Sec. 3.1).
+"""Making training datasets (``bench data``): locally optimal solutions of P_y from uniform
+random starts (Sec. 3.1), in the format of :mod:`bench.dataset`, and ``bench data info``.
 
-A dataset is a directory: ``metadata.json`` (a :class:`DatasetMeta`) and parquet shards, each
-holding every start of a contiguous range of problem instances, every row kept (failures
-included, with their status) and a ``kept`` flag for rows the generators train on
-(success, and final time within the optional cut-off). Each shard records the dataset it was
-solved for and the problems it holds, and every reader checks them (:mod:`.shards`). Every
-file is written atomically (temporary file, then rename), so a killed run leaves only whole
-shards and ``--resume`` finishes the rest without losing or duplicating any.
+Every file is written atomically (temporary file, then rename), so a killed run leaves only
+whole shards and ``--resume`` finishes the rest without losing or duplicating any.
 """
 
 from __future__ import annotations
 
-import json
 import math
 from collections import Counter
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
-from bench import seeds
+from bench import seeds, shards
+from bench.dataset import (
+    METADATA,
+    DatasetMeta,
+    GenerationSpec,
+    parsed_settings,
+    read_meta,
+)
 from bench.errors import BenchError, ConfigError
 from bench.io import (
     check_new_folder,
@@ -34,57 +35,11 @@ from bench.io import (
     writing_folder,
 )
 from bench.provenance import library_versions
-from bench.running import shards
-from bench.running.columns import to_matrix
 from bench.running.execution import ExecutionSettings, worker_objects
 from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
-from bench.running.shards import ROW_KEYS, shard_name, shard_ranges, warn_on_stderr
 from bench.running.supervision import SETUP, Skip, open_workers
 from bench.running.tasks import call_limit, failure_row, guarded_refine, set_up
-from bench.settings import error_line, validation_message
-
-FORMAT_VERSION = 1
-METADATA = shards.METADATA
-
-
-class GenerationSpec(BaseModel):
-    """Everything that determines a dataset's rows; a resume must match it exactly. No number
-    is NaN or infinite, and the seed is not negative (numpy's SeedSequence takes none)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    problem: str
-    problem_settings: dict[str, Any]
-    refiner: str
-    refiner_settings: dict[str, Any]
-    seed: int = Field(ge=0)
-    problems: int = Field(ge=1)
-    starts: int = Field(ge=1)
-    problems_per_shard: int = Field(ge=1)
-    max_final_time: float | None = Field(
-        None, gt=0.0, description="Drop successful solutions with a final time above this "
-        "(Problem.final_time; the two-car paper preset sets the authors' 12); dropped rows stay "
-        "in the shards with kept = false."
-    )
-    time_limit_grace_s: float = Field(
-        5.0, ge=0.0, le=1e6, description="A solve running this long past its refiner's own "
-        "time limit is stopped and kept as a time_limit row.")
-
-
-class DatasetMeta(BaseModel):
-    """metadata.json of a dataset directory."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    format_version: int = FORMAT_VERSION
-    spec: GenerationSpec
-    stream: str = "train"
-    versions: dict[str, str]
-    created: str
-    complete: bool = False
-    rows: int = 0
-    kept: int = 0
-    status_counts: dict[str, int] = Field(default_factory=dict)
+from bench.shards import ROW_KEYS, shard_name, shard_ranges, warn_on_stderr
 
 
 # ---- the worker side ----------------------------------------------------------------------
@@ -95,7 +50,7 @@ def solve_shard(spec_json: str, first: int, last: int,
     Every solve becomes a row: a refiner that raises is an ``error`` row, one that runs past
     its time limit (plus the grace) a ``time_limit`` row, and the dataset goes on. ``skip``:
     solves not to run again (see :mod:`bench.running.supervision`)."""
-    from bench.running.registry import create_problem
+    from bench.registry import create_problem
 
     spec = GenerationSpec.model_validate_json(spec_json)
     skip = skip or {}
@@ -140,20 +95,6 @@ def _final_time(problem: Any, x: np.ndarray) -> float:
 
 
 # ---- the dataset directory ----------------------------------------------------------------
-def read_meta(path: Path) -> DatasetMeta:
-    """The metadata of dataset ``path``; one clear error if it is missing or corrupt."""
-    file = path / METADATA
-    if Path(path).name == METADATA and Path(path).is_file():
-        raise BenchError(f"{path} is a dataset's {METADATA}; give its folder, "
-                         f"{Path(path).parent}")
-    if not file.is_file():
-        raise BenchError(f"{path} is not a trajbench dataset (no {METADATA})")
-    try:
-        return DatasetMeta.model_validate_json(file.read_bytes())
-    except (ValidationError, ValueError) as err:
-        raise BenchError(f"{file} is corrupt: {error_line(err)}") from None
-
-
 @dataclass
 class Progress:
     """Counts the progress bar shows."""
@@ -166,7 +107,7 @@ def check(spec: GenerationSpec, out: Path, resume: bool = False) -> DatasetMeta 
     """Check names, settings, the refiner's solver (built once here, so a refused option is
     one line before any worker starts), the size and the output directory, writing nothing;
     returns the dataset's metadata when resuming one, else None."""
-    from bench.running.registry import plugin_class, user_problem
+    from bench.registry import plugin_class, user_problem
 
     problem = user_problem(spec.problem, spec.problem_settings)
     if spec.max_final_time is not None and problem.final_time(problem.bounds()[0]) is None:
@@ -285,26 +226,17 @@ def spec_as_read(spec: GenerationSpec, problem: Any, refiner: Any) -> Generation
     if spec.problem != problem.name or spec.refiner != refiner.name:
         return spec
     return spec.model_copy(update={
-        "problem_settings": _parsed(problem, spec.problem_settings, "problem"),
-        "refiner_settings": _parsed(refiner, spec.refiner_settings, "refiner")})
-
-
-def _parsed(plugin: Any, values: dict[str, Any], kind: str) -> dict[str, Any]:
-    """A dataset's recorded settings as ``plugin``'s settings class reads them."""
-    try:
-        return type(plugin.settings)(**values).model_dump(mode="json")
-    except ValidationError as err:
-        raise BenchError(f"the dataset's {kind} settings are not valid for "
-                         f"'{plugin.name}': {validation_message(err)}") from None
+        "problem_settings": parsed_settings(problem, spec.problem_settings, "problem"),
+        "refiner_settings": parsed_settings(refiner, spec.refiner_settings, "refiner")})
 
 
 def _create(spec: GenerationSpec, out: Path) -> DatasetMeta:
     make_folder(out)
-    from bench.running.registry import plugin_class
+    from bench.registry import plugin_class
 
     libraries = plugin_class("refiner", spec.refiner).libraries  # its solver's library
     meta = DatasetMeta(spec=spec, versions=library_versions(libraries),
-                       created=datetime.now(timezone.utc).isoformat(timespec="seconds"))
+                       created=datetime.now(UTC).isoformat(timespec="seconds"))
     write_atomic(out / METADATA, meta.model_dump_json(indent=2).encode())
     return meta
 
@@ -321,88 +253,6 @@ def _finish(meta: DatasetMeta, out: Path, warn: Callable[[str], None]) -> Datase
     meta.complete = not contents.missing(meta.spec)
     write_atomic(out / METADATA, meta.model_dump_json(indent=2).encode())
     return meta
-
-
-def read_rows(path: Path, meta: DatasetMeta | None = None,
-              on_warning: Callable[[str], None] = warn_on_stderr) -> Any:
-    """All rows of a dataset as one pyarrow Table, sorted by (problem_index, start); one clear
-    error for a shard that is not the dataset's own (:func:`shards.read`)."""
-    meta = meta or read_meta(path)
-    contents = shards.read(path, meta.spec)
-    for note in contents.notes(path, meta.spec, incomplete=False):
-        on_warning(note)
-    return contents.table
-
-
-@dataclass
-class Dataset:
-    """The kept rows of a dataset as arrays: what the generators train on."""
-
-    meta: DatasetMeta
-    x: np.ndarray  # (N, n)
-    y: np.ndarray  # (N, k)
-    problem_index: np.ndarray  # (N,)
-    objective: np.ndarray  # (N,)
-    solve_time_s: np.ndarray  # (N,)
-
-    @property
-    def fingerprint(self) -> str:
-        """A content hash: a checkpoint records which data it was trained on."""
-        import hashlib
-
-        digest = hashlib.sha256()
-        for array in (self.x, self.y, self.problem_index):
-            digest.update(np.ascontiguousarray(array).tobytes())
-        return digest.hexdigest()[:16]
-
-
-def load_dataset(path: str | Path, problem: Any | None = None,
-                 on_warning: Callable[[str], None] = warn_on_stderr) -> Dataset:
-    """The kept rows of dataset ``path``; refuses one made for another problem or dimension,
-    or holding a shard that is not its own. An incomplete one (a shard missing, whatever its
-    ``complete`` flag says) is used as it is, with a warning, as are shards written before
-    they recorded their dataset."""
-    path = Path(path)
-    meta = read_meta(path)
-    if problem is not None:
-        if meta.spec.problem != problem.name:
-            raise BenchError(f"{path} holds a dataset of '{meta.spec.problem}', "
-                             f"not '{problem.name}'")
-        made = _parsed(problem, meta.spec.problem_settings, "problem")
-        here = problem.settings.model_dump(mode="json")
-        if here != made:
-            differ = ", ".join(
-                f"{key}={json.dumps(made.get(key))} (here {json.dumps(here.get(key))})"
-                for key in sorted(made.keys() | here.keys()) if made.get(key) != here.get(key))
-            raise BenchError(f"{path} was made with other '{problem.name}' settings: {differ}; "
-                             "they must match")
-    contents = shards.read(path, meta.spec)
-    table = contents.table.filter(contents.table["kept"])
-    if table.num_rows == 0:
-        raise BenchError(f"{path} has no kept solutions")
-    n, k = _width(table, "x", path), _width(table, "y", path)
-    if problem is not None and (n, k) != (problem.n, problem.k):
-        raise BenchError(f"{path} holds x of width {n} and y of width {k}; problem "
-                         f"'{problem.name}' with these settings has n = {problem.n}, "
-                         f"k = {problem.k}")
-    for note in contents.notes(path, meta.spec, incomplete=True):  # once it all checked out
-        on_warning(note)
-    return Dataset(meta=meta, x=to_matrix(table["x"], n), y=to_matrix(table["y"], k),
-                   problem_index=table["problem_index"].to_numpy(),
-                   objective=table["objective"].to_numpy(),
-                   solve_time_s=table["solve_time_s"].to_numpy())
-
-
-def _width(table: Any, column: str, path: Path) -> int:
-    """The one length of every vector in ``column``; one clear error for ragged rows."""
-    import pyarrow.compute as pc
-
-    lengths = pc.list_value_length(table[column])
-    low, high = pc.min(lengths).as_py(), pc.max(lengths).as_py()
-    if low != high:
-        raise BenchError(f"{path} is corrupt: column {column} holds vectors of {low} to "
-                         f"{high} values")
-    return int(low)
 
 
 def summary(path: Path,

@@ -338,8 +338,8 @@ def worker_objects(problem: str, problem_settings: dict[str, Any], refiner: str,
 
     key = json.dumps([problem, problem_settings, refiner, refiner_settings], sort_keys=True)
     if key not in _WORKER_CACHE:
+        from bench.registry import create_problem, plugin_class
         from bench.running.config import variant_base
-        from bench.running.registry import create_problem, plugin_class
 
         instance = create_problem(problem, problem_settings)
         solver = plugin_class("refiner", variant_base(refiner))(refiner_settings or None)

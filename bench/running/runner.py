@@ -21,7 +21,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -29,6 +29,7 @@ import numpy as np
 from pydantic import ValidationError
 
 from bench import seeds
+from bench.columns import fixed_size_list, to_matrix
 from bench.errors import (
     BenchError,
     ConfigError,
@@ -49,7 +50,6 @@ from bench.io import (
 from bench.problem import Problem
 from bench.provenance import git_commit, library_versions, machine_info
 from bench.refiner import Refiner
-from bench.running.columns import fixed_size_list, to_matrix
 from bench.running.config import (
     MANIFEST,
     RESULTS,
@@ -108,7 +108,7 @@ def _generators(config: RunConfig,
     A generator named with ``--generator`` that is not ready or broken is an error; with
     none named, every registered generator is tried and one that is not ready, or broken
     (does not import, or fails to start), is skipped with its reason."""
-    from bench.running.registry import names, plugin_class
+    from bench.registry import names, plugin_class
 
     explicit = config.generators is not None
     wanted = config.generators if explicit else names("generator")
@@ -138,7 +138,7 @@ def _record(kind: str, name: str, plugin: Generator | Refiner, problem: Problem,
             **extra: Any) -> PluginRecord:
     """The manifest's record of run name ``name``: where its plugin came from and every
     setting it runs ``problem`` with."""
-    from bench.running.registry import origin
+    from bench.registry import origin
 
     base = variant_base(name)
     distribution, version = origin(kind, base)
@@ -183,7 +183,7 @@ def _check_named_settings(config: RunConfig) -> None:
     registered plugin (or a variant NAME[LABEL] of one) that the run uses: a misspelt name
     would otherwise leave the plugin on its defaults without a word. A plugin's own settings
     count as used by its variants, which start from them."""
-    from bench.running.registry import names, plugin_class
+    from bench.registry import names, plugin_class
 
     for kind, flag, settings, used in (
             ("generator", "--generator-set", config.generator_settings, config.generators),
@@ -204,7 +204,7 @@ def _check_refiners(config: RunConfig, problem: Problem) -> dict[str, Refiner]:
     """Each refiner, after building its solver once here (:meth:`Refiner.preflight`): an
     unknown option or a solver that cannot be built is one line before any worker starts or
     any folder is made."""
-    from bench.running.registry import plugin_class
+    from bench.registry import plugin_class
 
     refiners = {}
     for name in config.refiners or []:
@@ -228,7 +228,7 @@ def _generator_records(config: RunConfig, problem: Problem,
                        generators: dict[str, list[Generator]]) -> dict[str, PluginRecord]:
     """Each ready generator's record; a per-model-seed setting (a checkpoint's ``{seed}``)
     as configured, before any seed filled it in."""
-    from bench.running.registry import plugin_class
+    from bench.registry import plugin_class
 
     return {name: _record("generator", name, plugin_class("generator", variant_base(name))(
         variant_settings(config.generator_settings, name) or None), problem)
@@ -302,7 +302,7 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
          warn: Callable[[str], None],
          on_draw: Callable[[str, int, int], None] | None = None) -> Path:
     """:func:`run` in the folder it works in; ``resuming``: the run's folder and manifest."""
-    from bench.running.registry import user_problem
+    from bench.registry import user_problem
 
     config = config.model_copy(update={"refiners": run_refiners(config.refiners)})
     problem = user_problem(config.problem, config.problem_settings)
@@ -331,7 +331,7 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
                             versions=library_versions(_libraries(plugins)),
                             machine=machine_info(), plugins=plugins,
                             git_commit=git_commit(), cwd=str(Path.cwd()),
-                            started=datetime.now(timezone.utc).isoformat(timespec="seconds"))
+                            started=datetime.now(UTC).isoformat(timespec="seconds"))
     with writing_folder(run_dir, "--out"), open_workers(execution) as workers:
         if resuming is None and (run_dir / MANIFEST).exists():  # made since the check
             raise _folder_exists(run_dir)
@@ -341,7 +341,7 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
             return run_dir
         make_folder(run_dir / "parts")
         make_folder(run_dir / "candidates")
-        session = RunSession(started=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        session = RunSession(started=datetime.now(UTC).isoformat(timespec="seconds"),
                              git_commit=git_commit())
         manifest.sessions.append(session)
         _write_manifest(run_dir, manifest)
@@ -355,7 +355,7 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
             _end_session(run_dir, manifest, session, time.perf_counter() - started)
             raise
     rows = _merge(run_dir, _all_keys(config, generators))
-    manifest.finished = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    manifest.finished = datetime.now(UTC).isoformat(timespec="seconds")
     manifest.rows = rows
     session.finished = True
     _end_session(run_dir, manifest, session, time.perf_counter() - started)

@@ -19,7 +19,7 @@ import dataclasses
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, Literal
 
@@ -310,7 +310,7 @@ class Trainer:
             versions=versions, epochs_done=epochs, steps_done=steps,
             best_val_loss=next((e.val_loss for e in history if e.epoch == best_epoch), None),
             best_epoch=best_epoch, history=history, command=self.command,
-            created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            created=datetime.now(UTC).isoformat(timespec="seconds"),
             state={"scaler_scale": float(self.scaler.get_scale())} if self.scaler else {})
 
     def _best_tensors(self) -> dict[str, torch.Tensor]:

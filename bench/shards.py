@@ -8,7 +8,7 @@ was solved for the spec in ``metadata.json`` (every field but ``problems``, whic
 the dataset reaches, not what a row holds), its rows are every start of exactly the problems
 it records, those lie inside the metadata's problems, no other shard holds any of them, and it
 is one of the dataset's shards (its range one of :func:`shard_ranges`, its name that range's).
-A reader (``bench data info``, :func:`bench.running.data.load_dataset`, so ``bench train`` and
+A reader (``bench data info``, :func:`bench.dataset.load_dataset`, so ``bench train`` and
 any generator that reads a dataset) refuses any other with one error naming the file;
 ``bench data --resume`` sets it aside (renamed ``NAME.rejected``) with a warning and solves
 what is then missing.
@@ -31,8 +31,8 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from bench.columns import fixed_size_list
 from bench.errors import BenchError
-from bench.running.columns import fixed_size_list
 from bench.settings import error_line
 
 ROW_KEYS = ("problem_index", "start", "y", "x", "status", "success", "kept", "objective",
