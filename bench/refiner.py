@@ -16,8 +16,8 @@ import abc
 import math
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any, ClassVar, Literal, get_args
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Literal, get_args, get_type_hints
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
@@ -56,17 +56,53 @@ class SolverOutcome:
 
 @dataclass
 class RefineResult:
-    """One refinement: the solver's account and the problem's independent check."""
+    """One refinement: the solver's account and the problem's independent check.
+
+    Every field but ``x`` is a column of a run's rows, under its own name unless its metadata
+    names another (``column``), holding its metadata's ``failed`` value in the row of a call
+    that did not run or raised (:func:`result_row`, :func:`failure_row`); ``x`` is the vector
+    column of the same name. A field added here is a column of every run."""
 
     x: np.ndarray
     status: Status
-    success: bool
+    success: bool = field(metadata={"failed": False})
     message: str
-    solve_time_s: float
-    setup_time_s: float
-    iterations: int
-    objective: float
-    violation: float
+    solve_time_s: float  # a failure's: the time it took to fail
+    setup_time_s: float = field(metadata={"failed": 0.0})
+    iterations: int = field(metadata={"failed": 0})
+    objective: float = field(metadata={"failed": math.nan})
+    violation: float = field(metadata={"column": "v_after", "failed": math.inf})
+
+
+def result_columns() -> dict[str, type]:
+    """The row column of each field of :class:`RefineResult` but ``x``, with its Python type
+    (a status is text)."""
+    hints = get_type_hints(RefineResult)
+    out = {}
+    for item in fields(RefineResult):
+        if item.name == "x":
+            continue
+        kind = hints[item.name]
+        out[item.metadata.get("column", item.name)] = str if kind is Status else kind
+    return out
+
+
+def result_row(result: RefineResult) -> dict[str, Any]:
+    """A refinement as a row's fields (:func:`result_columns`, and ``x`` as floats)."""
+    row: dict[str, Any] = {item.metadata.get("column", item.name): getattr(result, item.name)
+                           for item in fields(RefineResult) if item.name != "x"}
+    row["x"] = np.asarray(result.x, float)
+    return row
+
+
+def failure_row(status: str, message: str, x0: np.ndarray, elapsed: float) -> dict[str, Any]:
+    """The row's fields for a call that did not run or raised after ``elapsed`` seconds: no
+    x (NaN), each other field its ``failed`` value."""
+    row: dict[str, Any] = {item.metadata.get("column", item.name): item.metadata["failed"]
+                           for item in fields(RefineResult) if "failed" in item.metadata}
+    row.update(status=status, message=message, solve_time_s=elapsed,
+               x=np.full_like(np.asarray(x0, float), np.nan))
+    return row
 
 
 class Refiner(abc.ABC):

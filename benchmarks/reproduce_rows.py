@@ -32,7 +32,7 @@ def reproduce(run: Path, refiner_name: str, rows: int, seed: int) -> dict[str, A
 
     from bench.registry import create_problem, plugin_class
     from bench.running.config import variant_base, variant_settings
-    from bench.running.runner import read_manifest
+    from bench.running.store import read_manifest
 
     manifest = read_manifest(run)
     config = manifest.config

@@ -105,7 +105,7 @@ TABLE2 = ("samples", "success", "best_of_k", "iterations_median", "optima_per_in
 def run_aggregates(run_dir: Path) -> dict[str, dict[str, dict[str, float]]]:
     """Table 1 per generator and Table 2 per generator/refiner, from the run's rows."""
     from bench.reporting import tables
-    from bench.running.runner import read_results
+    from bench.running.store import read_results
 
     manifest, table = read_results(run_dir)
     rows = tables.Rows.from_table(table)
@@ -124,7 +124,7 @@ def refine_stored_candidates(run_dir: Path, generator: str, noise_scale: float,
 
     from bench.registry import create_problem
     from bench.reporting import tables
-    from bench.running.runner import _part_table, read_results
+    from bench.running.store import part_table, read_results
     from bench.running.tasks import RefineJob, refine_part
 
     manifest, _ = read_results(run_dir)
@@ -143,7 +143,7 @@ def refine_stored_candidates(run_dir: Path, generator: str, noise_scale: float,
                         refiner="ipopt", refiner_settings={}, grace=5.0, instance=i,
                         generator=generator, seed=config.seed, model_seed=0)
         result = refine_part(job, y[i], x0)
-        parts.append(_part_table(run_dir.name, problem, (0, generator, "ipopt", i), y[i],
+        parts.append(part_table(run_dir.name, problem, (0, generator, "ipopt", i), y[i],
                                  x0, result["rows"], sample_time_s=0.0))
     rows = tables.Rows.from_table(pa.concat_tables(parts))
     (row,) = tables.table2(rows, [generator], ["none", "ipopt"])

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.running.runner import read_results
+from bench.running.store import read_results
 from tests.conftest import run_bench, write_dist_info
 from tests.test_generators import tiny_dataset_dir
 from tests.test_leaderboard_dirty import record_commit

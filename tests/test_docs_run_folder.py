@@ -2,8 +2,9 @@
 name exactly what the code writes, so a column or a manifest field added, renamed or dropped
 fails here until the page says so too.
 
-The row schema has no list of its own in the code: ``bench.running.runner._part_table`` builds
-every row of a run (parts and the merged ``results.parquet`` alike). It is called here on two
+The row schema is the run's own columns and ``bench.refiner.RefineResult``'s fields:
+``bench.running.store.part_table`` builds every row of a run (parts and the merged
+``results.parquet`` alike). It is called here on two
 made-up failure rows of one two-car instance (no solve), and its table is compared with the
 page's, names and arrow types. The manifest's and the dataset's fields come from their
 pydantic models, the dataset's columns from ``bench.shards.ROW_KEYS``. The page's Python
@@ -70,9 +71,9 @@ def part() -> tuple[Any, Any]:
     """(problem, the part table of two made-up rows): sample 0 a failure from a finite
     candidate, sample 1 from a NaN one (a generator's failure)."""
     from bench import seeds
+    from bench.refiner import failure_row
     from bench.registry import create_problem
-    from bench.running import runner
-    from bench.running.tasks import failure_row
+    from bench.running import store
 
     problem = create_problem("twocar", {})
     y = seeds.held_out_params(problem, 0, 1)[0]
@@ -81,10 +82,10 @@ def part() -> tuple[Any, Any]:
                            np.full(problem.n, np.nan)])
     rows = []
     for sample, x0 in enumerate(candidates):
-        row = failure_row("error", "made up for the test", x0)
+        row = failure_row("error", "made up for the test", x0, 0.0)
         row.update(sample=sample, row_seed=sample)
         rows.append(row)
-    table = runner._part_table(RUN_ID, problem, (0, "uniform", "ipopt", 0), y, candidates,
+    table = store.part_table(RUN_ID, problem, (0, "uniform", "ipopt", 0), y, candidates,
                                rows, 0.25)
     return problem, table
 
@@ -122,10 +123,10 @@ def test_the_page_gives_each_column_its_stored_type(part: tuple[Any, Any]) -> No
 
 def test_the_columns_parts_need_and_the_tables_read_are_marked_so() -> None:
     from bench.reporting import tables
-    from bench.running import runner
+    from bench.running import store
 
     documented = _table("## results.parquet")
-    assert runner.PART_COLUMNS <= set(documented)
+    assert store.PART_COLUMNS <= set(documented)
     # the last cell says which tables read a column; exactly those Rows loads name a Table
     read = {name for name, cells in documented.items() if "Table" in cells[-1]}
     _compare(read, {*tables.COLUMNS, FAMILY}, "the columns the tables read")

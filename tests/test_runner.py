@@ -18,7 +18,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from bench.reporting import table_text, tables
-from bench.running.runner import read_results
+from bench.running.store import read_results
 from tests.conftest import run_bench
 from tests.test_leaderboard_dirty import record_commit
 
@@ -62,7 +62,7 @@ def test_the_manifest_records_what_each_plugin_ran_with(uninterrupted):
     """Every setting, defaults included, not only those typed (issue 39); where the plugin
     came from; an identity refiner and each time limit, which reporting reads from here."""
     from bench.reporting.report import time_limits
-    from bench.running.runner import read_manifest
+    from bench.running.store import read_manifest
 
     manifest = read_manifest(uninterrupted)
     assert manifest.config.refiner_settings == {}  # nothing typed
@@ -554,7 +554,7 @@ def test_the_manifest_keeps_every_session_of_a_resumed_run(tmp_path, monkeypatch
     commit (the two-car solver page: 2 h 22 min of its solves missing from its 'wall'). Each
     session is kept now, an interrupted one too, and the page's header lists them."""
     from bench.reporting.report import provenance, run_report
-    from bench.running import runner
+    from bench.running import runner, store
     from bench.running.config import make_config
     from bench.running.execution import ExecutionSettings
 
@@ -570,12 +570,12 @@ def test_the_manifest_keeps_every_session_of_a_resumed_run(tmp_path, monkeypatch
     monkeypatch.setattr(runner, "_run_parts", stopped)
     with pytest.raises(KeyboardInterrupt):
         runner.run(config, ExecutionSettings(workers=1))
-    first = runner.read_manifest(tmp_path / "r")
+    first = store.read_manifest(tmp_path / "r")
     assert [s.finished for s in first.sessions] == [False]
     assert first.sessions[0].wall_s >= 0.2 and first.wall_s == first.sessions[0].wall_s
     monkeypatch.setattr(runner, "_run_parts", real)
     runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r")
-    manifest = runner.read_manifest(tmp_path / "r")
+    manifest = store.read_manifest(tmp_path / "r")
     assert [s.finished for s in manifest.sessions] == [False, True]
     assert manifest.wall_s == pytest.approx(sum(s.wall_s for s in manifest.sessions))
     assert manifest.finished and manifest.rows == 4
@@ -584,7 +584,7 @@ def test_the_manifest_keeps_every_session_of_a_resumed_run(tmp_path, monkeypatch
     said: list[str] = []  # a finished run resumed again is left as it was
     runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r",
                on_warning=said.append)
-    assert runner.read_manifest(tmp_path / "r") == manifest
+    assert store.read_manifest(tmp_path / "r") == manifest
     assert any("nothing to resume" in line for line in said)
     keys = ["instance", "sample", "generator", "refiner", "status", "x"]
     rows = pq.read_table(tmp_path / "r" / "results.parquet").select(keys).to_pylist()
@@ -598,7 +598,7 @@ def test_the_manifest_keeps_every_session_of_a_resumed_run(tmp_path, monkeypatch
         assert (f"{part} is unreadable" in " ".join(said)) == (damaged == part)
         again = pq.read_table(tmp_path / "r" / "results.parquet").select(keys).to_pylist()
         assert again == rows  # the damaged file made again, the same rows
-    assert len(runner.read_manifest(tmp_path / "r").sessions) == 4
+    assert len(store.read_manifest(tmp_path / "r").sessions) == 4
 
 
 def test_an_interrupted_draw_resumes_at_the_instance_where_it_stopped(tmp_path, monkeypatch):
@@ -713,3 +713,31 @@ def test_split_validation_draws_the_validation_problems(tmp_path):
     np.testing.assert_array_equal(y, seeds.params(problem, seeds.VALIDATION, 0, range(2)))
     assert not np.allclose(y, seeds.held_out_params(problem, 0, 2))
     assert "validation seed stream" in "\n".join(provenance(run_report(tmp_path / "v")))
+
+
+def test_a_field_added_to_refine_result_is_a_column_of_every_row(monkeypatch):
+    """The row schema is declared once (issue 39): a refiner's result field becomes a column
+    of the run's parts with no change to the tasks, the store or the runner; a failure row
+    holds the field's ``failed`` value."""
+    import dataclasses
+
+    from bench import refiner as refiners
+    from bench.registry import create_problem
+    from bench.running import store
+
+    @dataclasses.dataclass
+    class WithDuals(refiners.RefineResult):
+        dual_norm: float = dataclasses.field(default=0.0, metadata={"failed": math.nan})
+
+    monkeypatch.setattr(refiners, "RefineResult", WithDuals)
+    problem = create_problem("twocar")
+    y, x0 = problem.sample_params(np.random.default_rng(0), 1)[0], np.zeros(problem.n)
+    solved = WithDuals(x=x0, status="converged", success=True, message="", solve_time_s=0.1,
+                       setup_time_s=0.0, iterations=3, objective=1.5, violation=0.0,
+                       dual_norm=2.5)
+    rows = [{**refiners.result_row(solved), "sample": 0, "row_seed": 1},
+            {**refiners.failure_row("error", "raised", x0, 0.0), "sample": 1, "row_seed": 2}]
+    table = store.part_table("r", problem, (0, "uniform", "ipopt", 0), y,
+                             np.stack([x0, x0]), rows, 0.01)
+    assert table["dual_norm"].to_pylist()[0] == 2.5 and math.isnan(table["dual_norm"][1].as_py())
+    assert table["v_after"].to_pylist() == [0.0, math.inf]

@@ -89,7 +89,7 @@ def _config(args: argparse.Namespace) -> tuple[Any, Path | None, list[str]]:
     """The run's config (and folder, to resume one) from the options and a config file, and
     a warning for each generator, refiner or seed named twice."""
     from bench.running import config as run_config
-    from bench.running.runner import read_manifest
+    from bench.running.store import read_manifest
 
     values: dict[str, Any] = run_config.load_config_file(args.config) if args.config else {}
     repeated = _repeated_names(values, args)

@@ -36,7 +36,7 @@ from bench.reporting.report import (
 )
 from bench.reporting.report_html import PAGE_BUDGET, write_page
 from bench.running.config import MANIFEST, RESULTS, Manifest
-from bench.running.runner import read_manifest
+from bench.running.store import read_manifest
 from bench.settings import error_line
 
 

@@ -16,7 +16,7 @@ from bench.io import write_atomic
 from bench.problem import Problem
 from bench.reporting import best_of_k, table_text, tables
 from bench.running.config import Manifest
-from bench.running.runner import read_results
+from bench.running.store import read_results
 
 
 @dataclass

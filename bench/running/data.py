@@ -35,10 +35,11 @@ from bench.io import (
     writing_folder,
 )
 from bench.provenance import library_versions
+from bench.refiner import failure_row
 from bench.running.execution import ExecutionSettings, worker_objects
 from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
 from bench.running.supervision import SETUP, Skip, open_workers
-from bench.running.tasks import call_limit, failure_row, guarded_refine, set_up
+from bench.running.tasks import call_limit, guarded_refine, set_up
 from bench.shards import ROW_KEYS, shard_name, shard_ranges, warn_on_stderr
 
 
@@ -69,7 +70,7 @@ def solve_shard(spec_json: str, first: int, last: int,
             x0 = rng.uniform(lower, upper)
             if built is None:
                 status = skip[SETUP][0] if SETUP in skip else "error"
-                row = failure_row(status, str(failed), x0)
+                row = failure_row(status, str(failed), x0, 0.0)
             else:
                 refiner = built[1]
                 row = guarded_refine(refiner, problem, y, x0,

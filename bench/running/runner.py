@@ -20,16 +20,14 @@ import json
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
 from bench import seeds
-from bench.columns import fixed_size_list, to_matrix
+from bench.columns import to_matrix
 from bench.errors import (
     BenchError,
     ConfigError,
@@ -50,6 +48,7 @@ from bench.io import (
 from bench.problem import Problem
 from bench.provenance import git_commit, library_versions, machine_info
 from bench.refiner import Refiner
+from bench.running import store
 from bench.running.config import (
     MANIFEST,
     RESULTS,
@@ -65,40 +64,11 @@ from bench.running.execution import ExecutionSettings
 from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
 from bench.running.supervision import Skip, open_workers
 from bench.running.tasks import RefineJob, failed_part, refine_part
-from bench.settings import error_line
-
-PartKey = tuple[int, str, str, int]  # (model seed, generator, refiner, instance)
-
-
-def _part_name(model_seed: int, generator: str, refiner: str, instance: int) -> str:
-    return f"part-s{model_seed}-{generator}-{refiner}-{instance:05d}.parquet"
-
-
-def _candidate_file(run_dir: Path, model_seed: int, generator: str) -> Path:
-    return run_dir / "candidates" / f"s{model_seed}-{generator}.npy"
-
-
-def _time_file(run_dir: Path, model_seed: int, generator: str) -> Path:
-    return run_dir / "candidates" / f"s{model_seed}-{generator}-seconds.npy"
-
-
-def _failure_file(run_dir: Path, model_seed: int, generator: str) -> Path:
-    return run_dir / "candidates" / f"s{model_seed}-{generator}-failures.json"
-
-
-def _partial_file(run_dir: Path, model_seed: int, generator: str) -> Path:
-    """The candidates of the first instances drawn, while a generator is still drawing."""
-    return run_dir / "candidates" / f"s{model_seed}-{generator}-partial.npz"
-
 
 # while a generator draws, the instances drawn so far are kept at most this often: an
 # interrupted draw (DDPM-500: about 4 min per model for 100 instances x 10 on 2 cores) resumes
 # where it stopped
 PARTIAL_EVERY_S = 30.0
-
-
-# what a part file must hold to count as finished
-PART_COLUMNS = {"model_seed", "instance", "generator", "refiner", "sample", "status", "x0", "x"}
 
 
 def _generators(config: RunConfig,
@@ -177,7 +147,6 @@ def _generator_seeds(cls: type[Generator], name: str, config: RunConfig,
     return per_seed, None
 
 
-
 def _check_named_settings(config: RunConfig) -> None:
     """Settings given for a plugin by name (``--generator-set NAME.KEY=VALUE``) must name a
     registered plugin (or a variant NAME[LABEL] of one) that the run uses: a misspelt name
@@ -245,17 +214,6 @@ def _check_size(config: RunConfig, problem: Problem, generators: int) -> None:
                    f"{config.per_problem} samples x {generators} generators (and model seeds)")
 
 
-def read_manifest(run_dir: Path) -> Manifest:
-    """The manifest of run ``run_dir``; one clear error if it is missing or corrupt."""
-    file = run_dir / MANIFEST
-    if not file.is_file():
-        raise BenchError(f"{run_dir} is not a benchmark run (no {MANIFEST})")
-    try:
-        return Manifest.model_validate_json(file.read_bytes())
-    except (ValidationError, ValueError) as err:
-        raise BenchError(f"{file} is corrupt: {error_line(err)}") from None
-
-
 def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
         resume_dir: Path | None = None,
         on_progress: Callable[[int, int], None] | None = None,
@@ -273,7 +231,7 @@ def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
     if resume_dir is None:
         return _run(config, execution, command, None, on_progress, on_start, warn, on_draw)
     resume_dir = resume_dir.absolute()
-    manifest = read_manifest(resume_dir)
+    manifest = store.read_manifest(resume_dir)
     with contextlib.chdir(_start_folder(manifest, warn)):
         return _run(config, execution, command, (resume_dir, manifest), on_progress, on_start,
                     warn, on_draw)
@@ -344,7 +302,7 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
         session = RunSession(started=datetime.now(UTC).isoformat(timespec="seconds"),
                              git_commit=git_commit())
         manifest.sessions.append(session)
-        _write_manifest(run_dir, manifest)
+        store.write_manifest(run_dir, manifest)
         if on_start:
             on_start(manifest, run_dir)
         started = time.perf_counter()
@@ -354,7 +312,7 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
         except BaseException:  # interrupted (Ctrl-C, SIGTERM) or failed: its time is kept
             _end_session(run_dir, manifest, session, time.perf_counter() - started)
             raise
-    rows = _merge(run_dir, _all_keys(config, generators))
+    rows = store.merge(run_dir, _all_keys(config, generators))
     manifest.finished = datetime.now(UTC).isoformat(timespec="seconds")
     manifest.rows = rows
     session.finished = True
@@ -374,20 +332,17 @@ def _whole(run_dir: Path, config: RunConfig, problem: Problem,
     deleted or damaged is completed)."""
     keys = _all_keys(config, generators)
     parts = run_dir / "parts"
-    return (_rows_on_disk(run_dir / RESULTS) == len(keys) * config.per_problem
-            and all(_part_fault(parts / _part_name(*k), config.per_problem) == "" for k in keys)
-            and all(_stored_candidates(run_dir, problem, config, ms, name, lambda _: None)
+    return (store.rows_on_disk(run_dir / RESULTS) == len(keys) * config.per_problem
+            and all(store.part_fault(parts / store.part_name(*k), config.per_problem) == ""
+                    for k in keys)
+            and all(store.stored_candidates(run_dir, problem, config, ms, name, lambda _: None)
                     is not None for ms, name in {(k[0], k[1]) for k in keys}))
 
 
 def _end_session(run_dir: Path, manifest: Manifest, session: RunSession, wall_s: float) -> None:
     session.wall_s = wall_s
     manifest.wall_s += wall_s
-    _write_manifest(run_dir, manifest)
-
-
-def _write_manifest(run_dir: Path, manifest: Manifest) -> None:
-    write_atomic(run_dir / MANIFEST, manifest.model_dump_json(indent=2).encode())
+    store.write_manifest(run_dir, manifest)
 
 
 def _folder_exists(run_dir: Path) -> BenchError:
@@ -395,7 +350,7 @@ def _folder_exists(run_dir: Path) -> BenchError:
                       "--run-id")
 
 
-def _all_keys(config: RunConfig, generators: dict[str, list[Generator]]) -> list[PartKey]:
+def _all_keys(config: RunConfig, generators: dict[str, list[Generator]]) -> list[store.PartKey]:
     return [(ms, name, refiner, i) for name, per_seed in generators.items()
             for ms in config.model_seeds[:len(per_seed)]
             for refiner in config.refiners or [] for i in range(config.problems)]
@@ -411,12 +366,12 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
     ``on_draw(label, instances drawn, instances to draw)`` follows the drawing."""
     y = seeds.held_out_params(problem, config.seed, config.problems, config.split)
     keys = _all_keys(config, generators)
-    _drop_unreadable_parts(run_dir, keys, config.per_problem, warn)
+    store.drop_unreadable_parts(run_dir, keys, config.per_problem, warn)
     pairs = [(ms, name, gen) for name, per_seed in generators.items()
              for ms, gen in zip(config.model_seeds, per_seed, strict=False)]
     # read first, so the drawing bar counts what is drawn: a stored file that does not read
     # back is drawn again, and counted (the bar passed 100% when only absent files were)
-    stored = {(ms, name): _stored_candidates(run_dir, problem, config, ms, name, warn)
+    stored = {(ms, name): store.stored_candidates(run_dir, problem, config, ms, name, warn)
               for ms, name, _ in pairs}
     to_draw = config.problems * sum(got is None for got in stored.values())
     counted = 0
@@ -440,7 +395,7 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
     # the slowest pairs (uniform starts, SNOPT) came first and the progress bar's ETA, read off
     # the recent rate, said 6 h 14 min an hour into a two-car solver page whose remaining
     # solves the previous page's per-pair times put at about 2 h.
-    todo = sorted((k for k in keys if not (run_dir / "parts" / _part_name(*k)).exists()),
+    todo = sorted((k for k in keys if not (run_dir / "parts" / store.part_name(*k)).exists()),
                   key=lambda k: k[3])
     total = len(keys) * config.per_problem
     done = (len(keys) - len(todo)) * config.per_problem
@@ -448,23 +403,24 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
         on_progress(done, total)
     problem_settings = problem.settings.model_dump(mode="json")
 
-    def job(key: PartKey) -> RefineJob:
+    def job(key: store.PartKey) -> RefineJob:
         ms, name, refiner, i = key
         return RefineJob(problem=problem.name, problem_settings=problem_settings,
                          refiner=refiner, refiner_settings=refiner_settings[refiner],
                          grace=config.time_limit_grace_s, instance=i, generator=name,
                          seed=config.seed, model_seed=ms)
 
-    def task(key: PartKey, skip: Skip) -> tuple[Callable[..., dict[str, Any]], tuple[Any, ...]]:
+    def task(key: store.PartKey,
+             skip: Skip) -> tuple[Callable[..., dict[str, Any]], tuple[Any, ...]]:
         ms, name, _, i = key
         return refine_part, (job(key), y[i], drawn[ms, name].x[i], skip)
 
-    def write_part(key: PartKey, result: dict[str, Any]) -> None:
+    def write_part(key: store.PartKey, result: dict[str, Any]) -> None:
         nonlocal done
         ms, name, _, i = key
-        table = _part_table(run_dir.name, problem, key, y[i], drawn[ms, name].x[i],
+        table = store.part_table(run_dir.name, problem, key, y[i], drawn[ms, name].x[i],
                             result["rows"], drawn[ms, name].seconds[i] / config.per_problem)
-        write_table_atomic(run_dir / "parts" / _part_name(*key), table)
+        write_table_atomic(run_dir / "parts" / store.part_name(*key), table)
         done += config.per_problem
         if on_progress:
             on_progress(done, total)
@@ -478,71 +434,23 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
         workers.run(todo, task, write_part, margin=config.time_limit_grace_s)
 
 
-def _drop_unreadable_parts(run_dir: Path, keys: list[PartKey], per_problem: int,
-                           warn: Callable[[str], None]) -> None:
-    """A part file that does not read back whole (damaged after it was written) is not
-    finished work: it is removed, with a warning, and refined again."""
-    for key in keys:
-        file = run_dir / "parts" / _part_name(*key)
-        if file.exists() and (reason := _part_fault(file, per_problem)):
-            warn(f"{file} is unreadable ({reason}); refining that part again")
-            file.unlink()
-
-
-def _rows_on_disk(file: Path) -> int | None:
-    """The row count of a parquet file, or None when it is missing or does not read back."""
-    import pyarrow.parquet as pq
-
-    try:
-        return pq.read_metadata(file).num_rows
-    except Exception:  # missing, or pyarrow's several kinds of damaged file
-        return None
-
-
-def _part_fault(file: Path, per_problem: int) -> str:
-    """What is wrong with a part file ("missing", a damaged file's error, too few rows or
-    columns), or "" when it reads back whole."""
-    import pyarrow.parquet as pq
-
-    if not file.exists():
-        return "missing"
-    try:
-        rows = pq.read_metadata(file).num_rows
-        names = set(pq.read_schema(file).names)
-    except Exception as err:  # pyarrow raises several kinds on a damaged file
-        return error_line(err)
-    if rows == per_problem and PART_COLUMNS <= names:
-        return ""
-    return f"{rows} rows, columns {sorted(PART_COLUMNS - names)} missing"
-
-
-@dataclass
-class _Drawn:
-    """A generator's candidates for every instance, (M, K, n); the seconds each instance's K
-    took, (M,); and the instances where the generator failed, with its message."""
-
-    x: np.ndarray
-    seconds: np.ndarray
-    failures: dict[int, str]
-
-
 def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.ndarray,
-                config: RunConfig, model_seed: int, name: str, keys: list[PartKey],
+                config: RunConfig, model_seed: int, name: str, keys: list[store.PartKey],
                 warn: Callable[[str], None],
-                on_drawn: Callable[[int], None] | None = None) -> _Drawn:
+                on_drawn: Callable[[int], None] | None = None) -> store.Drawn:
     """K candidates per instance, sampled once and kept with the run (read back by
-    :func:`_stored_candidates`). An instance where the generator fails (raises, or returns
+    :func:`store.stored_candidates`). An instance where the generator fails (raises, or returns
     the wrong shape or type: ``Generator.sample`` checks) has NaN candidates and its failure
     kept beside them, so its rows say what went wrong and the run goes on.
     ``on_drawn(n)``: n more instances have their candidates (drawn, or read back from an
     interrupted draw)."""
-    file, time_file = _candidate_file(run_dir, model_seed, name), _time_file(run_dir,
+    file, time_file = store.candidate_file(run_dir, model_seed, name), store.time_file(run_dir,
                                                                               model_seed, name)
-    failure_file = _failure_file(run_dir, model_seed, name)
+    failure_file = store.failure_file(run_dir, model_seed, name)
     out = np.empty((config.problems, config.per_problem, problem.n))
     seconds = np.empty(config.problems)
-    partial = _partial_file(run_dir, model_seed, name)
-    first, failures = _read_partial(partial, out, seconds)
+    partial = store.partial_file(run_dir, model_seed, name)
+    first, failures = store.read_partial(partial, out, seconds)
     if on_drawn and first:
         on_drawn(first)
     # Set-up is not sampling: a generator loads its model (and imports) here, untimed, so the
@@ -565,86 +473,24 @@ def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.nda
         if on_drawn:
             on_drawn(1)
         if now - kept > PARTIAL_EVERY_S and i + 1 < config.problems:
-            _write_partial(partial, out[:i + 1], seconds[:i + 1], failures)
+            store.write_partial(partial, out[:i + 1], seconds[:i + 1], failures)
             kept = time.perf_counter()
     _drop_parts_drawn_otherwise(run_dir, model_seed, name, out, keys, warn)
     save_npy_atomic(time_file, seconds)
     write_atomic(failure_file, json.dumps({str(i): m for i, m in failures.items()}).encode())
     save_npy_atomic(file, out)
     partial.unlink(missing_ok=True)
-    return _Drawn(out, seconds, failures)
-
-
-def _stored_candidates(run_dir: Path, problem: Problem, config: RunConfig, model_seed: int,
-                       name: str, warn: Callable[[str], None]) -> _Drawn | None:
-    """A generator's candidates as an earlier (interrupted) run kept them, or None where they
-    are to be drawn (absent, unreadable, or of another size). A run from before the timing
-    was kept has NaN seconds."""
-    file = _candidate_file(run_dir, model_seed, name)
-    if not file.exists():
-        return None
-    return _read_candidates(file, (config.problems, config.per_problem, problem.n),
-                            _time_file(run_dir, model_seed, name),
-                            _failure_file(run_dir, model_seed, name), warn)
-
-
-def _write_partial(file: Path, out: np.ndarray, seconds: np.ndarray,
-                   failures: dict[int, str]) -> None:
-    """The first instances' candidates, times and failures in one file, atomically."""
-    import io
-
-    buffer = io.BytesIO()
-    np.savez(buffer, candidates=out, seconds=seconds,
-             failures=np.array(json.dumps({str(i): m for i, m in failures.items()})))
-    write_atomic(file, buffer.getvalue())
-
-
-def _read_partial(file: Path, out: np.ndarray,
-                  seconds: np.ndarray) -> tuple[int, dict[int, str]]:
-    """Fill ``out`` and ``seconds`` with the instances an interrupted draw kept; returns how
-    many, and their failures. A partial file that does not fit (another size of run, a
-    damaged file) is drawn again from the first instance."""
-    if not file.exists():
-        return 0, {}
-    try:
-        with np.load(file, allow_pickle=False) as stored:
-            candidates, times = stored["candidates"], stored["seconds"]
-            failures = {int(i): str(m) for i, m in json.loads(str(stored["failures"])).items()}
-    except (OSError, ValueError, KeyError, EOFError):
-        return 0, {}
-    count = len(candidates)
-    if candidates.shape[1:] != out.shape[1:] or times.shape != (count,) or count > len(out):
-        return 0, {}
-    out[:count], seconds[:count] = candidates, times
-    return count, failures
-
-
-def _read_candidates(file: Path, shape: tuple[int, ...], time_file: Path, failure_file: Path,
-                     warn: Callable[[str], None]) -> _Drawn | None:
-    """Candidates stored by an earlier (interrupted) run, or None to draw them again."""
-    try:
-        stored = np.load(file, allow_pickle=False)
-        seconds = (np.load(time_file, allow_pickle=False) if time_file.exists()
-                   else np.full(shape[0], np.nan))
-        failures = ({int(i): str(m) for i, m in json.loads(failure_file.read_bytes()).items()}
-                    if failure_file.exists() else {})
-    except (OSError, ValueError, EOFError, AttributeError) as err:
-        warn(f"{file.parent} holds unreadable candidates ({str(err).splitlines()[0]}); "
-             "drawing them again")
-        return None
-    if stored.shape != shape or seconds.shape != shape[:1]:
-        return None
-    return _Drawn(stored, seconds, failures)
+    return store.Drawn(out, seconds, failures)
 
 
 def _drop_parts_drawn_otherwise(run_dir: Path, model_seed: int, name: str, x: np.ndarray,
-                                keys: list[PartKey], warn: Callable[[str], None]) -> None:
+                                keys: list[store.PartKey], warn: Callable[[str], None]) -> None:
     """Candidates drawn again on a resume: finished parts whose starts are not the new
     candidates (a generator that does not draw the same twice) are refined again."""
     import pyarrow.parquet as pq
 
     for key in keys:
-        file = run_dir / "parts" / _part_name(*key)
+        file = run_dir / "parts" / store.part_name(*key)
         if key[:2] != (model_seed, name) or not file.exists():
             continue
         x0 = to_matrix(pq.read_table(file, columns=["x0"])["x0"], x.shape[2])
@@ -654,61 +500,3 @@ def _drop_parts_drawn_otherwise(run_dir: Path, model_seed: int, name: str, x: np
             file.unlink()
 
 
-def _part_table(run_id: str, problem: Problem, key: PartKey, y: np.ndarray,
-                candidates: np.ndarray, rows: list[dict[str, Any]],
-                sample_time_s: float) -> Any:
-    import pyarrow as pa
-
-    model_seed, generator, refiner, instance = key
-    n = candidates.shape[1]
-    count = len(rows)
-    v_before = problem.violation(np.asarray(candidates, float), y)
-    families = problem.violation_by_family(candidates, np.tile(y, (count, 1)))
-    columns = {
-        "run_id": [run_id] * count, "problem": [problem.name] * count,
-        "model_seed": [model_seed] * count, "instance": [instance] * count,
-        "generator": [generator] * count, "refiner": [refiner] * count,
-        "sample": [r["sample"] for r in rows], "row_seed": [r["row_seed"] for r in rows],
-        "v_before": [float(v_before[r["sample"]]) for r in rows],
-        "status": [r["status"] for r in rows], "success": [bool(r["success"]) for r in rows],
-        "message": [str(r["message"]) for r in rows],
-        "solve_time_s": [float(r["solve_time_s"]) for r in rows],
-        "setup_time_s": [float(r["setup_time_s"]) for r in rows],
-        "iterations": [int(r["iterations"]) for r in rows],
-        "objective": [float(r["objective"]) for r in rows],
-        "v_after": [float(r["v_after"]) for r in rows],
-        "sample_time_s": [float(sample_time_s)] * count,
-        **{f"v_before:{family}": values.astype(float) for family, values in families.items()},
-    }
-    table = pa.table(columns)
-    table = table.append_column("y", fixed_size_list(np.tile(y, (count, 1)), len(y)))
-    table = table.append_column("x0", fixed_size_list(candidates, n))
-    return table.append_column("x", fixed_size_list(np.stack([r["x"] for r in rows]), n))
-
-
-def _merge(run_dir: Path, keys: list[PartKey]) -> int:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    tables = [pq.read_table(run_dir / "parts" / _part_name(*k)) for k in keys]
-    table = pa.concat_tables(tables).sort_by([("model_seed", "ascending"),
-                                              ("instance", "ascending"),
-                                              ("generator", "ascending"),
-                                              ("refiner", "ascending"),
-                                              ("sample", "ascending")])
-    write_table_atomic(run_dir / RESULTS, table)
-    return table.num_rows
-
-
-def read_results(run_dir: Path | str) -> tuple[Manifest, Any]:
-    """(manifest, rows) of a finished run; one clear error otherwise."""
-    import pyarrow.parquet as pq
-
-    run_dir = Path(run_dir)  # a user's script passes a string as often as a Path
-    manifest = read_manifest(run_dir)
-    if not (run_dir / RESULTS).is_file():
-        raise BenchError(f"{run_dir} has not finished; resume it with --resume {run_dir}")
-    try:
-        return manifest, pq.read_table(run_dir / RESULTS)
-    except Exception as err:  # pyarrow raises several kinds on a damaged file
-        raise BenchError(f"{run_dir / RESULTS} is corrupt: {err}") from None

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.refiner import failure_row, result_row
 from bench.running.execution import worker_objects
 from bench.running.supervision import SETUP, Skip, watched
 from bench.seeds import derived_seed
@@ -77,28 +78,24 @@ def guarded_refine(refiner: Any, problem: Any, y: np.ndarray, x0: np.ndarray, li
     unit in ``skip`` (one a lost worker was running) is not run again."""
     if label in skip:
         status, message = skip[label]
-        return _failure(status, message, x0, 0.0)
+        return failure_row(status, message, x0, 0.0)
     start = time.perf_counter()
     try:
         with watched(label, limit), _deadline(limit):
             result = refiner.refine(problem, y, x0)
         elapsed = time.perf_counter() - start
-        row = {"status": result.status, "success": result.success,
-               "message": result.message, "solve_time_s": result.solve_time_s,
-               "setup_time_s": result.setup_time_s, "iterations": result.iterations,
-               "objective": result.objective, "v_after": result.violation,
-               "x": np.asarray(result.x, float)}
+        row = result_row(result)
         if elapsed > limit:  # where no signal could stop it (threads), judge afterwards
             row.update(status="time_limit", success=False,
                        message=f"refine call took {elapsed:.1f} s, past the limit")
     except _RefineTimeout:
-        row = _failure("time_limit", f"refine call stopped after {limit:.1f} s", x0,
+        row = failure_row("time_limit", f"refine call stopped after {limit:.1f} s", x0,
                        time.perf_counter() - start)
     except (Exception, SystemExit) as err:  # a plugin's bug becomes a row, the run goes on
-        row = _failure("error", f"{type(err).__name__}: {err}", x0,
+        row = failure_row("error", f"{type(err).__name__}: {err}", x0,
                        time.perf_counter() - start)
     if row["x"].shape != x0.shape:
-        row.update(_failure("error", "refiner returned x of the wrong shape", x0, 0.0))
+        row.update(failure_row("error", "refiner returned x of the wrong shape", x0, 0.0))
     return row
 
 
@@ -127,7 +124,7 @@ def refine_part(job: RefineJob, y: np.ndarray, candidates: np.ndarray,
         x0 = np.asarray(x0, float)
         if built is None:
             status = skip[SETUP][0] if SETUP in skip else "error"
-            row = _failure(status, str(failed), x0, 0.0)
+            row = failure_row(status, str(failed), x0, 0.0)
         else:
             problem, refiner = built
             row = guarded_refine(refiner, problem, y, x0, call_limit(refiner, job.grace),
@@ -144,20 +141,9 @@ def failed_part(job: RefineJob, candidates: np.ndarray, message: str) -> dict[st
     instance): every sample an ``error`` row with ``message``."""
     rows = []
     for sample, x0 in enumerate(candidates):
-        row = _failure("error", message, x0, 0.0)
+        row = failure_row("error", message, x0, 0.0)
         row.update(sample=sample, row_seed=derived_seed(job.instance, job.generator,
                                                         job.refiner, sample, job.seed,
                                                         job.model_seed))
         rows.append(row)
     return {"rows": rows}
-
-
-def failure_row(status: str, message: str, x0: np.ndarray) -> dict[str, Any]:
-    """The fields of a row for a call that did not run (or could not): no x, no objective."""
-    return _failure(status, message, x0, 0.0)
-
-
-def _failure(status: str, message: str, x0: np.ndarray, elapsed: float) -> dict[str, Any]:
-    return {"status": status, "success": False, "message": message, "solve_time_s": elapsed,
-            "setup_time_s": 0.0, "iterations": 0, "objective": math.nan, "v_after": math.inf,
-            "x": np.full_like(np.asarray(x0, float), np.nan)}
