@@ -83,18 +83,18 @@ def test_a_plugin_records_the_settings_it_resolves_and_its_libraries():
     a refiner's solver library is in its record and the run's versions."""
     from bench import registry
     from bench.running.config import RunConfig
-    from bench.running.runner import _generator_records, _libraries, _refiner_record
+    from bench.running.plan import generator_records, libraries, refiner_record
 
     problem = registry.create_problem("twocar")
     config = RunConfig(problem="twocar", generators=["guided", "polished"])
-    records = _generator_records(config, problem, {"guided": [], "polished": []})
+    records = generator_records(config, problem, {"guided": [], "polished": []})
     guided = records["guided"].settings
     assert (guided["sampler"], guided["steps"], guided["guidance_step"]) == ("dpm", 20, 0.0)
     assert records["guided"].libraries.keys() == {"diffusers"}
     assert records["polished"].settings["base_settings"] == {}  # uniform: nothing to resolve
-    sqp = _refiner_record("sqp", registry.plugin_class("refiner", "sqp")(), problem)
+    sqp = refiner_record("sqp", registry.plugin_class("refiner", "sqp")(), problem)
     assert sqp.libraries.keys() == {"osqp"} and sqp.settings["qp_backend"] == "osqp"
-    assert "osqp" in _libraries({"refiner": {"sqp": sqp}})
+    assert "osqp" in libraries({"refiner": {"sqp": sqp}})
 
 
 def test_parts_are_refined_problem_by_problem(uninterrupted):

@@ -33,12 +33,12 @@ def test_a_variant_names_its_plugin_and_starts_from_its_settings():
 
 def test_the_runner_builds_a_variant_with_the_settings_merged():
     from bench.registry import create_problem
-    from bench.running.runner import _generators
+    from bench.running.plan import ready_generators
 
     config = RunConfig(problem="tabletop", generators=["ddpm", "ddpm[one-step]"],
                        generator_settings={"ddpm": {"sampler": "ddim", "steps": 4},
                                            "ddpm[one-step]": {"steps": 1}})
-    built, skipped = _generators(config, create_problem("tabletop"))
+    built, skipped = ready_generators(config, create_problem("tabletop"))
     assert not skipped and list(built) == ["ddpm", "ddpm[one-step]"]
     base, variant = built["ddpm"][0].settings, built["ddpm[one-step]"][0].settings
     assert (base.sampler, base.steps) == ("ddim", 4)
