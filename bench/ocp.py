@@ -357,7 +357,7 @@ class OptimalControlProblem(Problem):
 
     # ---- the batched torch path ------------------------------------------------------------
     # A subclass that overrides ``step`` or ``expressions`` keeps its own component-wise path
-    # (Problem._evaluate_torch); otherwise V runs on one (B, nx) state tensor per step.
+    # (Problem.evaluate_unchecked); otherwise V runs on one (B, nx) state tensor per step.
 
     def _vectorised(self) -> bool:
         cls = type(self)
@@ -369,9 +369,9 @@ class OptimalControlProblem(Problem):
         :func:`bench.shooting.batched_rollout`."""
         return shooting.batched_rollout(self, x, y)
 
-    def _evaluate_torch(self, x: Any, y: Any) -> tuple[Any, Any, Any]:
+    def evaluate_unchecked(self, x: Any, y: Any) -> tuple[Any, Any, Any]:
         if not self._vectorised():
-            return super()._evaluate_torch(x, y)
+            return super().evaluate_unchecked(x, y)
         return shooting.batched_evaluate(self, x, y)
 
     def _broadcast_initial(self, s0: State, like: Any, ops: Ops) -> State:

@@ -18,12 +18,10 @@ from __future__ import annotations
 import abc
 import math
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING, Annotated, Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from bench.backend import (
     Ops,
@@ -33,12 +31,23 @@ from bench.backend import (
     torch_expand,
     torch_ops,
 )
+from bench.declaration import (
+    ConstraintGroup,
+    Interval,
+    ParamSpec,
+    PositiveInterval,
+    ProblemSettings,
+    Scene,
+    XBlock,
+)
 from bench.errors import ShapeError
 from bench.nlp import SymbolicNLP, Transcription
 from bench.settings import coerce_settings, validation_message
 
-__all__ = ["ConstraintGroup", "ParamSpec", "Problem", "ProblemSettings", "Scene", "SymbolicNLP",
-           "Transcription", "XBlock", "coerce_settings", "torch_expand", "validation_message"]
+# what a problem plugin imports from here (declared in bench.declaration, bench.nlp, ...)
+__all__ = ["ConstraintGroup", "Interval", "ParamSpec", "PositiveInterval", "Problem",
+           "ProblemSettings", "Scene", "SymbolicNLP", "Transcription", "XBlock", "coerce_settings",
+           "torch_expand", "validation_message"]
 
 # batches up to this many rows are scored through the CasADi graph (objective_and_violation)
 SMALL_BATCH = 512
@@ -48,113 +57,6 @@ if TYPE_CHECKING:
     import torch
 
     from bench.symmetry import Symmetry
-
-
-def _ordered(pair: tuple[float, float]) -> tuple[float, float]:
-    if pair[0] > pair[1]:
-        raise ValueError(f"a range [low, high] needs low <= high, got [{pair[0]}, {pair[1]}]")
-    return pair
-
-
-def _positive(pair: tuple[float, float]) -> tuple[float, float]:
-    if pair[0] <= 0:
-        raise ValueError(f"a range of sizes needs both ends above 0, got [{pair[0]}, {pair[1]}]")
-    return pair
-
-
-# A problem setting [low, high] that parameters are drawn from: refused, naming the setting,
-# when low > high (and, for sizes such as radii or masses, when low <= 0), before any work.
-Interval = Annotated[tuple[float, float], AfterValidator(_ordered)]
-PositiveInterval = Annotated[tuple[float, float], AfterValidator(_ordered),
-                             AfterValidator(_positive)]
-
-
-class ProblemSettings(BaseModel):
-    """Settings every problem has; a problem subclasses this with its own. No setting takes
-    NaN or an infinity (a subclass inherits that)."""
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    violation_relax: float = Field(
-        1e-3,
-        ge=0.0,
-        description="V sums max(0, g_i - violation_relax) and max(0, |h_j| - violation_relax): "
-        "the authors' relaxation of each inequality (Sec. 3.3 as run in their code), applied "
-        "to equalities alike; a constraint group may set its own (ConstraintGroup.relax).",
-    )
-    feasibility_tol: float = Field(
-        1e-3, gt=0.0, description="A candidate is feasible when V(x, y) < feasibility_tol."
-    )
-
-
-class ParamSpec(BaseModel):
-    """One entry of the parameter vector y, with the range the sampler draws it from."""
-
-    name: str
-    low: float
-    high: float
-    description: str = ""
-
-
-class XBlock(BaseModel):
-    """A contiguous block of the decision vector x.
-
-    ``shape`` is the block's shape before flattening in C order: ``(1,)`` for a scalar,
-    ``(N, nu)`` for step-major controls whose last axis runs over ``components``.
-    ``lower`` and ``upper`` hold one bound per component, repeated over the block.
-    """
-
-    name: str
-    start: int
-    size: int
-    shape: tuple[int, ...]
-    components: list[str]
-    lower: list[float]
-    upper: list[float]
-    description: str = ""
-
-
-class ConstraintGroup(BaseModel):
-    """A named group of constraints, as ``bench describe`` prints it.
-
-    ``family`` gathers groups for the tables (e.g. one group per obstacle, all in the family
-    ``obstacles``); it defaults to the group's own name. ``relax`` is the
-    relaxation V applies to this group's rows (see :meth:`Problem.violation`); None means
-    the problem's ``violation_relax`` setting.
-    """
-
-    name: str
-    kind: Literal["ineq", "eq"]
-    count: int
-    where: str
-    formula: str
-    family: str = ""
-    relax: float | None = Field(None, ge=0.0)
-
-    @model_validator(mode="after")
-    def _family_defaults_to_name(self) -> ConstraintGroup:
-        if not self.family:
-            self.family = self.name
-        return self
-
-
-@dataclass(frozen=True)
-class Scene:
-    """What a planar plot of one instance draws: obstacles and goals as discs, the moving
-    bodies' paths.
-
-    ``bodies`` gives, for each body, the state indices of its (horizontal, vertical)
-    coordinates; ``labels`` the two axes' labels (default: those states' names and units);
-    ``note`` a few words under the title (e.g. that the picture is a projection).
-    """
-
-    bodies: list[tuple[int, int]]
-    body_radius: float = 0.0
-    obstacles: list[tuple[float, float, float]] = field(default_factory=list)
-    goals: list[tuple[float, float, float]] = field(default_factory=list)
-    limits: tuple[float, float, float, float] | None = None
-    labels: tuple[str, str] | None = None
-    note: str = ""
 
 
 class Problem(abc.ABC):
@@ -354,7 +256,7 @@ class Problem(abc.ABC):
         """Batched (J (B,), g (B, l), h (B, m)); numpy in gives numpy out."""
         as_numpy = isinstance(x, np.ndarray)
         xt, yt = self._check_batch(x, y)
-        objective, ineq, eq = self._evaluate_torch(xt, yt)
+        objective, ineq, eq = self.evaluate_unchecked(xt, yt)
         if as_numpy:
             return objective.numpy(), ineq.numpy(), eq.numpy()
         return objective, ineq, eq
@@ -391,7 +293,7 @@ class Problem(abc.ABC):
                 and "_symbolic" in self.__dict__):
             return self.objective_and_violation(x, y)[1]
         xt, yt = self._check_batch(x, y)
-        _, ineq, eq = self._evaluate_torch(xt, yt)
+        _, ineq, eq = self.evaluate_unchecked(xt, yt)
         value = self.violation_of(ineq, eq)
         finite = torch.isfinite(xt).all(dim=1) & torch.isfinite(yt).all(dim=1)
         value = torch.where(finite & ~torch.isnan(value), value, torch.full_like(value, math.inf))
@@ -407,13 +309,13 @@ class Problem(abc.ABC):
         """V from g (B, l) and h (B, m) already evaluated (torch, no checks): the formula of
         :meth:`violation`, for callers that evaluate g and h themselves (a compiled V, say).
         ``margin`` > 0 aims inside each relaxed bound: every r becomes r - margin.
-        ``relaxations``: :meth:`_torch_relaxations` read beforehand (a compiled V must: reading
+        ``relaxations``: :meth:`relaxations_like` read beforehand (a compiled V must: reading
         them here, a cached property and numpy, breaks its graph). ``weights``: a weight per
         row of g and of h (:meth:`family_weights`), multiplying each row's term; None: 1."""
         import torch
 
         relax_ineq, relax_eq = (relaxations if relaxations is not None
-                                else self._torch_relaxations(ineq))
+                                else self.relaxations_like(ineq))
         parts = torch.relu(ineq - relax_ineq + margin), torch.relu(eq.abs() - relax_eq + margin)
         if weights is not None:
             parts = parts[0] * weights[0], parts[1] * weights[1]
@@ -447,7 +349,7 @@ class Problem(abc.ABC):
         default = self.settings.violation_relax
         return self._per_row(lambda group: default if group.relax is None else group.relax)
 
-    def _torch_relaxations(self, like: torch.Tensor) -> tuple[Any, Any]:
+    def relaxations_like(self, like: torch.Tensor) -> tuple[Any, Any]:
         """:meth:`relaxations` for torch: one number where every row shares it (the common
         case, as cheap as before), else a row vector of ``like``'s dtype and device."""
         import torch
@@ -486,7 +388,10 @@ class Problem(abc.ABC):
         finite = np.isfinite(x).all(axis=1) & np.isfinite(y.reshape(-1, self.k)).all(axis=1)
         return {family: np.where(finite & ~np.isnan(v), v, math.inf) for family, v in out.items()}
 
-    def _evaluate_torch(self, x: torch.Tensor, y: torch.Tensor) -> tuple[Any, Any, Any]:
+    def evaluate_unchecked(self, x: torch.Tensor, y: torch.Tensor) -> tuple[Any, Any, Any]:
+        """(J, g, h) of a batch, as :meth:`evaluate` but with no checks: for a caller whose
+        inputs are (B, n), (B, k) finite tensors already (a compiled graph, whose checks would
+        break it). An OCP plugin may override it with a faster rollout of the same values."""
         batch = x.shape[0]
         xs = list(x.unbind(dim=1))
         ys = list(y.unbind(dim=1))

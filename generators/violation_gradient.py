@@ -193,10 +193,10 @@ def _core(problem: Problem, margin: float) -> Any:
     """What ``compiled`` compiles: (x (B, n), y (B, k)) -> (V_margin, V) per row, in one
     graph: the relaxations are read outside it (read inside, they broke it into five, and
     two-car V + gradient at 1,024 rows took 1.2x as long, timed in one process)."""
-    relaxations = problem._torch_relaxations(torch.empty(0, dtype=torch.float64))
+    relaxations = problem.relaxations_like(torch.empty(0, dtype=torch.float64))
 
     def core(x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        _, ineq, eq = problem._evaluate_torch(x, y)
+        _, ineq, eq = problem.evaluate_unchecked(x, y)
         relax = tuple(r if isinstance(r, float) else r.to(ineq.device, ineq.dtype)
                       for r in relaxations)
         return (problem.violation_of(ineq, eq, margin, relax),

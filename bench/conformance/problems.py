@@ -339,8 +339,8 @@ def check_rollout(subject: ProblemSubject) -> None:
         assert states.shape == (3, problem.horizon + 1, problem.nx), \
             f"rollout has shape {states.shape}"
         xt, yt = torch.tensor(x), torch.tensor(y)
-        fast = problem._evaluate_torch(xt, yt)
-        slow = Problem._evaluate_torch(problem, xt, yt)
+        fast = problem.evaluate_unchecked(xt, yt)
+        slow = Problem.evaluate_unchecked(problem, xt, yt)
         for a, b, what in zip(fast, slow, ("J", "g", "h"), strict=True):
             _close(a.numpy(), b.numpy(), f"{integrator}: batched {what} against "
                    "component-wise", tol=1e-11)
