@@ -231,25 +231,30 @@ class Problem(abc.ABC):
         graph mapped over the rows (a pool of candidates scored before a solve: ~10x faster
         than the torch rollout there) and V from them by :meth:`violation_of`; more rows
         through torch."""
-        import torch
-
-        xt, yt = self._check_batch(x, y)
-        x, y = xt.numpy(), yt.numpy()
+        x, y = self._check_batch_numpy(x, y)
         finite = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
         if len(x) > SMALL_BATCH:
+            import torch
+
+            xt, yt = torch.as_tensor(x), torch.as_tensor(y)
             objective = np.asarray(self.objective(xt, yt).detach().numpy(), float)
             value = np.asarray(self.violation(xt, yt).detach().numpy(), float)
         elif len(x) == 0:
             return np.zeros(0), np.zeros(0)
         else:
-            j, g, h = self._casadi_mapped(len(x))(np.where(finite[:, None], x, 0.0).T,
-                                                  np.where(finite[:, None], y, 0.0).T)
-            objective = np.asarray(j, float).ravel()
-            ineq = torch.as_tensor(np.asarray(g, float).reshape(self.n_ineq, len(x)).T)
-            eq = torch.as_tensor(np.asarray(h, float).reshape(self.n_eq, len(x)).T)
-            value = self.violation_of(ineq, eq).numpy()  # NaN where a g or h is NaN
+            objective, ineq, eq = self._evaluate_casadi(x, y, finite)
+            value = self.violation_of(ineq, eq)  # NaN where a g or h is NaN
         value = np.where(finite & ~np.isnan(value), value, math.inf)
         return np.where(finite, objective, math.nan), value
+
+    def _evaluate_casadi(self, x: np.ndarray, y: np.ndarray,
+                         finite: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(J (B,), g (B, l), h (B, m)) of float64 rows through the CasADi graph mapped over
+        them; a row not ``finite`` is evaluated at zero (its values are the caller's to mask)."""
+        j, g, h = self._casadi_mapped(len(x))(np.where(finite[:, None], x, 0.0).T,
+                                              np.where(finite[:, None], y, 0.0).T)
+        return (np.asarray(j, float).ravel(), np.asarray(g, float).reshape(self.n_ineq, len(x)).T,
+                np.asarray(h, float).reshape(self.n_eq, len(x)).T)
 
     # ---- the torch side -------------------------------------------------------------------
     def evaluate(self, x: Any, y: Any) -> tuple[Any, Any, Any]:
@@ -286,12 +291,12 @@ class Problem(abc.ABC):
         than the torch rollout at a few rows; building it costs 0.5-3 s, which a process that
         only scores should not pay); otherwise, and for torch in, through torch.
         """
-        import torch
-
         as_numpy = isinstance(x, np.ndarray)
         if (as_numpy and np.ndim(x) == 2 and len(x) <= SMALL_BATCH
                 and "_symbolic" in self.__dict__):
             return self.objective_and_violation(x, y)[1]
+        import torch
+
         xt, yt = self._check_batch(x, y)
         _, ineq, eq = self.evaluate_unchecked(xt, yt)
         value = self.violation_of(ineq, eq)
@@ -311,7 +316,16 @@ class Problem(abc.ABC):
         ``margin`` > 0 aims inside each relaxed bound: every r becomes r - margin.
         ``relaxations``: :meth:`relaxations_like` read beforehand (a compiled V must: reading
         them here, a cached property and numpy, breaks its graph). ``weights``: a weight per
-        row of g and of h (:meth:`family_weights`), multiplying each row's term; None: 1."""
+        row of g and of h (:meth:`family_weights`), multiplying each row's term; None: 1.
+        numpy in (g and h from the CasADi graph) gives numpy out, by the same formula, so a
+        process that scores through CasADi needs no torch."""
+        if isinstance(ineq, np.ndarray):
+            relax_ineq, relax_eq = relaxations if relaxations is not None else self.relaxations()
+            parts = (np.maximum(ineq - relax_ineq + margin, 0.0),
+                     np.maximum(np.abs(eq) - relax_eq + margin, 0.0))
+            if weights is not None:
+                parts = parts[0] * weights[0], parts[1] * weights[1]
+            return parts[0].sum(axis=1) + parts[1].sum(axis=1)
         import torch
 
         relax_ineq, relax_eq = (relaxations if relaxations is not None
@@ -375,7 +389,12 @@ class Problem(abc.ABC):
         """
         x = np.asarray(x, dtype=float)
         y = np.asarray(y, dtype=float)
-        _, ineq, eq = self.evaluate(x, y)
+        finite = np.isfinite(x).all(axis=1) & np.isfinite(y.reshape(-1, self.k)).all(axis=1)
+        if x.ndim == 2 and 0 < len(x) <= SMALL_BATCH and "_symbolic" in self.__dict__:
+            x, y = self._check_batch_numpy(x, y)  # as violation: CasADi where it is built
+            _, ineq, eq = self._evaluate_casadi(x, y, finite)
+        else:
+            _, ineq, eq = self.evaluate(x, y)
         relax_ineq, relax_eq = self.relaxations()
         parts = {"ineq": np.maximum(ineq - relax_ineq, 0.0),
                  "eq": np.maximum(np.abs(eq) - relax_eq, 0.0)}
@@ -385,7 +404,6 @@ class Problem(abc.ABC):
             first = start[group.kind]
             out[group.family] += parts[group.kind][:, first:first + group.count].sum(axis=1)
             start[group.kind] += group.count
-        finite = np.isfinite(x).all(axis=1) & np.isfinite(y.reshape(-1, self.k)).all(axis=1)
         return {family: np.where(finite & ~np.isnan(v), v, math.inf) for family, v in out.items()}
 
     def evaluate_unchecked(self, x: torch.Tensor, y: torch.Tensor) -> tuple[Any, Any, Any]:
@@ -424,6 +442,20 @@ class Problem(abc.ABC):
                 f"got {tuple(y.shape)}"
             )
         return x, y.expand(x.shape[0], self.k)
+
+    def _check_batch_numpy(self, x: Any, y: Any) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_check_batch` for numpy: float64 (B, n) and (B, k) arrays, y broadcast."""
+        if not isinstance(x, np.ndarray) or not isinstance(y, np.ndarray):
+            x, y = (value.detach().cpu().numpy() for value in self._check_batch(x, y))
+        x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+        if x.ndim != 2 or x.shape[1] != self.n:
+            raise ShapeError(f"{self.name}: x must have shape (B, {self.n}), got {x.shape}")
+        if y.ndim == 1:
+            y = y[None]
+        if y.ndim != 2 or y.shape[1] != self.k or y.shape[0] not in (1, x.shape[0]):
+            raise ShapeError(f"{self.name}: y must have shape ({x.shape[0]}, {self.k}) or "
+                             f"({self.k},), got {y.shape}")
+        return x, np.broadcast_to(y, (x.shape[0], self.k))
 
     def _check_single(self, x: Any, y: Any) -> tuple[np.ndarray, np.ndarray]:
         x = np.asarray(x, dtype=float).reshape(-1) if np.ndim(x) <= 1 else np.asarray(x)

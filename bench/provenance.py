@@ -3,9 +3,11 @@ dataset's metadata, run manifest and checkpoint, and printed in every leaderboar
 
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 import subprocess
+import sys
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -40,13 +42,27 @@ def machine_info() -> dict[str, str]:
                 break
     except OSError:
         pass
-    try:
-        import torch
-
-        info["gpu"] = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"
-    except Exception:  # torch without a working CUDA runtime
-        info["gpu"] = "none"
+    info["gpu"] = _gpu()
     return info
+
+
+def _gpu() -> str:
+    """The first CUDA device's name, or "none". Through torch where the process has imported
+    it (every run with a model on a device has, by the time it records this); else from the
+    NVIDIA driver's files, so a process that needs no torch does not import it (2 s) for this."""
+    if "torch" in sys.modules:
+        try:
+            import torch
+
+            return torch.cuda.get_device_name(0) if torch.cuda.is_available() else "none"
+        except Exception:  # torch without a working CUDA runtime
+            return "none"
+    for info in sorted(Path("/proc/driver/nvidia/gpus").glob("*/information")):
+        with contextlib.suppress(OSError):
+            for line in info.read_text().splitlines():
+                if line.startswith("Model:"):
+                    return line.split(":", 1)[1].strip()
+    return "none"
 
 
 def git_commit() -> str:

@@ -33,14 +33,16 @@ iterate.
 
 from __future__ import annotations
 
-from functools import lru_cache
-from typing import Any, Literal
+from functools import cache, lru_cache
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-import torch
 
 from bench.problem import Problem
 from generators.native import Kernel, NativeUnavailable, warn
+
+if TYPE_CHECKING:  # torch is imported where V is computed: listing a plugin needs none of it
+    import torch
 
 Backend = Literal["auto", "fast", "torch", "casadi", "compiled", "native"]
 Chosen = Literal["torch", "casadi", "compiled", "native"]
@@ -119,6 +121,8 @@ def value_and_gradient(problem: Problem, x: torch.Tensor, y: torch.Tensor, margi
     """(V (B,), d V_margin / d x (B, n)) at ``x`` (B, n) for parameters ``y`` (B, k), as
     tensors of x's dtype and device, with no graph attached. Non-finite gradient entries
     are 0."""
+    import torch
+
     chosen = choose(backend, len(x), problem)
     if chosen == "native":
         v, grad = native_kernel(problem)(x.detach().cpu().double().numpy(),
@@ -155,24 +159,34 @@ def native_violation(problem: Problem) -> Any:
     :class:`~generators.native.NativeUnavailable` where the kernel cannot be built."""
     kernel = native_kernel(problem)
 
+    function = _native_function()
+
     def violation(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-        return _NativeViolation.apply(x, y, kernel)
+        return function.apply(x, y, kernel)
 
     return violation
 
 
-class _NativeViolation(torch.autograd.Function):
-    @staticmethod
-    def forward(ctx: Any, x: torch.Tensor, y: torch.Tensor, kernel: Kernel) -> torch.Tensor:
-        v, grad = kernel(x.detach().cpu().double().numpy(), y.detach().cpu().double().numpy(),
-                         np.zeros(1))
-        ctx.save_for_backward(torch.as_tensor(grad, dtype=x.dtype, device=x.device))
-        return torch.as_tensor(v[:, 0], dtype=x.dtype, device=x.device)
+@cache
+def _native_function() -> Any:
+    """The autograd function of :func:`native_violation` (defined on first use: it needs
+    torch)."""
+    import torch
 
-    @staticmethod
-    def backward(ctx: Any, grad_v: torch.Tensor) -> tuple[torch.Tensor, None, None]:
-        (grad,) = ctx.saved_tensors
-        return grad_v.unsqueeze(1) * grad, None, None
+    class NativeViolation(torch.autograd.Function):
+        @staticmethod
+        def forward(ctx: Any, x: torch.Tensor, y: torch.Tensor, kernel: Kernel) -> torch.Tensor:
+            v, grad = kernel(x.detach().cpu().double().numpy(),
+                             y.detach().cpu().double().numpy(), np.zeros(1))
+            ctx.save_for_backward(torch.as_tensor(grad, dtype=x.dtype, device=x.device))
+            return torch.as_tensor(v[:, 0], dtype=x.dtype, device=x.device)
+
+        @staticmethod
+        def backward(ctx: Any, grad_v: torch.Tensor) -> tuple[torch.Tensor, None, None]:
+            (grad,) = ctx.saved_tensors
+            return grad_v.unsqueeze(1) * grad, None, None
+
+    return NativeViolation
 
 
 def compiled_violation(problem: Problem, margin: float = 0.0) -> Any:
@@ -186,6 +200,8 @@ def compiled_violation(problem: Problem, margin: float = 0.0) -> Any:
 
 @lru_cache(maxsize=32)
 def _compiled(problem: Problem, margin: float, backend: str) -> Any:
+    import torch
+
     return torch.compile(_core(problem, margin), dynamic=True, backend=backend)
 
 
@@ -193,6 +209,8 @@ def _core(problem: Problem, margin: float) -> Any:
     """What ``compiled`` compiles: (x (B, n), y (B, k)) -> (V_margin, V) per row, in one
     graph: the relaxations are read outside it (read inside, they broke it into five, and
     two-car V + gradient at 1,024 rows took 1.2x as long, timed in one process)."""
+    import torch
+
     relaxations = problem.relaxations_like(torch.empty(0, dtype=torch.float64))
 
     def core(x: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
+import textwrap
 
 from tests.conftest import run_bench, write_dist_info
 
@@ -130,3 +133,47 @@ def test_a_progress_bar_in_a_log_file_prints_plain_lines():
     assert len(quiet.getvalue().splitlines()) == 1  # under a minute: the final bar alone
     terminal = render.progress_bar(Console(file=io.StringIO(), force_terminal=True), "x")
     assert type(terminal).__name__ == "Progress"
+
+
+def test_listing_and_a_run_without_a_model_import_no_torch(tmp_path):
+    """torch costs ~2 s of every process that imports it: ``bench list`` took 5 s, a run of
+    uniform starts 9 s at 9 solves. Listing plugins, scoring through CasADi (V, V per family)
+    and recording the machine need none of it; a model imports it where it is used."""
+    script = textwrap.dedent("""
+        import sys
+        from bench.cli.main import main
+        for argv in (["list"], ["run", "--problem", "tabletop", "--set", "horizon=10",
+                                "--generator", "uniform", "--problems", "2",
+                                "--per-problem", "2", "--workers", "1", "--no-plots",
+                                "--out", sys.argv[1], "--run-id", "r"]):
+            sys.argv = ["bench", *argv]
+            try:
+                main()
+            except SystemExit as done:
+                assert not done.code, done.code
+            assert "torch" not in sys.modules, argv
+    """)
+    result = subprocess.run([sys.executable, "-c", script, str(tmp_path)], capture_output=True,
+                            text=True, timeout=300, check=False)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert (tmp_path / "r" / "results.parquet").exists()
+
+
+def test_v_per_family_through_casadi_is_torchs():
+    import numpy as np
+
+    from bench.registry import create_problem
+
+    problem = create_problem("twocar")
+    rng = np.random.default_rng(3)
+    y = problem.sample_params(rng, 6)
+    x = rng.uniform(*problem.bounds(), size=(6, problem.n))
+    x[2, 0] = np.nan
+    by_torch = problem.violation_by_family(x, y)
+    problem.symbolic()  # now the CasADi graph is built, and used
+    by_casadi = problem.violation_by_family(x, y)
+    assert by_torch.keys() == by_casadi.keys()
+    for family in by_torch:
+        np.testing.assert_allclose(by_casadi[family], by_torch[family], rtol=1e-9, atol=1e-12)
+        assert by_casadi[family][2] == np.inf
+    np.testing.assert_allclose(sum(by_casadi.values()), problem.violation(x, y), rtol=1e-9)
