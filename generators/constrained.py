@@ -11,12 +11,15 @@ add the mu_GT figure (Fig. 2) to every run's plots.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from bench.generator import RefinedSolutions
 from bench.problem import Problem
 from generators.ddpm import DDPMGenerator
 from generators.diffusion.settings import ConstrainedTrainSettings
+
+if TYPE_CHECKING:
+    from generators.diffusion.objectives import TrainingLoss
 
 
 class ConstrainedGenerator(DDPMGenerator):
@@ -32,6 +35,13 @@ class ConstrainedGenerator(DDPMGenerator):
     train_presets: ClassVar[dict[str, dict[str, Any]]] = {"paper": {
         **DDPMGenerator.train_presets["paper"], "violation_on": "one_step", "mu_gt_draws": 100,
         "violation_rows": None}}
+
+    @classmethod
+    def training_loss(cls, settings: Any) -> TrainingLoss:
+        """The hybrid loss of eq. (9) under ``settings`` (a ``ConstrainedTrainSettings``)."""
+        from generators.diffusion.objectives import HybridLoss
+
+        return HybridLoss(settings)
 
     @classmethod
     def report_sections(cls, table1: list[dict[str, Any]]) -> list[str]:

@@ -20,8 +20,9 @@ from bench.problem import Problem
 from generators.diffusion.settings import DiffusionSettings, TrainSettings, paper_network
 
 if TYPE_CHECKING:
+    from generators.diffusion.loop import TrainProgress
     from generators.diffusion.model import DiffusionModel
-    from generators.diffusion.training import TrainProgress
+    from generators.diffusion.objectives import TrainingLoss
 
 
 def shipped_checkpoint(problem: Problem, generator: str) -> Path:
@@ -137,6 +138,15 @@ class DDPMGenerator(TrainableGenerator):
 
     # ---- training and checkpoints ----------------------------------------------------------
     @classmethod
+    def training_loss(cls, settings: Any) -> TrainingLoss:
+        """The loss this generator trains with under ``settings`` (its ``TrainSettings``):
+        L_diff (eq. 4). A subclass with another loss overrides this and nothing else of
+        training."""
+        from generators.diffusion.objectives import DiffusionLoss
+
+        return DiffusionLoss(settings)
+
+    @classmethod
     def describe_training(cls, settings: Any) -> str:
         length = (f"{settings.steps} steps" if settings.steps is not None
                   else f"{settings.epochs} epochs")
@@ -183,7 +193,8 @@ class DDPMGenerator(TrainableGenerator):
         if not isinstance(settings, self.TrainSettings):
             settings = self.train_settings(settings if isinstance(settings, dict) else None)
         model = training.train(problem, dataset, settings, Path(out), self.name, resume=resume,
-                               on_progress=on_progress, command=command)
+                               on_progress=on_progress, command=command,
+                               loss=self.training_loss(settings))
         self._models[_problem_key(problem)] = model
         best = Path(out) / training.BEST
         meta = checkpoint.read_meta(best)

@@ -378,14 +378,14 @@ def _hybrid_step(problem, dataset, out, **change):
     trainer = training.Trainer(problem, dataset, settings, out, "constrained")
     trainer.setup()
     fast = settings.compile_violation or settings.native_violation
-    assert (trainer._compiled_violation is not None) == fast
+    assert (trainer.loss._compiled_violation is not None) == fast
     trainer.network.zero_grad()
     terms = trainer._loss(trainer.network, trainer.train_rows[:8],
                           torch.Generator().manual_seed(3))
     terms.total.backward()
     grads = torch.cat([p.grad.reshape(-1) for p in trainer.network.parameters()])
     return (float(terms.total.detach()), float(terms.violation.detach()),
-            trainer.mu_gt.values.clone(), grads)
+            trainer.loss.mu_gt.values.clone(), grads)
 
 
 def test_compiled_violation_gives_the_same_loss(problem, dataset, tmp_path, monkeypatch):
@@ -442,7 +442,7 @@ def test_violation_weights_weigh_each_family_of_v_by_hand(problem, dataset, tmp_
     by_hand = sum(weights.get(f, 1.0) * v for f, v in parts.items())
     np.testing.assert_allclose(trainer.violation(x, y).numpy(), by_hand, rtol=1e-4, atol=1e-5)
     # the recorded setting, and the V of the held-out check stays the plain one
-    assert trainer._meta("last", 0, 0, None, []).training["violation_weights"] == weights
+    assert trainer.checkpoint_meta("last", 0, 0, None, []).training["violation_weights"] == weights
     plain = problem.violation(trainer.normaliser.unnormalise_x(x), y).numpy()
     np.testing.assert_allclose(plain, sum(parts.values()), rtol=1e-4, atol=1e-5)
 

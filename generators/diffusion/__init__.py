@@ -10,7 +10,11 @@
 * :mod:`.losses`: L_diff (eq. 4), the one-step reverse sample, L_vio and the hybrid loss
   (eqs. 7 and 9);
 * :mod:`.mu_gt`: mu_GT (eq. 8), precomputed per training row over a grid of k;
+* :mod:`.objectives`: the training losses as objects a generator class chooses (L_diff, the
+  hybrid loss with its V and mu_GT table), so a new loss leaves the training loop alone;
+* :mod:`.loop`: the training loop's stateless pieces (seeded streams, split, lr and EMA);
 * :mod:`.training`: the training loop (Adam, EMA, clipping, validation, resume);
+* :mod:`.run_folder`: a run directory's checkpoints, what resume needs and may continue;
 * :mod:`.checkpoint`: safetensors weights plus a JSON metadata file; nothing is unpickled;
 * :mod:`.model`: a trained network with its normaliser and schedule, ready to sample.
 
