@@ -212,7 +212,7 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
     pairs = [(ms, name, gen) for name, per_seed in generators.items()
              for ms, gen in zip(config.model_seeds, per_seed, strict=False)]
     # read first, so the drawing bar counts what is drawn: a stored file that does not read
-    # back is drawn again, and counted (the bar passed 100% when only absent files were)
+    # back is drawn again, and counted
     stored = {(ms, name): store.stored_candidates(run_dir, problem, config, ms, name, warn)
               for ms, name, _ in pairs}
     to_draw = config.problems * sum(got is None for got in stored.values())
@@ -233,10 +233,8 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
             warn(f"generator '{name}' (model seed {ms}) failed on {len(got.failures)} of "
                  f"{config.problems} problems, whose rows are errors; first: {first}")
     # Problem by problem: each problem's parts of every generator, seed and refiner in turn (a
-    # stable sort keeps the config's order within a problem). Ordered by generator instead,
-    # the slowest pairs (uniform starts, SNOPT) came first and the progress bar's ETA, read off
-    # the recent rate, said 6 h 14 min an hour into a two-car solver page whose remaining
-    # solves the previous page's per-pair times put at about 2 h.
+    # stable sort keeps the config's order within a problem), so the progress bar's rate, and
+    # its ETA, mixes every pair from the start rather than the slowest ones first
     todo = sorted((k for k in keys if not (run_dir / "parts" / store.part_name(*k)).exists()),
                   key=lambda k: k[3])
     total = len(keys) * config.per_problem
