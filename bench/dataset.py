@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from bench import shards
 from bench.columns import to_matrix
 from bench.errors import BenchError
-from bench.settings import error_line, validation_message
+from bench.settings import read_model, validation_message
 from bench.shards import warn_on_stderr
 
 FORMAT_VERSION = 1
@@ -78,10 +78,7 @@ def read_meta(path: Path) -> DatasetMeta:
                          f"{Path(path).parent}")
     if not file.is_file():
         raise BenchError(f"{path} is not a trajbench dataset (no {METADATA})")
-    try:
-        return DatasetMeta.model_validate_json(file.read_bytes())
-    except (ValidationError, ValueError) as err:
-        raise BenchError(f"{file} is corrupt: {error_line(err)}") from None
+    return read_model(file, DatasetMeta)
 
 
 

@@ -4,11 +4,14 @@ problems, generators and refiners."""
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from pathlib import Path
+from typing import Any, TypeVar
 
 from pydantic import BaseModel, ValidationError
 
-from bench.errors import ConfigError
+from bench.errors import BenchError, ConfigError
+
+Model = TypeVar("Model", bound=BaseModel)
 
 
 def coerce_settings(model: type[BaseModel], settings: Any, kind: str, name: str) -> Any:
@@ -75,3 +78,13 @@ def merged(base: Mapping[str, Any], override: Mapping[str, Any]) -> dict[str, An
         out[key] = (merged(out[key], value) if isinstance(value, Mapping)
                     and isinstance(out.get(key), Mapping) else value)
     return out
+
+
+def read_model(file: Path, model: type[Model]) -> Model:
+    """The JSON file ``file`` validated as ``model`` (a run's manifest, a dataset's metadata);
+    one error naming the file where it is not valid JSON or not a valid ``model``."""
+    try:
+        return model.model_validate_json(file.read_bytes())
+    except (ValidationError, ValueError) as err:
+        raise BenchError(f"{file} is corrupt: {error_line(err)}") from None
+

@@ -21,7 +21,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from pydantic import ValidationError
 
 from bench.columns import fixed_size_list
 from bench.errors import BenchError
@@ -29,7 +28,7 @@ from bench.io import write_atomic, write_table_atomic
 from bench.problem import Problem
 from bench.refiner import result_columns
 from bench.running.config import MANIFEST, RESULTS, Manifest, RunConfig
-from bench.settings import error_line
+from bench.settings import error_line, read_model
 
 PartKey = tuple[int, str, str, int]  # (model seed, generator, refiner, instance)
 
@@ -64,10 +63,7 @@ def read_manifest(run_dir: Path) -> Manifest:
     file = run_dir / MANIFEST
     if not file.is_file():
         raise BenchError(f"{run_dir} is not a benchmark run (no {MANIFEST})")
-    try:
-        return Manifest.model_validate_json(file.read_bytes())
-    except (ValidationError, ValueError) as err:
-        raise BenchError(f"{file} is corrupt: {error_line(err)}") from None
+    return read_model(file, Manifest)
 
 
 def write_manifest(run_dir: Path, manifest: Manifest) -> None:
