@@ -33,9 +33,7 @@ whichever constraints it has; this class derives from them
 from __future__ import annotations
 
 import abc
-import inspect
-import warnings
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from functools import cached_property
 from typing import Any, ClassVar, Literal, NamedTuple
 
@@ -45,6 +43,8 @@ from pydantic import Field, model_validator
 from bench import shooting
 from bench.backend import Ops
 from bench.nlp import LiftedNLP, SymbolicNLP, Transcription
+from bench.ocp_description import OCPDescription
+from bench.ocp_methods import take_methods
 from bench.problem import ConstraintGroup, Problem, ProblemSettings, Scene, XBlock
 
 __all__ = ["ConstraintInfo", "LiftedNLP", "OCPSettings", "OptimalControlProblem", "Scene",
@@ -107,7 +107,7 @@ class ConstraintInfo(NamedTuple):
     relax: float | None = None
 
 
-class OptimalControlProblem(Problem):
+class OptimalControlProblem(OCPDescription, Problem):
     """Base of optimal-control problems with zero-order-hold controls (see the module).
 
     Attributes:
@@ -127,7 +127,7 @@ class OptimalControlProblem(Problem):
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
-        _adapt_legacy_methods(cls)
+        take_methods(cls, OptimalControlProblem)  # older forms adapted, results checked
 
     # ---- what a subclass provides -------------------------------------------------------
     @abc.abstractmethod
@@ -197,13 +197,6 @@ class OptimalControlProblem(Problem):
         """
         return 0.0
 
-    def cost_formula(self) -> str:
-        """J in words, for ``bench describe``."""
-        if not self.has_running_cost and (type(self).terminal_cost
-                                          is OptimalControlProblem.terminal_cost):
-            return "J = t (minimum final time)"
-        return "J = phi(t, s_N; y) + integral of L(s, u; y) dt (see the problem's docstring)"
-
     def scene(self, y: np.ndarray) -> Scene | None:
         """The instance as a planar picture, or None (the default): plots then draw the
         states and controls against time only."""
@@ -225,6 +218,11 @@ class OptimalControlProblem(Problem):
     def has_running_cost(self) -> bool:
         """Whether J has an integral term (the subclass overrides :meth:`running_cost`)."""
         return type(self).running_cost is not OptimalControlProblem.running_cost
+
+    @property
+    def has_terminal_cost(self) -> bool:
+        """Whether the subclass overrides :meth:`terminal_cost` (J is then not t alone)."""
+        return type(self).terminal_cost is not OptimalControlProblem.terminal_cost
 
     @property
     def horizon(self) -> int:
@@ -428,95 +426,3 @@ class OptimalControlProblem(Problem):
     @cached_property
     def _multiple_shooting(self) -> LiftedNLP:
         return shooting.lifted_nlp(self)
-
-    # ---- description ----------------------------------------------------------------------
-    def integrator_description(self) -> str:
-        name = {"rk4": "classical RK4 on the state", "euler": "explicit Euler"}
-        return (f"{name[self.settings.integrator]}, zero-order-hold controls, "
-                f"dt = t / {self.horizon}")
-
-    def final_time_description(self) -> str:
-        s = self.settings
-        if self.fixed_final_time:
-            return f"fixed, t = {s.final_time:g}{_unit(self.time_unit)}; x = (u^1, ..., u^N)"
-        return (f"free, t in [{s.t_min:g}, {s.t_max:g}]{_unit(self.time_unit)}; "
-                "x = (t, u^1, ..., u^N)")
-
-    def state_labels(self) -> list[str]:
-        """``name [unit]`` of each state component, for plots."""
-        return _labels(self.state_names, self.state_units)
-
-    def control_labels(self) -> list[str]:
-        """``name [unit]`` of each control component, for plots."""
-        return _labels(self.control_names, self.control_units)
-
-    def time_label(self) -> str:
-        return f"t [{self.time_unit}]" if self.time_unit else "t"
-
-    def describe(self) -> dict[str, Any]:
-        info = super().describe()
-        info["integrator"] = self.integrator_description()
-        info["horizon"] = self.horizon
-        info["final_time"] = self.final_time_description()
-        info["states"] = list(self.state_names)
-        info["controls"] = list(self.control_names)
-        info["state_units"] = list(self.state_units) or [""] * self.nx
-        info["control_units"] = list(self.control_units) or [""] * self.nu
-        info["time_unit"] = self.time_unit
-        return info
-
-    def formulas(self) -> dict[str, str]:
-        relax = self.settings.violation_relax
-        own = {g.relax for g in self.constraint_groups() if g.relax is not None}
-        relaxation = f"{relax:g}" + (" unless a constraint group sets its own" if own else "")
-        return {
-            "objective": self.cost_formula(),
-            "final time": self.final_time_description(),
-            "dynamics": f"s_i = F(s_(i-1), u^i; y, t/N), {self.integrator_description()}",
-            "constraints": "path inequalities at every node 0..N (the start included), path "
-            "equalities at nodes 1..N, terminal inequalities and equalities at node N; see the "
-            "constraint groups",
-            "violation": (
-                f"V = sum of max(0, g - r) over the inequalities + sum of max(0, |h| - r) over "
-                f"the equalities, r = {relaxation}; feasible when V < "
-                f"{self.settings.feasibility_tol:g}. Control and time bounds are box bounds of "
-                "x, not part of V."
-            ),
-        }
-
-
-def _unit(unit: str) -> str:
-    return f" {unit}" if unit else ""
-
-
-def _labels(names: Sequence[str], units: Sequence[str]) -> list[str]:
-    units = list(units) or [""] * len(names)
-    return [f"{name} [{unit}]" if unit else name for name, unit in zip(names, units,
-                                                                       strict=True)]
-
-
-def _positional(fn: Callable[..., Any]) -> int:
-    """Number of positional parameters of a method, self excluded."""
-    params = list(inspect.signature(fn).parameters.values())[1:]
-    return sum(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) for p in params)
-
-
-def _adapt_legacy_methods(cls: type) -> None:
-    """Accept two forms plugins written before issue 14 use: ``dynamics(s, u, ops)`` (no y)
-    and ``cost(t, s_final, y, ops)`` (now :meth:`terminal_cost`)."""
-    dynamics = cls.__dict__.get("dynamics")
-    if callable(dynamics) and not getattr(dynamics, "__isabstractmethod__", False) \
-            and _positional(dynamics) == 3:
-        warnings.warn(f"{cls.__name__}.dynamics(s, u, ops) is the old form; write "
-                      "dynamics(s, u, y, ops)", DeprecationWarning, stacklevel=3)
-
-        def adapted(self: Any, s: Any, u: Any, y: Any, ops: Ops, _old: Any = dynamics) -> Any:
-            return _old(self, s, u, ops)
-
-        adapted.__doc__ = dynamics.__doc__
-        cls.dynamics = adapted
-    cost = cls.__dict__.get("cost")
-    if callable(cost) and "terminal_cost" not in cls.__dict__:
-        warnings.warn(f"{cls.__name__}.cost is the old name of terminal_cost",
-                      DeprecationWarning, stacklevel=3)
-        cls.terminal_cost = cost

@@ -20,7 +20,14 @@ from dataclasses import dataclass
 from importlib.metadata import EntryPoint, EntryPoints, entry_points
 from typing import TYPE_CHECKING, Any, Literal
 
-from bench.errors import ConfigError, PluginLoadError, UnknownPluginError
+from bench.errors import (
+    BenchError,
+    ConfigError,
+    PluginError,
+    PluginLoadError,
+    UnknownPluginError,
+    first_line,
+)
 
 if TYPE_CHECKING:
     from bench.problem import Problem
@@ -273,6 +280,15 @@ def _check_finite(problem: Problem, name: str, settings: Mapping[str, Any]) -> N
             what = _not_finite(problem)
     except ArithmeticError:  # Python float arithmetic overflows where numpy gives inf
         what = "an overflow"
+    except PluginError as err:  # raised in the plugin's method, checked where it returned
+        if not isinstance(err.__cause__, ArithmeticError):  # a huge setting overflowed there
+            raise
+        what = "an overflow"
+    except BenchError:
+        raise
+    except Exception as err:  # the plugin's code raised: its fault, said in one line
+        raise PluginError(f"problem '{name}' failed while its settings were checked "
+                          f"({first_line(err)})") from err
     if what is None:
         return
     given = ", ".join(f"{key}={value}" for key, value in settings.items())

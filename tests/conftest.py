@@ -43,6 +43,21 @@ def write_dist_info(site: Path, name: str, version: str,
     return dist
 
 
+@pytest.fixture(scope="session")
+def faults(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
+    """The environment of a subprocess that sees the fault-injection plugins (tests/plugins):
+    their sources on PYTHONPATH beside a dist-info made from their pyproject.toml's entry
+    points (what pip would write; no install, nothing downloaded)."""
+    import tomllib
+
+    plugins = REPO / "tests" / "plugins"
+    project = tomllib.loads((plugins / "pyproject.toml").read_text())["project"]
+    site = tmp_path_factory.mktemp("fault-plugins")
+    write_dist_info(site, project["name"], project["version"], project["entry-points"])
+    return {"PYTHONPATH": os.pathsep.join([str(plugins / "src"), str(site)]),
+            "COLUMNS": "200"}
+
+
 def run_bench(*args: str, env: dict[str, str] | None = None, python: str = sys.executable,
               timeout: float = 120, cwd: str | None = None) -> subprocess.CompletedProcess[str]:
     """The real CLI in a subprocess, as a user would call it (from ``cwd`` if given)."""

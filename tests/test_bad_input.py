@@ -18,7 +18,6 @@ import signal
 import subprocess
 import sys
 import time
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 
@@ -26,7 +25,7 @@ import numpy as np
 import pytest
 
 from bench.running.store import read_results
-from tests.conftest import run_bench, write_dist_info
+from tests.conftest import run_bench
 from tests.test_generators import tiny_dataset_dir
 from tests.test_leaderboard_dirty import record_commit
 
@@ -458,18 +457,6 @@ def test_leaderboard_passes_over_one_corrupt_manifest(finished_run: Path, tmp_pa
 
 
 # ---- faulty plugins (tests/plugins) -----------------------------------------------------------
-@pytest.fixture(scope="module")
-def faults(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
-    """The environment of a subprocess that sees the fault-injection plugins: their sources on
-    PYTHONPATH beside a dist-info made from tests/plugins/pyproject.toml's entry points (what
-    pip would write; no install, nothing downloaded)."""
-    project = tomllib.loads((PLUGINS / "pyproject.toml").read_text())["project"]
-    site = tmp_path_factory.mktemp("fault-plugins")
-    write_dist_info(site, project["name"], project["version"], project["entry-points"])
-    return {"PYTHONPATH": os.pathsep.join([str(PLUGINS / "src"), str(site)]),
-            "COLUMNS": "200"}
-
-
 def _run_rows(out: Path, *args: str, env: dict[str, str], timeout: float = 180) -> list[dict]:
     result = run_bench("run", "--problem", "tabletop", "--set", "horizon=10", "--problems", "1",
                        "--per-problem", "2", "--workers", "1", "--no-plots", "--out", str(out),
