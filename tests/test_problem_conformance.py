@@ -23,7 +23,8 @@ PROBLEM_CHECKS = checks("problem")
 def _subject(name: str) -> ProblemSubject:
     """One subject per problem for the whole session (its NLPs are built once)."""
     cls = registry.plugin_class("problem", name)
-    return ProblemSubject(name=name, make=lambda extra: cls(extra or None), draws=2)
+    return ProblemSubject(name=name, make=lambda extra: cls(extra or None), draws=2,
+                          sampler_rows=64)
 
 
 @pytest.mark.parametrize("check", PROBLEM_CHECKS, ids=lambda c: c.name)

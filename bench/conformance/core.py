@@ -31,6 +31,7 @@ class Check:
     name: str
     doc: str
     fn: Callable[[Any], None]
+    needs: tuple[str, ...] = ()  # checks whose failure leaves this one nothing to test
 
 
 @dataclass
@@ -73,13 +74,16 @@ class Report:
 _CHECKS: dict[str, list[Check]] = {"problem": [], "generator": [], "refiner": []}
 
 
-def check(kind: Kind) -> Callable[[Callable[[Any], None]], Callable[[Any], None]]:
+def check(kind: Kind, needs: Iterable[str] = ()
+          ) -> Callable[[Callable[[Any], None]], Callable[[Any], None]]:
     """Register ``fn`` as a check of ``kind``, named after the function (``check_`` dropped),
-    described by its docstring's first paragraph."""
+    described by its docstring's first paragraph. ``needs``: the checks it builds on (a
+    check is not run, and says so, when one of them failed)."""
     def register(fn: Callable[[Any], None]) -> Callable[[Any], None]:
         paragraph = (fn.__doc__ or "").strip().split("\n\n")[0]
         _CHECKS[kind].append(Check(kind=kind, name=fn.__name__.removeprefix("check_"),
-                                   doc=" ".join(paragraph.split()), fn=fn))
+                                   doc=" ".join(paragraph.split()), fn=fn,
+                                   needs=tuple(needs)))
         return fn
     return register
 
@@ -100,7 +104,7 @@ def run_check(one: Check, subject: Any) -> CheckResult:
     except AssertionError as err:
         outcome, message = "failed", str(err) or "assertion failed"
     except Exception as err:  # the plugin's own code raised: report, go on
-        outcome, message = "error", f"{type(err).__name__}: {err} ({_where(err)})"
+        outcome, message = "error", _error_message(err)
     else:
         outcome, message = "passed", ""
     return CheckResult(check=one.name, outcome=outcome, message=message,
@@ -109,9 +113,54 @@ def run_check(one: Check, subject: Any) -> CheckResult:
 
 def run_all(checks: Iterable[Check], subject: Any,
             only: Iterable[str] | None = None) -> list[CheckResult]:
-    """Each of ``checks`` (or those named in ``only``) on ``subject``, in order."""
+    """Each of ``checks`` (or those named in ``only``) on ``subject``, in order, without a
+    cascade: a check whose ``needs`` failed is skipped because of it, and a check that fails
+    with the very error an earlier check reported is reported as skipped because of that one
+    (one mistake in a plugin is one failure, not ten)."""
     wanted = set(only) if only else None
-    return [run_check(one, subject) for one in checks if wanted is None or one.name in wanted]
+    results: list[CheckResult] = []
+    failed: dict[str, str] = {}     # a check that failed, or was skipped because of one -> root
+    errors: dict[str, str] = {}     # a failure's message -> the check that reported it first
+    for one in checks:
+        if wanted is not None and one.name not in wanted:
+            continue
+        blocked = [name for name in one.needs if name in failed]
+        if blocked:
+            root = failed[blocked[0]]
+            results.append(CheckResult(check=one.name, outcome="skipped", doc=one.doc,
+                                       message=f"not run: check '{root}' failed"))
+            failed[one.name] = root
+            continue
+        result = run_check(one, subject)
+        if result.outcome in ("failed", "error"):
+            key = _cause(result.message)
+            if key in errors:
+                root = errors[key]
+                result = CheckResult(check=one.name, outcome="skipped", doc=one.doc,
+                                     seconds=result.seconds,
+                                     message=f"stopped by the error check '{root}' reported")
+            else:
+                errors[key], root = one.name, one.name
+            failed[one.name] = root
+        results.append(result)
+    return results
+
+
+def _cause(message: str) -> str:
+    """A failure's message without the place it was raised (the same error reached through
+    two checks is raised at the same place, but the text is what says it is the same)."""
+    return message.split(" (raised at ")[0]
+
+
+def _error_message(err: BaseException) -> str:
+    """An exception a check met, as one message: the error and where it was raised. A
+    trajbench error that names the plugin (a result checked where the plugin returned it)
+    says what is wrong in the plugin's words; the place is then the plugin's own frame."""
+    from bench.errors import BenchError
+
+    if not isinstance(err, BenchError):
+        return f"{type(err).__name__}: {err} ({_where(err)})"
+    return f"{err} ({_where(err.__cause__)})" if err.__cause__ else str(err)
 
 
 def _where(err: BaseException) -> str:

@@ -19,6 +19,10 @@ from bench.errors import ShapeError
 from bench.problem import Problem
 
 TOL = 1e-9  # CasADi against torch in float64, and one transcription against the other
+# The checks that evaluate the problem at sampled parameters build on these two: when either
+# fails, they are skipped because of it (one mistake, one failure).
+EVALUATES = ("dimensions", "sampler")
+SAMPLER_SEEDS = (7, 8, 9, 10)  # the sampler check's seeds, subject.sampler_rows over them
 
 
 @dataclass
@@ -29,6 +33,7 @@ class ProblemSubject:
     make: Callable[[Mapping[str, Any] | None], Problem]
     registered: bool = True
     draws: int = 3  # seeded random draws in the checks that sample candidates
+    sampler_rows: int = 1024  # rows the sampler check draws, over four seeds
 
     @cached_property
     def problem(self) -> Problem:
@@ -93,22 +98,42 @@ def check_dimensions(subject: ProblemSubject) -> None:
 
 @check("problem")
 def check_sampler(subject: ProblemSubject) -> None:
-    """sample_params is seeded, has shape (m, k), is finite and stays in param_space."""
+    """sample_params is seeded, has shape (m, k), is finite and stays in param_space, over
+    1,024 rows of four seeds.
+
+    A sampler that draws a bad row now and then (a NaN from a rejection loop that gave up)
+    shows in a thousand rows where a dozen pass; the message names the column and the row."""
     problem = subject.problem
-    a = problem.sample_params(np.random.default_rng(7), 12)
-    b = problem.sample_params(np.random.default_rng(7), 12)
-    c = problem.sample_params(np.random.default_rng(8), 12)
-    assert a.shape == (12, problem.k), f"sample_params(rng, 12) has shape {a.shape}"
-    assert np.all(np.isfinite(a)), "sample_params drew non-finite values"
-    assert np.array_equal(a, b), "the same seed drew different parameters"
-    assert problem.k == 0 or not np.array_equal(a, c), "different seeds drew the same y"
-    for j, spec in enumerate(problem.param_space()):
-        outside = (a[:, j] < spec.low) | (a[:, j] > spec.high)
-        assert not outside.any(), f"y[{j}] ({spec.name}) leaves [{spec.low}, {spec.high}]: " \
-            f"{a[outside, j][:3]}"
+    space = problem.param_space()
+    first = None
+    rows = max(1, subject.sampler_rows // len(SAMPLER_SEEDS))
+    for seed in SAMPLER_SEEDS:
+        a = np.asarray(problem.sample_params(np.random.default_rng(seed), rows))
+        assert a.shape == (rows, problem.k), \
+            f"sample_params(rng, {rows}) has shape {a.shape}; param_space() declares " \
+            f"k = {problem.k}, so ({rows}, {problem.k}) was expected"
+        bad = ~np.isfinite(a)
+        if bad.any():
+            row, col = map(int, np.argwhere(bad)[0])
+            raise AssertionError(
+                f"sample_params drew non-finite values: y[{col}] ({space[col].name}) = "
+                f"{a[row, col]} at row {row} of seed {seed}; {int(bad.any(axis=1).sum())} of "
+                f"{rows} rows of that seed have one")
+        for j, spec in enumerate(space):
+            outside = (a[:, j] < spec.low) | (a[:, j] > spec.high)
+            if outside.any():
+                row = int(np.flatnonzero(outside)[0])
+                raise AssertionError(
+                    f"y[{j}] ({spec.name}) leaves [{spec.low}, {spec.high}]: {a[row, j]!r} at "
+                    f"row {row} of seed {seed} ({int(outside.sum())} of {rows} rows)")
+        if first is None:
+            first = a
+            again = problem.sample_params(np.random.default_rng(seed), rows)
+            assert np.array_equal(a, again), "the same seed drew different parameters"
+    assert problem.k == 0 or not np.array_equal(first, a), "different seeds drew the same y"
 
 
-@check("problem")
+@check("problem", needs=EVALUATES)
 def check_casadi_matches_torch(subject: ProblemSubject) -> None:
     """J, g, h and V agree between CasADi and batched torch (float64) to 1e-9."""
     problem = subject.problem
@@ -130,7 +155,7 @@ def check_casadi_matches_torch(subject: ProblemSubject) -> None:
             _close(violation[i], problem.violation_casadi(x[i], y[i]), f"V ({where})")
 
 
-@check("problem")
+@check("problem", needs=EVALUATES)
 def check_symmetries(subject: ProblemSubject) -> None:
     """Each declared symmetry g maps the box and y's ranges onto themselves, keeps J, V and
     the constraint values (reordered) of every (x, y) in (g(x), g(y)), and leaves the
@@ -185,7 +210,7 @@ def _ks_distance(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(gap).max())
 
 
-@check("problem")
+@check("problem", needs=EVALUATES)
 def check_violation_formula(subject: ProblemSubject) -> None:
     """V = sum max(0, g - r) + sum max(0, |h| - r), V >= 0, and its families add up to V."""
     problem = subject.problem
@@ -208,7 +233,7 @@ def check_violation_formula(subject: ProblemSubject) -> None:
         "a non-finite candidate must be +inf in every family"
 
 
-@check("problem")
+@check("problem", needs=EVALUATES)
 def check_gradient(subject: ProblemSubject) -> None:
     """torch's gradient of V matches finite differences (away from the kinks of max)."""
     import torch
@@ -230,7 +255,7 @@ def check_gradient(subject: ProblemSubject) -> None:
     assert ok, "torch's gradient of V disagrees with finite differences"
 
 
-@check("problem")
+@check("problem", needs=EVALUATES)
 def check_float32(subject: ProblemSubject) -> None:
     """V in float32 stays float32 and matches float64 to 1e-3 (relative)."""
     import torch
@@ -246,7 +271,7 @@ def check_float32(subject: ProblemSubject) -> None:
     _close(v32.numpy(), v64.numpy(), "V in float32 against float64", tol=1e-3)
 
 
-@check("problem")
+@check("problem", needs=EVALUATES)
 def check_non_finite(subject: ProblemSubject) -> None:
     """A candidate with NaN or inf has V = +inf and is infeasible, in torch and CasADi."""
     problem = subject.problem
@@ -262,7 +287,7 @@ def check_non_finite(subject: ProblemSubject) -> None:
     assert problem.violation_casadi(x[0], y[0]) == math.inf
 
 
-@check("problem")
+@check("problem", needs=EVALUATES)
 def check_shapes(subject: ProblemSubject) -> None:
     """Wrong shapes raise ShapeError naming the expected shape; one y broadcasts."""
     problem = subject.problem
@@ -287,7 +312,7 @@ def check_shapes(subject: ProblemSubject) -> None:
            "V with one y against the same y repeated")
 
 
-@check("problem")
+@check("problem", needs=EVALUATES)
 def check_transcriptions(subject: ProblemSubject) -> None:
     """Each transcription maps x to w and back; a lifted one has the same J (the problem's own
     objective), the same g, every equality h and zero defects at the lifted start."""
@@ -319,7 +344,7 @@ def check_transcriptions(subject: ProblemSubject) -> None:
                 f"{where}: the lifted start has dynamics defects up to {defects:.3g}"
 
 
-@check("problem")
+@check("problem", needs=EVALUATES)
 def check_rollout(subject: ProblemSubject) -> None:
     """An optimal-control problem's rollout: shape (B, N+1, nx), the start s0(y), and the
     batched torch path equal to the component-wise one and to CasADi, for both integrators."""
@@ -378,7 +403,7 @@ def check_registered(subject: ProblemSubject) -> None:
     assert problem.description, "no description for bench list"
 
 
-@check("problem")
+@check("problem", needs=EVALUATES)
 def check_plot(subject: ProblemSubject) -> None:
     """plot_trajectories draws a candidate of the problem (states and controls against time
     for an optimal-control problem) into a PNG."""
