@@ -55,3 +55,21 @@ def derived_seed(*parts: int | str) -> int:
     words = [p if isinstance(p, int) else zlib.crc32(p.encode()) for p in parts]
     return int(np.random.SeedSequence(words).generate_state(2, np.uint32).view(np.uint64)[0]
                >> np.uint64(1))
+
+
+NON_FINITE_PARAMS = "non-finite parameters"  # how the message of a row whose y had them begins
+
+
+def non_finite_params(problem: Problem, y: np.ndarray) -> str:
+    """Why an instance's parameters ``y`` cannot be solved ("" when every entry is finite):
+    the problem's sampler drew a NaN or an inf, which no generator or solver can mend. The
+    instance's rows carry this message in a dataset and in a run, and no solve is tried."""
+    values = np.asarray(y, float).reshape(-1)
+    bad = np.flatnonzero(~np.isfinite(values))
+    if bad.size == 0:
+        return ""
+    names = [spec.name for spec in problem.param_space()]
+    first = int(bad[0])
+    name = f" ({names[first]})" if first < len(names) else ""
+    return (f"{NON_FINITE_PARAMS}: the sample_params of problem '{problem.name}' drew "
+            f"y[{first}]{name} = {values[first]}")

@@ -37,6 +37,10 @@ from bench.settings import error_line
 
 ROW_KEYS = ("problem_index", "start", "y", "x", "status", "success", "kept", "objective",
             "violation", "solve_time_s", "iterations")
+# Columns a shard written since has (read when there; an older shard reads them as empty):
+# ``message``, why a solve failed (the refiner's status text, or that the instance's
+# parameters were not finite)
+OPTIONAL_KEYS = ("message",)
 RECORD_KEY = b"trajbench.shard"
 PATTERN = "shard-*.parquet"
 REJECTED = ".rejected"  # the suffix of a shard --resume set aside: no longer matches PATTERN
@@ -238,7 +242,10 @@ def read(path: Path, spec: Any) -> Contents:
         reason = damage(file)
         if not reason:
             try:
-                table = pq.read_table(file, columns=list(ROW_KEYS))
+                present = set(pq.read_schema(file).names)
+                table = pq.read_table(file, columns=list(ROW_KEYS) + [
+                    key for key in OPTIONAL_KEYS if key in present])
+                table = _with_optional(table)
             except Exception as err:  # pyarrow raises several kinds on a damaged file
                 reason = error_line(err)
         if reason:
@@ -269,6 +276,17 @@ def read(path: Path, spec: Any) -> Contents:
                          f"{str(err).splitlines()[0]}") from None
     return Contents(table.sort_by([("problem_index", "ascending"), ("start", "ascending")]),
                     shards)
+
+
+def _with_optional(table: Any) -> Any:
+    """``table`` with every :data:`OPTIONAL_KEYS` column (empty strings where an older shard
+    has none), in one order, so shards of both ages concatenate."""
+    import pyarrow as pa
+
+    for key in OPTIONAL_KEYS:
+        if key not in table.column_names:
+            table = table.append_column(key, pa.array([""] * table.num_rows, pa.string()))
+    return table.select(list(ROW_KEYS) + list(OPTIONAL_KEYS))
 
 
 def set_aside_for_resume(out: Path, spec: Any, warn: Callable[[str], None]) -> None:

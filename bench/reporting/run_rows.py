@@ -78,6 +78,13 @@ def checked_rows(run_dir: Path, manifest: Manifest, table: Any, problem: Problem
         warn(f"{file}: {_rows(int(repeats.sum()))} repeating the (model seed, instance, "
              "generator, refiner, sample) of an earlier row dropped; the first of each is kept")
         keep &= ~repeats
+    bad_params = _non_finite_params(table, problem) & keep
+    if bad_params.any():  # the problem's sampler, not a generator: no table counts them
+        instances = sorted(set(_column(table, "instance")[bad_params].tolist()))
+        warn(f"{file}: {_rows(int(bad_params.sum()))} of {len(instances)} instances whose "
+             f"parameters are not finite (the sample_params of problem '{problem.name}') "
+             "left out of every table")
+        keep &= ~bad_params
     if not keep.any():
         raise BenchError(f"{file} holds no rows of the run's generators and refiners "
                          f"({', '.join(manifest.generators)}), so there is nothing to report")
@@ -85,6 +92,13 @@ def checked_rows(run_dir: Path, manifest: Manifest, table: Any, problem: Problem
         table = table.filter(keep)
     _warn_nonfinite(file, table, identity, warn)
     return table
+
+
+def _non_finite_params(table: Any, problem: Problem) -> np.ndarray:
+    """Rows whose instance's parameters y hold a NaN or an inf."""
+    from bench.columns import to_matrix
+
+    return ~np.all(np.isfinite(to_matrix(table["y"], problem.k)), axis=1)
 
 
 def _rows(count: int) -> str:

@@ -40,7 +40,8 @@ from bench.running.execution import ExecutionSettings, worker_objects
 from bench.running.limits import FLOAT_BYTES, ROW_OVERHEAD_BYTES, require_memory
 from bench.running.supervision import SETUP, Skip, open_workers
 from bench.running.tasks import call_limit, guarded_refine, set_up
-from bench.shards import ROW_KEYS, shard_name, shard_ranges, warn_on_stderr
+from bench.seeds import NON_FINITE_PARAMS, non_finite_params
+from bench.shards import OPTIONAL_KEYS, ROW_KEYS, shard_name, shard_ranges, warn_on_stderr
 
 
 # ---- the worker side ----------------------------------------------------------------------
@@ -63,12 +64,15 @@ def solve_shard(spec_json: str, first: int, last: int,
     lower, upper = problem.bounds()
     indices = list(range(first, last))
     ys = seeds.params(problem, seeds.TRAIN, spec.seed, indices)
-    rows: dict[str, list[Any]] = {key: [] for key in ROW_KEYS}
+    rows: dict[str, list[Any]] = {key: [] for key in ROW_KEYS + OPTIONAL_KEYS}
     for index, y in zip(indices, ys, strict=True):
+        bad_params = non_finite_params(problem, y)
         for start in range(spec.starts):
             rng = np.random.default_rng(seeds.start_seed(seeds.TRAIN, spec.seed, index, start))
             x0 = rng.uniform(lower, upper)
-            if built is None:
+            if bad_params:  # the problem's sampler, not the refiner: no solve
+                row = failure_row("error", bad_params, x0, 0.0)
+            elif built is None:
                 status = skip[SETUP][0] if SETUP in skip else "error"
                 row = failure_row(status, str(failed), x0, 0.0)
             else:
@@ -85,7 +89,8 @@ def solve_shard(spec_json: str, first: int, last: int,
                                ("objective", float(row["objective"])),
                                ("violation", float(row["v_after"])),
                                ("solve_time_s", float(row["solve_time_s"])),
-                               ("iterations", int(row["iterations"]))):
+                               ("iterations", int(row["iterations"])),
+                               ("message", str(row["message"]))):
                 rows[key].append(value)
     return {key: np.asarray(value) for key, value in rows.items()}
 
@@ -247,6 +252,9 @@ def _finish(meta: DatasetMeta, out: Path, warn: Callable[[str], None]) -> Datase
     for note in contents.notes(out, meta.spec, incomplete=False):
         warn(note)
     table = contents.table
+    note = non_finite_note(table, meta.spec.problem)
+    if note:
+        warn(note)
     statuses = Counter(table["status"].to_pylist())
     meta.rows = table.num_rows
     meta.kept = int(sum(table["kept"].to_pylist()))
@@ -254,6 +262,22 @@ def _finish(meta: DatasetMeta, out: Path, warn: Callable[[str], None]) -> Datase
     meta.complete = not contents.missing(meta.spec)
     write_atomic(out / METADATA, meta.model_dump_json(indent=2).encode())
     return meta
+
+
+def non_finite_note(table: Any, problem: str) -> str:
+    """The one warning for a dataset some of whose instances had non-finite parameters ("" if
+    none had): how many, which, and that the problem's sampler drew them."""
+    messages = table["message"].to_pylist()
+    bad = sorted({index for index, message in zip(table["problem_index"].to_pylist(),
+                                                  messages, strict=True)
+                  if message.startswith(NON_FINITE_PARAMS)})
+    if not bad:
+        return ""
+    shown = ", ".join(map(str, bad[:10])) + (", ..." if len(bad) > 10 else "")
+    return (f"the sample_params of problem '{problem}' drew non-finite parameters for {len(bad)} "
+            f"of {len(set(table['problem_index'].to_pylist()))} instances ({shown}): they were "
+            "not solved; their rows are errors that say so (a fault of the problem plugin's "
+            "sampler)")
 
 
 def summary(path: Path,
@@ -265,6 +289,9 @@ def summary(path: Path,
     for note in contents.notes(path, meta.spec, incomplete=False):
         on_warning(note)
     table = contents.table
+    note = non_finite_note(table, meta.spec.problem)
+    if note:
+        on_warning(note)
     status = Counter(table["status"].to_pylist())
     kept = table.filter(table["kept"])
     objective = kept["objective"].to_numpy() if kept.num_rows else np.array([math.nan])

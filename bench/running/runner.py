@@ -207,6 +207,13 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
     disk: on the workers, or here for an instance whose generator failed (its rows say so).
     ``on_draw(label, instances drawn, instances to draw)`` follows the drawing."""
     y = seeds.held_out_params(problem, config.seed, config.problems, config.split)
+    bad_params = {i: why for i in range(config.problems)
+                  if (why := seeds.non_finite_params(problem, y[i]))}
+    if bad_params:  # the problem's fault, said once: no generator samples them, none solves
+        shown = ", ".join(map(str, sorted(bad_params)[:10])) + (", ..." * (len(bad_params) > 10))
+        warn(f"the sample_params of problem '{problem.name}' drew non-finite parameters for "
+             f"{len(bad_params)} of {config.problems} instances ({shown}): no generator samples "
+             "and no refiner solves them; their rows say so and the tables leave them out")
     keys = _all_keys(config, generators)
     store.drop_unreadable_parts(run_dir, keys, config.per_problem, warn)
     pairs = [(ms, name, gen) for name, per_seed in generators.items()
@@ -226,7 +233,8 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
 
     drawn = {(ms, name): stored[ms, name] or _candidates(
         run_dir, problem, gen, y, config, ms, name, keys, warn,
-        lambda n, label=f"{name} (model seed {ms})": drew(label, n)) for ms, name, gen in pairs}
+        lambda n, label=f"{name} (model seed {ms})": drew(label, n), bad_params)
+        for ms, name, gen in pairs}
     for (ms, name), got in drawn.items():  # said here, not only in the rows
         if got.failures:
             first = got.failures[min(got.failures)]
@@ -265,11 +273,12 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
         if on_progress:
             on_progress(done, total)
 
-    for key in [k for k in todo if k[3] in drawn[k[0], k[1]].failures]:
+    for key in [k for k in todo if k[3] in drawn[k[0], k[1]].failures or k[3] in bad_params]:
         ms, name, _, i = key
         write_part(key, failed_part(job(key), drawn[ms, name].x[i],
-                                    drawn[ms, name].failures[i]))
-    todo = [k for k in todo if k[3] not in drawn[k[0], k[1]].failures]
+                                    bad_params.get(i) or drawn[ms, name].failures[i]))
+    todo = [k for k in todo
+            if k[3] not in drawn[k[0], k[1]].failures and k[3] not in bad_params]
     if todo:
         workers.run(todo, task, write_part, margin=config.time_limit_grace_s)
 
@@ -277,13 +286,15 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
 def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.ndarray,
                 config: RunConfig, model_seed: int, name: str, keys: list[store.PartKey],
                 warn: Callable[[str], None],
-                on_drawn: Callable[[int], None] | None = None) -> store.Drawn:
+                on_drawn: Callable[[int], None] | None = None,
+                bad_params: dict[int, str] | None = None) -> store.Drawn:
     """K candidates per instance, sampled once and kept with the run (read back by
     :func:`store.stored_candidates`). An instance where the generator fails (raises, or returns
     the wrong shape or type: ``Generator.sample`` checks) has NaN candidates and its failure
     kept beside them, so its rows say what went wrong and the run goes on.
     ``on_drawn(n)``: n more instances have their candidates (drawn, or read back from an
-    interrupted draw)."""
+    interrupted draw). ``bad_params``: instances whose parameters are not finite, which the
+    generator is not asked for (NaN candidates, no failure of its own)."""
     file, time_file = store.candidate_file(run_dir, model_seed, name), store.time_file(run_dir,
                                                                               model_seed, name)
     failure_file = store.failure_file(run_dir, model_seed, name)
@@ -304,12 +315,15 @@ def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.nda
         seed = seeds.derived_seed(i, name, config.seed, model_seed)
         started = time.perf_counter()
         try:
-            out[i] = generator.sample(problem, y[i:i + 1], config.per_problem, seed)[0]
+            if bad_params and i in bad_params:
+                out[i] = np.nan  # not the generator's to draw (the rows say why)
+            else:
+                out[i] = generator.sample(problem, y[i:i + 1], config.per_problem, seed)[0]
         except PluginError as err:
             out[i] = np.nan
             failures[i] = str(err)
         now = time.perf_counter()
-        seconds[i] = now - started
+        seconds[i] = 0.0 if bad_params and i in bad_params else now - started
         if on_drawn:
             on_drawn(1)
         if now - kept > PARTIAL_EVERY_S and i + 1 < config.problems:
