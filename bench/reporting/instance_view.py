@@ -10,7 +10,15 @@ from pathlib import Path
 import numpy as np
 
 from bench.columns import to_matrix
-from bench.reporting.plot import _draw_scene, _frame, _paths, _pyplot
+from bench.reporting.plot import (
+    PANEL,
+    _draw_scene,
+    _frame,
+    _is_ocp,
+    _paths,
+    _pyplot,
+    _time_series,
+)
 from bench.reporting.png import save_figure
 from bench.reporting.report import RunReport
 
@@ -52,6 +60,9 @@ def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
     refiners = [r for r in report.manifest.config.refiners or [] if r in set(refiner[~raw])]
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     names = report.manifest.generators
+    scene = problem.scene(chosen.y)
+    if scene is None and _is_ocp(problem):
+        return _against_time(report, chosen, path, here, refiners)
     columns = min(len(names), _COLUMNS)
     rows_of_panels = -(-len(names) // columns)
     fig, axes = plt.subplots(rows_of_panels, columns, figsize=(4.2 * columns,
@@ -59,7 +70,6 @@ def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
                              squeeze=False)
     for ax in axes.flat[len(names):]:
         ax.set_visible(False)
-    scene = problem.scene(chosen.y)
     for ax, name in zip(axes.flat, names, strict=False):
         if scene is not None:
             _draw_scene(ax, scene)
@@ -86,4 +96,55 @@ def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
         ax.legend(fontsize=7, loc="best")
     fig.suptitle(chosen.label, fontsize=9)
     fig.tight_layout()
+    return save_figure(fig, path)
+
+
+def _against_time(report: RunReport, chosen: Instance, path: Path, here: np.ndarray,
+                  refiners: list[str]) -> Path:
+    """The view for an optimal-control problem without a planar scene: one column per
+    generator, one row per state and control against time; its samples in grey, each
+    refiner's results in its colour (solid: solved, dotted: failed)."""
+    plt = _pyplot()
+    problem, table, rows = report.problem, report.table, report.rows
+    x0 = to_matrix(table["x0"].take(here), problem.n)
+    x = to_matrix(table["x"].take(here), problem.n)
+    generator, refiner = rows.generator[here], rows.refiner[here]
+    success, sample, model_seed = rows.success[here], rows.sample[here], rows.model_seed[here]
+    several_seeds = len(np.unique(model_seed)) > 1
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    names = report.manifest.generators
+    labels = problem.state_labels() + problem.control_labels()
+    fig, grid = plt.subplots(len(labels), len(names), squeeze=False, sharex="col",
+                             figsize=(PANEL[0] * len(names), 1.5 * len(labels) + 0.8),
+                             layout="tight")
+    for col, name in enumerate(names):
+        axes = list(grid[:, col])
+        for row, (ax, label) in enumerate(zip(axes, labels, strict=True)):
+            ax.tick_params(labelsize=7)
+            if col == 0:
+                ax.set_ylabel(label, fontsize=8)
+            if row == len(labels) - 1:
+                ax.set_xlabel(problem.time_label(), fontsize=8)
+        seeds = model_seed[generator == name]
+        seed = int(seeds.min()) if seeds.size else 0
+        mine_all = np.flatnonzero((generator == name) & (model_seed == seed))
+        samples = mine_all[np.unique(sample[mine_all], return_index=True)[1]]
+        finite = [i for i in samples if np.all(np.isfinite(x0[i]))]
+        if finite:
+            _time_series(axes, problem, x0[finite], chosen.y, color="0.45", alpha=0.6, lw=0.8,
+                         label=f"samples ({len(finite)})")
+        for j, name_r in enumerate(refiners):
+            mine = (generator == name) & (refiner == name_r) & (model_seed == seed)
+            colour = colours[(j + 1) % len(colours)]
+            solved = f"{name_r}: {int((mine & success).sum())}/{int(mine.sum())} solved"
+            for where, style in ((mine & success, {"lw": 1.5}),
+                                 (mine & ~success, {"lw": 1.0, "ls": ":"})):
+                drawn = [i for i in np.flatnonzero(where) if np.all(np.isfinite(x[i]))]
+                if drawn:
+                    _time_series(axes, problem, x[drawn], chosen.y, color=colour,
+                                 label=solved, **style)
+                    solved = None
+        axes[0].set_title(f"{name} (model seed {seed})" if several_seeds else name, fontsize=9)
+        axes[0].legend(fontsize=6, loc="best")
+    fig.suptitle(chosen.label, fontsize=9)
     return save_figure(fig, path)
