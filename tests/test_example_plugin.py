@@ -27,6 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "examples" / "double_integrator"
 DISTRIBUTION = "trajbench-double-integrator"
 PROBLEM = "double_integrator"
+PARKING = REPO / "examples" / "parking"  # the second example: fixed T, running cost, y's ends
 TIMEOUT_S = 300
 
 
@@ -77,9 +78,10 @@ def venv_python(tmp_path_factory: pytest.TempPathFactory) -> Path:
     root = tmp_path_factory.mktemp("example_plugin")
     # Install from a copy: an in-tree build writes build/ and *.egg-info into the source
     # folder, and a stale build/ left there by an earlier install could end up in the wheel.
-    source = root / "src"
-    shutil.copytree(EXAMPLE, source,
-                    ignore=shutil.ignore_patterns("build", "dist", "*.egg-info", "__pycache__"))
+    sources = [root / "src", root / "parking"]
+    for example, source in zip((EXAMPLE, PARKING), sources, strict=True):
+        shutil.copytree(example, source, ignore=shutil.ignore_patterns(
+            "build", "dist", "*.egg-info", "__pycache__"))
     venv = root / "venv"
     # The new venv sees the running interpreter's site-packages (so trajbench and its
     # dependencies are there, nothing is downloaded), whether that interpreter is the system
@@ -95,7 +97,7 @@ def venv_python(tmp_path_factory: pytest.TempPathFactory) -> Path:
         "import site; " + "; ".join(f"site.addsitedir({p!r})" for p in parents) + "\n"
     )
     _run([str(python), "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
-          str(source)], cwd=root)
+          *map(str, sources)], cwd=root)
     return python
 
 
@@ -144,6 +146,58 @@ def test_example_plugin_solves_with_exact_stop(venv_python: Path) -> None:
                  "--set", "stop=exact", "--json"], cwd=venv_python.parent)
     result = _json(done)
     assert result["success"], result["message"]
+
+
+def test_the_second_example_is_described_with_its_time_step_start_and_dynamics(
+        venv_python: Path) -> None:
+    info = _json(_run([str(venv_python), "-m", "bench", "describe", "parking", "--json"],
+                      cwd=venv_python.parent))
+    assert info["n"] == 40 * 2 and info["k"] == 12
+    assert "dt = T / N = 8 / 40 = 0.2 s" in info["integrator"], info["integrator"]
+    assert info["initial_state"] == ["p_x_0 = start_x", "p_y_0 = start_y",
+                                     "heading_0 = start_heading", "speed_0 = 0"]
+    assert info["dynamics"][0] == "dp_x/dt = (speed*cos(heading))", info["dynamics"]
+    assert info["dynamics"][3] == "dspeed/dt = accel", info["dynamics"]
+    text = _run([str(venv_python), "-m", "bench", "describe", "parking"],
+                cwd=venv_python.parent).stdout
+    assert "0.2 s" in text and "start_heading" in text
+
+
+def test_the_second_example_passes_bench_check_and_solves_with_every_refiner(
+        venv_python: Path) -> None:
+    """From seeded uniform starts (the obstacles defeat about half of them, whatever the
+    solver): each refiner solves at least one of three instances on which all three solved on
+    the development machine, so a CPU whose floats differ does not turn it red."""
+    [report] = _json(_run([str(venv_python), "-m", "bench", "check", "parking", "--json"],
+                          cwd=venv_python.parent))
+    failed = [(r["check"], r["message"]) for r in report["results"]
+              if r["outcome"] not in ("passed", "skipped")]
+    assert report["ok"] and not failed, failed
+    solved = _json(_run([str(venv_python), "-m", "bench", "solve", "--problem", "parking",
+                         "--seed", "0", "--json"], cwd=venv_python.parent))
+    assert solved["status"] in ("converged", "infeasible", "max_iter")  # a real IPOPT solve
+    script = """
+import json
+from bench import registry, seeds
+problem = registry.create_problem("parking")
+start = registry.create("generator", "uniform")
+out = {}
+for name in ("ipopt", "sqp", "snopt"):
+    refiner = registry.create("refiner", name)
+    if refiner.skip():
+        continue
+    out[name] = []
+    for seed in (0, 7, 14):
+        y = seeds.held_out_params(problem, seed, 1)
+        x0 = start.sample(problem, y, 1, seed=seed)[0, 0]
+        result = refiner.refine(problem, y[0], x0)
+        out[name].append([result.status, bool(result.success)])
+print(json.dumps(out))
+"""
+    results = _json(_run([str(venv_python), "-c", script], cwd=venv_python.parent))
+    assert {"ipopt", "sqp"} <= set(results), results
+    for name, solves in results.items():
+        assert any(success for _, success in solves), (name, solves)
 
 
 def test_the_docs_generator_and_refiner_work_as_written(tmp_path):
