@@ -20,7 +20,7 @@ from types import SimpleNamespace
 import pytest
 
 from tests.conftest import run_bench
-from tests.test_bad_input import TINY, faults, one_line_error  # noqa: F401 (faults: a fixture)
+from tests.test_bad_input import TINY, one_line_error
 
 ENV = {"COLUMNS": "200"}
 
