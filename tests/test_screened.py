@@ -95,7 +95,7 @@ def test_a_nan_constraint_value_is_infeasible_on_both_paths() -> None:
 def test_it_returns_the_best_k_of_its_base_pool_on_a_real_problem() -> None:
     problem = create_problem("tabletop", {"horizon": 10})
     y = held_out_params(problem, 0, 2)
-    screened = create("generator", "screened", {"base": "uniform", "pool": 12})
+    screened = create("generator", "screened", {"base": "uniform", "pool": 12, "fallback": ""})
     x = screened.sample(problem, y, 4, seed=3)
     assert x.shape == (2, 4, problem.n)
     # the same pool, drawn as screened draws it: its base seed is the first draw of its rng
@@ -111,11 +111,46 @@ def test_it_returns_the_best_k_of_its_base_pool_on_a_real_problem() -> None:
 def test_a_pool_smaller_than_k_only_orders_the_draw() -> None:
     problem = create_problem("tabletop", {"horizon": 10})
     y = held_out_params(problem, 0, 1)
-    x = create("generator", "screened", {"base": "uniform", "pool": 0}).sample(problem, y, 5,
-                                                                             seed=1)
+    x = create("generator", "screened", {"base": "uniform", "pool": 0, "fallback": ""}).sample(
+        problem, y, 5, seed=1)
     base_seed = int(np.random.default_rng(1).integers(0, 2**63 - 1))
     pool = create("generator", "uniform").sample(problem, y, 5, base_seed)
     assert sorted(map(tuple, x[0])) == sorted(map(tuple, pool[0]))
+
+
+def test_a_pool_without_a_feasible_candidate_is_screened_with_the_fallbacks() -> None:
+    """Only the problems whose pool holds no feasible candidate ask the fallback for a pool
+    (of the same size), and the two pools are ranked together; the others keep their own."""
+    problem = _scored(v=[0.5, 0.2, 0.9, 0.0, 0.3, 0.0], j=[1.0, 1.0, 1.0, 4.0, 1.0, 8.0])
+    problem.name, problem.n = "scored", 1
+    pools = np.array([[0, 1, 2], [3, 4, 0]], float)[..., None]   # row 0: none feasible
+    asked = []
+
+    def fallback_sample(problem, y, count, seed):
+        asked.append((y.tolist(), count))
+        return np.array([[5, 4, 1]], float)[..., None]
+
+    screened = ScreenedGenerator({"base": "uniform", "pool": 3})
+    screened.base = SimpleNamespace(sample=lambda problem, y, count, seed: pools,
+                                    ready=lambda problem: None)
+    screened.fallback = SimpleNamespace(sample=fallback_sample, ready=lambda problem: None)
+    y = np.array([[10.0], [11.0]])
+    x = screened._sample(problem, y, 2, np.random.default_rng(0))
+    assert asked == [([[10.0]], 3)]
+    # row 0: the fallback's feasible 5 first, then the union's least V (1: 0.2, then 1 again)
+    assert x[:, :, 0].tolist() == [[5.0, 1.0], [3.0, 4.0]]
+    screened.fallback = None  # fallback '': the pool is ranked by V alone
+    assert screened._sample(problem, y, 2, np.random.default_rng(0))[0, :, 0].tolist() == [1, 0]
+
+
+def test_the_fallback_is_left_out_where_it_cannot_sample(capsys) -> None:
+    screened = create("generator", "screened", {"base": "uniform"})
+    problem = create_problem("cartpole")  # no constraint-aware model ships for it
+    assert screened.ready(problem) is None
+    assert "no fallback 'guided' on 'cartpole'" in capsys.readouterr().err
+    assert not screened._can_fall_back(problem)
+    with pytest.raises(ConfigError, match="fallback must be another generator"):
+        create("generator", "screened", {"fallback": "screened"})
 
 
 def test_its_base_must_be_another_generator() -> None:
@@ -148,3 +183,5 @@ def test_the_leaderboard_configs_screen_with_the_recipe_and_each_seeds_model(nam
     base = dict(settings["base_settings"])
     assert base.pop("checkpoint") == f"runs/{name}-ddpm-seed{{seed}}/best.safetensors"
     assert base == RECIPE
+    assert settings["fallback_settings"] == {
+        "checkpoint": f"runs/{name}-constrained-seed{{seed}}/best.safetensors"}
