@@ -240,3 +240,25 @@ def test_an_inconsistent_first_qp_on_the_cartpole_is_solved_elastically():
         result = each.refine(problem, y, x0)
         assert result.status == "converged", result.message
         assert kkt_report(problem, result.x, y).ok()
+
+
+def test_a_line_search_stuck_far_from_feasible_relaxes_every_constraint_and_goes_on():
+    """Two-car, held-out uniform starts on which SQP with elastic_equalities=when_needed ended
+    'infeasible' after three failed line searches (4 of 50 on the development machine: 17, 28,
+    31, 49): after_failure, the default, then relaxes every constraint of an inconsistent QP
+    and converges (all four there; at least one of them asked here, whatever the CPU)."""
+    from bench import seeds
+
+    assert SqpRefiner().settings.elastic_equalities == "after_failure"
+    problem = registry.create_problem("twocar")
+    lower, upper = problem.bounds()
+    refiner = SqpRefiner()
+    results = []
+    for s in (17, 28):
+        y = seeds.held_out_params(problem, s, 1)[0]
+        x0 = np.random.default_rng(seeds.start_seed(seeds.TEST, s, 0, 0)).uniform(lower, upper)
+        results.append(refiner.refine(problem, y, x0))
+    assert any(r.success for r in results), [(r.status, r.message) for r in results]
+    solved = next(r for r in results if r.success)
+    assert kkt_report(problem, solved.x, seeds.held_out_params(problem, (17, 28)[
+        results.index(solved)], 1)[0]).ok

@@ -62,6 +62,7 @@ class State:
     qp_iterations: int = 0
     failures: int = 0
     residual: float = np.inf
+    relax_all: bool = False  # every constraint relaxed in an inconsistent QP from now on
 
 
 class SqpRefiner(Refiner):
@@ -179,7 +180,8 @@ class SqpRefiner(Refiner):
             big = np.abs(res.lam[:m.n_con]).max(initial=0.0) > s.penalty_max
             if res.status != "infeasible" and not (big and res.status != "time_limit"):
                 return res, 0
-        always, level = s.elastic_equalities == "always" and m.n_eq > 0, 1
+        always = (s.elastic_equalities == "always" or st.relax_all) and m.n_eq > 0
+        level = 1
         if not always:
             res = built.elastic.solve(elastic(m, qp, st.nu_e))
             st.qp_iterations += res.iterations
@@ -294,6 +296,11 @@ class SqpRefiner(Refiner):
                           it, pt.f, note, *nu, st.mu, eps, res.status, res.iterations,
                           " elastic" if relaxed else "", alpha)
             st.failures = 0 if ok else st.failures + 1
+            if (st.failures >= 3 and primal > s.tol_primal and not st.relax_all
+                    and s.elastic_equalities == "after_failure" and m.n_eq > 0):
+                # stuck far from feasible: from here an inconsistent QP relaxes every
+                # constraint (the slower, more robust elastic form), and the solve goes on
+                st.relax_all, st.failures = True, 0
             if st.failures >= 3:
                 status: Status = "infeasible" if primal > s.tol_primal else "error"
                 return outcome(status, f"line search failed: {note}", it + 1)

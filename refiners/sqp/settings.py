@@ -55,11 +55,14 @@ class SqpSettings(RefinerSettings):
         "fallback", description="Solve the elastic QP (inequalities relaxed by slacks at an l1 "
         "cost nu_e; the equalities too where that is still infeasible) only when the QP is "
         "infeasible, or at every iteration.")
-    elastic_equalities: Literal["when_needed", "always"] = Field(
-        "when_needed", description="Which elastic QP an inconsistent QP gets: inequalities "
-        "relaxed, and equalities too only where that is still infeasible; or every constraint "
-        "relaxed at once (more robust from uniform starts, 50 held-out: two-car 98% vs 92%, "
-        "tabletop 70% vs 66%; but ~10x the OSQP iterations on the quadrotor).")
+    elastic_equalities: Literal["when_needed", "after_failure", "always"] = Field(
+        "after_failure", description="Which elastic QP an inconsistent QP gets: "
+        "when_needed: inequalities relaxed, and equalities too only where that is still "
+        "infeasible; always: every constraint relaxed at once (more robust from uniform "
+        "starts, 50 held-out: two-car 98% vs 92%, tabletop 70% vs 66%; but ~10x the OSQP "
+        "iterations on the quadrotor); after_failure: when_needed until the line search fails "
+        "three times in a row far from feasible, then always for the rest of the solve (a "
+        "solve that when_needed converges is not changed).")
     elastic_penalty: float = Field(10.0, gt=0.0, description="Initial weight nu_e of the "
                                    "elastic QP; x10 while it makes no linearised progress.")
     penalty_max: float = Field(1e6, gt=0.0, description="Largest nu_e; multipliers above it "
