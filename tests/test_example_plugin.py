@@ -192,6 +192,8 @@ for name in ("ipopt", "sqp", "snopt"):
         x0 = start.sample(problem, y, 1, seed=seed)[0, 0]
         result = refiner.refine(problem, y[0], x0)
         out[name].append([result.status, bool(result.success)])
+        if result.success:  # one solve is what is asked; the rest only in case it fails
+            break
 print(json.dumps(out))
 """
     results = _json(_run([str(venv_python), "-c", script], cwd=venv_python.parent))
