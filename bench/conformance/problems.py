@@ -6,65 +6,19 @@ from __future__ import annotations
 import json
 import math
 import tempfile
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
-from functools import cached_property
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from bench.conformance.core import Skip, check
+from bench.conformance.subject import ProblemSubject, assert_close, candidates, is_ocp
 from bench.errors import ShapeError
 from bench.problem import Problem
 
-TOL = 1e-9  # CasADi against torch in float64, and one transcription against the other
 # The checks that evaluate the problem at sampled parameters build on these two: when either
 # fails, they are skipped because of it (one mistake, one failure).
 EVALUATES = ("dimensions", "sampler")
 SAMPLER_SEEDS = (7, 8, 9, 10)  # the sampler check's seeds, subject.sampler_rows over them
-
-
-@dataclass
-class ProblemSubject:
-    """A problem under test: how to build it (with other settings too) and how hard to try."""
-
-    name: str
-    make: Callable[[Mapping[str, Any] | None], Problem]
-    registered: bool = True
-    draws: int = 3  # seeded random draws in the checks that sample candidates
-    sampler_rows: int = 1024  # rows the sampler check draws, over four seeds
-
-    @cached_property
-    def problem(self) -> Problem:
-        return self.make(None)
-
-
-def candidates(problem: Problem, rng: np.random.Generator, m: int,
-               spread: float = 1.0) -> np.ndarray:
-    """Random points in (and, with spread > 1, around) the box bounds."""
-    lower, upper = problem.bounds()
-    mid, half = (lower + upper) / 2, (upper - lower) / 2 * spread
-    return rng.uniform(mid - half, mid + half, size=(m, problem.n))
-
-
-def _close(actual: Any, expected: Any, what: str, tol: float = TOL) -> None:
-    actual, expected = np.asarray(actual, float), np.asarray(expected, float)
-    assert actual.shape == expected.shape, f"{what}: shape {actual.shape} != {expected.shape}"
-    gap = np.abs(actual - expected)
-    bound = tol + tol * np.abs(expected)
-    bad = ~(gap <= bound)
-    if bad.any():
-        i = np.unravel_index(int(np.argmax(np.where(bad, gap, -1))), gap.shape)
-        raise AssertionError(f"{what}: {int(bad.sum())} of {gap.size} entries differ by more "
-                             f"than {tol:g} (relative); the worst at {tuple(map(int, i))}: "
-                             f"{actual[i]!r} against {expected[i]!r}")
-
-
-def _is_ocp(problem: Problem) -> bool:
-    from bench.ocp import OptimalControlProblem
-
-    return isinstance(problem, OptimalControlProblem)
 
 
 @check("problem")
@@ -149,10 +103,10 @@ def check_casadi_matches_torch(subject: ProblemSubject) -> None:
         violation = problem.violation(torch.as_tensor(x), torch.as_tensor(y)).detach().numpy()
         for i in range(len(x)):
             where = f"seed {seed}, candidate {i}"
-            _close(objective[i], float(f["objective"](x[i], y[i])), f"J ({where})")
-            _close(ineq[i], np.asarray(f["ineq"](x[i], y[i])).ravel(), f"g ({where})")
-            _close(eq[i], np.asarray(f["eq"](x[i], y[i])).ravel(), f"h ({where})")
-            _close(violation[i], problem.violation_casadi(x[i], y[i]), f"V ({where})")
+            assert_close(objective[i], float(f["objective"](x[i], y[i])), f"J ({where})")
+            assert_close(ineq[i], np.asarray(f["ineq"](x[i], y[i])).ravel(), f"g ({where})")
+            assert_close(eq[i], np.asarray(f["eq"](x[i], y[i])).ravel(), f"h ({where})")
+            assert_close(violation[i], problem.violation_casadi(x[i], y[i]), f"V ({where})")
 
 
 @check("problem", needs=EVALUATES)
@@ -176,8 +130,8 @@ def check_symmetries(subject: ProblemSubject) -> None:
         for what, lo, hi, apply in (("the box of x", lower, upper, g.apply_x),
                                     ("the ranges of y", y_low, y_high, g.apply_y)):
             a, b = apply(lo), apply(hi)
-            _close(np.minimum(a, b), lo, f"{g.name}: the image of {what} (low)")
-            _close(np.maximum(a, b), hi, f"{g.name}: the image of {what} (high)")
+            assert_close(np.minimum(a, b), lo, f"{g.name}: the image of {what} (low)")
+            assert_close(np.maximum(a, b), hi, f"{g.name}: the image of {what} (high)")
     rng = np.random.default_rng(11)
     y = problem.sample_params(rng, 4)
     x = candidates(problem, rng, 4)
@@ -185,11 +139,11 @@ def check_symmetries(subject: ProblemSubject) -> None:
     violation = problem.violation(x, y)
     for g in elements:
         gj, gg, gh = problem.evaluate(g.apply_x(x), g.apply_y(y))
-        _close(gj, objective, f"{g.name}: J(g(x), g(y)) against J(x, y)")
-        _close(problem.violation(g.apply_x(x), g.apply_y(y)), violation,
+        assert_close(gj, objective, f"{g.name}: J(g(x), g(y)) against J(x, y)")
+        assert_close(problem.violation(g.apply_x(x), g.apply_y(y)), violation,
                f"{g.name}: V(g(x), g(y)) against V(x, y)")
-        _close(np.sort(gg, axis=1), np.sort(ineq, axis=1), f"{g.name}: the inequality values")
-        _close(np.sort(gh, axis=1), np.sort(eq, axis=1), f"{g.name}: the equality values")
+        assert_close(np.sort(gg, axis=1), np.sort(ineq, axis=1), f"{g.name}: the inequality values")
+        assert_close(np.sort(gh, axis=1), np.sort(eq, axis=1), f"{g.name}: the equality values")
     draws = problem.sample_params(np.random.default_rng(12), 1000)
     critical = 2.7 * math.sqrt(2.0 / len(draws))  # two-sample KS at about 1e-6
     for g in generators:
@@ -222,11 +176,11 @@ def check_violation_formula(subject: ProblemSubject) -> None:
     expected = (np.maximum(ineq - relax_g, 0).sum(1)
                 + np.maximum(np.abs(eq) - relax_h, 0).sum(1))
     violation = problem.violation(x, y)
-    _close(violation, expected, "V against its formula", tol=1e-12)
+    assert_close(violation, expected, "V against its formula", tol=1e-12)
     assert np.all(violation >= 0), "V is negative"
     by_family = problem.violation_by_family(x, y)
     assert list(by_family) == problem.constraint_families()
-    _close(sum(by_family.values()), violation, "the families' V against V")
+    assert_close(sum(by_family.values()), violation, "the families' V against V")
     x[0, -1] = np.nan
     by_family = problem.violation_by_family(x, y)
     assert all(np.isinf(v[0]) for v in by_family.values()), \
@@ -268,7 +222,7 @@ def check_float32(subject: ProblemSubject) -> None:
     v32 = problem.violation(torch.tensor(x, dtype=torch.float32),
                             torch.tensor(y, dtype=torch.float32))
     assert v32.dtype == torch.float32, f"float32 in gave {v32.dtype} out"
-    _close(v32.numpy(), v64.numpy(), "V in float32 against float64", tol=1e-3)
+    assert_close(v32.numpy(), v64.numpy(), "V in float32 against float64", tol=1e-3)
 
 
 @check("problem", needs=EVALUATES)
@@ -308,7 +262,7 @@ def check_shapes(subject: ProblemSubject) -> None:
         pass
     else:
         raise AssertionError("violation_casadi() accepted x one entry short")
-    _close(problem.violation(x, y[0]), problem.violation(x, np.vstack([y[0], y[0]])),
+    assert_close(problem.violation(x, y[0]), problem.violation(x, np.vstack([y[0], y[0]])),
            "V with one y against the same y repeated")
 
 
@@ -330,15 +284,15 @@ def check_transcriptions(subject: ProblemSubject) -> None:
             assert w.shape == (nlp.w.shape[0],), f"{where}: lift gave {w.shape}"
             assert nlp.lower.shape == nlp.upper.shape == w.shape, f"{where}: bounds' shapes"
             assert nlp.lifted == (w.size > problem.n), f"{where}: lifted says {nlp.lifted}"
-            _close(nlp.project(w), x[i], f"{where}: project(lift(x))", tol=0)
-            _close(float(f["objective"](w, y[i])), objective[i],
+            assert_close(nlp.project(w), x[i], f"{where}: project(lift(x))", tol=0)
+            assert_close(float(f["objective"](w, y[i])), objective[i],
                    f"{where}: the NLP's J against the problem's objective")
-            _close(np.asarray(f["ineq"](w, y[i])).ravel(), ineq[i], f"{where}: g")
+            assert_close(np.asarray(f["ineq"](w, y[i])).ravel(), ineq[i], f"{where}: g")
             h = np.asarray(f["eq"](w, y[i])).ravel()
             own = getattr(nlp, "n_problem_eq", h.size)
             assert own == problem.n_eq, f"{where}: the NLP keeps {own} of the problem's " \
                 f"{problem.n_eq} equalities"
-            _close(h[:own], eq[i], f"{where}: the problem's equalities h")
+            assert_close(h[:own], eq[i], f"{where}: the problem's equalities h")
             defects = np.abs(h[own:]).max(initial=0.0)
             assert defects < 1e-9 * max(1.0, np.abs(w).max()), \
                 f"{where}: the lifted start has dynamics defects up to {defects:.3g}"
@@ -352,7 +306,7 @@ def check_rollout(subject: ProblemSubject) -> None:
 
     from bench.ocp import OptimalControlProblem
 
-    if not _is_ocp(subject.problem):
+    if not is_ocp(subject.problem):
         raise Skip("not an optimal-control problem")
     for integrator in ("rk4", "euler"):
         problem = subject.make({"integrator": integrator})
@@ -367,11 +321,11 @@ def check_rollout(subject: ProblemSubject) -> None:
         fast = problem.evaluate_unchecked(xt, yt)
         slow = Problem.evaluate_unchecked(problem, xt, yt)
         for a, b, what in zip(fast, slow, ("J", "g", "h"), strict=True):
-            _close(a.numpy(), b.numpy(), f"{integrator}: batched {what} against "
+            assert_close(a.numpy(), b.numpy(), f"{integrator}: batched {what} against "
                    "component-wise", tol=1e-11)
         lifted = problem.nlp("multiple_shooting")
         for i in range(len(x)):
-            _close(lifted.lift(x[i], y[i])[problem.n:], states[i, 1:].reshape(-1),
+            assert_close(lifted.lift(x[i], y[i])[problem.n:], states[i, 1:].reshape(-1),
                    f"{integrator}: CasADi's rollout against torch's", tol=1e-10)
 
 
@@ -386,7 +340,7 @@ def check_describe(subject: ProblemSubject) -> None:
     assert info["n"] == problem.n and info["k"] == problem.k
     assert sum(b["size"] for b in info["x_layout"]) == problem.n
     json.dumps(info)
-    if _is_ocp(problem):
+    if is_ocp(problem):
         for names, units in (("states", "state_units"), ("controls", "control_units")):
             assert len(info[units]) == len(info[names]), \
                 f"{len(info[units])} {units} for {len(info[names])} {names}"
