@@ -18,6 +18,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from bench.reporting import table_text, tables
+from bench.running.runner import RunEvents
 from bench.running.store import read_results
 from tests.conftest import run_bench
 from tests.test_leaderboard_dirty import record_commit
@@ -27,6 +28,21 @@ COLUMNS = {"run_id", "problem", "model_seed", "instance", "generator", "refiner"
            "setup_time_s", "iterations", "objective", "v_after", "x"}
 TINY = ["--problem", "tabletop", "--set", "horizon=20", "--generator", "uniform",
         "--problems", "3", "--per-problem", "3", "--workers", "1", "--no-plots"]
+
+
+class Heard(RunEvents):
+    """A run's events, kept: the warnings and the draws."""
+
+    def __init__(self, warnings: list[str] | None = None,
+                 draws: list[tuple[str, int, int]] | None = None) -> None:
+        self.warnings = warnings if warnings is not None else []
+        self.draws = draws if draws is not None else []
+
+    def drew(self, label: str, drawn: int, to_draw: int) -> None:
+        self.draws.append((label, drawn, to_draw))
+
+    def warning(self, message: str) -> None:
+        self.warnings.append(message)
 
 
 def _rows(run_dir: Path) -> list[tuple]:
@@ -583,7 +599,7 @@ def test_the_manifest_keeps_every_session_of_a_resumed_run(tmp_path, monkeypatch
     assert " s wall in 2 sessions: " in header and "(interrupted)" in header
     said: list[str] = []  # a finished run resumed again is left as it was
     runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r",
-               on_warning=said.append)
+               events=Heard(warnings=said))
     assert store.read_manifest(tmp_path / "r") == manifest
     assert any("nothing to resume" in line for line in said)
     keys = ["instance", "sample", "generator", "refiner", "status", "x"]
@@ -593,7 +609,7 @@ def test_the_manifest_keeps_every_session_of_a_resumed_run(tmp_path, monkeypatch
         damaged.write_bytes(damaged.read_bytes()[:40])
         said.clear()
         runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r",
-                   on_warning=said.append)
+                   events=Heard(warnings=said))
         assert not any("nothing to resume" in line for line in said)
         assert (f"{part} is unreadable" in " ".join(said)) == (damaged == part)
         again = pq.read_table(tmp_path / "r" / "results.parquet").select(keys).to_pylist()
@@ -664,7 +680,7 @@ def test_rows_reproduce_under_todays_code(uninterrupted):
 
 def test_the_drawing_is_followed_instance_by_instance(tmp_path):
     """bench run drew candidates for minutes (DDPM-500: 27 min on the two-car solver page)
-    with nothing on its progress bar; on_draw now counts the instances over every generator
+    with nothing on its progress bar; the drew event now counts the instances over every generator
     and model seed still to draw, and the CLI shows a 'drawing' bar."""
     from bench.running import runner
     from bench.running.config import make_config
@@ -675,19 +691,19 @@ def test_the_drawing_is_followed_instance_by_instance(tmp_path):
                           "problems": 3, "per_problem": 2, "out": str(tmp_path),
                           "run_id": "r"})
     calls: list[tuple[str, int, int]] = []
-    runner.run(config, ExecutionSettings(workers=1), on_draw=lambda *c: calls.append(c))
+    runner.run(config, ExecutionSettings(workers=1), events=Heard(draws=calls))
     assert calls == [("uniform (model seed 0)", i, 6) for i in (1, 2, 3)] + [
         ("uniform[other] (model seed 0)", i, 6) for i in (4, 5, 6)]
     (tmp_path / "r" / "candidates" / "s0-uniform[other].npy").unlink()
     calls.clear()
     runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r",
-               on_draw=lambda *c: calls.append(c))
+               events=Heard(draws=calls))
     assert calls == [("uniform[other] (model seed 0)", i, 3) for i in (1, 2, 3)]
     # a stored file that does not read back is drawn again and counted (the bar said 3 of 0)
     (tmp_path / "r" / "candidates" / "s0-uniform.npy").write_bytes(b"damaged")
     calls.clear()
     runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r",
-               on_draw=lambda *c: calls.append(c), on_warning=lambda message: None)
+               events=Heard(draws=calls))
     assert calls == [("uniform (model seed 0)", i, 3) for i in (1, 2, 3)]
     shown = run_bench("run", *TINY, "--problems", "1", "--per-problem", "1", "--out",
                       str(tmp_path), "--run-id", "cli")

@@ -168,43 +168,55 @@ def cmd_run(args: argparse.Namespace) -> int:
     command = "bench " + " ".join(sys.argv[1:]) if sys.argv[1:] else "bench run"
 
     bar = render.progress_bar(console, "{task.description}")
-    tasks: dict[str, Any] = {}  # each task made when its stage starts: drawing, refining
-
-    def on_start(manifest: Any, folder: Path) -> None:
-        # called once names, settings and the run folder are checked: only then the bar shows
-        # interrupted from here on, the run has a folder to resume (main prints the hint)
-        args.resume_hint = f"bench run --resume {_near(folder)} continues it"
-        skipped = "".join(f"\n  skipped {k}: {v}" for k, v in manifest.skipped_generators.items())
-        console.print(f"run {manifest.run_id}: {config.problem}, {config.problems} problems x "
-                      f"{config.per_problem} samples, generators {', '.join(manifest.generators)}"
-                      f", refiners {', '.join(manifest.config.refiners)} on a "
-                      f"{execution.label} -> {folder}{skipped}", markup=False, highlight=False)
-        bar.start()
-
-    def on_draw(label: str, done: int, total: int) -> None:
-        if "draw" not in tasks:
-            tasks["draw"] = bar.add_task("drawing", total=total)
-        bar.update(tasks["draw"], completed=done, description=f"drawing {label}")
-
-    def on_progress(done: int, total: int) -> None:
-        if "refine" not in tasks:
-            tasks["refine"] = bar.add_task("refining", total=total)
-        bar.update(tasks["refine"], completed=done, total=total)
-
-    def on_warning(message: str) -> None:
-        console.print(f"warning: {message}", markup=False, highlight=False)
-
+    events = _BarEvents(args, config, execution, console, bar)
     for message in repeated:
-        on_warning(message)
-
+        events.warning(message)
     try:
         run_dir = runner.run(config, execution, command=command, resume_dir=run_dir,
-                             on_progress=on_progress, on_start=on_start, on_warning=on_warning,
-                             on_draw=on_draw)
+                             events=events)
     finally:
         render.stop_bar(bar)
     _report(run_dir, plots=not args.no_plots, wide=args.wide)
     return 0
+
+
+class _BarEvents:
+    """A run's events (:class:`bench.running.runner.RunEvents`, whose methods it has; not a
+    subclass, so the CLI does not import the runner before a run) as ``bench run`` shows them:
+    a line when it starts, a bar per stage as the stage starts (drawing, refining), warnings
+    as single lines."""
+
+    def __init__(self, args: argparse.Namespace, config: Any, execution: Any, console: Any,
+                 bar: Any) -> None:
+        self.args, self.config, self.execution = args, config, execution
+        self.console, self.bar = console, bar
+        self.tasks: dict[str, Any] = {}
+
+    def started(self, manifest: Any, folder: Path) -> None:
+        # called once names, settings and the run folder are checked: only then the bar shows;
+        # interrupted from here on, the run has a folder to resume (main prints the hint)
+        config = self.config
+        self.args.resume_hint = f"bench run --resume {_near(folder)} continues it"
+        skipped = "".join(f"\n  skipped {k}: {v}" for k, v in manifest.skipped_generators.items())
+        self.console.print(
+            f"run {manifest.run_id}: {config.problem}, {config.problems} problems x "
+            f"{config.per_problem} samples, generators {', '.join(manifest.generators)}, "
+            f"refiners {', '.join(manifest.config.refiners)} on a {self.execution.label} -> "
+            f"{folder}{skipped}", markup=False, highlight=False)
+        self.bar.start()
+
+    def drew(self, label: str, done: int, total: int) -> None:
+        if "draw" not in self.tasks:
+            self.tasks["draw"] = self.bar.add_task("drawing", total=total)
+        self.bar.update(self.tasks["draw"], completed=done, description=f"drawing {label}")
+
+    def refined(self, done: int, total: int) -> None:
+        if "refine" not in self.tasks:
+            self.tasks["refine"] = self.bar.add_task("refining", total=total)
+        self.bar.update(self.tasks["refine"], completed=done, total=total)
+
+    def warning(self, message: str) -> None:
+        self.console.print(f"warning: {message}", markup=False, highlight=False)
 
 
 def _report(run_dir: Path, plots: bool = True, wide: bool = False) -> None:

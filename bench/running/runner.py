@@ -61,27 +61,42 @@ from bench.running.tasks import RefineJob, failed_part, refine_part
 PARTIAL_EVERY_S = 30.0
 
 
+class RunEvents:
+    """What a run tells its caller as it goes, one method per kind of news; each does nothing
+    unless a subclass says otherwise (``bench run`` draws its bars and prints its warnings
+    from them)."""
+
+    def started(self, manifest: Manifest, run_dir: Path) -> None:
+        """Names, settings and the run folder are checked and the folder is made: from here an
+        interrupted run has a folder to resume."""
+
+    def drew(self, label: str, drawn: int, to_draw: int) -> None:
+        """``drawn`` of the ``to_draw`` instances have their candidates; ``label`` names the
+        generator and model seed drawing now."""
+
+    def refined(self, done: int, total: int) -> None:
+        """``done`` of the run's ``total`` rows are refined (those on disk already counted)."""
+
+    def warning(self, message: str) -> None:
+        """Something the user should know that does not stop the run, in one line."""
+
+
 def run(config: RunConfig, execution: ExecutionSettings, command: str = "",
-        resume_dir: Path | None = None,
-        on_progress: Callable[[int, int], None] | None = None,
-        on_start: Callable[[Manifest, Path], None] | None = None,
-        on_warning: Callable[[str], None] | None = None,
-        on_draw: Callable[[str, int, int], None] | None = None) -> Path:
-    """Run (or resume) the benchmark; returns the run directory.
+        resume_dir: Path | None = None, events: RunEvents | None = None) -> Path:
+    """Run (or resume) the benchmark; returns the run directory. ``events`` hears how it goes.
 
     Everything a user can get wrong is checked before a folder is made or a worker starts:
     names, settings, sizes, each refiner's solver (built once here), the output folder, and
     the Dask scheduler (reached first). A resume works in the folder the run was started from
     (its manifest's ``cwd``), so that relative paths in its settings name the same files
     whichever folder the resuming command is given in."""
-    warn = on_warning or (lambda message: None)
+    events = events or RunEvents()
     if resume_dir is None:
-        return _run(config, execution, command, None, on_progress, on_start, warn, on_draw)
+        return _run(config, execution, command, None, events)
     resume_dir = resume_dir.absolute()
     manifest = store.read_manifest(resume_dir)
-    with contextlib.chdir(_start_folder(manifest, warn)):
-        return _run(config, execution, command, (resume_dir, manifest), on_progress, on_start,
-                    warn, on_draw)
+    with contextlib.chdir(_start_folder(manifest, events.warning)):
+        return _run(config, execution, command, (resume_dir, manifest), events)
 
 
 def _start_folder(manifest: Manifest, warn: Callable[[str], None]) -> Path:
@@ -101,12 +116,9 @@ def _start_folder(manifest: Manifest, warn: Callable[[str], None]) -> Path:
 
 
 def _run(config: RunConfig, execution: ExecutionSettings, command: str,
-         resuming: tuple[Path, Manifest] | None,
-         on_progress: Callable[[int, int], None] | None,
-         on_start: Callable[[Manifest, Path], None] | None,
-         warn: Callable[[str], None],
-         on_draw: Callable[[str, int, int], None] | None = None) -> Path:
+         resuming: tuple[Path, Manifest] | None, events: RunEvents) -> Path:
     """:func:`run` in the folder it works in; ``resuming``: the run's folder and manifest."""
+    warn = events.warning
     from bench.registry import user_problem
 
     config = config.model_copy(update={"refiners": run_refiners(config.refiners)})
@@ -150,12 +162,10 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
                              git_commit=git_commit())
         manifest.sessions.append(session)
         store.write_manifest(run_dir, manifest)
-        if on_start:
-            on_start(manifest, run_dir)
+        events.started(manifest, run_dir)
         started = time.perf_counter()
         try:
-            _run_parts(run_dir, config, problem, generators, refiner_settings, workers,
-                       on_progress, warn, on_draw)
+            _run_parts(run_dir, config, problem, generators, refiner_settings, workers, events)
         except BaseException:  # interrupted (Ctrl-C, SIGTERM) or failed: its time is kept
             _end_session(run_dir, manifest, session, time.perf_counter() - started)
             raise
@@ -200,12 +210,11 @@ def _all_keys(config: RunConfig, generators: dict[str, list[Generator]]) -> list
 
 def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
                generators: dict[str, list[Generator]], refiner_settings: dict[str, Any],
-               workers: Any, on_progress: Callable[[int, int], None] | None,
-               warn: Callable[[str], None],
-               on_draw: Callable[[str, int, int], None] | None = None) -> None:
+               workers: Any, events: RunEvents) -> None:
     """Draw (or read back) every generator's candidates, then refine every part not yet on
     disk: on the workers, or here for an instance whose generator failed (its rows say so).
-    ``on_draw(label, instances drawn, instances to draw)`` follows the drawing."""
+    ``events`` hears the drawing, the refining and the warnings."""
+    warn = events.warning
     y = seeds.held_out_params(problem, config.seed, config.problems, config.split)
     bad_params = {i: why for i in range(config.problems)
                   if (why := seeds.non_finite_params(problem, y[i]))}
@@ -228,8 +237,7 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
     def drew(label: str, instances: int) -> None:
         nonlocal counted
         counted += instances
-        if on_draw:
-            on_draw(label, counted, to_draw)
+        events.drew(label, counted, to_draw)
 
     drawn = {(ms, name): stored[ms, name] or _candidates(
         run_dir, problem, gen, y, config, ms, name, keys, warn,
@@ -247,8 +255,7 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
                   key=lambda k: k[3])
     total = len(keys) * config.per_problem
     done = (len(keys) - len(todo)) * config.per_problem
-    if on_progress:
-        on_progress(done, total)
+    events.refined(done, total)
     problem_settings = problem.settings.model_dump(mode="json")
 
     def job(key: store.PartKey) -> RefineJob:
@@ -270,8 +277,7 @@ def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
                             result["rows"], drawn[ms, name].seconds[i] / config.per_problem)
         write_table_atomic(run_dir / "parts" / store.part_name(*key), table)
         done += config.per_problem
-        if on_progress:
-            on_progress(done, total)
+        events.refined(done, total)
 
     for key in [k for k in todo if k[3] in drawn[k[0], k[1]].failures or k[3] in bad_params]:
         ms, name, _, i = key
