@@ -31,9 +31,33 @@ def instance_rng(stream: int, seed: int, index: int) -> np.random.Generator:
 
 
 def params(problem: Problem, stream: int, seed: int, indices: range | list[int]) -> np.ndarray:
-    """Parameters y of the given instances, shape (len(indices), k)."""
-    rows = [problem.sample_params(instance_rng(stream, seed, i), 1)[0] for i in indices]
+    """Parameters y of the given instances, shape (len(indices), k). A sampler that returns
+    anything but an (1, k) array of numbers is the problem plugin's mistake, said in one line
+    (a :class:`~bench.errors.PluginError`), as is an exception it raises."""
+    rows = [_drawn(problem, instance_rng(stream, seed, i)) for i in indices]
     return np.asarray(rows, dtype=float).reshape(len(rows), problem.k)
+
+
+def _drawn(problem: Problem, rng: np.random.Generator) -> np.ndarray:
+    from bench.errors import BenchError, PluginError, first_line
+
+    try:
+        out = problem.sample_params(rng, 1)
+    except BenchError:
+        raise
+    except Exception as err:  # the plugin's own code
+        raise PluginError(f"problem '{problem.name}': sample_params raised "
+                          f"{first_line(err)}") from err
+    try:
+        row = np.asarray(out, dtype=float)
+    except (TypeError, ValueError):
+        row = None
+    if row is None or row.shape != (1, problem.k):
+        what = f"shape {row.shape}" if row is not None else f"a {type(out).__name__}"
+        raise PluginError(f"problem '{problem.name}': sample_params(rng, 1) returned {what}; "
+                          f"param_space() declares k = {problem.k}, so (1, {problem.k}) was "
+                          "expected")
+    return row[0]
 
 
 def training_params(problem: Problem, seed: int, m: int) -> np.ndarray:

@@ -139,3 +139,18 @@ def test_non_finite_parameters_are_the_samplers_in_data_and_run(faults, tmp_path
     samples, non_finite = uniform.split("|")[3], uniform.split("|")[9]
     assert int(samples) == 40 - len({r["instance"] for r in bad}), uniform
     assert int(non_finite) == 0, uniform
+
+
+def test_a_sampler_of_the_wrong_width_is_one_line_before_any_folder(faults, tmp_path):
+    name = "fault_wide_sampler"
+    words = (f"problem '{name}': sample_params(rng, 1) returned shape (1, 3); param_space() "
+             "declares k = 2, so (1, 2) was expected")
+    for args in (("solve", "--problem", name),
+                 ("data", "--problem", name, "--problems", "2", "--starts", "1", "--workers",
+                  "1", "--out", str(tmp_path / "ds")),
+                 ("run", "--problem", name, "--problems", "1", "--per-problem", "1",
+                  "--generator", "uniform", "--workers", "1", "--no-plots", "--out",
+                  str(tmp_path / "runs"))):
+        line = one_line_error(run_bench(*args, env=faults))
+        assert line == f"bench: error: {words}", (args[0], line)
+    assert not (tmp_path / "ds").exists() and not (tmp_path / "runs").exists()

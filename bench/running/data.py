@@ -116,6 +116,7 @@ def check(spec: GenerationSpec, out: Path, resume: bool = False) -> DatasetMeta 
     from bench.registry import plugin_class, user_problem
 
     problem = user_problem(spec.problem, spec.problem_settings)
+    seeds.params(problem, seeds.TRAIN, spec.seed, [0])  # a sampler's mistake: before the folder
     if spec.max_final_time is not None and problem.final_time(problem.bounds()[0]) is None:
         raise ConfigError(f"problem '{problem.name}' has no final time, so max_final_time "
                           "does not apply")

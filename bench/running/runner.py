@@ -123,6 +123,7 @@ def _run(config: RunConfig, execution: ExecutionSettings, command: str,
 
     config = config.model_copy(update={"refiners": run_refiners(config.refiners)})
     problem = user_problem(config.problem, config.problem_settings)
+    seeds.held_out_params(problem, config.seed, 1, config.split)  # a sampler's mistake: now
     plan.check_named_settings(config)
     generators, skipped = plan.ready_generators(config, problem)
     plan.check_size(config, problem, sum(len(per_seed) for per_seed in generators.values()))
