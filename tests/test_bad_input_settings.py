@@ -76,10 +76,10 @@ def test_an_interrupt_before_the_run_folder_exists_names_none(monkeypatch, capsy
     stderr = capsys.readouterr().err
     assert stderr.startswith("bench: interrupted") and "--resume" not in stderr, stderr
 
-    def interrupted_late(config, execution, on_start, **kwargs):
+    def interrupted_late(config, execution, events, **kwargs):
         manifest = SimpleNamespace(run_id="r", skipped_generators={}, generators=["uniform"],
                                    config=config)
-        on_start(manifest, tmp_path / "r")
+        events.started(manifest, tmp_path / "r")
         raise KeyboardInterrupt
 
     monkeypatch.setattr(runner, "run", interrupted_late)
