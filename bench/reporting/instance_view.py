@@ -11,13 +11,13 @@ import numpy as np
 
 from bench.columns import to_matrix
 from bench.reporting.plot import (
-    PANEL,
     _draw_scene,
     _frame,
     _is_ocp,
     _paths,
     _pyplot,
     _time_series,
+    time_grid,
 )
 from bench.reporting.png import save_figure
 from bench.reporting.report import RunReport
@@ -113,18 +113,8 @@ def _against_time(report: RunReport, chosen: Instance, path: Path, here: np.ndar
     several_seeds = len(np.unique(model_seed)) > 1
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     names = report.manifest.generators
-    labels = problem.state_labels() + problem.control_labels()
-    fig, grid = plt.subplots(len(labels), len(names), squeeze=False, sharex="col",
-                             figsize=(PANEL[0] * len(names), 1.5 * len(labels) + 0.8),
-                             layout="tight")
-    for col, name in enumerate(names):
-        axes = list(grid[:, col])
-        for row, (ax, label) in enumerate(zip(axes, labels, strict=True)):
-            ax.tick_params(labelsize=7)
-            if col == 0:
-                ax.set_ylabel(label, fontsize=8)
-            if row == len(labels) - 1:
-                ax.set_xlabel(problem.time_label(), fontsize=8)
+    fig, columns = time_grid(problem, len(names), sharex="col", extra=0.8)
+    for name, axes in zip(names, columns, strict=True):
         seeds = model_seed[generator == name]
         seed = int(seeds.min()) if seeds.size else 0
         mine_all = np.flatnonzero((generator == name) & (model_seed == seed))

@@ -259,28 +259,36 @@ def _trajectories(problem: Problem, generators: list[str], columns: dict[str, np
     return save_figure(fig, path)
 
 
+def time_grid(problem: Any, columns: int, sharex: str, extra: float) -> tuple[Any, list[list[Any]]]:
+    """A figure of ``columns`` columns, one row per state and control of an optimal-control
+    problem, labelled (the states' and controls' names on the first column, time on the last
+    row); returns (figure, each column's axes top to bottom). ``extra``: inches for titles."""
+    plt = _pyplot()
+    labels = problem.state_labels() + problem.control_labels()
+    fig, grid = plt.subplots(len(labels), columns, squeeze=False, sharex=sharex,
+                             figsize=(PANEL[0] * columns, 1.5 * len(labels) + extra),
+                             layout="tight")
+    for col in range(columns):
+        for row, (ax, label) in enumerate(zip(grid[:, col], labels, strict=True)):
+            ax.tick_params(labelsize=7)
+            if col == 0:
+                ax.set_ylabel(label, fontsize=8)
+            if row == len(labels) - 1:
+                ax.set_xlabel(problem.time_label(), fontsize=8)
+    return fig, [list(grid[:, col]) for col in range(columns)]
+
+
 def _states_and_controls(problem: Any, generators: list[str], columns: dict[str, np.ndarray],
                          first: np.ndarray, x0: np.ndarray, x: np.ndarray, y: np.ndarray,
                          path: Path) -> Path:
     """One column per generator, one row per state and control, against time: up to five of
     its samples of the first held-out problem (blue) and their successful refinements
     (orange)."""
-    plt = _pyplot()
-    labels = problem.state_labels() + problem.control_labels()
-    fig, grid = plt.subplots(len(labels), len(generators), squeeze=False, sharex="row",
-                             figsize=(PANEL[0] * len(generators), 1.5 * len(labels) + 0.6),
-                             layout="tight")
-    for col, name in enumerate(generators):
-        axes = list(grid[:, col])
+    fig, columns_of_axes = time_grid(problem, len(generators), sharex="row", extra=0.6)
+    for name, axes in zip(generators, columns_of_axes, strict=True):
         raw = np.flatnonzero(first & (columns["generator"] == name) & columns["raw"])
         refined = first & (columns["generator"] == name) & ~columns["raw"]
         axes[0].set_title(name, fontsize=9)
-        for row, (ax, label) in enumerate(zip(axes, labels, strict=True)):
-            ax.tick_params(labelsize=7)
-            if col == 0:
-                ax.set_ylabel(label, fontsize=8)
-            if row == len(labels) - 1:
-                ax.set_xlabel(problem.time_label(), fontsize=8)
         if raw.size == 0:
             continue
         y0 = y[raw[0]]
