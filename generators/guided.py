@@ -110,14 +110,8 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
 
 # Sampler, steps, eta and redraw rounds per problem for the settings a user leaves unset,
 # chosen with benchmarks/guidance_tradeoff.py on the validation stream (never the test
-# problems) for the constraint-aware models of seeds 0-2 with 100 polish steps
-# (docs/measurements/guided.md#tradeoff): DPM-Solver++ with 20 steps and no steering gave tabletop
-# 900 / 917 / 900 per mille feasible on 30 problems at 0.9-1.1x the model's DDIM-50 time
-# (DDIM-50: 683 / 700 / 677; steering with eta 0.3 on DPM-20: 613-643), and two-car
-# 975 / 970 / 985 at 1.4-1.5x. On 100 validation problems tabletop gave 868 / 857 / 852
-# (DPM-15 865, DPM-25 833, DPM-40 711), two-car 990: the failures sit in local minima of V
-# that more or larger polish steps rarely leave, and fresh draws do: 2 redraw rounds gave
-# tabletop 960 / 934 / 951 at 1.3-1.8x, two-car 999 at 1.4x (1 round: 935 and 998).
+# problems) for the constraint-aware models of seeds 0-2 with 100 polish steps; the
+# measurements and the alternatives tried are in docs/measurements/guided.md#tradeoff.
 TUNED: dict[str, dict[str, Any]] = {
     "tabletop": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0, "redraw": 2},
     "twocar": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0, "redraw": 2},

@@ -46,16 +46,15 @@ class SnoptSettings(RefinerSettings):
     elastic_weight: float = Field(
         100.0, gt=0.0,
         description="SNOPT 'Elastic weight': the weight of the constraint violation when a QP "
-        "subproblem is infeasible (SNOPT's default: 1e5). 100 measured best from uniform "
-        "starts: two-car 10/10 converged in 10 s against 3/10, tabletop 5/10 (IPOPT's five) "
-        "against 2/10, both about 3x faster.",
+        "subproblem is infeasible (SNOPT's default: 1e5; 100 measured best from uniform "
+        "starts, docs/measurements/refiners.md#snopt-defaults).",
     )
     hessian: Literal["auto", "full-memory", "limited-memory"] = Field(
         "auto",
         description="SNOPT's quasi-Newton Hessian: full-memory BFGS or limited-memory. "
-        "'auto': full memory for single shooting (161 dense variables: two-car from uniform "
-        "starts 6/10 converged against 0/10), SNOPT's own choice otherwise (limited memory "
-        "above 75 variables; on the lifted two-car NLP full memory was ten times slower).",
+        "'auto': full memory for single shooting (the dense NLP), SNOPT's own choice otherwise "
+        "(limited memory above 75 variables); measured in "
+        "docs/measurements/refiners.md#snopt-defaults.",
     )
     block_rows: int = Field(
         64, ge=1,

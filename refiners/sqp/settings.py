@@ -59,10 +59,10 @@ class SqpSettings(RefinerSettings):
         "after_failure", description="Which elastic QP an inconsistent QP gets: "
         "when_needed: inequalities relaxed, and equalities too only where that is still "
         "infeasible; always: every constraint relaxed at once (more robust from uniform "
-        "starts, 50 held-out: two-car 98% vs 92%, tabletop 70% vs 66%; but ~10x the OSQP "
-        "iterations on the quadrotor); after_failure: when_needed until the line search fails "
-        "three times in a row far from feasible, then always for the rest of the solve (a "
-        "solve that when_needed converges is not changed).")
+        "starts, but many more OSQP iterations on the quadrotor); after_failure: when_needed "
+        "until the line search fails three times in a row far from feasible, then always for "
+        "the rest of the solve (a solve that when_needed converges is not changed); measured "
+        "in docs/measurements/refiners.md#robustness.")
     elastic_penalty: float = Field(10.0, gt=0.0, description="Initial weight nu_e of the "
                                    "elastic QP; x10 while it makes no linearised progress.")
     penalty_max: float = Field(1e6, gt=0.0, description="Largest nu_e; multipliers above it "
