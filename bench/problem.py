@@ -64,16 +64,20 @@ class Problem(CasadiSide, abc.ABC):
         Settings: the pydantic model of this problem's settings.
         presets: datasets by preset name, for ``bench data --preset NAME``: any of
             ``problems``, ``starts``, ``max_final_time`` (see :meth:`final_time`) and
-            ``backoff`` (the margin solutions keep, g(x) <= -backoff: the refiner's setting of
-            that name, docs/measurements/models.md#recipe); the preset ``default``, if any, is
-            what ``bench data`` makes without ``--preset``. A named preset does not inherit
-            ``default``'s.
+            ``margin`` (the slack solutions keep, g(x) <= -margin: the refiner's
+            ``margin_setting``, docs/measurements/models.md#recipe); the preset ``default``,
+            if any, is what ``bench data`` makes without ``--preset``. A named preset does not
+            inherit ``default``'s.
+        tuned: settings found best for this problem, by generator name: what that generator
+            uses for the settings a user leaves unset (it says which it reads, and where the
+            measurement that chose them is).
     """
 
     name: ClassVar[str]
     description: ClassVar[str]
     Settings: ClassVar[type[ProblemSettings]] = ProblemSettings
     presets: ClassVar[dict[str, dict[str, Any]]] = {}
+    tuned: ClassVar[dict[str, dict[str, Any]]] = {}
 
     def __init__(self, settings: ProblemSettings | Mapping[str, Any] | None = None) -> None:
         self.settings = coerce_settings(self.Settings, settings, "problem", self.name)
@@ -122,8 +126,8 @@ class Problem(CasadiSide, abc.ABC):
     def symmetries(self) -> list[Symmetry]:
         """Generators of the maps under which P_y and P_{g(y)} are the same NLP and the
         parameter distribution is unchanged (:mod:`bench.symmetry` says what each promises;
-        the conformance suite checks it). None by default; training with ``augment`` uses
-        the group they generate."""
+        the conformance suite checks it). None by default; a generator that augments its
+        training data uses the group they generate."""
         return []
 
     def final_time(self, x: np.ndarray) -> float | None:
@@ -381,6 +385,7 @@ class Problem(CasadiSide, abc.ABC):
             "symmetry_group_size": len(symmetry_group(self)),
             "settings": self.settings.model_dump(),
             "presets": {name: dict(values) for name, values in self.presets.items()},
+            "tuned": {name: dict(values) for name, values in self.tuned.items()},
         }
 
 

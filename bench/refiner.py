@@ -120,6 +120,9 @@ class Refiner(abc.ABC):
             counts, so a subclass of a default refiner is not a default too.
         libraries: distributions whose versions a run's manifest records beside the core's
             (the solver library, e.g. ``("osqp",)``): what it takes to reproduce its numbers.
+        margin_setting: the name of the setting that solves with every inequality tightened
+            to g(x) <= -m, so that solutions keep the slack m (None: the refiner keeps none);
+            ``bench data --backoff`` and a problem preset's ``margin`` set it.
     """
 
     name: ClassVar[str]
@@ -128,6 +131,7 @@ class Refiner(abc.ABC):
     identity: ClassVar[bool] = False
     default: ClassVar[bool] = False
     libraries: ClassVar[tuple[str, ...]] = ()
+    margin_setting: ClassVar[str | None] = None
 
     def __init__(self, settings: RefinerSettings | Mapping[str, Any] | None = None) -> None:
         self.settings = coerce_settings(self.Settings, settings, "refiner", self.name)

@@ -253,7 +253,7 @@ def create_problem(name: str, settings: Mapping[str, Any] | None = None) -> Prob
 
 def user_problem(name: str, settings: Mapping[str, Any] | None = None) -> Problem:
     """:func:`create_problem` for the settings a user gave a command: also settings that each
-    validate but overflow (``effector_radius=1e308``) are a ConfigError. The check builds
+    validate but overflow (a radius of 1e308) are a ConfigError. The check builds
     CasADi's V (a fraction of a second), so workers and tests, which rebuild a problem the
     command has checked, skip it."""
     problem = create_problem(name, settings)

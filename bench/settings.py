@@ -55,15 +55,30 @@ def error_line(err: Exception) -> str:
     return str(err).splitlines()[0] if str(err) else type(err).__name__
 
 
+# A setting's ``json_schema_extra`` that makes it a command-line option too: a generator's
+# setting so marked is also ``bench sample --NAME VALUE`` (a shortcut for --generator-set).
+OPTION: dict[str, Any] = {"option": True}
+
+
+def option_fields(model: type[BaseModel]) -> dict[str, str]:
+    """``--flag`` -> setting name for each setting of ``model`` marked with :data:`OPTION`."""
+    return {"--" + key.replace("_", "-"): key for key, info in model.model_fields.items()
+            if isinstance(info.json_schema_extra, dict) and info.json_schema_extra.get("option")}
+
+
 def describe_fields(model: type[BaseModel], values: BaseModel | None = None) -> dict[str, Any]:
     """Each setting of ``model`` with its value (in ``values``, else its default), default and
-    meaning, as plain data (``bench describe-refiner`` and ``describe-generator``)."""
+    meaning, as plain data (``bench describe-refiner`` and ``describe-generator``); a setting
+    that is a command-line option too says which."""
     out = {}
+    options = {key: flag for flag, key in option_fields(model).items()}
     for key, info in model.model_fields.items():
         default = info.get_default(call_default_factory=True)
         value = getattr(values, key) if values is not None else default
         out[key] = {"value": _plain(value), "default": _plain(default),
                     "description": info.description or ""}
+        if key in options:
+            out[key]["option"] = options[key]
     return out
 
 

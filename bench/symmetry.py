@@ -15,8 +15,8 @@ every problem that declares one:
 
 Under these, the solutions a solver finds from uniform starts in a symmetric box are
 distributed equivariantly, p(g(x) | g(y)) = p(x | y), and a training set can be multiplied by
-the problem's group for free (``train.augment``). A problem declares generators
-(:meth:`bench.problem.Problem.symmetries`); :func:`group` closes them.
+the problem's group for free (the diffusion generators' training option). A problem declares
+generators (:meth:`bench.problem.Problem.symmetries`); :func:`group` closes them.
 
 Example: a square table with the start at its centre keeps its 8 rotations and reflections
 (with the controls turned alike); with three interchangeable obstacles, times their 6 orders,

@@ -7,7 +7,8 @@ handles constraints only in training).
   infeasible (``redraw``: rejection sampling, the cheapest way out of the local minima of V
   where polish stalls). ``base`` names the diffusion generator whose model is
   steered (its shipped checkpoint, or ``checkpoint``); every sampling setting of that generator
-  applies; the default sampler is the problem's tuned one (TUNED), else DDIM with 50 steps.
+  applies; the default sampler is the problem's tuned one (``Problem.tuned``), else DDIM with
+  50 steps.
 * ``polished`` is any registered generator's output, polished.
 
 Both do their work inside ``sample``, so the runner counts it as sampling time.
@@ -66,17 +67,17 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
                       "steered (its shipped checkpoint unless `checkpoint` is set).")
     sampler: Literal["ddpm", "ddim", "dpm"] = Field(
         "ddim", description="Reverse process of the base model; when not set, the problem's "
-        "tuned sampler (TUNED: DPM-Solver++ for tabletop and two-car), else DDIM.")
+        "tuned sampler (Problem.tuned, e.g. DPM-Solver++ for tabletop and two-car), else DDIM.")
     steps: int | None = Field(50, ge=1, description="Reverse steps; None = K; when not set, "
-                              "the problem's tuned value (TUNED: 20 for tabletop and two-car), "
-                              "else 50.")
+                              "the problem's tuned value (Problem.tuned: 20 for tabletop and "
+                              "two-car), else 50.")
     guidance_step: float | None = Field(
-        None, ge=0.0, le=2.0, allow_inf_nan=False, description="eta, in [0, 2]: each "
-        "steering step moves the predicted x_0 by this much (root-mean-square, in the model's "
+        None, ge=0.0, le=2.0, allow_inf_nan=False, description="The guidance step s, in [0, 2]: "
+        "each steering step moves the predicted x_0 by this much (root-mean-square, in the model's "
         "[-1, 1] units) down the gradient of V; 0 samples the base model unchanged; None: the "
-        "problem's tuned value (TUNED: 0 for tabletop and two-car), else 0.1.")
+        "problem's tuned value (Problem.tuned: 0 for tabletop and two-car), else 0.1.")
     guidance_schedule: Literal["constant", "alphabar"] = Field(
-        "constant", description="eta_k = eta, or eta * sqrt(alphabar_k) (small at high noise).")
+        "constant", description="s_k = s, or s * sqrt(alphabar_k) (small at high noise).")
     guidance_start: int | None = Field(None, ge=1, description="Steer only at diffusion "
                                        "steps k <= this; None: at every step.")
     guidance_inner_steps: int = Field(1, ge=1, le=100, description="Gradient steps per "
@@ -95,7 +96,7 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
         0, ge=0, le=100, description="Rounds of redrawing: each candidate still infeasible "
         "after polish (V >= feasibility_tol) is drawn again (fresh noise, steered and "
         "polished alike) and replaced when the new draw has lower V; the redraws count as "
-        "sampling time. When the sampler is not set, the problem's tuned value (TUNED), "
+        "sampling time. When the sampler is not set, the problem's tuned value (Problem.tuned), "
         "else 0.")
 
     @model_validator(mode="after")
@@ -108,14 +109,10 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
         return self
 
 
-# Sampler, steps, eta and redraw rounds per problem for the settings a user leaves unset,
-# chosen with benchmarks/guidance_tradeoff.py on the validation stream (never the test
-# problems) for the constraint-aware models of seeds 0-2 with 100 polish steps; the
-# measurements and the alternatives tried are in docs/measurements/guided.md#tradeoff.
-TUNED: dict[str, dict[str, Any]] = {
-    "tabletop": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0, "redraw": 2},
-    "twocar": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0, "redraw": 2},
-}
+# The settings guided reads from a problem's ``tuned`` (Problem.tuned["guided"]) for those a
+# user leaves unset; the built-in problems' values and how they were chosen are in
+# docs/measurements/guided.md#tradeoff.
+TUNED_KEYS = ("sampler", "steps", "guidance_step", "redraw")
 DEFAULT_STEP = 0.1
 
 
@@ -168,10 +165,10 @@ class GuidedGenerator(Generator):
 
     def resolved(self, problem: Problem) -> GuidedSettings:
         """The settings used for ``problem``: with no sampler set, the problem's tuned sampler
-        and (unless set) steps and redraw rounds (TUNED), else DDIM-50 and no redraw; an eta
-        of None, the tuned eta, else 0.1."""
+        and (unless set) steps and redraw rounds (``Problem.tuned``), else DDIM-50 and no
+        redraw; a guidance step of None, the tuned step, else 0.1."""
         s = self.settings
-        tuned = TUNED.get(problem.name, {})
+        tuned = self.tuned_for(problem)
         update = {}
         if "sampler" not in s.model_fields_set:  # a set sampler keeps the default steps
             update = {key: tuned[key] for key in ("sampler", "steps", "redraw")
@@ -184,25 +181,34 @@ class GuidedGenerator(Generator):
                               "cannot resample; set sampler=ddpm (or ddim with eta > 0)")
         return resolved
 
+    def tuned_for(self, problem: Problem) -> dict[str, Any]:
+        """What ``problem`` declares tuned for this generator (``Problem.tuned`` under its
+        name, or under the name of the class it derives from): only TUNED_KEYS."""
+        for cls in type(self).__mro__:
+            found = problem.tuned.get(getattr(cls, "name", ""))
+            if found is not None:
+                return {key: found[key] for key in TUNED_KEYS if key in found}
+        return {}
+
     def effective_settings(self, problem: Problem) -> dict[str, Any]:
         return self.resolved(problem).model_dump(mode="json")
 
     def step(self, problem: Problem) -> float:
-        """eta for ``problem``: the setting, else the problem's tuned value."""
+        """The guidance step for ``problem``: the setting, else the problem's tuned value."""
         step = self.resolved(problem).guidance_step
         assert step is not None
         return step
 
     def sampling_note(self) -> str:
         s = self.settings
-        eta = "tuned per problem" if s.guidance_step is None else f"{s.guidance_step:g}"
+        step = "tuned per problem" if s.guidance_step is None else f"{s.guidance_step:g}"
         resampled = (f", resampled every {s.resample_interval} steps (lambda "
                      f"{s.resample_strength:g})" if s.resample_interval else "")
         sampler = (self.base.sampling_note() if "sampler" in s.model_fields_set
                    else f"sampler tuned per problem, w={s.guidance_weight}")
         redraw = ("redraw tuned per problem" if "sampler" not in s.model_fields_set
                   and "redraw" not in s.model_fields_set else f"{s.redraw} redraw rounds")
-        return (f"{s.base} steered with eta {eta} ({s.guidance_schedule}){resampled}, "
+        return (f"{s.base} steered with guidance step {step} ({s.guidance_schedule}){resampled}, "
                 f"{sampler}, {s.polish_steps} polish steps, {redraw}")
 
     def steering(self, problem: Problem, settings: GuidedSettings | None = None) -> Any:
@@ -230,7 +236,7 @@ class GuidedGenerator(Generator):
 
         def draw(rows: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
             """``count`` polished candidates for each problem y[rows], and their V."""
-            # the first draw seeds as the base does, so eta 0 and no polish give its samples
+            # the first draw seeds as the base does, so step 0 and no polish give its samples
             seed = int(rng.integers(0, 2**63 - 1))
             x = problem.clip(model.sample(y[rows], count, settings, seed, steering=steering))
             flat_y = np.repeat(y[rows], count, axis=0)

@@ -57,8 +57,12 @@ class Tabletop(OptimalControlProblem):
     # solved with every inequality backed off by 0.02: an optimum sits on its active
     # constraints, and a model that reproduces it lands on either side of the goal's rim
     # (docs/measurements/models.md#backed-off-data)
-    presets = {"default": {"problems": 1000, "starts": 4, "backoff": 0.02},
+    presets = {"default": {"problems": 1000, "starts": 4, "margin": 0.02},
                "paper": {"problems": 2700, "starts": 150}}
+    # guided's sampler, steps, guidance step and redraw rounds for the settings a user leaves
+    # unset, chosen with benchmarks/guidance_tradeoff.py on the validation stream for the
+    # constraint-aware models of seeds 0-2 (docs/measurements/guided.md#tradeoff)
+    tuned = {"guided": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0, "redraw": 2}}
 
     # y = (c1x, c1y, ..., c4x, c4y, r1, ..., r4, gx, gy): the authors' condition vector order.
     @staticmethod

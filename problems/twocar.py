@@ -60,6 +60,10 @@ class TwoCar(OptimalControlProblem):
     # (~3.7k kept, 1/31 of the paper's)
     presets = {"default": {"problems": 1000, "starts": 4, "max_final_time": 12.0},
                "paper": {"problems": 3000, "starts": 40, "max_final_time": 12.0}}
+    # guided's sampler, steps, guidance step and redraw rounds for the settings a user leaves
+    # unset, chosen with benchmarks/guidance_tradeoff.py on the validation stream for the
+    # constraint-aware models of seeds 0-2 (docs/measurements/guided.md#tradeoff)
+    tuned = {"guided": {"sampler": "dpm", "steps": 20, "guidance_step": 0.0, "redraw": 2}}
 
     def param_space(self) -> list[ParamSpec]:
         c_lo, c_hi = self.settings.obstacle_centre

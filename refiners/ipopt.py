@@ -110,6 +110,7 @@ class IpoptRefiner(Refiner):
     name = "ipopt"
     description = "IPOPT through CasADi nlpsol; multiple or single shooting, exact or L-BFGS"
     default = True  # bench solve / data / run use IPOPT unless told otherwise
+    margin_setting = "backoff"  # what bench data --backoff sets
     Settings = IpoptSettings
     settings: IpoptSettings
 

@@ -66,7 +66,7 @@ def _data(tmp_path, name, *args):
 def test_the_default_tabletop_dataset_is_backed_off_and_a_named_preset_is_not(tmp_path):
     from bench.running import data
 
-    preset = registry.create_problem("tabletop").presets["default"]["backoff"]
+    preset = registry.create_problem("tabletop").presets["default"]["margin"]
     assert preset == 0.02
     for name, args, expected in [("default", (), preset),
                                  ("flag", ("--backoff", "0.05"), 0.05),
@@ -77,13 +77,13 @@ def test_the_default_tabletop_dataset_is_backed_off_and_a_named_preset_is_not(tm
         assert result.returncode == 0, f"{name}: {result.stderr}"
         spec = data.read_meta(out).spec
         assert spec.refiner == "ipopt" and spec.refiner_settings["backoff"] == expected, name
-    # --preset paper takes the paper's sizes, not the default preset's backoff
+    # --preset paper takes the paper's sizes, not the default preset's margin
     assert data.read_meta(tmp_path / "paper").spec.starts == 1
     # and `bench describe` says what the default dataset is
     from tests.conftest import run_bench
 
     text = run_bench("describe", "tabletop", env={"COLUMNS": "200"})
-    assert "dataset preset default (bench data): problems=1000, starts=4, backoff=0.02" \
+    assert "dataset preset default (bench data): problems=1000, starts=4, margin=0.02" \
         in text.stdout
 
 
@@ -93,7 +93,7 @@ def test_a_margin_a_refiner_cannot_keep_is_a_warning_from_the_preset_and_an_erro
 
     out, result = _data(tmp_path, "sqp", "--refiner", "sqp")
     assert result.returncode == 0, result.stderr
-    assert "refiner 'sqp' has no 'backoff' setting" in result.stderr
+    assert "refiner 'sqp' declares no margin setting" in result.stderr
     assert data.read_meta(out).spec.refiner == "sqp"
     for name, args, message in [
             ("asked", ("--refiner", "sqp", "--backoff", "0.02"), "cannot keep the margin"),

@@ -266,7 +266,7 @@ BAD_INPUT: list[tuple[str, tuple[str, ...], str]] = [
     # 9. found by an outsider's pass over the CLI
     ("sample-checkpoint-for-uniform", ("sample", "--problem", "tabletop", "--generator",
                                        "uniform", "--checkpoint", "x.safetensors"),
-     "generator 'uniform' takes no --checkpoint (it has no settings)"),
+     "generator 'uniform' takes no --checkpoint (it marks no setting as an option"),
     # 10. found by a second outsider's pass
     ("range-reversed-solve", ("solve", "--problem", "twocar", "--set", "horizon=10", "--set",
                               "obstacle_radius=[1.5,0.5]"), "needs low <= high"),

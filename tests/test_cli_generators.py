@@ -47,3 +47,37 @@ def test_sample_takes_generator_settings_as_bench_run_writes_them(tmp_path):
     with np.load(out) as samples:
         settings = json.loads(str(samples["info"]))["settings"]
     assert settings["sampler"] == "ddim" and settings["steps"] == 4
+
+
+def test_a_generator_marks_which_of_its_settings_are_command_line_options():
+    """bench sample's --steps, --checkpoint ... are the generator's own word (issue 39): a
+    setting marked with bench.settings.OPTION is an option, named and checked as one."""
+    from pydantic import Field
+
+    from bench.generator import GeneratorSettings
+    from bench.registry import plugin_class
+    from bench.settings import OPTION, describe_fields, option_fields
+
+    class Mine(GeneratorSettings):
+        spread_scale: float = Field(1.0, json_schema_extra=OPTION)
+        knob: int = 3
+
+    assert option_fields(Mine) == {"--spread-scale": "spread_scale"}
+    described = describe_fields(Mine)
+    assert described["spread_scale"]["option"] == "--spread-scale"
+    assert "option" not in described["knob"]
+    assert set(option_fields(plugin_class("generator", "ddpm").Settings)) == {
+        "--checkpoint", "--sampler", "--steps", "--guidance-weight", "--device"}
+    assert option_fields(plugin_class("generator", "uniform").Settings) == {}
+    text = run_bench("describe-generator", "ddpm", env={"COLUMNS": "200"}).stdout
+    assert "(option --steps)" in text
+    sample = ("sample", "--problem", "tabletop", "--generator")
+    for args, words in (((*sample, "ddpm", "--steps=0"), "--steps 0: invalid settings"),
+                        ((*sample, "ddpm", "--steps"), "--steps needs a value"),
+                        ((*sample, "ddpm", "--batch-size", "3"),
+                         "generator 'ddpm' takes no --batch-size (its options: --checkpoint"),
+                        ((*sample, "ddpm", "stray"), "unrecognized argument 'stray'"),
+                        (("list", "--steps", "3"), "unrecognized arguments: --steps 3")):
+        result = run_bench(*args)
+        assert result.returncode == 2 and words in result.stderr, (args, result.stderr)
+        assert "Traceback" not in result.stderr and len(result.stderr.splitlines()) == 1

@@ -132,6 +132,77 @@ def test_the_name_check_has_teeth():
     assert not _names_in("IPOPT solves; uniform starts; none registered; two-car", False)
 
 
+# Words of the core that some built-in plugin also uses as a setting name: each is the core's
+# own concept here, not that plugin's setting.
+CORE_WORDS = {
+    "seed": "a seed (and, with epochs and device, what TrainableGenerator.TrainSettings has)",
+    "epochs": "TrainableGenerator's contract: bench train --epochs",
+    "device": "TrainableGenerator's contract: bench train --device",
+    "start": "a shard's first row; a start's index",
+    "starts": "uniform starts per instance (bench data --starts)",
+    "data": "bytes to write; a plot's data",
+    "base": "a variant's base name (NAME[LABEL])",
+    "pool": "an executor",
+    "tol": "the feasibility tolerance an argument is",
+    "k_max": "attempts per instance (Table 3b)",
+    "sampler": "a problem's parameter sampler (bench check's check)",
+    "transcription": "Problem.nlp's argument (bench.nlp.Transcription)",
+}
+
+
+def _setting_names() -> set[str]:
+    """Every setting name of a built-in plugin (sampling, solving, training and problem
+    settings) that the core's own base settings do not declare."""
+    import tomllib
+
+    from bench.generator import GeneratorSettings
+    from bench.ocp_settings import OCPSettings
+    from bench.refiner import RefinerSettings
+    from bench.registry import plugin_class
+
+    core = (set(GeneratorSettings.model_fields) | set(RefinerSettings.model_fields)
+            | set(OCPSettings.model_fields))
+    groups = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["entry-points"]
+    names: set[str] = set()
+    for group, kind in (("bench.generators", "generator"), ("bench.refiners", "refiner"),
+                        ("bench.problems", "problem")):
+        for name in groups[group]:
+            cls = plugin_class(kind, name)
+            names |= set(cls.Settings.model_fields)
+            train = getattr(cls, "TrainSettings", None)
+            names |= set(train.model_fields) if train is not None else set()
+    return names - core
+
+
+def _settings_in(text: str, names: set[str]) -> set[str]:
+    """The setting names ``text`` uses as such: the whole string, quoted, or ``name=``."""
+    return {name for name in names if text == name or re.search(
+        rf"""['"`]{re.escape(name)}['"`]|(?<![\w.-]){re.escape(name)}=""", text)}
+
+
+def test_no_setting_name_of_a_builtin_plugin_in_the_core():
+    """A plugin's vocabulary is its own (issue 39): a command-line shortcut comes from the
+    setting's own metadata (bench.settings.OPTION), a preset's margin from the refiner's
+    margin_setting, a problem's tuning for a generator from Problem.tuned."""
+    names = _setting_names() - set(CORE_WORDS)
+    offenders = []
+    for path in MODULES.values():
+        for line, text, _ in _strings_and_comments(path):
+            for name in sorted(_settings_in(text, names)):
+                offenders.append(f"{path.relative_to(REPO)}:{line} names the setting "
+                                 f"'{name}': {text[:60]!r}")
+    assert not offenders, "\n".join(offenders)
+
+
+def test_the_setting_check_has_teeth():
+    names = {"backoff", "guidance_weight"}
+    assert _settings_in("backoff", names) == {"backoff"}
+    assert _settings_in("e.g. guidance_weight=2", names) == {"guidance_weight"}
+    assert _settings_in("IPOPT's `backoff` setting", names) == {"backoff"}
+    assert not _settings_in("solve with a backoff; ddpm.guidance_weight=2", names)
+    assert {"backoff", "guidance_weight", "lambda_vio"} <= _setting_names()
+
+
 def test_no_import_cycle_in_the_core():
     graph = _graph()
     state: dict[str, int] = {}  # 1: on the DFS stack, 2: done

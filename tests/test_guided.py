@@ -59,7 +59,7 @@ def test_one_steering_step_lowers_v_and_its_gradient_is_v_s(problem, y, backend)
         down[row, column] -= h
         numeric = float((v(up)[row] - v(down)[row]) / (2 * h))
         assert float(grad[row, column]) == pytest.approx(numeric, rel=1e-4, abs=1e-6)
-    moved = steering.move(x0, yt, normaliser, eta=0.02)
+    moved = steering.move(x0, yt, normaliser, size=0.02)
     assert torch.all(v(moved) < v(x0))
     assert float((moved - x0).pow(2).mean(dim=1).sqrt().max()) <= 0.02 + 1e-9
 
@@ -236,28 +236,46 @@ def test_polish_moves_each_candidate_as_if_alone(problem):
     np.testing.assert_array_equal(batch, alone)
 
 
-def test_unset_sampler_steps_and_eta_take_the_problems_tuned_values(problem):
+def test_unset_sampler_steps_and_step_take_the_problems_tuned_values(problem):
     from bench.errors import ConfigError
-    from generators.guided import DEFAULT_STEP, TUNED
+    from generators.guided import DEFAULT_STEP
 
+    tabletop = problem.tuned["guided"]
     guided = plugin_class("generator", "guided")
     tuned = guided().resolved(problem)
     assert (tuned.sampler, tuned.steps, tuned.guidance_step) == (
-        TUNED["tabletop"]["sampler"], TUNED["tabletop"]["steps"],
-        TUNED["tabletop"]["guidance_step"])
+        tabletop["sampler"], tabletop["steps"], tabletop["guidance_step"])
     chosen = guided({"sampler": "ddim"}).resolved(problem)  # a set sampler keeps steps 50
     assert (chosen.sampler, chosen.steps) == ("ddim", 50)
     mine = guided({"steps": 7, "guidance_step": 0.2}).resolved(problem)
-    assert (mine.sampler, mine.steps, mine.guidance_step) == (TUNED["tabletop"]["sampler"], 7,
-                                                              0.2)
-    assert tuned.redraw == TUNED["tabletop"]["redraw"] and chosen.redraw == 0
+    assert (mine.sampler, mine.steps, mine.guidance_step) == (tabletop["sampler"], 7, 0.2)
+    assert tuned.redraw == tabletop["redraw"] and chosen.redraw == 0
     assert guided({"redraw": 1}).resolved(problem).redraw == 1
     other = guided().resolved(create_problem("cartpole"))
     assert (other.sampler, other.steps, other.guidance_step, other.redraw) == (
         "ddim", 50, DEFAULT_STEP, 0)
-    if TUNED["tabletop"]["sampler"] == "dpm":
+    if tabletop["sampler"] == "dpm":
         with pytest.raises(ConfigError, match="cannot resample"):
             guided({"resample_interval": 3, "eta": 0.5}).resolved(problem)
+
+
+def test_a_problem_declares_its_own_tuning_and_a_derived_generator_inherits_it():
+    """Problem.tuned is the door for any problem, a third party's included: guided reads its
+    keys under its own name (or the name of the generator class it derives from), never a
+    list of problem names of its own."""
+    cartpole = type(create_problem("cartpole"))
+    mine = type("TunedCartPole", (cartpole,), {
+        "name": "tuned_cartpole",
+        "tuned": {"guided": {"sampler": "ddpm", "steps": 30, "guidance_step": 0.4,
+                             "redraw": 1, "polish_steps": 7}}})()
+    guided = plugin_class("generator", "guided")
+    resolved = guided().resolved(mine)
+    assert (resolved.sampler, resolved.steps, resolved.guidance_step, resolved.redraw) == (
+        "ddpm", 30, 0.4, 1)
+    assert resolved.polish_steps == 100  # not a key guided reads from a problem's tuning
+    variant = type("MyGuided", (guided,), {"name": "my_guided"})
+    assert variant().resolved(mine).steps == 30
+    assert guided({"guidance_step": 0.05}).resolved(mine).guidance_step == 0.05
 
 
 def test_small_batches_run_on_one_thread_and_the_count_is_restored():

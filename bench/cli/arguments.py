@@ -109,7 +109,7 @@ def named_settings(pairs: Sequence[str], flag: str) -> dict[str, dict[str, Any]]
 
 
 def nested(values: dict[str, Any]) -> dict[str, Any]:
-    """``{"network.kind": "mlp"}`` -> ``{"network": {"kind": "mlp"}}``."""
+    """``{"group.key": 1}`` -> ``{"group": {"key": 1}}``."""
     out: dict[str, Any] = {}
     for key, value in values.items():
         *parents, last = key.split(".")

@@ -37,7 +37,8 @@ def register(sub: Any) -> None:
     p.add_argument("--train", action="store_true", help="train a trainable generator briefly "
                    "(one epoch on the reference problem) and check the whole round trip")
     p.add_argument("--train-set", action="append", default=[], metavar="KEY=VALUE",
-                   help="a training setting for --train, e.g. batch_size=32")
+                   help="a training setting for --train (bench describe-generator NAME "
+                   "lists them)")
     p.add_argument("--json", action="store_true",
                    help=f"the reports as JSON on stdout ({render.JSON_NOTE})")
     p.set_defaults(func=cmd_check)

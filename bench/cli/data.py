@@ -21,8 +21,8 @@ from bench.cli.arguments import (
 from bench.errors import ConfigError
 
 DEFAULT_SIZES: dict[str, Any] = {"problems": 100, "starts": 10, "max_final_time": None}
-# a preset's solver margin: the refiner's ``backoff`` setting (solutions keep g(x) <= -backoff)
-BACKOFF = "backoff"
+# a preset's solver margin: the refiner's margin setting (solutions keep g(x) <= -margin)
+MARGIN = "margin"
 
 
 def register(sub: Any) -> None:
@@ -45,8 +45,8 @@ def register(sub: Any) -> None:
                         help="drop solutions with t above this (authors: 12 for two-car)")
     p_data.add_argument("--backoff", type=non_negative_number,
                         help="solve with every inequality tightened to g(x) <= -BACKOFF so "
-                        "that solutions keep that slack (the refiner's 'backoff' setting; "
-                        "default: the preset's, else 0; "
+                        "that solutions keep that slack (the refiner's margin setting; default: "
+                        "the preset's margin, else 0; "
                         "docs/measurements/models.md#backed-off-data)")
     p_data.add_argument("--problems-per-shard", type=count, default=4,
                         help="problems per shard file, the unit of work a worker solves and "
@@ -71,7 +71,7 @@ def cmd_data(args: argparse.Namespace) -> int:
         raise ConfigError("bench data needs --problem (see 'bench list')")
     from pydantic import ValidationError
 
-    from bench.registry import create, create_problem
+    from bench.registry import create, create_problem, plugin_class
     from bench.running import data
     from bench.settings import validation_message
 
@@ -84,10 +84,11 @@ def cmd_data(args: argparse.Namespace) -> int:
     preset = dict(problem.presets.get(preset_name, {}))
     refiner_name = refiner_or_default(args.refiner)
     refiner_set = parse_settings(args.refiner_set)
-    backoff, backoff_warning = _backoff(preset.pop(BACKOFF, 0.0), args.backoff, refiner_set,
-                                        refiner_name)
-    if backoff:
-        refiner_set[BACKOFF] = backoff
+    margin_setting = plugin_class("refiner", refiner_name).margin_setting
+    backoff, backoff_warning = _backoff(preset.pop(MARGIN, 0.0), args.backoff, refiner_set,
+                                        refiner_name, margin_setting)
+    if backoff and margin_setting:
+        refiner_set[margin_setting] = backoff
     refiner = create("refiner", refiner_name, refiner_set)
     sizes = {**DEFAULT_SIZES, **preset}
     for key in sizes:
@@ -137,27 +138,24 @@ def cmd_data(args: argparse.Namespace) -> int:
 
 
 def _backoff(preset: float, flag: float | None, refiner_set: dict[str, Any],
-             refiner_name: str) -> tuple[Any, str | None]:
-    """The margin a dataset's solutions keep: ``--backoff``, else ``--refiner-set backoff=``,
-    else the preset's; and a warning where the preset asks one of a refiner that has no
-    ``backoff`` setting (its solutions then keep none). Asked for explicitly of such a
-    refiner, it is an error."""
-    from bench.registry import plugin_class
-
-    given = refiner_set.get(BACKOFF)
+             refiner_name: str, setting: str | None) -> tuple[Any, str | None]:
+    """The margin a dataset's solutions keep: ``--backoff``, else the refiner's own margin
+    setting (``Refiner.margin_setting``) in ``--refiner-set``, else the preset's; and a warning
+    where the preset asks one of a refiner that keeps none (its solutions then keep none).
+    Asked for explicitly of such a refiner, it is an error."""
+    given = refiner_set.get(setting) if setting else None
     if flag is not None and given is not None and given != flag:
-        raise ConfigError(f"--backoff {flag:g} and --refiner-set backoff={given} disagree; "
+        raise ConfigError(f"--backoff {flag:g} and --refiner-set {setting}={given} disagree; "
                           "give one")
     explicit = flag if flag is not None else given
     value = explicit if explicit is not None else preset
-    fields = getattr(plugin_class("refiner", refiner_name), "Settings", None)
-    if not value or BACKOFF in getattr(fields, "model_fields", {}):
+    if not value or setting:
         return value, None
     if explicit is not None:
-        raise ConfigError(f"refiner '{refiner_name}' has no '{BACKOFF}' setting, so it cannot "
+        raise ConfigError(f"refiner '{refiner_name}' declares no margin setting, so it cannot "
                           f"keep the margin {value} asked for; drop --backoff or use a refiner "
                           "that has one (bench describe-refiner NAME)")
-    return 0.0, (f"refiner '{refiner_name}' has no '{BACKOFF}' setting: its solutions keep no "
+    return 0.0, (f"refiner '{refiner_name}' declares no margin setting: its solutions keep no "
                  f"margin (the preset asks {value}; docs/measurements/models.md#backed-off-data)")
 
 

@@ -71,7 +71,12 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    # a command that takes its plugin's own options (bench sample) gets what argparse did not
+    # know; every other command refuses it as argparse would
+    args, extra = parser.parse_known_args(argv)
+    if extra and not getattr(args, "plugin_options", False):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    args.extra = extra
     if args.version:
         from bench import __version__
 

@@ -204,8 +204,9 @@ def print_generator(info: dict[str, Any]) -> None:
 def _settings_table(title: str, settings: dict[str, Any]) -> Any:
     table = rich_table(title, ("setting", "value", "default", "meaning"))
     for key, field in settings.items():
+        option = f" (option {field['option']})" if field.get("option") else ""
         table.add_row(plain(key), plain(field["value"]), plain(field["default"]),
-                      plain(field["description"]))
+                      plain(field["description"] + option))
     return table
 
 
@@ -252,12 +253,16 @@ def print_problem(info: dict[str, Any]) -> None:
         formulas.add_row(plain(what), plain(text))
     out.print(formulas)
     if info.get("symmetries"):
-        out.print(f"symmetries (train.augment): {plain(', '.join(info['symmetries']))}; "
+        names = plain(", ".join(info["symmetries"]))
+        out.print(f"symmetries (a generator may train on them): {names}; "
                   f"they generate a group of {info['symmetry_group_size']}")
     out.print("settings: " + plain(", ".join(f"{k}={v}" for k, v in info["settings"].items())))
     for name, values in info.get("presets", {}).items():
         flag = "" if name == "default" else f" --preset {name}"
         out.print(f"dataset preset {plain(name)} (bench data{flag}): " + plain(", ".join(
+            f"{k}={v}" for k, v in values.items())))
+    for name, values in info.get("tuned", {}).items():
+        out.print(f"tuned for generator {plain(name)} (its defaults here): " + plain(", ".join(
             f"{k}={v}" for k, v in values.items())))
 
 

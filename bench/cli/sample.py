@@ -13,22 +13,21 @@ from typing import Any
 import numpy as np
 
 from bench.cli import render
-from bench.cli.arguments import count, finite_number, parse_settings, seed
+from bench.cli.arguments import count, parse_settings, seed
 from bench.errors import BenchError, ConfigError, PluginError
 from bench.stats import violation_stats
 
-# Options that set the generator setting of the same name (shortcuts for --generator-set).
-SETTING_OPTIONS = ("checkpoint", "sampler", "steps", "guidance_weight", "device")
+OPTIONS_NOTE = ("Further options are the generator's own: --NAME VALUE for each of its settings "
+                "that it marks as an option (bench describe-generator NAME says which), a "
+                "shortcut for --generator-set NAME=VALUE.")
 
 
 def register(sub: Any) -> None:
     p_sample = sub.add_parser(
-        "sample", help="draw candidates for held-out problems and summarise their violation")
+        "sample", help="draw candidates for held-out problems and summarise their violation",
+        epilog=OPTIONS_NOTE)
     p_sample.add_argument("--problem", required=True, help="registered problem name")
     p_sample.add_argument("--generator", required=True, help="registered generator name")
-    p_sample.add_argument("--checkpoint", metavar="PATH",
-                          help="a .safetensors checkpoint or a run directory (default: the "
-                               "shipped one)")
     p_sample.add_argument("--problems", type=count, default=5, help="held-out problems")
     p_sample.add_argument("--per-problem", type=count, default=10,
                           help="candidates per problem")
@@ -36,19 +35,14 @@ def register(sub: Any) -> None:
                           help="draws the held-out problems and the samples")
     p_sample.add_argument("--out", metavar="FILE", help="write samples to FILE (.npz or "
                                                        ".parquet)")
-    p_sample.add_argument("--sampler", help="the generator's sampler, e.g. ddim")
-    p_sample.add_argument("--steps", type=count, help="reverse steps (default: all K)")
-    p_sample.add_argument("--guidance-weight", type=finite_number,
-                          help="w of (w + 1) eps(y) - w eps(null); 0 = conditional model")
-    p_sample.add_argument("--device", choices=["auto", "cpu", "cuda"])
     p_sample.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                           help="a problem setting (default: the checkpoint's)")
     p_sample.add_argument("--generator-set", action="append", default=[], metavar="KEY=VALUE",
-                          help="a generator setting, e.g. guidance_rescale=0, batch_size=256 (or "
-                               "NAME.KEY=VALUE, as bench run takes it)")
+                          help="a generator setting (bench describe-generator NAME lists "
+                               "them; or NAME.KEY=VALUE, as bench run takes it)")
     p_sample.add_argument("--json", action="store_true",
                           help=f"one JSON object on stdout ({render.JSON_NOTE})")
-    p_sample.set_defaults(func=cmd_sample)
+    p_sample.set_defaults(func=cmd_sample, plugin_options=True)
 
 
 def cmd_sample(args: argparse.Namespace) -> int:
@@ -64,21 +58,13 @@ def cmd_sample(args: argparse.Namespace) -> int:
     if args.out:  # before the model loads (seconds for a checkpoint)
         check_output_file(Path(args.out), "--out")
     cls = plugin_class("generator", args.generator)  # an unknown name before its settings
-    taken = cls.Settings.model_fields
-    for key in SETTING_OPTIONS:  # e.g. --checkpoint for uniform: say so, not "extra inputs"
-        if getattr(args, key) is not None and key not in taken:
-            listed = f"its settings: {', '.join(taken)}" if taken else "it has no settings"
-            raise ConfigError(f"generator '{args.generator}' takes no --{key.replace('_', '-')} "
-                              f"({listed})")
+    options = _generator_options(cls, args.generator, getattr(args, "extra", []))
     # NAME.KEY=VALUE, as bench run takes it, is KEY=VALUE for the one generator here
     values = {key.removeprefix(f"{args.generator}."): value
               for key, value in parse_settings(args.generator_set).items()}
-    for key in SETTING_OPTIONS:
-        if getattr(args, key) is not None:
-            values[key] = getattr(args, key)
-    generator = create("generator", args.generator, values)
+    generator = create("generator", args.generator, {**values, **options})
     problem_settings = parse_settings(args.set)
-    if args.checkpoint and not problem_settings:
+    if not problem_settings:  # a model's own problem settings, where a checkpoint was named
         problem_settings = generator.trained_problem_settings(args.problem) or {}
     problem = user_problem(args.problem, problem_settings or None)
     try:
@@ -119,6 +105,39 @@ def cmd_sample(args: argparse.Namespace) -> int:
         f"(V < {problem.settings.feasibility_tol:g})"
         + (f"; wrote {args.out}" if args.out else ""))
     return 0
+
+
+def _generator_options(cls: Any, name: str, extra: list[str]) -> dict[str, Any]:
+    """``--NAME VALUE`` (or ``--NAME=VALUE``) for the generator's settings marked as options
+    (:data:`bench.settings.OPTION`), each value read as ``--generator-set`` reads one and
+    checked alone, so that a bad one is named by its option."""
+    from bench.settings import coerce_settings, option_fields
+
+    known = option_fields(cls.Settings)
+    out: dict[str, Any] = {}
+    rest = list(extra)
+    while rest:
+        token = rest.pop(0)
+        flag, has_value, raw = token.partition("=")
+        if not flag.startswith("--"):
+            raise ConfigError(f"unrecognized argument '{token}' (see 'bench sample --help')")
+        if flag not in known:
+            listed = (f"its options: {', '.join(known)}" if known
+                      else "it marks no setting as an option")
+            raise ConfigError(f"generator '{name}' takes no {flag} ({listed}; bench "
+                              f"describe-generator {name})")
+        if not has_value:
+            if not rest:
+                raise ConfigError(f"{flag} needs a value")
+            raw = rest.pop(0)
+        key = known[flag]
+        [(_, value)] = parse_settings([f"{key}={raw}"]).items()
+        try:
+            coerce_settings(cls.Settings, {key: value}, "generator", name)
+        except ConfigError as err:
+            raise ConfigError(f"{flag} {raw}: {err}") from None
+        out[key] = value
+    return out
 
 
 def violation_summary(violation: np.ndarray, tol: float) -> dict[str, float]:

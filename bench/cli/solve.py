@@ -25,7 +25,8 @@ def register(sub: Any) -> None:
     p_solve.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                          help="override a problem setting")
     p_solve.add_argument("--refiner-set", action="append", default=[], metavar="KEY=VALUE",
-                         help="override a refiner setting, e.g. hessian=limited-memory")
+                         help="override a refiner setting (bench describe-refiner NAME lists "
+                         "them)")
     p_solve.set_defaults(func=cmd_solve)
 
 

@@ -36,8 +36,8 @@ def register(sub: Any) -> None:
     p_train.add_argument("--preset", metavar="NAME", help="a named recipe of the generator "
                          "(see 'bench describe-generator'), e.g. paper; --train-set overrides")
     p_train.add_argument("--train-set", action="append", default=[], metavar="KEY=VALUE",
-                         help="a training setting, e.g. lambda_vio=1, k_max=100, "
-                              "network.mlp_dims=[256,256,512], precision=bf16")
+                         help="a training setting (bench describe-generator NAME lists them; "
+                              "GROUP.KEY=VALUE sets one key of a group)")
     p_train.set_defaults(func=cmd_train, resume_hint="the same command with --resume "
                          "continues from the last checkpoint")
 

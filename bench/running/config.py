@@ -131,9 +131,9 @@ class Manifest(BaseModel):
 
 
 def variant_base(name: str) -> str:
-    """The plugin a run's generator or refiner name stands for: ``sampler[fast]`` is plugin
-    ``sampler`` under a name of its own (its rows, its files, its settings), so one run can cross
-    several settings of one plugin, as benchopt's ``solver[lr=0.01]`` does; a plain name is
+    """The plugin a run's generator or refiner name stands for: ``solver[fast]`` is plugin
+    ``solver`` under a name of its own (its rows, its files, its settings), so one run can cross
+    several settings of one plugin, as benchopt's ``solver[param=value]`` does; a plain name is
     itself."""
     if "[" not in name and "]" not in name:
         return name

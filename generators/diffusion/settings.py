@@ -18,6 +18,7 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from bench.generator import GeneratorSettings
+from bench.settings import OPTION
 
 Device = Literal["auto", "cpu", "cuda"]
 PredictionType = Literal["epsilon", "sample", "v_prediction"]
@@ -301,22 +302,22 @@ class DiffusionSettings(GeneratorSettings):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     checkpoint: str | None = Field(
-        None, description="A .safetensors checkpoint (or a training directory: its best "
-        "checkpoint); None uses the one shipped for the problem, if any.")
+        None, json_schema_extra=OPTION, description="A .safetensors checkpoint (or a training "
+        "directory: its best checkpoint); None uses the one shipped for the problem, if any.")
     prediction_type: PredictionType | None = Field(
         None, description="None: what the checkpoint records. Set, it states what the "
         "checkpoint must be; a checkpoint of another prediction type is refused.")
     sampler: Literal["ddpm", "ddim", "dpm"] = Field(
-        "ddpm", description="Reverse process: ancestral DDPM (default, the paper's; the "
-        "hybrid loss trains its one-step posterior sample, and the constraint-aware model's "
-        "feasible ratio drops to 0 under DDIM-50, "
+        "ddpm", json_schema_extra=OPTION, description="Reverse process: ancestral DDPM "
+        "(default, the paper's; the hybrid loss trains its one-step posterior sample, and "
+        "the constraint-aware model's feasible ratio drops to 0 under DDIM-50, "
         "docs/measurements/models.md#sampler-trained-for), DDIM (with `steps` 50 a "
         "tenth of the cost, as good for the vanilla model), or DPM-Solver++ (2M), all on the "
         "model's own noise schedule.")
-    steps: int | None = Field(None, ge=1, le=100_000, description="Reverse steps; None = K "
-                              "(the paper: 500).")
+    steps: int | None = Field(None, ge=1, le=100_000, json_schema_extra=OPTION,
+                              description="Reverse steps; None = K (the paper: 500).")
     guidance_weight: float = Field(
-        0.0, ge=-100.0, le=100.0,
+        0.0, ge=-100.0, le=100.0, json_schema_extra=OPTION,
         description="w in the paper's (w + 1) eps(y) - w eps(null); w = 0 is the "
         "conditional model. The authors' scale 5 (null + 5 (cond - null)) is w = 4.")
     guidance_rescale: float = Field(0.7, ge=0.0, le=1.0, description="phi of guidance "
@@ -332,7 +333,9 @@ class DiffusionSettings(GeneratorSettings):
     batch_size: int = Field(
         1024, ge=1, le=1_000_000, description="Candidates per network call (guidance evaluates 2x "
         "this many rows in one forward pass).")
-    device: Device = "auto"
+    device: Device = Field("auto", json_schema_extra=OPTION,
+                           description="Where the network runs: auto (a GPU if there is one), "
+                           "cpu or cuda.")
     threads: int | None = Field(
         None, ge=1, le=1024, description="torch CPU threads while sampling. None: one thread "
         "for up to 256 rows (bench run samples K candidates of one problem at a time, where "

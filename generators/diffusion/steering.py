@@ -5,14 +5,14 @@ al. 2023; the x_0 form of diffusion posterior sampling, Chung et al. 2023).
 At every reverse step with k <= ``k_start``, the model's predicted x_0 (clamped to [-1, 1]) takes
 ``inner_steps`` steps
 
-    x_0 <- clamp(x_0 - eta_k * grad / rms(grad), -1, 1),
+    x_0 <- clamp(x_0 - s_k * grad / rms(grad), -1, 1),
     grad = d V_margin(unnormalise(x_0), y) / d x_0,
 
 where V_margin is V with every relaxed bound tightened by ``margin`` (as in
 :mod:`generators.polish`)
-and rms(grad) is each candidate's root-mean-square gradient entry, so eta_k is a move in the
+and rms(grad) is each candidate's root-mean-square gradient entry, so s_k is a move in the
 model's [-1, 1] units whatever V's scale, and a candidate that already holds is not moved. The
-step-size schedule is eta_k = ``step`` ("constant") or ``step * sqrt(alphabar_k)``
+step-size schedule is s_k = ``step`` ("constant") or ``step * sqrt(alphabar_k)``
 ("alphabar": small while x_0 is a blurred mean, full near the data). The sampler then continues
 from the output that implies the moved x_0, for every sampler and prediction type.
 
@@ -63,18 +63,18 @@ class ConstraintSteering:
         return RowSteering(self, y, normaliser, NoiseSchedule(schedule).alphas_cumprod)
 
     def move(self, x0: torch.Tensor, y: torch.Tensor, normaliser: MinMaxNormaliser,
-             eta: float) -> torch.Tensor:
-        """``inner_steps`` normalised gradient steps of size ``eta`` on V_margin from ``x0``."""
-        return self._move(x0, y, normaliser, eta)[0]
+             size: float) -> torch.Tensor:
+        """``inner_steps`` normalised gradient steps of size ``size`` on V_margin from ``x0``."""
+        return self._move(x0, y, normaliser, size)[0]
 
     def _move(self, x0: torch.Tensor, y: torch.Tensor, normaliser: MinMaxNormaliser,
-              eta: float) -> tuple[torch.Tensor, torch.Tensor]:
+              size: float) -> tuple[torch.Tensor, torch.Tensor]:
         """(the moved x0, V at the start of the last inner step)."""
         x0 = x0.detach()
         for _ in range(self.inner_steps):
             v, grad = self._value_and_gradient(x0, y, normaliser)
             rms = grad.pow(2).mean(dim=1, keepdim=True).sqrt()
-            x0 = (x0 - eta * grad / rms.clamp_min(1e-12)).clamp(-1.0, 1.0)
+            x0 = (x0 - size * grad / rms.clamp_min(1e-12)).clamp(-1.0, 1.0)
         return x0, v
 
     def gradient(self, x0: torch.Tensor, y: torch.Tensor,
@@ -112,8 +112,8 @@ class RowSteering:
         s = self.steering
         if s.step == 0.0 or (s.k_start is not None and t + 1 > s.k_start):
             return None
-        eta = s.step * (float(self.abar[t].sqrt()) if s.schedule == "alphabar" else 1.0)
-        moved, v = s._move(x0, self.y.to(x0.device), self.normaliser, eta)
+        size = s.step * (float(self.abar[t].sqrt()) if s.schedule == "alphabar" else 1.0)
+        moved, v = s._move(x0, self.y.to(x0.device), self.normaliser, size)
         self._v = (t, v) if s.inner_steps == 1 else None  # after one step: V of this x0
         return moved
 
