@@ -103,6 +103,30 @@ def _tensors(a: Any, b: Any) -> tuple[Any, Any]:
     return torch.as_tensor(a, dtype=like.dtype), torch.as_tensor(b, dtype=like.dtype)
 
 
+def hinge_terms(ineq: Any, eq: Any, relaxations: tuple[Any, Any], margin: Any,
+                positive: Fn, absolute: Fn) -> tuple[Any, Any]:
+    """V's terms, the one formula of V that every evaluation of it uses (numpy, torch, the
+    CasADi graph the native kernel is generated from): max(0, g_i - r_i + margin) for each row
+    of g and max(0, |h_j| - r_j + margin) for each row of h, r the relaxations. ``positive`` is
+    the backend's max(0, .) (torch.relu, whose gradient at 0 is 0), ``absolute`` its |.|."""
+    relax_ineq, relax_eq = relaxations
+    return positive(ineq - relax_ineq + margin), positive(absolute(eq) - relax_eq + margin)
+
+
+def casadi_positive(value: Any) -> Any:
+    """max(0, value) in CasADi, for :func:`hinge_terms`."""
+    import casadi as ca
+
+    return ca.fmax(value, 0)
+
+
+def numpy_positive(value: Any) -> Any:
+    """max(0, value) in numpy, for :func:`hinge_terms`."""
+    import numpy as np
+
+    return np.maximum(value, 0.0)
+
+
 def flatten_casadi(items: Sequence[Any]) -> ca.SX:
     """Constraint items (scalars or vectors) as one CasADi column, in order."""
     import casadi as ca

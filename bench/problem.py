@@ -26,6 +26,8 @@ import numpy as np
 from bench.backend import (
     Ops,
     flatten_torch,
+    hinge_terms,
+    numpy_positive,
     torch_expand,
     torch_ops,
 )
@@ -232,20 +234,16 @@ class Problem(CasadiSide, abc.ABC):
         numpy in (g and h from the CasADi graph) gives numpy out, by the same formula, so a
         process that scores through CasADi needs no torch."""
         if isinstance(ineq, np.ndarray):
-            relax_ineq, relax_eq = relaxations if relaxations is not None else self.relaxations()
-            parts = (np.maximum(ineq - relax_ineq + margin, 0.0),
-                     np.maximum(np.abs(eq) - relax_eq + margin, 0.0))
-            if weights is not None:
-                parts = parts[0] * weights[0], parts[1] * weights[1]
-            return parts[0].sum(axis=1) + parts[1].sum(axis=1)
-        import torch
+            relax = relaxations if relaxations is not None else self.relaxations()
+            parts = hinge_terms(ineq, eq, relax, margin, numpy_positive, np.abs)
+        else:
+            import torch
 
-        relax_ineq, relax_eq = (relaxations if relaxations is not None
-                                else self.relaxations_like(ineq))
-        parts = torch.relu(ineq - relax_ineq + margin), torch.relu(eq.abs() - relax_eq + margin)
+            relax = relaxations if relaxations is not None else self.relaxations_like(ineq)
+            parts = hinge_terms(ineq, eq, relax, margin, torch.relu, torch.abs)
         if weights is not None:
             parts = parts[0] * weights[0], parts[1] * weights[1]
-        return parts[0].sum(dim=1) + parts[1].sum(dim=1)
+        return parts[0].sum(1) + parts[1].sum(1)
 
     def family_weights(self, weights: Mapping[str, float]) -> tuple[np.ndarray, np.ndarray]:
         """A weight for every row of g (l,) and of h (m,) from a weight per constraint family
@@ -307,9 +305,8 @@ class Problem(CasadiSide, abc.ABC):
             _, ineq, eq = self._evaluate_casadi(x, y, finite)
         else:
             _, ineq, eq = self.evaluate(x, y)
-        relax_ineq, relax_eq = self.relaxations()
-        parts = {"ineq": np.maximum(ineq - relax_ineq, 0.0),
-                 "eq": np.maximum(np.abs(eq) - relax_eq, 0.0)}
+        terms = hinge_terms(ineq, eq, self.relaxations(), 0.0, numpy_positive, np.abs)
+        parts = dict(zip(("ineq", "eq"), terms, strict=True))
         start = {"ineq": 0, "eq": 0}
         out = {family: np.zeros(len(x)) for family in self.constraint_families()}
         for group in self.constraint_groups():

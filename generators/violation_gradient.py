@@ -38,6 +38,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from bench.backend import casadi_positive, hinge_terms
 from bench.problem import Problem
 from generators.native import Kernel, NativeUnavailable, warn
 
@@ -238,14 +239,13 @@ def _margin_function(problem: Problem) -> Any:
 
     nlp = problem.symbolic()
     margin = ca.SX.sym("margin")
-    relax_ineq, relax_eq = (ca.DM(r) for r in problem.relaxations())
+    relax = tuple(ca.DM(r) for r in problem.relaxations())
 
     def relaxed(margin: Any) -> Any:
         value = ca.SX(0)
-        if nlp.ineq.numel():
-            value += ca.sum1(ca.fmax(nlp.ineq - relax_ineq + margin, 0))
-        if nlp.eq.numel():
-            value += ca.sum1(ca.fmax(ca.fabs(nlp.eq) - relax_eq + margin, 0))
+        for terms in hinge_terms(nlp.ineq, nlp.eq, relax, margin, casadi_positive, ca.fabs):
+            if terms.numel():
+                value += ca.sum1(terms)
         return value
 
     value, tightened = relaxed(0.0), relaxed(margin)

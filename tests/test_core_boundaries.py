@@ -326,3 +326,19 @@ def test_the_defaults_the_core_uses_are_the_plugins_own_word():
     assert vars(type("Subclass", (ipopt,), {})).get("default", False) is False
     assert create_problem("twocar").presets["paper"]["max_final_time"] == 12.0
     assert create_problem("tabletop").final_time([3.5, 0.0]) == 3.5
+
+
+def test_v_is_written_once():
+    """V's hinge, max(0, g - r + margin) and max(0, |h| - r + margin), is bench.backend.
+    hinge_terms alone (issue 39): numpy, torch and the CasADi graph the native kernel is
+    generated from call it, so no module that evaluates V writes a max of its own."""
+    evaluating = [REPO / "bench" / "problem.py", REPO / "bench" / "problem_casadi.py",
+                  REPO / "generators" / "violation_gradient.py", REPO / "generators" / "polish.py"]
+    offenders = []
+    for path in evaluating:
+        for node in ast.walk(_tree(path)):
+            if (isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+                    and node.func.attr in ("relu", "maximum", "fmax", "clamp_min")):
+                offenders.append(f"{path.relative_to(REPO)}:{node.lineno} calls "
+                                 f".{node.func.attr}")
+    assert not offenders, "\n".join(offenders)
