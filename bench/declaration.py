@@ -1,10 +1,10 @@
 """What a problem declares besides its formulas: its settings' base, the blocks of x, the
-parameters y, the constraint groups (families) and, for a planar problem, what a plot of one
-instance draws. Plugins import these from :mod:`bench.problem`, which uses them."""
+parameters y and the constraint groups (families); what a plot of a planar instance draws is
+the scene kit's (:mod:`bench.scene`). Plugins import these from :mod:`bench.problem`, which
+uses them."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
@@ -98,22 +98,3 @@ class ConstraintGroup(BaseModel):
         if not self.family:
             self.family = self.name
         return self
-
-
-@dataclass(frozen=True)
-class Scene:
-    """What a planar plot of one instance draws: obstacles and goals as discs, the moving
-    bodies' paths.
-
-    ``bodies`` gives, for each body, the state indices of its (horizontal, vertical)
-    coordinates; ``labels`` the two axes' labels (default: those states' names and units);
-    ``note`` a few words under the title (e.g. that the picture is a projection).
-    """
-
-    bodies: list[tuple[int, int]]
-    body_radius: float = 0.0
-    obstacles: list[tuple[float, float, float]] = field(default_factory=list)
-    goals: list[tuple[float, float, float]] = field(default_factory=list)
-    limits: tuple[float, float, float, float] | None = None
-    labels: tuple[str, str] | None = None
-    note: str = ""

@@ -37,12 +37,12 @@ from bench.declaration import (
     ParamSpec,
     PositiveInterval,
     ProblemSettings,
-    Scene,
     XBlock,
 )
 from bench.errors import ShapeError
 from bench.nlp import SymbolicNLP, Transcription
 from bench.problem_casadi import SMALL_BATCH, CasadiSide
+from bench.scene import Scene
 from bench.settings import coerce_settings, validation_message
 
 # what a problem plugin imports from here (declared in bench.declaration, bench.nlp, ...)

@@ -115,11 +115,11 @@ def test_the_scene_axes_name_both_cars_coordinates():
     import matplotlib.pyplot as plt
 
     from bench.registry import create_problem
-    from bench.reporting.plot import _frame
+    from bench.reporting.plot import frame
 
     problem = create_problem("twocar", {"horizon": 10})
     scene = problem.scene(problem.sample_params(np.random.default_rng(0), 1)[0])
     figure, ax = plt.subplots()
-    _frame(ax, scene, problem)
+    frame(ax, scene, problem)
     assert (ax.get_xlabel(), ax.get_ylabel()) == ("p_x1, p_x2", "p_y1, p_y2")
     plt.close(figure)

@@ -11,13 +11,12 @@ import numpy as np
 
 from bench.columns import to_matrix
 from bench.reporting.plot import (
-    _draw_scene,
-    _frame,
-    _is_ocp,
-    _paths,
-    _pyplot,
-    _time_series,
+    frame,
+    is_ocp,
+    paths,
+    pyplot,
     time_grid,
+    time_series,
 )
 from bench.reporting.png import save_figure
 from bench.reporting.report import RunReport
@@ -48,7 +47,7 @@ def instances(report: RunReport) -> list[Instance]:
 
 def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
     """Every generator's samples for ``chosen`` and their refinements, one panel each."""
-    plt = _pyplot()
+    plt = pyplot()
     problem, table, rows = report.problem, report.table, report.rows
     here = np.flatnonzero(rows.instance == chosen.instance)
     x0 = to_matrix(table["x0"].take(here), problem.n)
@@ -61,7 +60,7 @@ def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     names = report.manifest.generators
     scene = problem.scene(chosen.y)
-    if scene is None and _is_ocp(problem):
+    if scene is None and is_ocp(problem):
         return _against_time(report, chosen, path, here, refiners)
     columns = min(len(names), _COLUMNS)
     rows_of_panels = -(-len(names) // columns)
@@ -72,26 +71,26 @@ def plot_instance(report: RunReport, chosen: Instance, path: Path) -> Path:
         ax.set_visible(False)
     for ax, name in zip(axes.flat, names, strict=False):
         if scene is not None:
-            _draw_scene(ax, scene)
+            scene.draw(ax)
         # one model per panel (the first seed a generator ran with), and every row of a
         # sample starts from the same candidate: each sample drawn once
         seeds = model_seed[generator == name]
         seed = int(seeds.min()) if seeds.size else 0
         mine_all = np.flatnonzero((generator == name) & (model_seed == seed))
         samples = mine_all[np.unique(sample[mine_all], return_index=True)[1]]
-        _paths(ax, problem, scene, x0[samples], chosen.y, color="0.45", alpha=0.6, lw=0.8)
+        paths(ax, problem, scene, x0[samples], chosen.y, color="0.45", alpha=0.6, lw=0.8)
         for j, name_r in enumerate(refiners):
             mine = (generator == name) & (refiner == name_r) & (model_seed == seed)
             colour = colours[(j + 1) % len(colours)]
             if (mine & success).any():
-                _paths(ax, problem, scene, x[mine & success], chosen.y, color=colour, lw=1.5)
+                paths(ax, problem, scene, x[mine & success], chosen.y, color=colour, lw=1.5)
             if (mine & ~success).any():
-                _paths(ax, problem, scene, x[mine & ~success], chosen.y, color=colour, lw=1.0,
+                paths(ax, problem, scene, x[mine & ~success], chosen.y, color=colour, lw=1.0,
                        ls=":")
             ax.plot([], [], color=colour, lw=1.5, label=f"{name_r}: {int((mine & success).sum())}"
                     f"/{int(mine.sum())} solved")
         ax.plot([], [], color="0.45", lw=0.8, label=f"samples ({samples.size})")
-        _frame(ax, scene)
+        frame(ax, scene)
         ax.set_title(f"{name} (model seed {seed})" if several_seeds else name, fontsize=10)
         ax.legend(fontsize=7, loc="best")
     fig.suptitle(chosen.label, fontsize=9)
@@ -104,7 +103,7 @@ def _against_time(report: RunReport, chosen: Instance, path: Path, here: np.ndar
     """The view for an optimal-control problem without a planar scene: one column per
     generator, one row per state and control against time; its samples in grey, each
     refiner's results in its colour (solid: solved, dotted: failed)."""
-    plt = _pyplot()
+    plt = pyplot()
     problem, table, rows = report.problem, report.table, report.rows
     x0 = to_matrix(table["x0"].take(here), problem.n)
     x = to_matrix(table["x"].take(here), problem.n)
@@ -121,7 +120,7 @@ def _against_time(report: RunReport, chosen: Instance, path: Path, here: np.ndar
         samples = mine_all[np.unique(sample[mine_all], return_index=True)[1]]
         finite = [i for i in samples if np.all(np.isfinite(x0[i]))]
         if finite:
-            _time_series(axes, problem, x0[finite], chosen.y, color="0.45", alpha=0.6, lw=0.8,
+            time_series(axes, problem, x0[finite], chosen.y, color="0.45", alpha=0.6, lw=0.8,
                          label=f"samples ({len(finite)})")
         for j, name_r in enumerate(refiners):
             mine = (generator == name) & (refiner == name_r) & (model_seed == seed)
@@ -131,7 +130,7 @@ def _against_time(report: RunReport, chosen: Instance, path: Path, here: np.ndar
                                  (mine & ~success, {"lw": 1.0, "ls": ":"})):
                 drawn = [i for i in np.flatnonzero(where) if np.all(np.isfinite(x[i]))]
                 if drawn:
-                    _time_series(axes, problem, x[drawn], chosen.y, color=colour,
+                    time_series(axes, problem, x[drawn], chosen.y, color=colour,
                                  label=solved, **style)
                     solved = None
         axes[0].set_title(f"{name} (model seed {seed})" if several_seeds else name, fontsize=9)

@@ -29,7 +29,7 @@ if TYPE_CHECKING:
 PANEL = (3.0, 2.1)  # inches per state or control panel
 
 
-def _pyplot() -> Any:
+def pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -38,52 +38,30 @@ def _pyplot() -> Any:
     return plt
 
 
-def _is_ocp(problem: Problem) -> bool:
+def is_ocp(problem: Problem) -> bool:
     from bench.ocp import OptimalControlProblem
 
     return isinstance(problem, OptimalControlProblem)
 
 
-def _draw_scene(ax: Any, scene: Scene) -> None:
-    from matplotlib.patches import Circle
-
-    for cx, cy, r in scene.obstacles:
-        ax.add_patch(Circle((cx, cy), r, color="0.6", alpha=0.8))
-    for gx, gy, r in scene.goals:
-        ax.add_patch(Circle((gx, gy), max(r, 0.05), color="tab:green", alpha=0.6))
-
-
-def _frame(ax: Any, scene: Scene | None, problem: Problem | None = None) -> None:
+def frame(ax: Any, scene: Scene | None, problem: Problem | None = None) -> None:
+    """A scene's frame (:meth:`bench.scene.Scene.frame`, labelled with an optimal-control
+    problem's state names), or an axis over the index of x without one."""
     if scene is None:
         ax.set_xlabel("index in x")
         return
-    if scene.limits:
-        ax.set_xlim(scene.limits[:2])
-        ax.set_ylim(scene.limits[2:])
-    ax.set_aspect("equal")
-    labels = scene.labels
-    if labels is None and problem is not None and _is_ocp(problem) and scene.bodies:
-        names = problem.state_labels()  # type: ignore[attr-defined]
-        # every body's coordinate on its axis (two cars: "p_x1, p_x2"; it said p_x1 alone)
-        labels = tuple(", ".join(dict.fromkeys(names[body[axis]] for body in scene.bodies))
-                       for axis in (0, 1))
-    if labels:
-        ax.set_xlabel(labels[0])
-        ax.set_ylabel(labels[1])
-    if scene.note:
-        ax.set_title(scene.note, fontsize=8)
+    names = problem.state_labels() if problem is not None and is_ocp(problem) else None
+    scene.frame(ax, names)  # type: ignore[attr-defined]
 
 
-def _paths(ax: Any, problem: Problem, scene: Scene | None, x: np.ndarray, y: np.ndarray,
-           **style: Any) -> None:
+def paths(ax: Any, problem: Problem, scene: Scene | None, x: np.ndarray, y: np.ndarray,
+          **style: Any) -> None:
     """Each candidate of x (B, n): its bodies' paths in the scene, or x itself without one."""
     if scene is None:
         for row in x:
             ax.plot(np.arange(problem.n), row, **style)
         return
-    for states in problem.rollout(x, y):
-        for ix, iy in scene.bodies:
-            ax.plot(states[:, ix], states[:, iy], **style)
+    scene.paths(ax, problem.rollout(x, y), **style)
 
 
 def _time_axes(fig: Any, grid: Any, problem: Any, first_row: int, columns: int) -> list[Any]:
@@ -99,7 +77,7 @@ def _time_axes(fig: Any, grid: Any, problem: Any, first_row: int, columns: int) 
     return axes
 
 
-def _time_series(axes: list[Any], problem: Any, x: np.ndarray, y: np.ndarray,
+def time_series(axes: list[Any], problem: Any, x: np.ndarray, y: np.ndarray,
                  **style: Any) -> None:
     """States at the nodes and zero-order-hold controls of each candidate of x (B, n)."""
     states = problem.rollout(np.atleast_2d(x), y)
@@ -126,16 +104,16 @@ def trajectory_figure(problem: Problem, y: np.ndarray,
     """The instance y and each (label, x): for an optimal-control problem its states and
     controls against time (and its paths in the problem's scene, if it gives one); for any
     other problem x over its index. A matplotlib Figure."""
-    plt = _pyplot()
+    plt = pyplot()
     y = np.asarray(y, float)
     scene = problem.scene(y)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
-    if not _is_ocp(problem):
+    if not is_ocp(problem):
         fig, ax = plt.subplots(figsize=(6, 4))
         for i, (label, x) in enumerate(candidates):
             ax.plot(np.arange(problem.n), np.asarray(x, float), "-o", ms=2,
                     color=colours[i % len(colours)], label=label, alpha=0.9)
-        _frame(ax, None, problem)
+        frame(ax, None, problem)
         ax.set_title(title or problem.name)
         ax.legend(loc="best", fontsize=8)
         return fig
@@ -150,18 +128,18 @@ def trajectory_figure(problem: Problem, y: np.ndarray,
     scene_ax = None
     if scene is not None:
         scene_ax = fig.add_subplot(grid[:scene_rows, :])
-        _draw_scene(scene_ax, scene)
+        scene.draw(scene_ax)
     for i, (label, x) in enumerate(candidates):
         x = np.asarray(x, float)
         colour = colours[i % len(colours)]
-        _time_series(axes, problem, x, y, color=colour, lw=1.2, alpha=0.9, label=label)
+        time_series(axes, problem, x, y, color=colour, lw=1.2, alpha=0.9, label=label)
         if scene_ax is not None:
             states = problem.rollout(x[None], y)[0]
             for b, (ix, iy) in enumerate(scene.bodies):  # type: ignore[union-attr]
                 scene_ax.plot(states[:, ix], states[:, iy], "-o", ms=2, color=colour,
                               label=label if b == 0 else None, alpha=0.9)
     if scene_ax is not None:
-        _frame(scene_ax, scene, problem)
+        frame(scene_ax, scene, problem)
         scene_ax.legend(loc="best", fontsize=8)
     else:
         axes[0].legend(loc="best", fontsize=7)
@@ -195,10 +173,10 @@ def plot_run(run_dir: Path, report: RunReport | None = None,
     solved = columns["success"] & ~columns["raw"]
     generators = report.manifest.generators
     files = []
-    if not _is_ocp(problem) or problem.scene(y[np.flatnonzero(first)[0]]) is not None:
+    if not is_ocp(problem) or problem.scene(y[np.flatnonzero(first)[0]]) is not None:
         files.append(_trajectories(problem, generators, columns, first, x0, x, y,
                                    folder / "trajectories.png"))
-    if _is_ocp(problem):
+    if is_ocp(problem):
         files.append(_states_and_controls(problem, generators, columns, first, x0, x, y,
                                           folder / "states_controls.png"))
     files.append(_violation_ecdf(generators, columns, report.tol,
@@ -235,7 +213,7 @@ def _plugin_figures(problem: Problem, solutions: RefinedSolutions, folder: Path)
 def _trajectories(problem: Problem, generators: list[str], columns: dict[str, np.ndarray],
                   first: np.ndarray, x0: np.ndarray, x: np.ndarray, y: np.ndarray,
                   path: Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     fig, axes = plt.subplots(1, len(generators), figsize=(4.2 * len(generators), 4.4),
                              squeeze=False)
     for ax, name in zip(axes[0], generators, strict=True):
@@ -247,12 +225,12 @@ def _trajectories(problem: Problem, generators: list[str], columns: dict[str, np
         y0 = y[rows[0]]
         scene = problem.scene(y0)
         if scene is not None:
-            _draw_scene(ax, scene)
-        _paths(ax, problem, scene, x0[rows[:5]], y0, color="tab:blue", alpha=0.5, lw=1)
+            scene.draw(ax)
+        paths(ax, problem, scene, x0[rows[:5]], y0, color="tab:blue", alpha=0.5, lw=1)
         solved = [i for i in np.flatnonzero(refined) if columns["success"][i]][:5]
         if solved:
-            _paths(ax, problem, scene, x[solved], y0, color="tab:orange", lw=1.5)
-        _frame(ax, scene, problem)
+            paths(ax, problem, scene, x[solved], y0, color="tab:orange", lw=1.5)
+        frame(ax, scene, problem)
         ax.set_title(name, fontsize=9)  # the name alone: long variant names ran together
     fig.suptitle("the first held-out problem: up to five samples (blue) and their successful "
                  "refinements (orange)", fontsize=10)
@@ -263,7 +241,7 @@ def time_grid(problem: Any, columns: int, sharex: str, extra: float) -> tuple[An
     """A figure of ``columns`` columns, one row per state and control of an optimal-control
     problem, labelled (the states' and controls' names on the first column, time on the last
     row); returns (figure, each column's axes top to bottom). ``extra``: inches for titles."""
-    plt = _pyplot()
+    plt = pyplot()
     labels = problem.state_labels() + problem.control_labels()
     fig, grid = plt.subplots(len(labels), columns, squeeze=False, sharex=sharex,
                              figsize=(PANEL[0] * columns, 1.5 * len(labels) + extra),
@@ -292,10 +270,10 @@ def _states_and_controls(problem: Any, generators: list[str], columns: dict[str,
         if raw.size == 0:
             continue
         y0 = y[raw[0]]
-        _time_series(axes, problem, x0[raw[:5]], y0, color="tab:blue", alpha=0.5, lw=0.8)
+        time_series(axes, problem, x0[raw[:5]], y0, color="tab:blue", alpha=0.5, lw=0.8)
         solved = [i for i in np.flatnonzero(refined) if columns["success"][i]][:5]
         if solved:
-            _time_series(axes, problem, x[solved], y0, color="tab:orange", lw=1.2)
+            time_series(axes, problem, x[solved], y0, color="tab:orange", lw=1.2)
     fig.suptitle(f"{problem.name}: states and controls of the first held-out problem, samples "
                  "(blue) and refined (orange)", fontsize=9)
     return save_figure(fig, path)
@@ -303,7 +281,7 @@ def _states_and_controls(problem: Any, generators: list[str], columns: dict[str,
 
 def _violation_ecdf(generators: list[str], columns: dict[str, np.ndarray], tol: float,
                     path: Path) -> Path:
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 4))
     raw = columns["raw"]
     for name in generators:
