@@ -342,3 +342,17 @@ def test_v_is_written_once():
                 offenders.append(f"{path.relative_to(REPO)}:{node.lineno} calls "
                                  f".{node.func.attr}")
     assert not offenders, "\n".join(offenders)
+
+
+def test_no_module_imports_another_modules_private_name():
+    """A name one module takes from another is public (issue 39: split modules imported each
+    other's underscore names)."""
+    offenders = []
+    for package in ["bench", *sorted(PLUGIN_PACKAGES)]:
+        for path in sorted((REPO / package).rglob("*.py")):
+            for node in ast.walk(_tree(path)):
+                if isinstance(node, ast.ImportFrom) and node.module:
+                    offenders += [f"{path.relative_to(REPO)}:{node.lineno} takes {alias.name} "
+                                  f"from {node.module}" for alias in node.names
+                                  if alias.name.startswith("_") and not alias.name.startswith("__")]
+    assert not offenders, "\n".join(offenders)

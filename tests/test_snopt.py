@@ -101,7 +101,12 @@ def test_evaluators_give_casadi_values_and_chain_rule_derivatives(problems):
     import casadi as ca
     from pydrake.autodiffutils import ExtractGradient, ExtractValue, InitializeAutoDiff
 
-    from refiners.snopt.evaluators import _block, _block_evaluator, _constraint_blocks, _State
+    from refiners.snopt.evaluators import (
+        EvaluatorState,
+        block_evaluator,
+        constraint_blocks,
+        make_block,
+    )
 
     problem = problems["twocar"]
     nlp = problem.multiple_shooting()
@@ -110,25 +115,25 @@ def test_evaluators_give_casadi_values_and_chain_rule_derivatives(problems):
     c = ca.vertcat(nlp.ineq, nlp.eq)
     value = np.asarray(ca.Function("c", [nlp.w, nlp.y], [c])(w, y)).ravel()
     jacobian = np.asarray(ca.Function("J", [nlp.w, nlp.y], [ca.jacobian(c, nlp.w)])(w, y))
-    state = _State(y=y, w=np.zeros_like(w))
-    blocks = _constraint_blocks(c, nlp.w, nlp.y, 64)
+    state = EvaluatorState(y=y, w=np.zeros_like(w))
+    blocks = constraint_blocks(c, nlp.w, nlp.y, 64)
     assert sorted(np.concatenate([b.rows for b in blocks]).tolist()) == list(range(c.shape[0]))
     assert max(b.support.size for b in blocks) < nlp.w.shape[0] // 4  # local supports
     rng = np.random.default_rng(1)
     for block in blocks:
         seed = rng.standard_normal((block.support.size, 3))
-        out = _block_evaluator(block, state)(InitializeAutoDiff(w[block.support], seed))
+        out = block_evaluator(block, state)(InitializeAutoDiff(w[block.support], seed))
         np.testing.assert_allclose(ExtractValue(out).ravel(), value[block.rows], atol=1e-12)
         np.testing.assert_allclose(ExtractGradient(out),
                                    jacobian[np.ix_(block.rows, block.support)] @ seed,
                                    atol=1e-10)
-        plain = _block_evaluator(block, state)(w[block.support])
+        plain = block_evaluator(block, state)(w[block.support])
         np.testing.assert_allclose(plain, value[block.rows], atol=1e-12)
     np.testing.assert_array_equal(state.w, w)  # every entry of w is in some block
     objective = nlp.objective + ca.sumsqr(nlp.w[1:5]) * nlp.y[0]  # a nonlinear cost
     support = np.arange(5)
-    cost = _block("cost", objective, nlp.w, nlp.y, np.zeros(1, dtype=int), support, scalar=True)
-    out = _block_evaluator(cost, state)(InitializeAutoDiff(w[support]))
+    cost = make_block("cost", objective, nlp.w, nlp.y, np.zeros(1, dtype=int), support, scalar=True)
+    out = block_evaluator(cost, state)(InitializeAutoDiff(w[support]))
     gradient = np.asarray(ca.Function("g", [nlp.w, nlp.y], [ca.gradient(objective, nlp.w)])(
         w, y)).ravel()
     assert out.value() == pytest.approx(w[0] + y[0] * np.sum(w[1:5] ** 2))
@@ -365,11 +370,11 @@ def test_without_pydrake_bench_list_says_not_installed():
 def test_an_interrupt_an_evaluator_saw_is_raised_even_if_snopt_returned():
     """A callback's KeyboardInterrupt can end SNOPT's solve as a status rather than an
     exception; the refiner raises it anyway (found as a rare failure of the Ctrl-C test)."""
-    from refiners.snopt.evaluators import _reraise_interrupt
+    from refiners.snopt.evaluators import reraise_interrupt
 
-    _reraise_interrupt(None)
-    _reraise_interrupt(ValueError("an evaluator's own failure stays a row"))
+    reraise_interrupt(None)
+    reraise_interrupt(ValueError("an evaluator's own failure stays a row"))
     wrapped = SystemError("in a C extension")
     wrapped.__cause__ = KeyboardInterrupt()
     with pytest.raises(KeyboardInterrupt):
-        _reraise_interrupt(wrapped)
+        reraise_interrupt(wrapped)

@@ -2,7 +2,7 @@
 made of it (issue 42).
 
 A manifest's run id names the run's pages, so it must be what a run id can be
-(:data:`bench.running.config._RUN_ID`: a folder name, no path separator, no leading dot, no
+(:data:`bench.running.config.RUN_ID`: a folder name, no path separator, no leading dot, no
 control character). Rows that cannot be the run's (none at all, rows of another problem,
 decision vectors of another length than the manifest's problem has, a column missing or of
 another type) are one error naming the file: a table made of them would be wrong, or a
@@ -23,7 +23,7 @@ import numpy as np
 
 from bench.errors import BenchError
 from bench.problem import Problem
-from bench.running.config import _RUN_ID, MANIFEST, RESULTS, Manifest
+from bench.running.config import MANIFEST, RESULTS, RUN_ID, Manifest
 
 # a page is RUN-ID.html or RUN-ID@N.html and a folder name is at most 255 bytes
 RUN_ID_MAX = 240
@@ -37,7 +37,7 @@ KEY = ("model_seed", "instance", "generator", "refiner", "sample")  # one row pe
 def check_run_id(run_dir: Path, manifest: Manifest) -> None:
     """The manifest's run id can name a page: one BenchError naming the manifest if not."""
     run_id = manifest.run_id
-    if len(run_id) > RUN_ID_MAX or not _RUN_ID.fullmatch(run_id):
+    if len(run_id) > RUN_ID_MAX or not RUN_ID.fullmatch(run_id):
         shown = repr(run_id if len(run_id) <= 60 else run_id[:60] + "...")
         raise BenchError(f"{run_dir / MANIFEST}: run id {shown} is not a run id (at most "
                          f"{RUN_ID_MAX} letters, digits and . _ = + -, not starting with a "

@@ -14,7 +14,7 @@ from bench.settings import merged, validation_message
 MANIFEST = "manifest.json"
 RESULTS = "results.parquet"
 # A run id names a folder under out: no path separators, no leading dot.
-_RUN_ID = re.compile(r"[A-Za-z0-9_=+-][A-Za-z0-9._=+-]*")
+RUN_ID = re.compile(r"[A-Za-z0-9_=+-][A-Za-z0-9._=+-]*")
 # A run's variant of a plugin: NAME[LABEL] is plugin NAME under its own name and settings.
 _VARIANT = re.compile(r"(?P<base>[^\[\].]+)\[(?P<label>[A-Za-z0-9._=+-]+)\]")
 
@@ -70,7 +70,7 @@ class RunConfig(BaseModel):
     @field_validator("run_id")
     @classmethod
     def _run_id_is_a_name(cls, value: str | None) -> str | None:
-        if value is not None and not _RUN_ID.fullmatch(value):
+        if value is not None and not RUN_ID.fullmatch(value):
             raise ValueError(f"a run id is a folder name (letters, digits and . _ = + -, not "
                              f"starting with a dot), got {value!r}")
         return value

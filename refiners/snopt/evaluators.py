@@ -17,7 +17,7 @@ class _Deadline(Exception):
 
 
 @dataclass
-class _State:
+class EvaluatorState:
     """What the evaluators share: the current y, the deadline, the last point evaluated."""
 
     y: np.ndarray
@@ -44,7 +44,7 @@ class _Block:
     scalar: bool
 
 
-def _block(name: str, expr: Any, w: Any, y: Any, rows: np.ndarray, support: np.ndarray,
+def make_block(name: str, expr: Any, w: Any, y: Any, rows: np.ndarray, support: np.ndarray,
            scalar: bool = False) -> _Block:
     import casadi as ca
 
@@ -60,7 +60,7 @@ def _block(name: str, expr: Any, w: Any, y: Any, rows: np.ndarray, support: np.n
                   scalar=scalar)
 
 
-def _constraint_blocks(c: Any, w: Any, y: Any, block_rows: int) -> list[_Block]:
+def constraint_blocks(c: Any, w: Any, y: Any, block_rows: int) -> list[_Block]:
     """The rows of c in blocks of up to ``block_rows``, each over the variables it touches.
 
     pydrake hands SNOPT's AutoDiffXd values around with dense derivative vectors, so one
@@ -82,11 +82,11 @@ def _constraint_blocks(c: Any, w: Any, y: Any, block_rows: int) -> list[_Block]:
         support = np.unique(cols[np.isin(rows, chunk)])
         if support.size == 0:  # rows constant in w: SNOPT still sees (and checks) them
             support = np.zeros(1, dtype=int)
-        blocks.append(_block(f"snopt_constraints_{len(blocks)}", c, w, y, chunk, support))
+        blocks.append(make_block(f"snopt_constraints_{len(blocks)}", c, w, y, chunk, support))
     return blocks
 
 
-def _block_evaluator(block: _Block, state: _State) -> Any:
+def block_evaluator(block: _Block, state: EvaluatorState) -> Any:
     """A pydrake evaluator of one block: values, and derivatives by the chain rule.
 
     pydrake calls it with a float array (values only) or an AutoDiffXd array, whose
@@ -127,7 +127,7 @@ def _block_evaluator(block: _Block, state: _State) -> Any:
     return evaluate
 
 
-def _reraise_interrupt(raised: BaseException | None) -> None:
+def reraise_interrupt(raised: BaseException | None) -> None:
     """Raise a KeyboardInterrupt that an evaluator saw, even when SNOPT then returned
     normally (a callback's failure can end the solve as a status, not an exception, so the
     interrupt would be lost: Ctrl-C must stop the run)."""
@@ -138,7 +138,7 @@ def _reraise_interrupt(raised: BaseException | None) -> None:
         chain = chain.__cause__ or chain.__context__
 
 
-def _reraise_foreign(error: BaseException, state: _State) -> None:
+def reraise_foreign(error: BaseException, state: EvaluatorState) -> None:
     """Raise what interrupted a callback from outside (Ctrl-C, a caller's SIGALRM handler).
 
     pydrake reports an exception raised in a callback as a RuntimeError with its text. The
@@ -147,7 +147,7 @@ def _reraise_foreign(error: BaseException, state: _State) -> None:
     KeyboardInterrupt is recognised there.
     """
     raised = state.raised
-    _reraise_interrupt(raised)
+    reraise_interrupt(raised)
     if raised is not None:
         raise raised
     if "KeyboardInterrupt" in str(error):
@@ -155,7 +155,7 @@ def _reraise_foreign(error: BaseException, state: _State) -> None:
 
 
 @contextmanager
-def noting_interrupts(state: _State) -> Iterator[None]:
+def noting_interrupts(state: EvaluatorState) -> Iterator[None]:
     """While SNOPT runs, note each SIGINT (Ctrl-C) before Python's handler turns it into a
     KeyboardInterrupt. One that lands on entry to an evaluator, before its try block, can
     reach pydrake as a failed callback without its text, and SNOPT then returns as if nothing

@@ -19,13 +19,13 @@ from bench.nlp import SymbolicNLP
 from bench.problem import Problem
 from bench.refiner import Refiner, SolverOutcome, Status
 from refiners.snopt.evaluators import (
-    _block,
-    _block_evaluator,
-    _constraint_blocks,
-    _reraise_foreign,
-    _reraise_interrupt,
-    _State,
+    EvaluatorState,
+    block_evaluator,
+    constraint_blocks,
+    make_block,
     noting_interrupts,
+    reraise_foreign,
+    reraise_interrupt,
 )
 from refiners.snopt.settings import SnoptSettings
 from refiners.snopt.status import message_of, status_of
@@ -53,7 +53,7 @@ class _Built:
     solver: Any
     options: dict[str, Any]  # SNOPT options but the minor-iteration budget
     nlp: SymbolicNLP
-    state: _State
+    state: EvaluatorState
     print_file: str
     minor_rate: float | None = None  # the fastest minor iterations per second seen
 
@@ -121,7 +121,7 @@ class SnoptRefiner(Refiner):
         nlp = problem.nlp(self.settings.transcription)
         w, y = nlp.w, nlp.y
         nw = w.shape[0]
-        state = _State(y=np.zeros(y.shape[0]), w=np.zeros(nw))
+        state = EvaluatorState(y=np.zeros(y.shape[0]), w=np.zeros(nw))
         prog = MathematicalProgram()
         variables = prog.NewContinuousVariables(nw, "w")
 
@@ -140,17 +140,17 @@ class SnoptRefiner(Refiner):
             coefficients = np.asarray(ca.evalf(ca.densify(gradient))).reshape(-1)[cost_vars]
             prog.AddLinearCost(coefficients, 0.0, variables[cost_vars])
         elif cost_vars.size:
-            block = _block("snopt_cost", nlp.objective, w, y, np.zeros(1, dtype=int), cost_vars,
+            block = make_block("snopt_cost", nlp.objective, w, y, np.zeros(1, dtype=int), cost_vars,
                            scalar=True)
-            prog.AddCost(PyFunctionCost(int(cost_vars.size), _block_evaluator(block, state)),
+            prog.AddCost(PyFunctionCost(int(cost_vars.size), block_evaluator(block, state)),
                          variables[cost_vars])
 
         # Constraints: (g; h), split into blocks of rows with a small support each (see
-        # _constraint_blocks), every block with its Jacobian's sparsity pattern.
+        # constraint_blocks), every block with its Jacobian's sparsity pattern.
         c = ca.vertcat(nlp.ineq, nlp.eq)
         lb = np.concatenate([np.full(nlp.ineq.shape[0], -np.inf), np.zeros(nlp.eq.shape[0])])
-        for index, block in enumerate(_constraint_blocks(c, w, y, self.settings.block_rows)):
-            evaluate = _block_evaluator(block, state)
+        for index, block in enumerate(constraint_blocks(c, w, y, self.settings.block_rows)):
+            evaluate = block_evaluator(block, state)
             constraint = PyFunctionConstraint(
                 int(block.support.size), evaluate, lb[block.rows], np.zeros(block.rows.size),
                 f"casadi_constraints_{index}")
@@ -209,9 +209,9 @@ class SnoptRefiner(Refiner):
         if state.interrupted:  # Ctrl-C, wherever it landed
             raise KeyboardInterrupt
         if error is not None and not state.timed_out:
-            _reraise_foreign(error, state)
+            reraise_foreign(error, state)
         if error is None:
-            _reraise_interrupt(state.raised)
+            reraise_interrupt(state.raised)
         majors, minors = _iteration_counts(built.print_file)
         # Learnt only from solves long in minor iterations: one that spends its time in our
         # callbacks (a learned start: tens of minor iterations in 0.3 s) says little about

@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from refiners.sqp.model import _columns
+from refiners.sqp.model import entry_columns
 
 
 def convexify(P: sp.csc_matrix, data: np.ndarray, floor: float) -> np.ndarray:
     """Gershgorin shift: H_ii += max(0, sum_j!=i |H_ij| - H_ii + floor), so H >= floor I."""
-    rows, cols = P.indices, _columns(P)
+    rows, cols = P.indices, entry_columns(P)
     off = rows != cols
     mag = np.abs(data[off])
     radius = np.bincount(rows[off], mag, P.shape[0]) + np.bincount(cols[off], mag, P.shape[0])
@@ -28,7 +28,7 @@ class InertiaCorrection:
 
     def __init__(self, P: sp.csc_matrix, delta_max: float = 1e8, decrease: float = 1 / 3,
                  delta_min: float = 1e-4) -> None:
-        self.P, self.diag = P, np.flatnonzero(P.indices == _columns(P))
+        self.P, self.diag = P, np.flatnonzero(P.indices == entry_columns(P))
         self.M = sp.csc_matrix((np.zeros(P.nnz), P.indices, P.indptr), shape=P.shape)
         self.solver: object | None = None
         self.last, self.delta_max = 0.0, delta_max
@@ -70,7 +70,7 @@ class BlockBfgs:
     def __init__(self, P: sp.csc_matrix, blocks: list[np.ndarray]) -> None:
         self.blocks = blocks
         self.B = [np.eye(len(b)) for b in blocks]
-        where = {(int(i), int(j)): k for k, (i, j) in enumerate(zip(P.indices, _columns(P),
+        where = {(int(i), int(j)): k for k, (i, j) in enumerate(zip(P.indices, entry_columns(P),
                                                                         strict=True))}
         self.slots = []
         for b in blocks:

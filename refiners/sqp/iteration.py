@@ -33,19 +33,19 @@ def evaluate(m: Model, w: np.ndarray, y: np.ndarray) -> Point | None:
     return Point(w, float(f[0]), g, h, grad, ax)
 
 
-def _violation(g: np.ndarray, h: np.ndarray, nu: tuple[float, float] = (1.0, 1.0)) -> float:
+def l1_infeasibility(g: np.ndarray, h: np.ndarray, nu: tuple[float, float] = (1.0, 1.0)) -> float:
     """The weighted l1 infeasibility nu_h |h|_1 + nu_g |max(0, g)|_1."""
     return float(nu[0] * np.abs(h).sum() + nu[1] * np.maximum(g, 0.0).sum())
 
 
-def _linear_violation(m: Model, pt: Point, d: np.ndarray,
+def linear_violation(m: Model, pt: Point, d: np.ndarray,
                       nu: tuple[float, float] = (1.0, 1.0)) -> float:
     """The (weighted) l1 infeasibility of the linearisation at w + d."""
     ad = m.jac.mv(pt.Ax, d)
-    return _violation(pt.g + ad[m.n_eq:m.n_con], pt.h + ad[:m.n_eq], nu)
+    return l1_infeasibility(pt.g + ad[m.n_eq:m.n_con], pt.h + ad[:m.n_eq], nu)
 
 
-def _kkt(m: Model, pt: Point, lam: np.ndarray) -> tuple[float, float]:
+def kkt(m: Model, pt: Point, lam: np.ndarray) -> tuple[float, float]:
     """(primal, dual) residuals: max(|h|, g+) and max(|grad L| / max(1, |grad f|), |lam g|)."""
     primal = max(np.abs(pt.h).max(initial=0.0), np.maximum(pt.g, 0.0).max(initial=0.0))
     grad_l = pt.grad + m.jac.rmv(pt.Ax, lam)
@@ -59,13 +59,13 @@ def _kkt(m: Model, pt: Point, lam: np.ndarray) -> tuple[float, float]:
     return float(primal), float(dual)
 
 
-def _clip(m: Model, w: np.ndarray) -> np.ndarray:
+def clip_to_box(m: Model, w: np.ndarray) -> np.ndarray:
     out = w.copy()
     out[m.bounded] = np.clip(out[m.bounded], m.lo, m.hi)
     return out
 
 
-def _line_search(m: Model, pt: Point, d: np.ndarray, nu: tuple[float, float],
+def line_search(m: Model, pt: Point, d: np.ndarray, nu: tuple[float, float],
                  y: np.ndarray, s: SqpSettings,
                  correct: Callable[[np.ndarray, np.ndarray], np.ndarray | None] | None = None,
                  ) -> tuple[float, np.ndarray, bool]:
@@ -80,24 +80,24 @@ def _line_search(m: Model, pt: Point, d: np.ndarray, nu: tuple[float, float],
     effect: on the cart-pole, SQP zig-zagged between alpha = 1 and 1/8 for hundreds of
     iterations).
     """
-    viol0 = _violation(pt.g, pt.h, nu)
-    slope = min(float(pt.grad @ d) + _linear_violation(m, pt, d, nu) - viol0, 0.0)
+    viol0 = l1_infeasibility(pt.g, pt.h, nu)
+    slope = min(float(pt.grad @ d) + linear_violation(m, pt, d, nu) - viol0, 0.0)
     phi0 = pt.f + viol0
     alpha = 1.0
     for attempt in range(s.max_backtracks):
-        trial = _clip(m, pt.w + alpha * d)
+        trial = clip_to_box(m, pt.w + alpha * d)
         f, g, h = m.values(trial, y)
-        phi = float(f[0]) + _violation(g, h, nu)
+        phi = float(f[0]) + l1_infeasibility(g, h, nu)
         if np.isfinite(phi) and phi <= phi0 + s.armijo * alpha * slope:
             return alpha, trial, True
         if attempt == 0 and correct is not None and np.all(np.isfinite(g)) \
                 and np.all(np.isfinite(h)):
             corrected = correct(g, h)
             if corrected is not None:
-                second = _clip(m, pt.w + corrected)
+                second = clip_to_box(m, pt.w + corrected)
                 f2, g2, h2 = m.values(second, y)
-                phi2 = float(f2[0]) + _violation(g2, h2, nu)
+                phi2 = float(f2[0]) + l1_infeasibility(g2, h2, nu)
                 if np.isfinite(phi2) and phi2 <= phi0 + s.armijo * slope:
                     return 1.0, second, True
         alpha *= s.backtrack
-    return alpha, _clip(m, pt.w + alpha * d), False
+    return alpha, clip_to_box(m, pt.w + alpha * d), False

@@ -70,10 +70,10 @@ class Model:
     @property
     def diag(self) -> np.ndarray:
         """Positions of the diagonal among P's nonzeros."""
-        return np.flatnonzero(self.P.indices == _columns(self.P))
+        return np.flatnonzero(self.P.indices == entry_columns(self.P))
 
 
-def _columns(M: sp.csc_matrix) -> np.ndarray:
+def entry_columns(M: sp.csc_matrix) -> np.ndarray:
     return np.repeat(np.arange(M.shape[1]), np.diff(M.indptr))
 
 
@@ -83,7 +83,7 @@ class Pattern:
 
     def __init__(self, M: sp.csc_matrix) -> None:
         self.shape = M.shape
-        self.rows, self.cols = M.indices.astype(np.intp), _columns(M)
+        self.rows, self.cols = M.indices.astype(np.intp), entry_columns(M)
         self.diag = np.flatnonzero(self.rows == self.cols)
 
     def mv(self, data: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -122,7 +122,7 @@ def _hessian_blocks(hess: sp.csc_matrix) -> list[np.ndarray]:
     return [np.flatnonzero(label == c) for c in range(label.max() + 1)]
 
 
-def _model(nlp: SymbolicNLP, hessian: str) -> Model:
+def compile_model(nlp: SymbolicNLP, hessian: str) -> Model:
     """Compile f, g, h, grad f, A = [Jh; Jg; E] and the Lagrangian Hessian, once."""
     w, y = nlp.w, nlp.y
     n = w.shape[0]

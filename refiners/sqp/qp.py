@@ -9,7 +9,7 @@ from typing import Literal
 import numpy as np
 import scipy.sparse as sp
 
-from refiners.sqp.model import Model, Pattern, _columns
+from refiners.sqp.model import Model, Pattern, entry_columns
 
 QpStatus = Literal["solved", "inaccurate", "infeasible", "time_limit", "failed"]
 
@@ -64,7 +64,7 @@ class OsqpQp:
         self.rho, self.rho_each_qp, self.rho_moved = rho, rho_each_qp, False
         self.solver = osqp.OSQP()
         # placeholder values (P = I, A = ones): what is fixed here is the patterns
-        self.placeholder = ((P.indices == _columns(P)).astype(float), np.ones(A.nnz),
+        self.placeholder = ((P.indices == entry_columns(P)).astype(float), np.ones(A.nnz),
                             np.zeros(P.shape[0]), -np.ones(A.shape[0]), np.ones(A.shape[0]))
         px, ax, q, lower, upper = self.placeholder
         self.solver.setup(sp.csc_matrix((px, P.indices, P.indptr), shape=P.shape), q,

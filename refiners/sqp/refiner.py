@@ -17,14 +17,14 @@ from bench.refiner import Refiner, SolverOutcome, Status
 from refiners.sqp.hessian import BlockBfgs, InertiaCorrection, convexify
 from refiners.sqp.iteration import (
     Point,
-    _clip,
-    _kkt,
-    _line_search,
-    _linear_violation,
-    _violation,
+    clip_to_box,
     evaluate,
+    kkt,
+    l1_infeasibility,
+    line_search,
+    linear_violation,
 )
-from refiners.sqp.model import Model, _model
+from refiners.sqp.model import Model, compile_model
 from refiners.sqp.qp import CvxpyQp, OsqpQp, Qp, QpResult, elastic, elastic_patterns
 from refiners.sqp.settings import SqpSettings
 
@@ -78,7 +78,7 @@ class SqpRefiner(Refiner):
         """Compile the derivatives of the chosen transcription and set up the QP solvers."""
         s = self.settings
         nlp = problem.nlp(s.transcription)
-        model = _model(nlp, s.hessian)
+        model = compile_model(nlp, s.hessian)
         if s.qp_backend == "osqp":
             def backend(P: sp.csc_matrix, A: sp.csc_matrix) -> OsqpQp:
                 return OsqpQp(P, A, s.qp_rho, s.qp_rho_reset == "qp")
@@ -193,8 +193,8 @@ class SqpRefiner(Refiner):
             st.qp_iterations += res.iterations
             level = 2
         res.d, res.lam = res.d[:m.n], res.lam[:m.A.shape[0]]
-        viol0 = _violation(pt.g, pt.h)
-        if viol0 > s.tol_primal and _linear_violation(m, pt, res.d) > 0.99 * viol0:
+        viol0 = l1_infeasibility(pt.g, pt.h)
+        if viol0 > s.tol_primal and linear_violation(m, pt, res.d) > 0.99 * viol0:
             st.nu_e = min(10.0 * st.nu_e, s.penalty_max)
         return res, level
 
@@ -202,7 +202,7 @@ class SqpRefiner(Refiner):
                    st: State) -> Callable[[np.ndarray, np.ndarray], np.ndarray | None]:
         """The second-order correction of step d: the same QP (H, grad f, A) with the
         constraints' values replaced by c(w + d) - A d, which the line search calls when the
-        full step fails (see :func:`refiners.sqp.iteration._line_search`)."""
+        full step fails (see :func:`refiners.sqp.iteration.line_search`)."""
         m = built.model
 
         def correct(g_trial: np.ndarray, h_trial: np.ndarray) -> np.ndarray | None:
@@ -226,7 +226,7 @@ class SqpRefiner(Refiner):
             built.elastic_all.reset()
         built.inertia.last = 0.0
         built.augment, built.shifts = s.augment, [0.0, 0.0]
-        return State(w=_clip(m, m.lift(problem.clip(x0), y)), lam=np.zeros(m.A.shape[0]),
+        return State(w=clip_to_box(m, m.lift(problem.clip(x0), y)), lam=np.zeros(m.A.shape[0]),
                       d=np.zeros(m.n), nu=1.0, nu_e=s.elastic_penalty, mu=s.prox_init,
                       eps_cap=s.qp_eps_max,
                       bfgs=BlockBfgs(m.P, m.blocks) if s.hessian == "bfgs" else None)
@@ -251,9 +251,9 @@ class SqpRefiner(Refiner):
             if st.bfgs is not None and st.prev is not None:
                 st.bfgs.update(pt.w - st.prev.w, m.jac.rmv(pt.Ax - st.prev.Ax, st.lam)
                                + pt.grad - st.prev.grad)
-            primal, dual = _kkt(m, pt, st.lam)
+            primal, dual = kkt(m, pt, st.lam)
             if st.lam_qp is not None:  # the last QP's own multipliers, if they fit w better
-                dual_qp = _kkt(m, pt, st.lam_qp)[1]
+                dual_qp = kkt(m, pt, st.lam_qp)[1]
                 if dual_qp < dual:
                     st.lam, dual = st.lam_qp, dual_qp
             note = f"primal {primal:.1e}, dual {dual:.1e}"
@@ -277,7 +277,7 @@ class SqpRefiner(Refiner):
             if res.status in ("infeasible", "failed"):
                 return outcome("error", f"QP subproblem {res.status}: {note}", it + 1)
             if not relaxed and primal <= s.tol_primal:  # w itself, with the QP's multipliers
-                dual_now = _kkt(m, pt, res.lam)[1]
+                dual_now = kkt(m, pt, res.lam)[1]
                 if dual_now <= s.tol_stationarity:
                     return outcome("converged", f"KKT point: primal {primal:.1e}, dual "
                                    f"{dual_now:.1e}", it + 1)
@@ -290,7 +290,7 @@ class SqpRefiner(Refiner):
                   2: (max(st.nu, st.nu_e),) * 2}[level]
             correct = (self.correction(built, pt, qp, res, st)
                        if s.second_order_correction and not relaxed else None)
-            alpha, st.w, ok = _line_search(m, pt, res.d, nu, y, s, correct)
+            alpha, st.w, ok = line_search(m, pt, res.d, nu, y, s, correct)
             if LOG.isEnabledFor(logging.DEBUG):
                 LOG.debug("it %d f %.6g %s nu %.1e,%.1e mu %.0e eps %.0e qp %s/%d%s alpha %.1e",
                           it, pt.f, note, *nu, st.mu, eps, res.status, res.iterations,
