@@ -577,19 +577,19 @@ def test_the_manifest_keeps_every_session_of_a_resumed_run(tmp_path, monkeypatch
     config = make_config({"problem": "tabletop", "problem_settings": {"horizon": 10},
                           "generators": ["uniform"], "refiners": ["none"], "problems": 2,
                           "per_problem": 2, "out": str(tmp_path), "run_id": "r"})
-    real = runner._run_parts
+    real = runner.Run.draw
 
     def stopped(*args, **kwargs):
         time.sleep(0.2)
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(runner, "_run_parts", stopped)
+    monkeypatch.setattr(runner.Run, "draw", stopped)
     with pytest.raises(KeyboardInterrupt):
         runner.run(config, ExecutionSettings(workers=1))
     first = store.read_manifest(tmp_path / "r")
     assert [s.finished for s in first.sessions] == [False]
     assert first.sessions[0].wall_s >= 0.2 and first.wall_s == first.sessions[0].wall_s
-    monkeypatch.setattr(runner, "_run_parts", real)
+    monkeypatch.setattr(runner.Run, "draw", real)
     runner.run(config, ExecutionSettings(workers=1), resume_dir=tmp_path / "r")
     manifest = store.read_manifest(tmp_path / "r")
     assert [s.finished for s in manifest.sessions] == [False, True]
@@ -624,7 +624,7 @@ def test_an_interrupted_draw_resumes_at_the_instance_where_it_stopped(tmp_path, 
     same candidates as a draw that was never stopped (one seed per instance)."""
     from bench import seeds
     from bench.registry import create, create_problem
-    from bench.running import runner
+    from bench.running import drawing
     from bench.running.config import make_config
 
     problem = create_problem("tabletop", {"horizon": 10})
@@ -645,18 +645,18 @@ def test_an_interrupted_draw_resumes_at_the_instance_where_it_stopped(tmp_path, 
 
     (tmp_path / "candidates").mkdir()
     (tmp_path / "parts").mkdir()
-    monkeypatch.setattr(runner, "PARTIAL_EVERY_S", 0.0)
+    monkeypatch.setattr(drawing, "PARTIAL_EVERY_S", 0.0)
     stop = True
     with pytest.raises(KeyboardInterrupt):
-        runner._candidates(tmp_path, problem, Stops(), y, config, 0, "uniform", [], print)
+        drawing.candidates(tmp_path, problem, Stops(), y, config, 0, "uniform", [], print)
     assert not (tmp_path / "candidates" / "s0-uniform.npy").exists()
     assert (tmp_path / "candidates" / "s0-uniform-partial.npz").exists()
     stop = False
-    got = runner._candidates(tmp_path, problem, Stops(), y, config, 0, "uniform", [], print)
+    got = drawing.candidates(tmp_path, problem, Stops(), y, config, 0, "uniform", [], print)
     assert len(drawn) == 5  # the resume drew instances 3 and 4 alone
     fresh = tmp_path / "fresh"
     (fresh / "candidates").mkdir(parents=True)
-    whole = runner._candidates(fresh, problem, uniform, y, config, 0, "uniform", [], print)
+    whole = drawing.candidates(fresh, problem, uniform, y, config, 0, "uniform", [], print)
     np.testing.assert_array_equal(got.x, whole.x)
     assert np.all(np.isfinite(got.seconds))
     assert not (tmp_path / "candidates" / "s0-uniform-partial.npz").exists()

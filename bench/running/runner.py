@@ -16,33 +16,27 @@ refinement per constraint family (``v_before:FAMILY``, summing to ``v_before``).
 from __future__ import annotations
 
 import contextlib
-import json
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from bench import seeds
-from bench.columns import to_matrix
 from bench.errors import (
     BenchError,
-    PluginError,
 )
 from bench.generator import Generator
 from bench.io import (
     check_new_folder,
     make_folder,
-    save_npy_atomic,
-    write_atomic,
     write_table_atomic,
     writing_folder,
 )
 from bench.problem import Problem
 from bench.provenance import git_commit, library_versions, machine_info
-from bench.running import plan, store
+from bench.running import drawing, plan, store
 from bench.running.config import (
     MANIFEST,
     RESULTS,
@@ -54,11 +48,6 @@ from bench.running.config import (
 from bench.running.execution import ExecutionSettings
 from bench.running.supervision import Skip, open_workers
 from bench.running.tasks import RefineJob, failed_part, refine_part
-
-# while a generator draws, the instances drawn so far are kept at most this often: an
-# interrupted draw (DDPM-500: about 4 min per model for 100 instances x 10 on 2 cores) resumes
-# where it stopped
-PARTIAL_EVERY_S = 30.0
 
 
 class RunEvents:
@@ -117,247 +106,219 @@ def _start_folder(manifest: Manifest, warn: Callable[[str], None]) -> Path:
 
 def _run(config: RunConfig, execution: ExecutionSettings, command: str,
          resuming: tuple[Path, Manifest] | None, events: RunEvents) -> Path:
-    """:func:`run` in the folder it works in; ``resuming``: the run's folder and manifest."""
-    warn = events.warning
-    from bench.registry import user_problem
-
-    config = config.model_copy(update={"refiners": run_refiners(config.refiners)})
-    problem = user_problem(config.problem, config.problem_settings)
-    seeds.held_out_params(problem, config.seed, 1, config.split)  # a sampler's mistake: now
-    plan.check_named_settings(config)
-    generators, skipped = plan.ready_generators(config, problem)
-    plan.check_size(config, problem, sum(len(per_seed) for per_seed in generators.values()))
-    refiners = plan.checked_refiners(config, problem)
-    plugins = {"generator": plan.generator_records(config, problem, generators),
-               "refiner": {name: plan.refiner_record(name, refiner, problem)
-                           for name, refiner in refiners.items()}}
-    refiner_settings = {name: refiner.settings.model_dump(mode="json")
-                        for name, refiner in refiners.items()}
-    if resuming is not None:
-        run_dir, manifest = resuming
-        if not manifest.plugins:  # a run that predates the records gets them now
-            manifest.plugins = plugins
-    else:
-        run_id = config.run_id or (datetime.now().strftime("%Y%m%d-%H%M%S")
-                                   + f"-{problem.name}")
-        run_dir = Path(config.out) / run_id
-        if run_dir.exists():
-            raise _folder_exists(run_dir)
-        check_new_folder(run_dir, "--out")
-        manifest = Manifest(config=config, run_id=run_id, command=command,
-                            generators=list(generators), skipped_generators=skipped,
-                            versions=library_versions(plan.libraries(plugins)),
-                            machine=machine_info(), plugins=plugins,
-                            git_commit=git_commit(), cwd=str(Path.cwd()),
-                            started=datetime.now(UTC).isoformat(timespec="seconds"))
-    with writing_folder(run_dir, "--out"), open_workers(execution) as workers:
-        if resuming is None and (run_dir / MANIFEST).exists():  # made since the check
-            raise _folder_exists(run_dir)
-        if resuming is not None and manifest.finished and _whole(run_dir, config, problem,
-                                                                 generators):
-            warn(f"run {manifest.run_id} finished at {manifest.finished}: nothing to resume")
-            return run_dir
-        make_folder(run_dir / "parts")
-        make_folder(run_dir / "candidates")
-        session = RunSession(started=datetime.now(UTC).isoformat(timespec="seconds"),
-                             git_commit=git_commit())
-        manifest.sessions.append(session)
-        store.write_manifest(run_dir, manifest)
-        events.started(manifest, run_dir)
+    """:func:`run` in the folder it works in; ``resuming``: the run's folder and manifest.
+    The stages of a :class:`Run` in turn: plan, then in its folder draw and refine, then
+    merge."""
+    the_run = Run.plan(config, command, resuming, events)
+    with writing_folder(the_run.run_dir, "--out"), open_workers(execution) as workers:
+        if not the_run.open():
+            return the_run.run_dir
         started = time.perf_counter()
         try:
-            _run_parts(run_dir, config, problem, generators, refiner_settings, workers, events)
+            the_run.refine(the_run.draw(), workers)
         except BaseException:  # interrupted (Ctrl-C, SIGTERM) or failed: its time is kept
-            _end_session(run_dir, manifest, session, time.perf_counter() - started)
+            the_run.end_session(time.perf_counter() - started)
             raise
-    rows = store.merge(run_dir, _all_keys(config, generators))
-    manifest.finished = datetime.now(UTC).isoformat(timespec="seconds")
-    manifest.rows = rows
-    session.finished = True
-    _end_session(run_dir, manifest, session, time.perf_counter() - started)
-    return run_dir
+    the_run.merge(time.perf_counter() - started)
+    return the_run.run_dir
 
 
-def _whole(run_dir: Path, config: RunConfig, problem: Problem,
-           generators: dict[str, list[Generator]]) -> bool:
-    """Whether a run's merged rows, every part and every generator's candidates are on disk
-    and read back (a finished run resumed again is left as it is; one with any of them
-    deleted or damaged is completed)."""
-    keys = _all_keys(config, generators)
-    parts = run_dir / "parts"
-    return (store.rows_on_disk(run_dir / RESULTS) == len(keys) * config.per_problem
-            and all(store.part_fault(parts / store.part_name(*k), config.per_problem) == ""
-                    for k in keys)
-            and all(store.stored_candidates(run_dir, problem, config, ms, name, lambda _: None)
-                    is not None for ms, name in {(k[0], k[1]) for k in keys}))
+@dataclass
+class Run:
+    """One benchmark run, in stages: :meth:`plan` checks everything a user can get wrong and
+    makes the manifest (nothing written yet); in the run's folder :meth:`open` starts a session,
+    :meth:`draw` samples (or reads back) every generator's candidates and :meth:`refine`
+    refines every part not on disk; :meth:`merge` writes the rows and finishes the manifest."""
 
+    config: RunConfig
+    problem: Problem
+    generators: dict[str, list[Generator]]
+    refiner_settings: dict[str, Any]
+    run_dir: Path
+    manifest: Manifest
+    resuming: bool
+    events: RunEvents
+    session: RunSession | None = None
 
-def _end_session(run_dir: Path, manifest: Manifest, session: RunSession, wall_s: float) -> None:
-    session.wall_s = wall_s
-    manifest.wall_s += wall_s
-    store.write_manifest(run_dir, manifest)
+    @classmethod
+    def plan(cls, config: RunConfig, command: str, resuming: tuple[Path, Manifest] | None,
+             events: RunEvents) -> Run:
+        from bench.registry import user_problem
+
+        config = config.model_copy(update={"refiners": run_refiners(config.refiners)})
+        problem = user_problem(config.problem, config.problem_settings)
+        seeds.held_out_params(problem, config.seed, 1, config.split)  # a sampler's mistake: now
+        plan.check_named_settings(config)
+        generators, skipped = plan.ready_generators(config, problem)
+        plan.check_size(config, problem, sum(len(per_seed) for per_seed in generators.values()))
+        refiners = plan.checked_refiners(config, problem)
+        plugins = {"generator": plan.generator_records(config, problem, generators),
+                   "refiner": {name: plan.refiner_record(name, refiner, problem)
+                               for name, refiner in refiners.items()}}
+        refiner_settings = {name: refiner.settings.model_dump(mode="json")
+                            for name, refiner in refiners.items()}
+        if resuming is not None:
+            run_dir, manifest = resuming
+            if not manifest.plugins:  # a run that predates the records gets them now
+                manifest.plugins = plugins
+        else:
+            run_id = config.run_id or (datetime.now().strftime("%Y%m%d-%H%M%S")
+                                       + f"-{problem.name}")
+            run_dir = Path(config.out) / run_id
+            if run_dir.exists():
+                raise _folder_exists(run_dir)
+            check_new_folder(run_dir, "--out")
+            manifest = Manifest(config=config, run_id=run_id, command=command,
+                                generators=list(generators), skipped_generators=skipped,
+                                versions=library_versions(plan.libraries(plugins)),
+                                machine=machine_info(), plugins=plugins,
+                                git_commit=git_commit(), cwd=str(Path.cwd()),
+                                started=datetime.now(UTC).isoformat(timespec="seconds"))
+        return cls(config, problem, generators, refiner_settings, run_dir, manifest,
+                   resuming is not None, events)
+
+    def keys(self) -> list[store.PartKey]:
+        """Every part of the run: (model seed, generator, refiner, instance)."""
+        c = self.config
+        return [(ms, name, refiner, i) for name, per_seed in self.generators.items()
+                for ms in c.model_seeds[:len(per_seed)]
+                for refiner in c.refiners or [] for i in range(c.problems)]
+
+    def open(self) -> bool:
+        """Start a session in the run's folder (held); False when there is nothing to do (a
+        finished run resumed whole)."""
+        run_dir, manifest = self.run_dir, self.manifest
+        if not self.resuming and (run_dir / MANIFEST).exists():  # made since the check
+            raise _folder_exists(run_dir)
+        if self.resuming and manifest.finished and self.whole():
+            self.events.warning(f"run {manifest.run_id} finished at {manifest.finished}: "
+                                "nothing to resume")
+            return False
+        make_folder(run_dir / "parts")
+        make_folder(run_dir / "candidates")
+        self.session = RunSession(started=datetime.now(UTC).isoformat(timespec="seconds"),
+                                  git_commit=git_commit())
+        manifest.sessions.append(self.session)
+        store.write_manifest(run_dir, manifest)
+        self.events.started(manifest, run_dir)
+        return True
+
+    def whole(self) -> bool:
+        """Whether the merged rows, every part and every generator's candidates are on disk
+        and read back (a finished run resumed again is left as it is; one with any of them
+        deleted or damaged is completed)."""
+        keys, c, parts = self.keys(), self.config, self.run_dir / "parts"
+        return (store.rows_on_disk(self.run_dir / RESULTS) == len(keys) * c.per_problem
+                and all(store.part_fault(parts / store.part_name(*k), c.per_problem) == ""
+                        for k in keys)
+                and all(store.stored_candidates(self.run_dir, self.problem, c, ms, name,
+                                                lambda _: None) is not None
+                        for ms, name in {(k[0], k[1]) for k in keys}))
+
+    def draw(self) -> drawing.Drawing:
+        """Draw (or read back) every generator's candidates, each model seed's in turn."""
+        config, problem, run_dir, warn = self.config, self.problem, self.run_dir, \
+            self.events.warning
+        y = seeds.held_out_params(problem, config.seed, config.problems, config.split)
+        bad_params = {i: why for i in range(config.problems)
+                      if (why := seeds.non_finite_params(problem, y[i]))}
+        if bad_params:  # the problem's fault, said once: no generator samples them, none solves
+            shown = (", ".join(map(str, sorted(bad_params)[:10]))
+                     + (", ..." * (len(bad_params) > 10)))
+            warn(f"the sample_params of problem '{problem.name}' drew non-finite parameters for "
+                 f"{len(bad_params)} of {config.problems} instances ({shown}): no generator "
+                 "samples and no refiner solves them; their rows say so and the tables leave "
+                 "them out")
+        keys = self.keys()
+        store.drop_unreadable_parts(run_dir, keys, config.per_problem, warn)
+        pairs = [(ms, name, gen) for name, per_seed in self.generators.items()
+                 for ms, gen in zip(config.model_seeds, per_seed, strict=False)]
+        # read first, so the drawing bar counts what is drawn: a stored file that does not read
+        # back is drawn again, and counted
+        stored = {(ms, name): store.stored_candidates(run_dir, problem, config, ms, name, warn)
+                  for ms, name, _ in pairs}
+        to_draw = config.problems * sum(got is None for got in stored.values())
+        counted = 0
+
+        def drew(label: str, instances: int) -> None:
+            nonlocal counted
+            counted += instances
+            self.events.drew(label, counted, to_draw)
+
+        drawn = {(ms, name): stored[ms, name] or drawing.candidates(
+            run_dir, problem, gen, y, config, ms, name, keys, warn,
+            lambda n, label=f"{name} (model seed {ms})": drew(label, n), bad_params)
+            for ms, name, gen in pairs}
+        for (ms, name), got in drawn.items():  # said here, not only in the rows
+            if got.failures:
+                first = got.failures[min(got.failures)]
+                warn(f"generator '{name}' (model seed {ms}) failed on {len(got.failures)} of "
+                     f"{config.problems} problems, whose rows are errors; first: {first}")
+        return drawing.Drawing(y, bad_params, drawn)
+
+    def refine(self, drawn_candidates: drawing.Drawing, workers: Any) -> None:
+        """Refine every part not yet on disk: on the workers, or here for an instance whose
+        generator failed or whose parameters are not finite (its rows say so)."""
+        config, problem, run_dir = self.config, self.problem, self.run_dir
+        y, drawn, bad_params = (drawn_candidates.y, drawn_candidates.drawn,
+                                drawn_candidates.bad_params)
+        keys = self.keys()
+        # Problem by problem: each problem's parts of every generator, seed and refiner in turn
+        # (a stable sort keeps the config's order within a problem), so the progress bar's
+        # rate, and its ETA, mixes every pair from the start rather than the slowest first
+        todo = sorted((k for k in keys if not (run_dir / "parts" / store.part_name(*k)).exists()),
+                      key=lambda k: k[3])
+        total = len(keys) * config.per_problem
+        done = (len(keys) - len(todo)) * config.per_problem
+        self.events.refined(done, total)
+        problem_settings = problem.settings.model_dump(mode="json")
+
+        def job(key: store.PartKey) -> RefineJob:
+            ms, name, refiner, i = key
+            return RefineJob(problem=problem.name, problem_settings=problem_settings,
+                             refiner=refiner, refiner_settings=self.refiner_settings[refiner],
+                             grace=config.time_limit_grace_s, instance=i, generator=name,
+                             seed=config.seed, model_seed=ms)
+
+        def task(key: store.PartKey,
+                 skip: Skip) -> tuple[Callable[..., dict[str, Any]], tuple[Any, ...]]:
+            ms, name, _, i = key
+            return refine_part, (job(key), y[i], drawn[ms, name].x[i], skip)
+
+        def write_part(key: store.PartKey, result: dict[str, Any]) -> None:
+            nonlocal done
+            ms, name, _, i = key
+            table = store.part_table(run_dir.name, problem, key, y[i], drawn[ms, name].x[i],
+                                     result["rows"],
+                                     drawn[ms, name].seconds[i] / config.per_problem)
+            write_table_atomic(run_dir / "parts" / store.part_name(*key), table)
+            done += config.per_problem
+            self.events.refined(done, total)
+
+        for key in [k for k in todo if k[3] in drawn[k[0], k[1]].failures or k[3] in bad_params]:
+            ms, name, _, i = key
+            write_part(key, failed_part(job(key), drawn[ms, name].x[i],
+                                        bad_params.get(i) or drawn[ms, name].failures[i]))
+        todo = [k for k in todo
+                if k[3] not in drawn[k[0], k[1]].failures and k[3] not in bad_params]
+        if todo:
+            workers.run(todo, task, write_part, margin=config.time_limit_grace_s)
+
+    def merge(self, wall_s: float) -> None:
+        """Every part's rows into the run's results; the session and the manifest finished."""
+        self.manifest.rows = store.merge(self.run_dir, self.keys())
+        self.manifest.finished = datetime.now(UTC).isoformat(timespec="seconds")
+        assert self.session is not None
+        self.session.finished = True
+        self.end_session(wall_s)
+
+    def end_session(self, wall_s: float) -> None:
+        assert self.session is not None
+        self.session.wall_s = wall_s
+        self.manifest.wall_s += wall_s
+        store.write_manifest(self.run_dir, self.manifest)
 
 
 def _folder_exists(run_dir: Path) -> BenchError:
     return BenchError(f"run folder {run_dir} exists; pass --resume {run_dir} or another "
                       "--run-id")
-
-
-def _all_keys(config: RunConfig, generators: dict[str, list[Generator]]) -> list[store.PartKey]:
-    return [(ms, name, refiner, i) for name, per_seed in generators.items()
-            for ms in config.model_seeds[:len(per_seed)]
-            for refiner in config.refiners or [] for i in range(config.problems)]
-
-
-def _run_parts(run_dir: Path, config: RunConfig, problem: Problem,
-               generators: dict[str, list[Generator]], refiner_settings: dict[str, Any],
-               workers: Any, events: RunEvents) -> None:
-    """Draw (or read back) every generator's candidates, then refine every part not yet on
-    disk: on the workers, or here for an instance whose generator failed (its rows say so).
-    ``events`` hears the drawing, the refining and the warnings."""
-    warn = events.warning
-    y = seeds.held_out_params(problem, config.seed, config.problems, config.split)
-    bad_params = {i: why for i in range(config.problems)
-                  if (why := seeds.non_finite_params(problem, y[i]))}
-    if bad_params:  # the problem's fault, said once: no generator samples them, none solves
-        shown = ", ".join(map(str, sorted(bad_params)[:10])) + (", ..." * (len(bad_params) > 10))
-        warn(f"the sample_params of problem '{problem.name}' drew non-finite parameters for "
-             f"{len(bad_params)} of {config.problems} instances ({shown}): no generator samples "
-             "and no refiner solves them; their rows say so and the tables leave them out")
-    keys = _all_keys(config, generators)
-    store.drop_unreadable_parts(run_dir, keys, config.per_problem, warn)
-    pairs = [(ms, name, gen) for name, per_seed in generators.items()
-             for ms, gen in zip(config.model_seeds, per_seed, strict=False)]
-    # read first, so the drawing bar counts what is drawn: a stored file that does not read
-    # back is drawn again, and counted
-    stored = {(ms, name): store.stored_candidates(run_dir, problem, config, ms, name, warn)
-              for ms, name, _ in pairs}
-    to_draw = config.problems * sum(got is None for got in stored.values())
-    counted = 0
-
-    def drew(label: str, instances: int) -> None:
-        nonlocal counted
-        counted += instances
-        events.drew(label, counted, to_draw)
-
-    drawn = {(ms, name): stored[ms, name] or _candidates(
-        run_dir, problem, gen, y, config, ms, name, keys, warn,
-        lambda n, label=f"{name} (model seed {ms})": drew(label, n), bad_params)
-        for ms, name, gen in pairs}
-    for (ms, name), got in drawn.items():  # said here, not only in the rows
-        if got.failures:
-            first = got.failures[min(got.failures)]
-            warn(f"generator '{name}' (model seed {ms}) failed on {len(got.failures)} of "
-                 f"{config.problems} problems, whose rows are errors; first: {first}")
-    # Problem by problem: each problem's parts of every generator, seed and refiner in turn (a
-    # stable sort keeps the config's order within a problem), so the progress bar's rate, and
-    # its ETA, mixes every pair from the start rather than the slowest ones first
-    todo = sorted((k for k in keys if not (run_dir / "parts" / store.part_name(*k)).exists()),
-                  key=lambda k: k[3])
-    total = len(keys) * config.per_problem
-    done = (len(keys) - len(todo)) * config.per_problem
-    events.refined(done, total)
-    problem_settings = problem.settings.model_dump(mode="json")
-
-    def job(key: store.PartKey) -> RefineJob:
-        ms, name, refiner, i = key
-        return RefineJob(problem=problem.name, problem_settings=problem_settings,
-                         refiner=refiner, refiner_settings=refiner_settings[refiner],
-                         grace=config.time_limit_grace_s, instance=i, generator=name,
-                         seed=config.seed, model_seed=ms)
-
-    def task(key: store.PartKey,
-             skip: Skip) -> tuple[Callable[..., dict[str, Any]], tuple[Any, ...]]:
-        ms, name, _, i = key
-        return refine_part, (job(key), y[i], drawn[ms, name].x[i], skip)
-
-    def write_part(key: store.PartKey, result: dict[str, Any]) -> None:
-        nonlocal done
-        ms, name, _, i = key
-        table = store.part_table(run_dir.name, problem, key, y[i], drawn[ms, name].x[i],
-                            result["rows"], drawn[ms, name].seconds[i] / config.per_problem)
-        write_table_atomic(run_dir / "parts" / store.part_name(*key), table)
-        done += config.per_problem
-        events.refined(done, total)
-
-    for key in [k for k in todo if k[3] in drawn[k[0], k[1]].failures or k[3] in bad_params]:
-        ms, name, _, i = key
-        write_part(key, failed_part(job(key), drawn[ms, name].x[i],
-                                    bad_params.get(i) or drawn[ms, name].failures[i]))
-    todo = [k for k in todo
-            if k[3] not in drawn[k[0], k[1]].failures and k[3] not in bad_params]
-    if todo:
-        workers.run(todo, task, write_part, margin=config.time_limit_grace_s)
-
-
-def _candidates(run_dir: Path, problem: Problem, generator: Generator, y: np.ndarray,
-                config: RunConfig, model_seed: int, name: str, keys: list[store.PartKey],
-                warn: Callable[[str], None],
-                on_drawn: Callable[[int], None] | None = None,
-                bad_params: dict[int, str] | None = None) -> store.Drawn:
-    """K candidates per instance, sampled once and kept with the run (read back by
-    :func:`store.stored_candidates`). An instance where the generator fails (raises, or returns
-    the wrong shape or type: ``Generator.sample`` checks) has NaN candidates and its failure
-    kept beside them, so its rows say what went wrong and the run goes on.
-    ``on_drawn(n)``: n more instances have their candidates (drawn, or read back from an
-    interrupted draw). ``bad_params``: instances whose parameters are not finite, which the
-    generator is not asked for (NaN candidates, no failure of its own)."""
-    file, time_file = store.candidate_file(run_dir, model_seed, name), store.time_file(run_dir,
-                                                                              model_seed, name)
-    failure_file = store.failure_file(run_dir, model_seed, name)
-    out = np.empty((config.problems, config.per_problem, problem.n))
-    seconds = np.empty(config.problems)
-    partial = store.partial_file(run_dir, model_seed, name)
-    first, failures = store.read_partial(partial, out, seconds)
-    if on_drawn and first:
-        on_drawn(first)
-    # Set-up is not sampling: a generator loads its model (and imports) here, untimed, so the
-    # first instance's time is comparable with the others'. Whether it is ready was asked
-    # in plan.ready_generators (a broken one skipped or refused there): this is the warm-up.
-    with contextlib.suppress(Exception):
-        generator.ready(problem)
-    kept = time.perf_counter()
-    for i in range(first, config.problems):
-        # one seed per (instance, generator, seed): any instance's candidates can be redrawn
-        seed = seeds.derived_seed(i, name, config.seed, model_seed)
-        started = time.perf_counter()
-        try:
-            if bad_params and i in bad_params:
-                out[i] = np.nan  # not the generator's to draw (the rows say why)
-            else:
-                out[i] = generator.sample(problem, y[i:i + 1], config.per_problem, seed)[0]
-        except PluginError as err:
-            out[i] = np.nan
-            failures[i] = str(err)
-        now = time.perf_counter()
-        seconds[i] = 0.0 if bad_params and i in bad_params else now - started
-        if on_drawn:
-            on_drawn(1)
-        if now - kept > PARTIAL_EVERY_S and i + 1 < config.problems:
-            store.write_partial(partial, out[:i + 1], seconds[:i + 1], failures)
-            kept = time.perf_counter()
-    _drop_parts_drawn_otherwise(run_dir, model_seed, name, out, keys, warn)
-    save_npy_atomic(time_file, seconds)
-    write_atomic(failure_file, json.dumps({str(i): m for i, m in failures.items()}).encode())
-    save_npy_atomic(file, out)
-    partial.unlink(missing_ok=True)
-    return store.Drawn(out, seconds, failures)
-
-
-def _drop_parts_drawn_otherwise(run_dir: Path, model_seed: int, name: str, x: np.ndarray,
-                                keys: list[store.PartKey], warn: Callable[[str], None]) -> None:
-    """Candidates drawn again on a resume: finished parts whose starts are not the new
-    candidates (a generator that does not draw the same twice) are refined again."""
-    import pyarrow.parquet as pq
-
-    for key in keys:
-        file = run_dir / "parts" / store.part_name(*key)
-        if key[:2] != (model_seed, name) or not file.exists():
-            continue
-        x0 = to_matrix(pq.read_table(file, columns=["x0"])["x0"], x.shape[2])
-        if not np.array_equal(x0, x[key[3]], equal_nan=True):
-            warn(f"{file.name} was refined from other candidates than those drawn again; "
-                 "refining it again")
-            file.unlink()
-
-
