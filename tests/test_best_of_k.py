@@ -118,3 +118,28 @@ def test_the_figure_is_drawn_from_the_curves(tmp_path) -> None:
         assert image.width > 600 and image.height > 200
     assert plot_best_of_k([], tmp_path / "none.png") is None
     assert not (tmp_path / "none.png").exists()
+
+
+def test_a_runs_ranked_and_baseline_generators_are_read_from_its_manifest(tmp_path):
+    """Reporting reads a run's roles from its manifest, not from the plugins installed when
+    the report is made (issue 39); a run that predates the records falls back to them."""
+    from bench.reporting.best_of_k import recorded_roles
+    from bench.running import runner, store
+    from bench.running.config import make_config
+    from bench.running.execution import ExecutionSettings
+
+    config = make_config({"problem": "tabletop", "problem_settings": {"horizon": 10},
+                          "generators": ["uniform", "uniform[again]"], "refiners": ["none"],
+                          "problems": 1, "per_problem": 2, "out": str(tmp_path),
+                          "run_id": "r"})
+    runner.run(config, ExecutionSettings(workers=1))
+    manifest = store.read_manifest(tmp_path / "r")
+    records = manifest.plugins["generator"]
+    assert records["uniform"].baseline and not records["uniform[again]"].baseline
+    assert not records["uniform"].ranks_candidates
+    assert recorded_roles(manifest) == (set(), "uniform")
+    records["uniform"].baseline = False  # what the run recorded wins over the plugin
+    records["uniform[again]"].ranks_candidates = True
+    assert recorded_roles(manifest) == ({"uniform[again]"}, None)
+    manifest.plugins = {}
+    assert recorded_roles(manifest) == (set(), "uniform")

@@ -31,6 +31,10 @@ from typing import Any
 import numpy as np
 
 from bench.reporting.tables import OPTIMUM_RTOL, Rows, best_objectives, pairs
+from bench.running.config import Manifest
+
+# (the generators whose candidates come ranked from one draw, the baseline generator or None)
+Roles = tuple[set[str], "str | None"]
 
 K_GRID = (1, 2, 5, 10)  # the K of Table 3b; the run's own K is added when it is not one
 
@@ -86,10 +90,31 @@ def curves(rows: Rows, generators: list[str], refiners: list[str],
     return out
 
 
-def run_curves(rows: Rows, generators: list[str], refiners: list[str]) -> list[dict[str, Any]]:
-    """:func:`curves` of a run, its ranked and baseline generators read from their classes."""
-    return curves(rows, generators, refiners, ranked_generators(generators),
-                  baseline_generator(generators))
+def run_curves(rows: Rows, generators: list[str], refiners: list[str],
+               roles: Roles | None = None) -> list[dict[str, Any]]:
+    """:func:`curves` of a run, its ranked and baseline generators from ``roles`` (a run's
+    :func:`recorded_roles`), else from their classes."""
+    ranked, baseline = roles if roles is not None else registered_roles(generators)
+    return curves(rows, generators, refiners, ranked, baseline)
+
+
+def registered_roles(generators: list[str]) -> Roles:
+    """The ranked and the baseline generators among ``generators``, as the installed plugins
+    declare them."""
+    return ranked_generators(generators), baseline_generator(generators)
+
+
+def recorded_roles(manifest: Manifest) -> Roles:
+    """The ranked and the baseline generators of a run, as its manifest recorded them (the
+    installed plugins are not asked); for a run that predates the records, those registered
+    now."""
+    records = manifest.plugins.get("generator")
+    if not records:
+        return registered_roles(manifest.generators)
+    ranked = {g for g in manifest.generators if g in records and records[g].ranks_candidates}
+    baseline = next((g for g in manifest.generators if g in records and records[g].baseline),
+                    None)
+    return ranked, baseline
 
 
 def _mark_baseline(table: list[dict[str, Any]], baseline: str | None) -> None:

@@ -56,9 +56,10 @@ def run_report(run_dir: Path, on_warning: Callable[[str], None] = warn_on_stderr
     rows = tables.Rows.from_table(table, tables.run_identity_refiners(manifest))
     limits = time_limits(manifest)
     refiners = manifest.config.refiners or []
-    curves = best_of_k.run_curves(rows, manifest.generators, refiners)
+    roles = best_of_k.recorded_roles(manifest)
+    curves = best_of_k.run_curves(rows, manifest.generators, refiners, roles)
     built = table_text.all_tables(rows, manifest.generators, refiners,
-                                  problem.settings.feasibility_tol, limits, curves)
+                                  problem.settings.feasibility_tol, limits, curves, roles)
     return RunReport(run_dir=run_dir, manifest=manifest, table=table, problem=problem,
                      rows=rows, tables=built, time_limits=limits, best_of_k=curves)
 

@@ -9,7 +9,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from bench.reporting import best_of_k
-from bench.reporting.best_of_k import baseline_generator, table_ks
+from bench.reporting.best_of_k import table_ks
 from bench.reporting.tables import (
     Rows,
     table1,
@@ -180,9 +180,13 @@ Table = tuple[str, list[str], list[list[str]]]  # (title, header, cells)
 
 def all_tables(rows: Rows, generators: list[str], refiners: list[str], tol: float,
                time_limits: Mapping[str, float] | None = None,
-               curves: list[dict[str, Any]] | None = None) -> list[Table]:
+               curves: list[dict[str, Any]] | None = None,
+               roles: best_of_k.Roles | None = None) -> list[Table]:
     """(title, header, cells) of every table of a run; ``time_limits`` as in :func:`table2`;
-    ``curves``: :func:`bench.reporting.best_of_k.run_curves` of the rows, if computed."""
+    ``curves``: :func:`bench.reporting.best_of_k.run_curves` of the rows, if computed;
+    ``roles``: the run's ranked and baseline generators
+    (:func:`bench.reporting.best_of_k.recorded_roles`; None: as the plugins declare them)."""
+    roles = roles if roles is not None else best_of_k.registered_roles(generators)
     t1 = table1(rows, generators, tol)
     t2 = table2(rows, generators, refiners, time_limits)
     out = [(TABLE1_TITLE.format(tol=tol), TABLE1_HEADER, table1_cells(t1))]
@@ -202,10 +206,10 @@ def all_tables(rows: Rows, generators: list[str], refiners: list[str], tol: floa
                     for r in table2_failures(rows, generators, refiners)}
         out.append(table2c([failures[key] for key in ranked], tol))
         if curves is None:
-            curves = best_of_k.run_curves(rows, generators, refiners)
+            curves = best_of_k.run_curves(rows, generators, refiners, roles)
         by_k = {(r["generator"], r["refiner"]): r for r in curves}
         out.append((TABLE3_TITLE, TABLE3_HEADER, table3_cells(t2, by_k)))
-        out.append(table3b([by_k[key] for key in ranked], baseline_generator(generators)))
+        out.append(table3b([by_k[key] for key in ranked], roles[1]))
     return out
 
 

@@ -103,6 +103,10 @@ class PluginRecord(BaseModel):
     libraries: dict[str, str] = {}  # versions of the libraries it declares
     identity: bool = False  # a refiner whose rows are the raw candidates
     time_limit_s: float | None = None  # a refiner's limit per solve
+    # a generator whose K candidates come ranked from one draw (Generator.ranks_candidates),
+    # and the run's baseline (Generator.baseline, the plugin itself, not a variant of it)
+    ranks_candidates: bool = False
+    baseline: bool = False
 
 
 class Manifest(BaseModel):

@@ -106,9 +106,15 @@ def generator_records(config: RunConfig, problem: Problem,
     as configured, before any seed filled it in."""
     from bench.registry import plugin_class
 
-    return {name: record("generator", name, plugin_class("generator", variant_base(name))(
-        variant_settings(config.generator_settings, name) or None), problem)
-        for name in generators}
+    out = {}
+    for name in generators:
+        cls = plugin_class("generator", variant_base(name))
+        out[name] = record("generator", name,
+                           cls(variant_settings(config.generator_settings, name) or None),
+                           problem, ranks_candidates=bool(cls.ranks_candidates),
+                           baseline=name == variant_base(name)
+                           and bool(vars(cls).get("baseline", False)))
+    return out
 
 
 def checked_refiners(config: RunConfig, problem: Problem) -> dict[str, Refiner]:
