@@ -292,3 +292,15 @@ def test_condition_at_input_feeds_y_to_the_first_layer(at_input):
 def test_condition_at_input_is_refused_for_the_convolutional_network():
     with pytest.raises(ValueError, match="condition_at_input is for kind=mlp only"):
         NetworkSettings(kind="unet1d", condition_at_input=True)
+
+
+def test_the_mu_gt_figures_schedule_is_the_models_default_bit_for_bit():
+    """mu_GT's alphabar is computed without importing diffusers (3 s of every plotting
+    process); it must be what NoiseSchedule takes from diffusers' DDPMScheduler."""
+    from generators.diffusion.figures import default_alphas_cumprod
+    from generators.diffusion.schedule import NoiseSchedule
+    from generators.diffusion.settings import ScheduleSettings
+
+    ours = default_alphas_cumprod()
+    theirs = NoiseSchedule(ScheduleSettings()).alphas_cumprod.double().numpy()
+    assert ours.dtype == theirs.dtype and np.array_equal(ours, theirs)

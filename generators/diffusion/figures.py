@@ -37,18 +37,14 @@ def mu_gt_figure(problem: Problem, solutions: np.ndarray, y: np.ndarray, path: P
     import matplotlib.pyplot as plt
     import torch
 
-    from generators.diffusion.schedule import NoiseSchedule
-    from generators.diffusion.settings import ScheduleSettings
-
     fig, ax = plt.subplots(figsize=(5.5, 4))
     if len(solutions):
         rng = np.random.default_rng(0)
         pick = rng.choice(len(solutions), size=min(max_solutions, len(solutions)), replace=False)
         lower, upper = problem.bounds()
         x0 = 2 * (solutions[pick] - lower) / (upper - lower) - 1
-        schedule = NoiseSchedule(ScheduleSettings())
-        steps = schedule.num_steps
-        alpha_bar = schedule.alphas_cumprod.double().numpy()
+        alpha_bar = default_alphas_cumprod()
+        steps = len(alpha_bar)
         ks = np.unique(np.linspace(1, steps, 50).astype(int))
         means, lows, highs = [], [], []
         generator = torch.Generator().manual_seed(0)
@@ -73,6 +69,33 @@ def mu_gt_figure(problem: Problem, solutions: np.ndarray, y: np.ndarray, path: P
     used = min(max_solutions, len(solutions))
     ax.set_title(f"{problem.name}: mu_GT over {used} solutions x {draws} draws", fontsize=9)
     return save_figure_atomic(fig, path)
+
+
+def default_alphas_cumprod() -> np.ndarray:
+    """alphabar_k of the models' default schedule (``ScheduleSettings()``: diffusers'
+    squaredcos_cap_v2 over 500 steps) as diffusers computes it (its betas_for_alpha_bar in
+    float32, then torch.cumprod), without importing diffusers: that import costs a plotting
+    process 3 s, and mu_GT is drawn for every run. tests/test_diffusion.py checks it equals
+    :class:`~generators.diffusion.schedule.NoiseSchedule`'s bit for bit."""
+    import math
+
+    import torch
+
+    from generators.diffusion.settings import ScheduleSettings
+
+    settings = ScheduleSettings()
+    if settings.beta_schedule != "squaredcos_cap_v2":  # the default changed: ask diffusers
+        from generators.diffusion.schedule import NoiseSchedule
+
+        return NoiseSchedule(settings).alphas_cumprod.double().numpy()
+    steps = settings.num_train_timesteps
+
+    def alpha_bar(t: float) -> float:
+        return math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
+
+    betas = torch.tensor([min(1 - alpha_bar((i + 1) / steps) / alpha_bar(i / steps), 0.999)
+                          for i in range(steps)], dtype=torch.float32)
+    return torch.cumprod(1.0 - betas, dim=0).double().numpy()
 
 
 def training_figure(meta: CheckpointMeta, path: Path) -> Path:
