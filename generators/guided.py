@@ -8,7 +8,10 @@ handles constraints only in training).
   where polish stalls). ``base`` names the diffusion generator whose model is
   steered (its shipped checkpoint, or ``checkpoint``); every sampling setting of that generator
   applies; the default sampler is the problem's tuned one (``Problem.tuned``), else DDIM with
-  50 steps.
+  50 steps. On tabletop and two-car the tuned guidance step is 0: by default ``guided`` there
+  samples the constraint-aware model (DPM-Solver++, 20 steps), polishes and redraws, steering
+  nothing (docs/measurements/guided.md#tradeoff says why); the name is kept, as every stored
+  run and leaderboard uses it.
 * ``polished`` is any registered generator's output, polished.
 
 Both do their work inside ``sample``, so the runner counts it as sampling time.
@@ -24,6 +27,7 @@ from pydantic import Field, model_validator
 from bench.errors import ConfigError
 from bench.generator import Generator, GeneratorSettings
 from bench.problem import Problem
+from bench.settings import OPTION
 from generators.composite import WrappedGenerator, WrappedSettings
 from generators.diffusion.settings import DiffusionSettings
 from generators.polish import PolishSettings, polish, polish_and_violation
@@ -66,10 +70,12 @@ class GuidedSettings(_PolishFields, DiffusionSettings):
     base: str = Field("constrained", description="The diffusion generator whose model is "
                       "steered (its shipped checkpoint unless `checkpoint` is set).")
     sampler: Literal["ddpm", "ddim", "dpm"] = Field(
-        "ddim", description="Reverse process of the base model; when not set, the problem's "
-        "tuned sampler (Problem.tuned, e.g. DPM-Solver++ for tabletop and two-car), else DDIM.")
-    steps: int | None = Field(50, ge=1, description="Reverse steps; None = K; when not set, "
-                              "the problem's tuned value (Problem.tuned: 20 for tabletop and "
+        "ddim", json_schema_extra=OPTION, description="Reverse process of the base model; when "
+        "not set, the problem's tuned sampler (Problem.tuned, e.g. DPM-Solver++ for tabletop "
+        "and two-car), else DDIM.")
+    steps: int | None = Field(50, ge=1, json_schema_extra=OPTION,
+                              description="Reverse steps; None = K; when not set, the "
+                              "problem's tuned value (Problem.tuned: 20 for tabletop and "
                               "two-car), else 50.")
     guidance_step: float | None = Field(
         None, ge=0.0, le=2.0, allow_inf_nan=False, description="The guidance step s, in [0, 2]: "
@@ -133,7 +139,10 @@ class GuidedGenerator(Generator):
     name = "guided"
     per_model_seed = True
     libraries = ("diffusers",)
-    description = "A diffusion model steered by grad V while sampling, then polished"
+    # what it does by default: on the problems that declare a tuning (tabletop, two-car) the
+    # tuned guidance step is 0, so it samples, polishes and redraws without steering
+    description = ("A diffusion model's samples, steered by grad V unless the problem's tuning "
+                   "says not, polished on V and redrawn while infeasible")
     Settings = GuidedSettings
     settings: GuidedSettings
 

@@ -69,6 +69,13 @@ def test_a_generator_marks_which_of_its_settings_are_command_line_options():
     assert set(option_fields(plugin_class("generator", "ddpm").Settings)) == {
         "--checkpoint", "--sampler", "--steps", "--guidance-weight", "--device"}
     assert option_fields(plugin_class("generator", "uniform").Settings) == {}
+    # a generator whose settings redeclare a diffusion setting keeps it an option (guided
+    # redeclares sampler and steps with its own defaults)
+    from generators.diffusion.settings import DiffusionSettings
+
+    for name in ("ddpm", "constrained", "guided"):
+        assert set(option_fields(DiffusionSettings)) <= set(
+            option_fields(plugin_class("generator", name).Settings)), name
     text = run_bench("describe-generator", "ddpm", env={"COLUMNS": "200"}).stdout
     assert "(option --steps)" in text
     sample = ("sample", "--problem", "tabletop", "--generator")

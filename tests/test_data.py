@@ -30,7 +30,8 @@ def _spec(problems: int = 6, starts: int = 2, per_shard: int = 2, **extra) -> da
     from bench.registry import plugin_class
 
     # what `bench data --problem tabletop` asks of IPOPT: the default preset's margin
-    refiner = plugin_class("refiner", "ipopt")({"backoff": problem.presets["default"]["backoff"]})
+    ipopt = plugin_class("refiner", "ipopt")
+    refiner = ipopt({ipopt.margin_setting: problem.presets["default"]["margin"]})
     return data.GenerationSpec(
         problem="tabletop", problem_settings=problem.settings.model_dump(mode="json"),
         refiner="ipopt", refiner_settings=refiner.settings.model_dump(mode="json"), seed=0,
