@@ -143,3 +143,30 @@ def test_a_runs_ranked_and_baseline_generators_are_read_from_its_manifest(tmp_pa
     assert recorded_roles(manifest) == ({"uniform[again]"}, None)
     manifest.plugins = {}
     assert recorded_roles(manifest) == (set(), "uniform")
+
+
+def test_the_answer_sentence_by_hand() -> None:
+    """bench.reporting.answer's rule on the hand-made rows: a succeeds on both instances at
+    K = 1 (gaps 0.2 and 0, 1.5 s), b on one (gap 0.25, 1.1 s); within five points of a's
+    success there is a alone, so a is the answer and b the fastest."""
+    from bench.reporting import answer
+
+    curves = best_of_k.curves(_rows(), ["a", "b"], ["r"])
+    a, b = (_curve(curves, g) for g in "ab")
+    (s_low, s_high), (g_low, g_high) = a["first_intervals"]
+    assert (s_low, s_high) == (1.0, 1.0)
+    assert (g_low, g_high) == pytest.approx((0.0, 0.2))  # resampled means of {0.2, 0}
+    chosen, fastest = answer.choose(curves)
+    assert chosen is a and fastest is b
+    text = answer.sentence(curves, "toy")
+    assert text.startswith("**Which warm start for toy:** `a` with `r`. Its first refined "
+                           "sample succeeds on 100.0% of the problems (95% CI 100.0-100.0%) "
+                           "and lands 10.00% (median) and 10.00% (mean, 95% CI 0.00-20.00%)")
+    assert "1.500 s (median)" in text and "`b` with `r` (1.100 s), succeeds on 50.0%" in text
+    # b within the slack of a's success and of its gap: the faster one is the answer
+    b["success"][0], b["gap_mean"][0] = 0.97, 0.105
+    assert answer.choose(curves) == (b, b)
+    assert "The fastest of all" not in answer.sentence(curves, "toy")
+    for c in curves:  # nothing succeeded: no sentence
+        c["success"][0] = 0.0
+    assert answer.sentence(curves, "toy") is None

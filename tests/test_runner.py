@@ -407,7 +407,8 @@ def test_leaderboard_and_plots_from_a_run(uninterrupted, tmp_path):
     page = (out / "tabletop.md").read_text()
     assert page.startswith("# Leaderboard: tabletop")
     for words in ("trajbench", "libraries:", "command:", "### Table 1:", "### Table 2:",
-                  "img/tabletop-mu_gt.png"):
+                  "img/tabletop-mu_gt.png", "**Which warm start for tabletop:** `uniform` with "
+                  "`ipopt`"):
         assert words in page
     assert (out / "img" / "tabletop-trajectories.png").exists()
 

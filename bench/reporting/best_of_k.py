@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from bench.reporting.answer import first_sample_intervals
 from bench.reporting.tables import OPTIMUM_RTOL, Rows, best_objectives, pairs
 from bench.running.config import Manifest
 
@@ -66,8 +67,10 @@ def curves(rows: Rows, generators: list[str], refiners: list[str],
            ranked: Collection[str] = (), baseline: str | None = None) -> list[dict[str, Any]]:
     """Per pair with rows (the identity refiner left out): ``success``, ``gap_mean``,
     ``gap_median`` and ``wall_median``, arrays over K = 1..K_max (the pair's fewest attempts
-    per instance), and ``matches_baseline_at``; ``ranked``: the generators whose candidates
-    come ranked from one draw; ``baseline``: the baseline generator's name, if it ran."""
+    per instance), ``first_intervals`` (95% intervals of K = 1's success and mean gap,
+    :func:`bench.reporting.answer.first_sample_intervals`) and ``matches_baseline_at``;
+    ``ranked``: the generators whose candidates come ranked from one draw; ``baseline``: the
+    baseline generator's name, if it ran."""
     solved = rows.where(~rows.raw)
     best = best_objectives(solved)
     out = []
@@ -85,7 +88,9 @@ def curves(rows: Rows, generators: list[str], refiners: list[str],
             out.append({"generator": name, "refiner": refiner, "k": np.arange(1, k_max + 1),
                         "success": success.mean(axis=0), "gap_mean": np.nanmean(gap, axis=0),
                         "gap_median": np.nanmedian(gap, axis=0),
-                        "wall_median": np.median(wall, axis=0)})
+                        "wall_median": np.median(wall, axis=0),
+                        "first_intervals": first_sample_intervals(success[:, 0].astype(bool),
+                                                                  gap[:, 0])})
     _mark_baseline(out, baseline)
     return out
 

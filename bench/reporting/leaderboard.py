@@ -28,6 +28,7 @@ from bench.reporting import table_text
 from bench.reporting.plot import plot_run
 from bench.reporting.png import compact_file
 from bench.reporting.report import (
+    answer_sections,
     plugin_sections,
     provenance,
     run_report,
@@ -68,7 +69,7 @@ def render(run_dir: Path, out_dir: Path, on_warning: Callable[[str], None] | Non
     report = run_report(run_dir, on_warning or warn_on_stderr)
     problem = report.problem
     plots = plot_run(run_dir, report)
-    sections = plugin_sections(report)
+    sections = [*answer_sections(report), *plugin_sections(report)]
     page = write_page(report, out_dir / f"{problem.name}.html", plots, sections=sections,
                       generated_by="bench leaderboard", budget=PAGE_BUDGET, warning=warning)
     size = page.stat().st_size

@@ -14,7 +14,7 @@ from typing import Any
 from bench import __version__
 from bench.io import write_atomic
 from bench.problem import Problem
-from bench.reporting import best_of_k, table_text, tables
+from bench.reporting import answer, best_of_k, table_text, tables
 from bench.running.config import Manifest
 from bench.running.store import read_results
 
@@ -125,6 +125,13 @@ def relaxation(problem: Problem) -> str:
     if len(set(by_family.values())) <= 1:
         return f"{next(iter(by_family.values()), default):g}"
     return ", ".join(f"{family} {value:g}" for family, value in by_family.items())
+
+
+def answer_sections(report: RunReport) -> list[str]:
+    """The run's answer to "which warm start?" (:mod:`bench.reporting.answer`), if a pair
+    succeeded."""
+    text = answer.sentence(report.best_of_k, report.problem.name)
+    return [text] if text else []
 
 
 def plugin_sections(report: RunReport) -> list[str]:

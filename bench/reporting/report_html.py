@@ -32,6 +32,7 @@ from bench.reporting.png import compact_file
 from bench.reporting.profile_plot import plot_profiles
 from bench.reporting.report import (
     RunReport,
+    answer_sections,
     plugin_sections,
     provenance,
     run_report,
@@ -330,7 +331,8 @@ def write_reports(runs: Sequence[Path], out_dir: Path,
                        f"{run_id}; the page of {report.run_dir} is {stem}.html")
         written.append(write_page(report, out_dir / f"{stem}.html",
                                   run_figures(report, replot, out_dir / "plots" / stem),
-                                  instance_count, plugin_sections(report), command))
+                                  instance_count,
+                                  [*answer_sections(report), *plugin_sections(report)], command))
     if len(written) > 1:
         items = "".join(f'<li><a href="{html.escape(p.name)}">{html.escape(p.stem)}</a> '
                         f"(<code>{html.escape(str(r.run_dir))}</code>)</li>"
