@@ -71,7 +71,8 @@ def test_rows_hold_every_column(uninterrupted):
     manifest = json.loads((uninterrupted / "manifest.json").read_text())
     for key in ("config", "versions", "machine", "git_commit", "started", "finished"):
         assert manifest[key]
-    assert (uninterrupted / "tables.md").read_text().startswith("### Table 1:")
+    tables_md = (uninterrupted / "tables.md").read_text()
+    assert tables_md.startswith("**Which warm start for tabletop:**") and "\n### Table 1:" in tables_md
 
 
 def test_the_manifest_records_what_each_plugin_ran_with(uninterrupted):

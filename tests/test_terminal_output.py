@@ -103,8 +103,11 @@ def test_run_at_120_columns_shows_the_deciding_columns_then_where_the_rest_are(t
     assert f"bench run --resume {run_dir} --wide" in lines[-1]
     assert all(len(line.replace(str(run_dir), "results/20261223-135550-twocar")) <= 120
                for line in lines[-3:])
+    # the run's answer, wrapped to the terminal, and first in tables.md
+    assert "Which warm start for twocar: " in result.stdout
     # tables.md keeps every column
     assert "| " + " | ".join(TABLE2_HEADER) + " |" in (run_dir / "tables.md").read_text()
+    assert (run_dir / "tables.md").read_text().startswith("**Which warm start for twocar:** `")
 
     wide = run_bench("run", "--resume", str(run_dir), "--no-plots", "--wide",
                      env=no_colours({"COLUMNS": "80"}))

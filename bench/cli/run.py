@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -223,10 +224,15 @@ def _report(run_dir: Path, plots: bool = True, wide: bool = False) -> None:
     """Print the run's tables (their deciding columns where the terminal is too narrow, see
     :func:`bench.cli.run_tables.print_tables`), write tables.md (and plots) beside its rows."""
     from bench.reporting.plot import plot_run
-    from bench.reporting.report import run_report, write_tables_md
+    from bench.reporting.report import answer_sections, run_report, write_tables_md
 
     report = run_report(run_dir)
     left_out = run_tables.print_tables(report.tables, wide=wide)
+    out = render.console()
+    for text in answer_sections(report):  # the run's answer, as wide as the tables above
+        plain = text.replace("**", "").replace("`", "")
+        out.print(textwrap.fill(plain, width=max(out.width, 40)), markup=False,
+                  highlight=False)
     write_tables_md(report, plot_run(run_dir, report) if plots else [])
     run_dir = _near(run_dir)
     rows, tables = run_dir / "results.parquet", run_dir / "tables.md"

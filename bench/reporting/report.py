@@ -175,8 +175,10 @@ def time_limits(manifest: Manifest) -> dict[str, float]:
 
 
 def write_tables_md(report: RunReport, plots: list[Path]) -> Path:
-    """The run's tables as markdown in ``tables.md`` beside its rows, its plots linked."""
-    text = table_text.render_markdown(report.tables)
+    """The run's answer (:func:`answer_sections`) and tables as markdown in ``tables.md``
+    beside its rows, its plots linked."""
+    text = "".join(f"{section}\n\n" for section in answer_sections(report))
+    text += table_text.render_markdown(report.tables)
     if plots:
         text += "\n" + "\n".join(f"![{f.stem}](plots/{f.name})" for f in plots) + "\n"
     target = report.run_dir / "tables.md"
