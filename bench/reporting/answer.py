@@ -19,9 +19,10 @@ from typing import Any
 
 import numpy as np
 
+from bench.reporting.tables import BOOTSTRAP_RESAMPLES
+
 SUCCESS_SLACK = 0.05  # five percentage points of first-solve success
 GAP_SLACK = 0.01  # one percentage point of mean objective gap
-RESAMPLES = 1000
 
 
 def first_sample_intervals(success: np.ndarray, gap: np.ndarray,
@@ -32,7 +33,7 @@ def first_sample_intervals(success: np.ndarray, gap: np.ndarray,
     n = len(success)
     if n < 2:
         return (math.nan, math.nan), (math.nan, math.nan)
-    picks = np.random.default_rng(seed).integers(0, n, size=(RESAMPLES, n))
+    picks = np.random.default_rng(seed).integers(0, n, size=(BOOTSTRAP_RESAMPLES, n))
     shares = success[picks].mean(axis=1)
     gaps = np.where(success[picks], gap[picks], np.nan)
     counted = np.isfinite(gaps).any(axis=1)
