@@ -11,6 +11,13 @@ p25 / p75 solve time and iterations, and the median time over IPOPT-exact's medi
 Goals (issue 3): sqp within 2x of ipopt's median on warm starts at the same success rate;
 warm starts at least 5x faster than uniform; ipopt's median warm start without duals at
 most 20 ms tabletop and 60 ms two-car.
+
+From uniform starts each refiner after the first is also compared with the first (IPOPT) start
+by start: the starts only the first solves and only this one solves, and the difference in
+success in points with a 95% interval (bootstrap over the starts, paired). With
+--endpoint-check, IPOPT is started from every end point of a failed solve that did not hit the
+time limit: an end point IPOPT cannot leave either is a local minimum of the violation that the
+refiner's path reached, not a failure of the refiner at that point (issue 41).
 """
 
 from __future__ import annotations
@@ -35,7 +42,9 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "ipopt-single-shooting": ("ipopt", {"transcription": "single_shooting"}),
     "sqp": ("sqp", {}),
     "snopt": ("snopt", {}),
+    "snopt-30s": ("snopt", {"time_limit_s": 30.0}),
 }
+BOOTSTRAP = 10_000
 
 
 def controls_block(problem) -> slice:
@@ -62,13 +71,36 @@ def _starts(problem, count: int, noise: float):
     return uniform, warm
 
 
-def _measure(refiner, problem, starts) -> dict[str, float]:
+def _measure(refiner, problem, starts) -> tuple[dict[str, float], list]:
     results = [refiner.refine(problem, y, x0) for y, x0 in starts]
     times = np.array([r.solve_time_s for r in results])
     its = np.array([r.iterations for r in results])
-    return {"success": float(np.mean([r.success for r in results])),
-            "median": float(np.median(times)), "p25": float(np.quantile(times, 0.25)),
-            "p75": float(np.quantile(times, 0.75)), "iterations": float(np.median(its))}
+    return ({"success": float(np.mean([r.success for r in results])),
+             "median": float(np.median(times)), "p25": float(np.quantile(times, 0.25)),
+             "p75": float(np.quantile(times, 0.75)), "iterations": float(np.median(its))},
+            results)
+
+
+def paired_difference(base: np.ndarray, other: np.ndarray) -> tuple[int, int, float, float,
+                                                                       float]:
+    """(starts only base solves, starts only other solves, other - base in points, and its 95%
+    percentile interval over BOOTSTRAP resamples of the starts, paired)."""
+    base, other = np.asarray(base, float), np.asarray(other, float)
+    diff = other - base
+    rng = np.random.default_rng(0)
+    draws = rng.integers(0, diff.size, size=(BOOTSTRAP, diff.size))
+    means = diff[draws].mean(axis=1)
+    low, high = np.quantile(means, [0.025, 0.975])
+    return (int(np.sum((base == 1) & (other == 0))), int(np.sum((base == 0) & (other == 1))),
+            100.0 * diff.mean(), 100.0 * low, 100.0 * high)
+
+
+def endpoint_check(ipopt, problem, starts, results) -> tuple[int, int]:
+    """(failed solves that ended before the time limit, of them the end points IPOPT solves
+    from)."""
+    ended = [(y, r.x) for (y, _), r in zip(starts, results, strict=True)
+             if not r.success and r.status != "time_limit"]
+    return len(ended), sum(ipopt.refine(problem, y, x).success for y, x in ended)
 
 
 def main() -> None:
@@ -78,6 +110,9 @@ def main() -> None:
                         default=["tabletop", "twocar", "cartpole", "quadrotor"])
     parser.add_argument("--noise", type=float, default=0.05)
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS))
+    parser.add_argument("--endpoint-check", action="store_true",
+                        help="start IPOPT from the end point of every failed uniform-start "
+                             "solve that did not hit the time limit")
     args = parser.parse_args()
     import torch
 
@@ -87,7 +122,9 @@ def main() -> None:
     print(header)
     for name in args.problem:
         problem = registry.create_problem(name)
+        ipopt = registry.plugin_class("refiner", "ipopt")()
         uniform, warm = _starts(problem, args.starts, args.noise)
+        paired, first = [], None  # first: the first variant's successes from uniform starts
         for label, starts in (("uniform", uniform), ("warm", warm)):
             baseline = None
             for variant in args.variants:
@@ -98,12 +135,29 @@ def main() -> None:
                     continue
                 refiner = cls(settings or None)
                 refiner.prepare(problem)
-                m = _measure(refiner, problem, starts)
+                m, results = _measure(refiner, problem, starts)
                 baseline = baseline or m["median"]
                 print(f"{name:9s} {label:8s} {variant:28s} {m['success']:7.0%} "
                       f"{1e3 * m['median']:9.1f} {1e3 * m['p25']:8.1f} {1e3 * m['p75']:8.1f} "
                       f"{m['iterations']:6.0f} {m['median'] / baseline:8.2f}", flush=True)
+                if label != "uniform":
+                    continue
+                solved = np.array([r.success for r in results])
+                if first is None:
+                    first = (variant, solved)
+                    continue
+                ended = endpoint_check(ipopt, problem, starts, results) if (
+                    args.endpoint_check) else None
+                paired.append((variant, paired_difference(first[1], solved), ended))
         print(f"{name:9s} ({len(uniform)} uniform starts, {len(warm)} perturbed optima)")
+        for variant, (only_base, only_other, diff, low, high), ended in paired:
+            line = (f"{name:9s} uniform  {variant} against {first[0]}: {diff:+.1f} points "
+                    f"[{low:+.1f}, {high:+.1f}]; only {first[0]} solves {only_base}, "
+                    f"only {variant} {only_other}")
+            if ended is not None:
+                line += (f"; IPOPT solves from {ended[1]} of its {ended[0]} failed end points "
+                         "(time limits left out)")
+            print(line, flush=True)
 
 
 if __name__ == "__main__":
