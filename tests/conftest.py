@@ -11,11 +11,16 @@ import pytest
 import torch
 
 from bench import registry
+from tests import warm_cli
 
 # Results must not depend on how many BLAS threads a machine has (see issue 3 notes).
 torch.set_num_threads(1)
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    warm_cli.close_servers()
 
 
 def pytest_generate_tests(metafunc: pytest.Metafunc) -> None:
@@ -60,8 +65,12 @@ def faults(tmp_path_factory: pytest.TempPathFactory) -> dict[str, str]:
 
 def run_bench(*args: str, env: dict[str, str] | None = None, python: str = sys.executable,
               timeout: float = 120, cwd: str | None = None) -> subprocess.CompletedProcess[str]:
-    """The real CLI in a subprocess, as a user would call it (from ``cwd`` if given)."""
+    """The real CLI in a subprocess, as a user would call it (from ``cwd`` if given): forked from
+    a warm server where nothing a fork inherits can change the call (tests/warm_cli.py)."""
     full_env = {**os.environ, **(env or {})}
+    warm = warm_cli.run(list(args), full_env, python, timeout, cwd)
+    if warm is not None:
+        return warm
     return subprocess.run([python, "-m", "bench", *args], capture_output=True, text=True,
                           env=full_env, timeout=timeout, check=False, cwd=cwd)
 
