@@ -42,6 +42,7 @@ VARIANTS: dict[str, tuple[str, dict]] = {
     "ipopt-single-shooting": ("ipopt", {"transcription": "single_shooting"}),
     "sqp": ("sqp", {}),
     "snopt": ("snopt", {}),
+    "snopt-stop": ("snopt", {"on_infeasible": "stop"}),
     "snopt-30s": ("snopt", {"time_limit_s": 30.0}),
 }
 BOOTSTRAP = 10_000

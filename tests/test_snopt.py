@@ -154,6 +154,35 @@ def test_info_codes_map_to_the_taxonomy(info, status):
 
 
 @needs_pydrake
+def test_an_infeasible_end_is_solved_again_in_the_other_transcription():
+    """on_infeasible: a solve SNOPT ends infeasible starts again from the same start in the
+    other transcription (built on first need), and says so; 'stop' does not. An instance with
+    no feasible point (the first obstacle over the start) ends infeasible in both."""
+    problem = registry.create_problem("tabletop", {"horizon": 20})
+    y, x0 = seeded_instance(problem, 0)
+    y[[0, 1, 8]] = [5.0, 5.0, 1.0]  # obstacle 1 at the start (5, 5), radius 1
+    stop = SnoptRefiner({"on_infeasible": "stop"}).refine(problem, y, x0)
+    refiner = SnoptRefiner()
+    again = refiner.refine(problem, y, x0)
+    assert stop.status == again.status == "infeasible", (stop.message, again.message)
+    assert "other transcription" not in stop.message
+    assert "solved again in the other transcription after multiple shooting ended with " \
+        "SNOPT INFO 1" in again.message, again.message
+    assert again.iterations > stop.iterations and again.solve_time_s > stop.solve_time_s
+    built = refiner._prepared[id(problem)][1]
+    assert built.fallback.nlp.lifted is False and built.nlp.lifted is True
+    # started where the first transcription fails to reach a feasible point, the second may
+    # converge (it does on the development machine); either way its result is the solve's
+    y, x0 = seeded_instance(problem, 37)
+    first = SnoptRefiner({"on_infeasible": "stop"}).refine(problem, y, x0)
+    both = refiner.refine(problem, y, x0)
+    if first.status == "infeasible":
+        assert "other transcription" in both.message
+    else:  # another CPU's path: no second solve
+        assert both.message == first.message and both.status == first.status
+
+
+@needs_pydrake
 def test_major_iteration_limit_gives_max_iter(problems):
     problem = problems["tabletop"]
     y, x0 = seeded_instance(problem, CONVERGING_SEEDS["tabletop"])
@@ -221,7 +250,7 @@ def test_a_quick_solve_does_not_shrink_the_minor_iteration_budget(problems):
     assert again.success and again.solve_time_s > 0.05  # long enough to have been learnt from
     built = refiner._prepared[id(problem)][1]
     assert built.minor_rate is None
-    assert refiner._minor_budget(built) == 2 * 5_000 * 10
+    assert refiner._minor_budget(built, 10.0) == 2 * 5_000 * 10
 
 
 @needs_pydrake

@@ -1,5 +1,6 @@
-"""The SNOPT refiner: the MathematicalProgram built once per problem, one solve per start,
-the minor-iteration budget that stands in for the wall-time limit inside SNOPT."""
+"""The SNOPT refiner: the MathematicalProgram built once per problem (and once in the other
+transcription, for a solve that ends infeasible), one solve per start, the minor-iteration
+budget that stands in for the wall-time limit inside SNOPT."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from bench.errors import ConfigError
-from bench.nlp import SymbolicNLP
+from bench.nlp import SymbolicNLP, Transcription
 from bench.problem import Problem
 from bench.refiner import Refiner, SolverOutcome, Status
 from refiners.snopt.evaluators import (
@@ -56,6 +57,10 @@ class _Built:
     state: EvaluatorState
     print_file: str
     minor_rate: float | None = None  # the fastest minor iterations per second seen
+    problem: Problem | None = None
+    # the other transcription's program (on_infeasible), built on first need; False: the
+    # problem has no other transcription
+    fallback: _Built | None | bool = None
 
 
 class SnoptRefiner(Refiner):
@@ -106,6 +111,24 @@ class SnoptRefiner(Refiner):
         reason = self.skip()
         if reason:
             raise ConfigError(f"refiner 'snopt' is not installed: {reason}")
+        built = self._build(problem, self.settings.transcription)
+        built.problem = problem
+        return built
+
+    def _fallback(self, built: _Built) -> _Built | None:
+        """The other transcription's program, built on first need (its build costs 0.3-7 s:
+        a run whose solves never end infeasible never pays for it); None if the problem has
+        no other transcription."""
+        if built.fallback is None:
+            other: Transcription = ("multiple_shooting" if not built.nlp.lifted
+                                    else "single_shooting")
+            assert built.problem is not None
+            nlp = built.problem.nlp(other)
+            built.fallback = (self._build(built.problem, other)
+                              if nlp.lifted != built.nlp.lifted else False)
+        return built.fallback or None
+
+    def _build(self, problem: Problem, transcription: Transcription) -> _Built:
         import casadi as ca
         from pydrake.solvers import (
             MathematicalProgram,
@@ -118,7 +141,7 @@ class SnoptRefiner(Refiner):
         if not solver.available():
             raise ConfigError("refiner 'snopt' cannot run: this pydrake was built without SNOPT")
 
-        nlp = problem.nlp(self.settings.transcription)
+        nlp = problem.nlp(transcription)
         w, y = nlp.w, nlp.y
         nw = w.shape[0]
         state = EvaluatorState(y=np.zeros(y.shape[0]), w=np.zeros(nw))
@@ -188,9 +211,30 @@ class SnoptRefiner(Refiner):
     # ---- solve ------------------------------------------------------------------------------
     def solve(self, problem: Problem, built: _Built, y: np.ndarray,
               x0: np.ndarray) -> SolverOutcome:
+        limit = self.settings.time_limit_s
+        first = self._solve_once(built, y, x0, limit)
+        if first.status != "infeasible" or self.settings.on_infeasible == "stop":
+            return first
+        start = time.perf_counter()
+        fallback = self._fallback(built)  # its first build is the solve's time too
+        spent = first.solve_time_s + (time.perf_counter() - start)
+        if fallback is None or spent >= limit:
+            return first
+        second = self._solve_once(fallback, y, x0, limit - spent)
+        what = "multiple" if built.nlp.lifted else "single"
+        return SolverOutcome(
+            x=second.x, status=second.status,
+            message=f"{second.message} (solved again in the other transcription after "
+                    f"{what} shooting ended with {first.message})",
+            iterations=first.iterations + second.iterations,
+            solve_time_s=spent + second.solve_time_s)
+
+    def _solve_once(self, built: _Built, y: np.ndarray, x0: np.ndarray,
+                    limit: float) -> SolverOutcome:
+        """One SNOPT solve of ``built`` from x0 within ``limit`` wall seconds."""
         nlp, state = built.nlp, built.state
         w0 = nlp.lift(x0, y)
-        budget = self._minor_budget(built)
+        budget = self._minor_budget(built, limit)
         options = _solver_options(built, budget)
         state.y = np.asarray(y, float).copy()
         state.w, state.timed_out, state.raised = w0.copy(), False, None
@@ -198,7 +242,7 @@ class SnoptRefiner(Refiner):
         _remove(built.print_file)  # SNOPT appends to its print file
         result, error = None, None
         start = time.perf_counter()
-        state.deadline = start + self.settings.time_limit_s
+        state.deadline = start + limit
         try:
             with noting_interrupts(state):
                 result = built.solver.Solve(built.prog, w0, options)
@@ -219,13 +263,12 @@ class SnoptRefiner(Refiner):
         # uniform start at 2.4 s of its 10 s (8,956 minor iterations).
         if elapsed > 0.05 and minors >= _MIN_MINOR_BUDGET:
             built.minor_rate = max(built.minor_rate or 0.0, minors / elapsed)
-        limit = self.settings.time_limit_s
         if error is not None or result is None:
             w = state.w.copy()  # the last point the evaluators saw
             if state.timed_out:
                 status: Status = "time_limit"
-                message = (f"wall-time limit of {limit:g} s reached (SNOPT stopped from the "
-                           "evaluator)")
+                message = (f"wall-time limit of {self.settings.time_limit_s:g} s reached (SNOPT "
+                           "stopped from the evaluator)")
             elif elapsed >= limit:  # e.g. a signal handler's exception, past our deadline
                 status, message = "time_limit", f"past the wall-time limit: {_first_line(error)}"
             else:
@@ -238,7 +281,8 @@ class SnoptRefiner(Refiner):
                 "Iterations limit" not in built.options):
             status = "time_limit"
             message += (f" (the budget of {budget} minor iterations that stands in for the "
-                        f"{limit:g} s wall-time limit inside SNOPT; {elapsed:.2f} s)")
+                        f"{self.settings.time_limit_s:g} s wall-time limit inside SNOPT; "
+                        f"{elapsed:.2f} s)")
         w = np.asarray(result.GetSolution(built.variables), float).reshape(-1)
         x = nlp.project(w)
         if status == "converged" and not np.all(np.isfinite(x)):
@@ -246,11 +290,11 @@ class SnoptRefiner(Refiner):
         return SolverOutcome(x=x, status=status, message=message, iterations=majors,
                              solve_time_s=elapsed)
 
-    def _minor_budget(self, built: _Built) -> int:
+    def _minor_budget(self, built: _Built, limit: float) -> int:
         if self.settings.total_minor_iter is not None:
             return self.settings.total_minor_iter
         rate = built.minor_rate or _DEFAULT_MINOR_RATE
-        budget = _MINOR_BUDGET_FACTOR * rate * self.settings.time_limit_s
+        budget = _MINOR_BUDGET_FACTOR * rate * limit
         return int(min(max(budget, _MIN_MINOR_BUDGET), 2**31 - 1))
 
 

@@ -19,6 +19,16 @@ class SnoptSettings(RefinerSettings):
         "candidate's controls out), or the paper's x only (dense). A problem without a "
         "multiple-shooting form is solved in its own x either way.",
     )
+    on_infeasible: Literal["stop", "other_transcription"] = Field(
+        "other_transcription",
+        description="What a solve that SNOPT ends infeasible (INFO 5-6, 11-16: it minimised "
+        "the violation instead) does with the time left: 'stop', or solve again from the same "
+        "start in the other transcription (single shooting after multiple shooting, and the "
+        "reverse; built on first need, its build counted in the solve's time), whose iterates "
+        "take another path; its result is the solve's. From 200 "
+        "uniform starts it closes most of SNOPT's shortfall against IPOPT "
+        "(docs/measurements/refiners.md#robustness). A problem with one transcription stops.",
+    )
     major_optimality_tol: float = Field(
         1e-6, gt=0.0, description="SNOPT 'Major optimality tolerance' (scaled dual infeasibility)."
     )
