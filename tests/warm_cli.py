@@ -12,7 +12,8 @@ subprocess where that could matter:
 - an interpreter other than this one (a fresh venv);
 - an environment variable read when an interpreter or a library starts (``PYTHON*`` other
   than PYTHONPATH, ``LD_*``, ``MALLOC_*``, thread counts, ...) whose value no server of this
-  process started with: a server is started per distinct set of them, at most ``_MAX_SERVERS``;
+  process started with: a server is started per distinct set of them at its second call, at
+  most ``_MAX_SERVERS``;
 - ``TRAJBENCH_TEST_FRESH_CLI=1`` in the environment (every call plain, to compare);
 - a call made while another thread's call holds the server.
 
@@ -83,12 +84,18 @@ class _Server:
 
 
 _servers: dict[tuple[tuple[str, str], ...], _Server] = {}
+_calls: dict[tuple[tuple[str, str], ...], int] = {}
 _servers_lock = threading.Lock()
 
 
 def _server_for(full_env: dict[str, str]) -> _Server | None:
+    """The server of this start-up environment; None for its first call (a server costs a
+    few seconds to start, more than one plain call) or past ``_MAX_SERVERS``."""
     key = _startup_env(full_env)
     with _servers_lock:
+        _calls[key] = _calls.get(key, 0) + 1
+        if _calls[key] < 2:
+            return None
         server = _servers.get(key)
         if server is not None and (server.broken or server.process.poll() is not None):
             del _servers[key]
