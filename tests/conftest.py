@@ -75,6 +75,16 @@ def run_bench(*args: str, env: dict[str, str] | None = None, python: str = sys.e
                           env=full_env, timeout=timeout, check=False, cwd=cwd)
 
 
+def benchmark_script(name: str):
+    """benchmarks/NAME.py imported as a module (the scripts are not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def finished_run(out: Path, run_id: str, *args: str) -> Path:
     """A ``bench run`` with ``args`` made into ``out/run_id``, as a user would (it must
     succeed); its folder."""

@@ -3,22 +3,16 @@ the recipe tables of docs/measurements/models.md#recipe quote them)."""
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
 
 from bench.registry import create_problem
-from tests.conftest import REPO
+from tests.conftest import benchmark_script
 
 
 @pytest.fixture(scope="module")
 def ablation():
-    spec = importlib.util.spec_from_file_location("recipe_ablation",
-                                                  REPO / "benchmarks" / "recipe_ablation.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return benchmark_script("recipe_ablation")
 
 
 def test_spread_is_zero_for_one_path_and_a_uniform_std_for_uniform_samples(ablation):

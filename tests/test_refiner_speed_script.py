@@ -3,23 +3,13 @@ a hand count (issue 41's robustness table rests on it)."""
 
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 
-from tests.conftest import REPO
-
-
-def _script():
-    spec = importlib.util.spec_from_file_location("refiner_speed",
-                                                  REPO / "benchmarks" / "refiner_speed.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from tests.conftest import benchmark_script
 
 
 def test_the_paired_difference_counts_the_discordant_starts_and_brackets_the_mean():
-    script = _script()
+    script = benchmark_script("refiner_speed")
     base = np.array([1, 1, 0, 0, 1, 1, 1, 0, 1, 1], bool)
     other = np.array([1, 0, 1, 0, 0, 1, 0, 0, 1, 1], bool)
     only_base, only_other, diff, low, high = script.paired_difference(base, other)
