@@ -295,6 +295,31 @@ def test_the_state_term_trains_and_is_recorded(problem, dataset, tmp_path, name)
     assert any(not np.array_equal(off[k], on[k]) for k in off if k.startswith("model."))
 
 
+def test_the_state_term_scales_each_component_by_its_spread(problem, dataset):
+    """The state term divides the rollout by each component's standard deviation over the
+    training rollouts, and a dataset whose rollout is not finite is refused in one line."""
+    import torch
+
+    from bench.errors import BenchError
+    from generators.diffusion.normaliser import MinMaxNormaliser
+    from generators.diffusion.state_term import StateTerm
+
+    normaliser = MinMaxNormaliser.fit(dataset.x, dataset.y)
+    term = StateTerm.fit(problem, dataset.x, dataset.y, normaliser, torch.device("cpu"))
+    states = np.asarray(problem.rollout(np.asarray(dataset.x), np.asarray(dataset.y)))
+    spread = states.reshape(-1, states.shape[-1]).std(axis=0)
+    np.testing.assert_allclose(term.spread.numpy(), np.maximum(spread, 1e-6 * spread.max()),
+                               rtol=1e-5)
+    x = torch.tensor(normaliser.normalise_x(np.asarray(dataset.x[:3])), dtype=torch.float32)
+    y_raw = torch.tensor(np.asarray(dataset.y[:3]), dtype=torch.float32)
+    np.testing.assert_allclose(term(x, y_raw).numpy(), states[:3] / term.spread.numpy(),
+                               rtol=1e-4, atol=1e-4)
+    bad = np.asarray(dataset.x[:2], np.float64).copy()
+    bad[0, 0] = np.nan
+    with pytest.raises(BenchError, match="needs finite rollouts"):
+        StateTerm.fit(problem, bad, dataset.y[:2], normaliser, torch.device("cpu"))
+
+
 def test_a_constrained_run_from_before_violation_on_resumes_only_as_the_paper_loss(
         problem, dataset, tmp_path):
     """violation_on came in with the paper's one-step sample and its default later became the

@@ -54,6 +54,7 @@ from generators.diffusion.run_folder import (
 )
 from generators.diffusion.schedule import NoiseSchedule
 from generators.diffusion.settings import DiffusionSettings, TrainSettings
+from generators.diffusion.state_term import StateTerm
 
 _MIN_STEPS_APART = 100  # optimiser steps between two evaluations when checkpoint_every is None
 
@@ -78,7 +79,7 @@ class Trainer:
         self.device = resolve_device(settings.device)
         self.fingerprint = dataset.fingerprint
         self.augmenter: Augmenter | None = None
-        self.state_scale: torch.Tensor | None = None
+        self.state_term: StateTerm | None = None  # the loss's state term, when it is on
         self._clock: CostClock | None = None  # while run() trains
         self._last_cost: checkpoint.TrainingCost | None = None  # of the last ``last`` saved
 
@@ -94,28 +95,6 @@ class Trainer:
         self.x0 = as_tensor(normaliser.normalise_x(np.asarray(self.dataset.x, np.float64)))
         self.y = as_tensor(normaliser.normalise_y(np.asarray(self.dataset.y, np.float64)))
         self.y_raw = as_tensor(self.dataset.y)
-
-    def states(self, x: torch.Tensor, y_raw: torch.Tensor) -> torch.Tensor:
-        """The rollout of unnormalise(x) for x in [-1, 1], each state component divided by its
-        spread over the training rollouts (the state term of the loss)."""
-        x_raw = self.normaliser.unnormalise_x(x.float())
-        return self.problem.rollout(x_raw, y_raw.float()) / self.state_scale
-
-    def _state_scale(self) -> torch.Tensor | None:
-        """Each state component's standard deviation over the nodes of the training rows'
-        rollouts (floored), or None when the state term is off."""
-        if self.settings.state_loss_weight <= 0.0:
-            return None
-        states = np.asarray(self.problem.rollout(np.asarray(self.dataset.x, np.float64),
-                                                 np.asarray(self.dataset.y, np.float64)))
-        if states.ndim != 3 or not np.all(np.isfinite(states)):
-            raise BenchError(f"state_loss_weight needs finite rollouts of shape (B, N+1, nx); "
-                             f"{self.problem.name}'s rollout of the dataset gave "
-                             f"{states.shape}" + ("" if np.all(np.isfinite(states))
-                                                   else " with non-finite states"))
-        spread = states.reshape(-1, states.shape[-1]).std(axis=0)
-        spread = np.maximum(spread, 1e-6 * max(float(spread.max()), 1.0))
-        return torch.tensor(spread, dtype=torch.float32, device=self.device)
 
     def violation(self, x: torch.Tensor, y_raw: torch.Tensor) -> torch.Tensor:
         """V(unnormalise(x), y) in float32 for x in [-1, 1], as the loss scores it
@@ -168,7 +147,6 @@ class Trainer:
             state={"scaler_scale": float(self.scaler.get_scale())} if self.scaler else {},
             cost=self._clock.cost() if self._clock is not None and role != "mu_gt" else None)
 
-
     def _best_tensors(self) -> dict[str, torch.Tensor]:
         dtype = torch.float16 if self.settings.weights_dtype == "float16" else torch.float32
         return ema_tensors(self.ema, dtype)
@@ -183,8 +161,9 @@ class Trainer:
             x0, y, y_raw = self.augmenter(self.augmenter.draw(len(rows), generator),
                                           x0, y, y_raw)
         state: dict[str, Any] = {}
-        if self.state_scale is not None:
-            state = {"states": lambda x: self.states(x, y_raw),
+        if self.state_term is not None:
+            term = self.state_term
+            state = {"states": lambda x: term(x, y_raw),
                      "state_weight": self.settings.state_loss_weight}
         return self.loss.loss(self, network, Batch(rows, x0, y, y_raw, state), generator)
 
@@ -285,7 +264,9 @@ class Trainer:
         else:
             self.normaliser = MinMaxNormaliser.fit(self.dataset.x, self.dataset.y)
         self._tensors(self.normaliser)
-        self.state_scale = self._state_scale()
+        if s.state_loss_weight > 0.0:
+            self.state_term = StateTerm.fit(self.problem, self.dataset.x, self.dataset.y,
+                                            self.normaliser, self.device)
         self.augmenter = (Augmenter(elements, self.normaliser, self.device)
                           if len(elements) > 1 else None)
         train_rows, val_rows = loop.split(len(self.dataset.x), s.val_fraction, s.seed)
