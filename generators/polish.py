@@ -19,12 +19,20 @@ it ignores the objective, and its time counts as the generator's sampling time.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bench.problem import Problem
 from generators.threads import threads_for
-from generators.violation_gradient import Backend, choose, margin_violation, value_and_gradient
+from generators.violation_gradient import (
+    Backend,
+    choose,
+    margin_violation,
+    symbolic_value_and_gradient,
+    value_and_gradient,
+)
 
 __all__ = ["PolishSettings", "margin_violation", "polish", "polish_and_violation"]
 
@@ -83,43 +91,69 @@ def _polish_batch(problem: Problem, x: np.ndarray, y: np.ndarray,
 
     # The iterate and Adam's state are float64, as CasADi's V and gradient are, so with CasADi
     # or the native kernel each candidate's best iterate is chosen in the precision the tables
-    # score; the torch backends evaluate V in float32.
+    # score; the torch backends evaluate V in float32. The loop runs on numpy arrays (a few
+    # microseconds an operation where torch's small-tensor calls took ten times as long) and
+    # Adam steps a torch view of the same memory, so its iterates are torch.optim.Adam's.
     finite = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
-    lower, upper = (torch.as_tensor(b, dtype=torch.float64) for b in problem.bounds())
+    lower, upper = (np.asarray(b, dtype=np.float64) for b in problem.bounds())
     span = upper - lower
-    yt = torch.as_tensor(np.where(finite[:, None], y, 0.0), dtype=torch.float64)
-    y32 = yt.float()
-    start = torch.as_tensor(np.where(finite[:, None], x, 0.0), dtype=torch.float64)
-    z = ((start - lower) / span).clamp(0.0, 1.0).requires_grad_(True)
-    optimiser = torch.optim.Adam([z], lr=settings.lr)
-    best = start.clone()
-    best_v = torch.full((len(x),), float("inf"), dtype=torch.float64)
-    active = torch.arange(len(x))
+    y = np.where(finite[:, None], y, 0.0)
+    start = np.where(finite[:, None], x, 0.0)
+    z = np.clip((start - lower) / span, 0.0, 1.0)
+    z_view = torch.from_numpy(z)
+    adam = _Adam(z_view, settings.lr)
+    best = start.copy()
+    best_v = np.full(len(x), np.inf)
+    active = np.arange(len(x))
     for step in range(settings.steps + 1):
         # A candidate at V = 0 keeps that iterate (a later one is never strictly better) and
         # Adam is elementwise, so it leaves the batch: the rest move as they would with it.
-        current = (lower + z[active] * span).detach()
+        current = lower + z[active] * span
         chosen = choose(settings.backend, len(active), problem)
         if chosen in ("casadi", "native"):
-            v, grad = value_and_gradient(problem, current, yt[active], settings.margin, chosen)
+            v, grad = symbolic_value_and_gradient(problem, current, y[active], settings.margin,
+                                                  chosen)
         else:
-            v, grad = value_and_gradient(problem, current.float(), y32[active], settings.margin,
-                                         settings.backend)
-            v, grad = v.double(), grad.double()
+            v32, grad32 = value_and_gradient(
+                problem, torch.from_numpy(current).float(),
+                torch.from_numpy(y[active]).float(), settings.margin, settings.backend)
+            v, grad = v32.double().numpy(), grad32.double().numpy()
         better = v < best_v[active]  # keep each candidate's best iterate
         best[active[better]] = current[better]
-        best_v[active] = torch.where(better, v, best_v[active])
+        best_v[active] = np.where(better, v, best_v[active])
         still = best_v[active] > 0.0
         if step == settings.steps or not still.any():
             break
-        full = torch.zeros_like(z)
+        full = np.zeros_like(z)
         full[active[still]] = grad[still] * span  # d V_margin / d z
         active = active[still]
-        optimiser.zero_grad(set_to_none=True)
-        z.grad = full
-        optimiser.step()
-        with torch.no_grad():
-            z.clamp_(0.0, 1.0)
-    out = best.detach().double().numpy()
-    out[~finite] = x[~finite]
-    return out
+        adam.step(torch.from_numpy(full))
+        z_view.clamp_(0.0, 1.0)
+    best[~finite] = x[~finite]
+    return best
+
+
+class _Adam:
+    """torch.optim.Adam's step on one tensor with its defaults (betas 0.9 and 0.999, eps
+    1e-8), the same operations in the same order as its single-tensor path, so the same
+    iterates to the last bit, without the optimiser's per-step bookkeeping (which cost as
+    much as the native kernel's V and gradient at 20 rows)."""
+
+    beta1, beta2, eps = 0.9, 0.999, 1e-8
+
+    def __init__(self, param: Any, lr: float) -> None:
+        import torch
+
+        self.param, self.lr, self.steps = param, lr, 0
+        self.exp_avg = torch.zeros_like(param)
+        self.exp_avg_sq = torch.zeros_like(param)
+
+    def step(self, grad: Any) -> None:
+        self.steps += 1
+        step = float(self.steps)
+        self.exp_avg.lerp_(grad, 1 - self.beta1)
+        self.exp_avg_sq.mul_(self.beta2).addcmul_(grad, grad, value=1 - self.beta2)
+        bias_correction1 = 1 - self.beta1 ** step
+        bias_correction2 = 1 - self.beta2 ** step
+        denom = (self.exp_avg_sq.sqrt() / bias_correction2 ** 0.5).add_(self.eps)
+        self.param.addcdiv_(self.exp_avg, denom, value=-(self.lr / bias_correction1))

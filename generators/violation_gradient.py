@@ -125,17 +125,12 @@ def value_and_gradient(problem: Problem, x: torch.Tensor, y: torch.Tensor, margi
     import torch
 
     chosen = choose(backend, len(x), problem)
-    if chosen == "native":
-        v, grad = native_kernel(problem)(x.detach().cpu().double().numpy(),
-                                         y.detach().cpu().double().numpy(),
-                                         np.array([float(margin)]))
-        return (torch.as_tensor(v[:, 0], dtype=x.dtype, device=x.device),
-                torch.nan_to_num(torch.as_tensor(grad, dtype=x.dtype, device=x.device)))
-    if chosen == "casadi":
-        v, grad = _casadi(problem, x.detach().cpu().double().numpy(),
-                          y.detach().cpu().double().numpy(), margin)
+    if chosen in ("native", "casadi"):
+        v, grad = symbolic_value_and_gradient(problem, x.detach().cpu().double().numpy(),
+                                              y.detach().cpu().double().numpy(), margin,
+                                              chosen)
         return (torch.as_tensor(v, dtype=x.dtype, device=x.device),
-                torch.nan_to_num(torch.as_tensor(grad, dtype=x.dtype, device=x.device)))
+                torch.as_tensor(grad, dtype=x.dtype, device=x.device))
     if chosen == "compiled":
         with torch.enable_grad():
             xg = x.detach().requires_grad_(True)
@@ -150,6 +145,20 @@ def value_and_gradient(problem: Problem, x: torch.Tensor, y: torch.Tensor, margi
     with torch.no_grad():
         v = problem.violation_of(ineq.detach(), eq.detach())
     return v, torch.nan_to_num(grad)
+
+
+def symbolic_value_and_gradient(problem: Problem, x: np.ndarray, y: np.ndarray, margin: float,
+                                chosen: Literal["native", "casadi"]
+                                ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`value_and_gradient` through the symbolic graph (the native kernel or CasADi's
+    map), on float64 arrays: (V (B,), d V_margin / d x (B, n), non-finite entries 0)."""
+    if chosen == "native":
+        v, grad = native_kernel(problem)(x, y, np.array([float(margin)]))
+        v = v[:, 0]
+    else:
+        v, grad = _casadi(problem, x, y, margin)
+    # nan_to_num costs more than the check (polish calls this at every step)
+    return v, (grad if np.isfinite(grad).all() else np.nan_to_num(grad))
 
 
 def native_violation(problem: Problem) -> Any:
