@@ -24,7 +24,8 @@ from tests.conftest import REPO
 
 PLUGIN_PACKAGES = {"problems", "generators", "refiners"}
 BUILTIN_NAMES = ("none", "ipopt", "sqp", "snopt", "uniform", "ddpm", "constrained", "knn",
-                 "guided", "polished", "screened", "tabletop", "twocar", "cartpole", "quadrotor")
+                 "guided", "polished", "screened", "distilled", "tabletop", "twocar", "cartpole",
+                 "quadrotor")
 # Ordinary English words among them: banned as a whole string or quoted inside one, not as a
 # word of a sentence ("uniform starts", "none registered").
 ENGLISH_WORDS = {"none", "uniform", "constrained"}

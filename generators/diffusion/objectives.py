@@ -27,6 +27,7 @@ from bench.problem import Problem
 from generators.diffusion import checkpoint, losses
 from generators.diffusion.loop import MU_GT_DRAWS, TrainProgress, seed_of
 from generators.diffusion.mu_gt import MuGTTable
+from generators.diffusion.normaliser import MinMaxNormaliser
 from generators.diffusion.run_folder import MU_GT
 from generators.diffusion.settings import ConstrainedTrainSettings, TrainSettings
 from generators.violation_gradient import compiled_violation, native_violation
@@ -70,6 +71,11 @@ class TrainingLoss:
     def violation(self, problem: Problem, x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
         """V(x, y) in the problem's units as this loss scores it: the problem's V."""
         return problem.violation(x, y)
+
+    def normaliser(self) -> MinMaxNormaliser | None:
+        """The normalisation the run must use (after ``prepare``); None: the trainer fits one
+        to the data."""
+        return None
 
     def loss(self, trainer: Trainer, network: nn.Module, batch: Batch,
              generator: torch.Generator) -> losses.LossTerms:

@@ -34,11 +34,17 @@ Resample = Callable[[torch.Tensor, int, int, bool, torch.Generator], torch.Tenso
 def reverse_process(network: nn.Module, y: torch.Tensor, n: int, schedule: ScheduleSettings,
                     sampling: DiffusionSettings, generator: torch.Generator,
                     steer: Steer | None = None,
-                    resample: Resample | None = None) -> torch.Tensor:
-    """Samples x_0 in [-1, 1], shape (B, n), one per row of the normalised condition y (B, k)."""
+                    resample: Resample | None = None,
+                    noise: torch.Tensor | None = None) -> torch.Tensor:
+    """Samples x_0 in [-1, 1], shape (B, n), one per row of the normalised condition y (B, k),
+    from the standard normal draws ``noise`` (B, n) when given (a deterministic sampler then
+    maps them to the same samples every time: what distillation learns), else from draws of
+    ``generator``."""
     scheduler = sampling_scheduler(schedule, sampling, device=y.device)
     noise_schedule = NoiseSchedule(schedule, device=y.device)
-    x = torch.randn((len(y), n), generator=generator, device=y.device) * scheduler.init_noise_sigma
+    if noise is None:
+        noise = torch.randn((len(y), n), generator=generator, device=y.device)
+    x = noise * scheduler.init_noise_sigma
     weight, guided = sampling.guidance_weight, sampling.guidance_weight != 0.0
     conditions = torch.cat([y, torch.zeros_like(y)]) if guided else y
     # DDIM continues along the noise implied by the clamped x_0, as DDPM's posterior does;

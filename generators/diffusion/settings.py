@@ -296,6 +296,44 @@ class ConstrainedTrainSettings(TrainSettings):
         return self
 
 
+class DistillTrainSettings(TrainSettings):
+    """One distillation run (:mod:`generators.diffusion.distillation`): the student of
+    ``teacher`` (its network, schedule and normalisation), trained on the teacher's samples
+    of the dataset's conditions."""
+
+    teacher: str | None = Field(
+        None, description="The teacher: a diffusion checkpoint of this problem (ddpm or "
+        "constrained; a .safetensors file or a training directory). Required.")
+    teacher_sampler: Literal["ddim", "dpm"] = Field(
+        "dpm", description="The teacher's deterministic sampler whose map from noise to "
+        "sample the student learns (DDIM with eta 0, or DPM-Solver++).")
+    teacher_steps: int = Field(5, ge=1, le=10_000, description="The teacher sampler's steps "
+                               "(default: the screened pool's recipe, DPM-Solver++ with 5).")
+    teacher_guidance_weight: float = Field(
+        0.0, ge=-100.0, le=100.0, description="The teacher's classifier-free guidance w "
+        "(0: its conditional model, as the screened pool samples it).")
+    teacher_draws: int = Field(8, ge=1, le=10_000, description="Fixed noise draws per "
+                               "training row, each with its teacher sample.")
+    steps: int | None = Field(4000, ge=1, le=100_000_000, description="Optimiser steps.")
+    lr: float = Field(3e-4, gt=0.0, le=1.0, description="Adam's peak learning rate (the "
+                      "student starts from the teacher's weights).")
+    augment: bool = Field(False, description="Must stay off: the teacher's samples belong to "
+                          "each row's own y.")
+    held_out_sampler: Literal["ddpm", "ddim", "dpm"] = Field(
+        "ddim", description="The held-out check samples as the student is sampled: DDIM, "
+        "one step.")
+    held_out_steps: int | None = Field(1, ge=1, le=10_000, description="One step.")
+
+    @model_validator(mode="after")
+    def _one_step_student(self) -> DistillTrainSettings:
+        if self.augment:
+            raise ValueError("augment must be false: the teacher's samples belong to each "
+                             "row's own y")
+        if self.schedule.prediction_type != "sample":
+            raise ValueError("the student predicts x_0 (schedule.prediction_type sample)")
+        return self
+
+
 class DiffusionSettings(GeneratorSettings):
     """How a trained diffusion generator samples, and from which checkpoint."""
 

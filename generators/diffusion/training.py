@@ -147,6 +147,13 @@ class Trainer:
             state={"scaler_scale": float(self.scaler.get_scale())} if self.scaler else {},
             cost=self._clock.cost() if self._clock is not None and role != "mu_gt" else None)
 
+    def charge(self, cost: checkpoint.TrainingCost | None) -> None:
+        """Count ``cost`` (what the run builds on: a distilled student's teacher) in the cost
+        its checkpoints record, for a run that starts from step 0 (a resumed one has it in
+        the checkpoint it continues from)."""
+        if self._clock is not None:
+            self._clock.resumed(cost)
+
     def _best_tensors(self) -> dict[str, torch.Tensor]:
         dtype = torch.float16 if self.settings.weights_dtype == "float16" else torch.float32
         return ema_tensors(self.ema, dtype)
@@ -257,8 +264,11 @@ class Trainer:
         meta = self._prepare(resume)
         self.schedule = NoiseSchedule(s.schedule, self.device)
         elements = symmetry_group(self.problem) if s.augment else []
+        fixed = self.loss.normaliser()
         if meta is not None:
             self.normaliser = meta.normaliser
+        elif fixed is not None:
+            self.normaliser = fixed
         elif len(elements) > 1:
             self.normaliser = fit_normaliser(self.dataset.x, self.dataset.y, elements)
         else:

@@ -1,0 +1,151 @@
+"""Distillation of a diffusion model into a one-step student (beyond the paper; issue 37's
+few-step sampler): knowledge distillation (Luhman and Luhman 2021, "Knowledge distillation in
+iterative generative models for improved sampling speed").
+
+A deterministic sampler (DPM-Solver++ or DDIM with eta 0) maps each standard normal draw
+x_K to one sample: the teacher's x_0 = S(x_K; y). The student is the teacher's network, started
+from its weights, trained by least squares to give that x_0 from (x_K, K, y) in one evaluation:
+
+    L = mean over (row, draw) of || f_student(x_K, t_K, y) - S(x_K; y) ||^2 / n,
+
+where each training row's y takes ``teacher_draws`` fixed draws of x_K (seeded by the run's
+seed), their teacher samples computed once when the run starts (seconds: ``teacher_steps``
+network evaluations over rows x draws) and again, identically, when it resumes. The student
+predicts x_0 (``prediction_type`` sample), so DDIM with one step from the last timestep
+(``trailing``) returns its output clamped to [-1, 1]: the distilled generator's sampler.
+The student keeps the teacher's normalisation, network and noise schedule; its checkpoints
+charge the teacher's training seconds beside its own.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import torch
+from torch import nn
+
+from bench.errors import BenchError, ConfigError
+from generators.diffusion import checkpoint, losses
+from generators.diffusion.loop import TEACHER_DRAWS, TrainProgress, seed_of
+from generators.diffusion.normaliser import MinMaxNormaliser
+from generators.diffusion.objectives import Batch, TrainingLoss
+from generators.diffusion.run_folder import LAST
+from generators.diffusion.settings import DiffusionSettings, DistillTrainSettings
+
+if TYPE_CHECKING:
+    from generators.diffusion.training import Trainer
+
+TEACHER_BATCH = 4096  # rows per teacher sampling call while the table is built
+
+
+def with_teacher_architecture(settings: DistillTrainSettings,
+                              given: set[str]) -> DistillTrainSettings:
+    """``settings`` with the teacher's network and schedule (predicting x_0); a network or
+    schedule the user set (``given``) that differs is one ConfigError."""
+    if settings.teacher is None:
+        return settings
+    meta = checkpoint.read_meta(checkpoint.resolve(settings.teacher))
+    schedule = meta.schedule.model_copy(update={"prediction_type": "sample"})
+    for key, theirs in (("network", meta.network), ("schedule", schedule)):
+        if key in given and getattr(settings, key) != theirs:
+            raise ConfigError(f"distilled: the student takes its {key} from the teacher "
+                              f"({settings.teacher}); drop the {key} setting")
+    return settings.model_copy(update={"network": meta.network, "schedule": schedule})
+
+
+class DistillationLoss(TrainingLoss):
+    """The student's least-squares loss on the teacher's samples (the module docstring)."""
+
+    settings: DistillTrainSettings
+
+    def __init__(self, settings: DistillTrainSettings) -> None:
+        super().__init__(settings)
+        self.teacher_path: Path | None = None
+        self.teacher_meta: checkpoint.CheckpointMeta | None = None
+        self.noise: torch.Tensor | None = None  # (rows, draws, n)
+        self.target: torch.Tensor | None = None  # (rows, draws, n) in [-1, 1]
+        self.timestep = 0
+
+    def prepare(self, trainer: Trainer) -> None:
+        s = self.settings
+        if s.teacher is None:
+            raise BenchError(f"distilled needs a teacher: --train-set teacher=RUN/"
+                             f"best.safetensors (a ddpm or constrained checkpoint of "
+                             f"{trainer.problem.name})")
+        if s.state_loss_weight > 0.0:
+            raise BenchError("distilled has no state term: drop state_loss_weight")
+        path = checkpoint.resolve(s.teacher)
+        meta = checkpoint.read_meta(path)
+        reason = checkpoint.mismatch(meta, trainer.problem)
+        if reason:
+            raise checkpoint.CheckpointError(f"teacher {path} does not fit: {reason}")
+        if meta.network != s.network or meta.schedule.model_copy(
+                update={"prediction_type": "sample"}) != s.schedule:
+            raise BenchError(f"the student's network and schedule must be the teacher's "
+                             f"({path}); leave them unset")
+        self.teacher_path, self.teacher_meta = path, meta
+
+    def normaliser(self) -> MinMaxNormaliser | None:
+        return None if self.teacher_meta is None else self.teacher_meta.normaliser
+
+    def setup(self, trainer: Trainer, resume: bool) -> None:
+        """Load the teacher; a run from step 0 starts from its weights and is charged its
+        training; then the teacher's samples of every row's draws."""
+        from generators.diffusion.model import DiffusionModel
+        from generators.diffusion.schedule import sampling_scheduler
+
+        assert self.teacher_path is not None and self.teacher_meta is not None  # prepare
+        teacher = DiffusionModel.from_checkpoint(self.teacher_path, trainer.device)
+        if not (resume and (trainer.out / LAST).is_file()):
+            weights = teacher.network.state_dict()
+            trainer.network.load_state_dict(weights)
+            trainer.ema.load_state_dict(weights)
+            trainer.charge(_training_only(self.teacher_meta.cost))
+        one_step = DiffusionSettings(sampler="ddim", steps=1)
+        self.timestep = int(sampling_scheduler(trainer.settings.schedule, one_step).timesteps[0])
+        self.noise, self.target = self._table(trainer, teacher)
+
+    def _table(self, trainer: Trainer, teacher: Any) -> tuple[torch.Tensor, torch.Tensor]:
+        from generators.diffusion.sampling import reverse_process
+
+        s, n = self.settings, trainer.problem.n
+        rows = trainer.y.repeat_interleave(s.teacher_draws, dim=0)
+        generator = torch.Generator(trainer.device).manual_seed(seed_of(s.seed, TEACHER_DRAWS))
+        noise = torch.randn((len(rows), n), generator=generator, device=trainer.device)
+        sampling = DiffusionSettings(sampler=s.teacher_sampler, steps=s.teacher_steps,
+                                     guidance_weight=s.teacher_guidance_weight)
+        out = []
+        for start in range(0, len(rows), TEACHER_BATCH):
+            part = slice(start, start + TEACHER_BATCH)
+            out.append(reverse_process(teacher.network, rows[part], n, teacher.schedule,
+                                       sampling, generator, noise=noise[part]))
+            trainer.on_progress(TrainProgress("teacher", step=min(start + TEACHER_BATCH,
+                                                                  len(rows)), steps=len(rows)))
+        shape = (len(trainer.y), s.teacher_draws, n)
+        return noise.reshape(shape), torch.cat(out).reshape(shape)
+
+    def loss(self, trainer: Trainer, network: nn.Module, batch: Batch,
+             generator: torch.Generator) -> losses.LossTerms:
+        if self.noise is None or self.target is None:
+            raise RuntimeError("DistillationLoss.loss before setup")
+        draw = torch.randint(self.noise.shape[1], (len(batch.rows),), generator=generator,
+                             device=self.noise.device)
+        noise, target = self.noise[batch.rows, draw], self.target[batch.rows, draw]
+        t = torch.full((len(batch.rows),), self.timestep, dtype=torch.long,
+                       device=noise.device)
+        per_row = ((network(noise, t, batch.y) - target) ** 2).mean(dim=1)
+        total = per_row.mean()
+        zero = total.detach() * 0.0
+        return losses.LossTerms(total=total, diffusion=total.detach(), violation=zero,
+                                ratio=zero, per_row=per_row.detach(),
+                                x0_error=per_row.detach(), t=t)
+
+
+def _training_only(cost: checkpoint.TrainingCost | None) -> checkpoint.TrainingCost | None:
+    """The teacher's training seconds, without its dataset's (the student's record has its
+    own dataset's)."""
+    if cost is None:
+        return None
+    return checkpoint.TrainingCost(wall_s=cost.wall_s, cpu_s=cost.cpu_s, gpu_s=cost.gpu_s,
+                                   sessions=cost.sessions, partial=cost.partial)
