@@ -19,14 +19,13 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 from pydantic import BaseModel, Field, model_validator
 
-from bench.generator import ProgressUpdate, TrainSummary
+from bench.generator import TrainSummary
 from bench.problem import Problem
 from bench.settings import OPTION
 from generators.ddpm import DDPMGenerator
 from generators.diffusion.settings import DiffusionSettings, DistillTrainSettings
 
 if TYPE_CHECKING:
-    from generators.diffusion.loop import TrainProgress
     from generators.diffusion.objectives import TrainingLoss
 
 
@@ -86,14 +85,8 @@ class DistilledGenerator(DDPMGenerator):
     @classmethod
     def describe_training(cls, settings: Any) -> str:
         return (f"one-step student of {settings.teacher} ({settings.teacher_sampler}-"
-                f"{settings.teacher_steps}, {settings.teacher_draws} draws per row), "
-                f"{settings.steps} steps, batch {settings.batch_size}, lr {settings.lr:g}")
-
-    @classmethod
-    def progress(cls, event: TrainProgress) -> ProgressUpdate:
-        if event.phase == "teacher":
-            return ProgressUpdate("teacher samples", event.step, event.steps, "samples")
-        return super().progress(event)
+                f"{settings.teacher_steps}), {settings.steps} steps, batch "
+                f"{settings.batch_size}, lr {settings.lr:g}")
 
     def train(self, problem: Problem, dataset: Any, settings: Any, out: Path,
               resume: bool = False, on_progress: Callable[[Any], None] | None = None,

@@ -16,8 +16,7 @@ from tests.test_generators import FAST, RUN, SMALL, TINY_NET, tiny_dataset_dir
 
 TEACHER_RUN = {**RUN, "network": TINY_NET, "epochs": 200, "held_out_problems": 0}
 STUDENT_RUN = {"epochs": 150, "batch_size": 16, "lr": 1e-3, "checkpoint_every": 50,
-               "device": "cpu", "held_out_problems": 2, "held_out_samples": 2,
-               "teacher_draws": 4}
+               "device": "cpu", "held_out_problems": 2, "held_out_samples": 2}
 
 
 @pytest.fixture(scope="module")
@@ -91,7 +90,6 @@ def test_a_student_learns_its_teachers_map_from_noise_to_sample(problem, dataset
     assert meta.normaliser == teacher_meta.normaliser
     assert meta.cost.cpu_s > teacher_meta.cost.cpu_s  # the teacher's seconds, then its own
     assert meta.cost.sessions == teacher_meta.cost.sessions + 1
-    assert [e for e in events if e.phase == "teacher"][-1].step == 4 * len(dataset.x)
 
 
 def test_a_student_samples_in_one_network_evaluation(problem, dataset, student):

@@ -6,15 +6,17 @@ A deterministic sampler (DPM-Solver++ or DDIM with eta 0) maps each standard nor
 x_K to one sample: the teacher's x_0 = S(x_K; y). The student is the teacher's network, started
 from its weights, trained by least squares to give that x_0 from (x_K, K, y) in one evaluation:
 
-    L = mean over (row, draw) of || f_student(x_K, t_K, y) - S(x_K; y) ||^2 / n,
+    L = mean over the batch of || f_student(x_K, t_K, y) - S(x_K; y) ||^2 / n,
 
-where each training row's y takes ``teacher_draws`` fixed draws of x_K (seeded by the run's
-seed), their teacher samples computed once when the run starts (seconds: ``teacher_steps``
-network evaluations over rows x draws) and again, identically, when it resumes. The student
-predicts x_0 (``prediction_type`` sample), so DDIM with one step from the last timestep
-(``trailing``) returns its output clamped to [-1, 1]: the distilled generator's sampler.
-The student keeps the teacher's normalisation, network and noise schedule; its checkpoints
-charge the teacher's training seconds beside its own.
+each step with fresh draws x_K for the batch's rows (from the step's seeded generator, so a
+resumed run takes the same steps) and their teacher samples computed there and then
+(``teacher_steps`` network evaluations without gradient). With a fixed table of 8 draws per
+row instead, the student memorised them: on tabletop its training loss fell to 0.0006 while
+the validation rows' stayed at 0.009 after 500 of 4,000 steps. The student predicts x_0
+(``prediction_type`` sample), so DDIM with one step from the last timestep (``trailing``)
+returns its output clamped to [-1, 1]: the distilled generator's sampler. The student keeps
+the teacher's normalisation, network and noise schedule; its checkpoints charge the
+teacher's training seconds beside its own.
 """
 
 from __future__ import annotations
@@ -27,7 +29,6 @@ from torch import nn
 
 from bench.errors import BenchError, ConfigError
 from generators.diffusion import checkpoint, losses
-from generators.diffusion.loop import TEACHER_DRAWS, TrainProgress, seed_of
 from generators.diffusion.normaliser import MinMaxNormaliser
 from generators.diffusion.objectives import Batch, TrainingLoss
 from generators.diffusion.run_folder import LAST
@@ -35,9 +36,6 @@ from generators.diffusion.settings import DiffusionSettings, DistillTrainSetting
 
 if TYPE_CHECKING:
     from generators.diffusion.training import Trainer
-
-TEACHER_BATCH = 4096  # rows per teacher sampling call while the table is built
-
 
 def with_teacher_architecture(settings: DistillTrainSettings,
                               given: set[str]) -> DistillTrainSettings:
@@ -63,8 +61,7 @@ class DistillationLoss(TrainingLoss):
         super().__init__(settings)
         self.teacher_path: Path | None = None
         self.teacher_meta: checkpoint.CheckpointMeta | None = None
-        self.noise: torch.Tensor | None = None  # (rows, draws, n)
-        self.target: torch.Tensor | None = None  # (rows, draws, n) in [-1, 1]
+        self.teacher: Any = None  # the teacher's DiffusionModel, after setup
         self.timestep = 0
 
     def prepare(self, trainer: Trainer) -> None:
@@ -91,7 +88,7 @@ class DistillationLoss(TrainingLoss):
 
     def setup(self, trainer: Trainer, resume: bool) -> None:
         """Load the teacher; a run from step 0 starts from its weights and is charged its
-        training; then the teacher's samples of every row's draws."""
+        training."""
         from generators.diffusion.model import DiffusionModel
         from generators.diffusion.schedule import sampling_scheduler
 
@@ -104,34 +101,21 @@ class DistillationLoss(TrainingLoss):
             trainer.charge(_training_only(self.teacher_meta.cost))
         one_step = DiffusionSettings(sampler="ddim", steps=1)
         self.timestep = int(sampling_scheduler(trainer.settings.schedule, one_step).timesteps[0])
-        self.noise, self.target = self._table(trainer, teacher)
-
-    def _table(self, trainer: Trainer, teacher: Any) -> tuple[torch.Tensor, torch.Tensor]:
-        from generators.diffusion.sampling import reverse_process
-
-        s, n = self.settings, trainer.problem.n
-        rows = trainer.y.repeat_interleave(s.teacher_draws, dim=0)
-        generator = torch.Generator(trainer.device).manual_seed(seed_of(s.seed, TEACHER_DRAWS))
-        noise = torch.randn((len(rows), n), generator=generator, device=trainer.device)
-        sampling = DiffusionSettings(sampler=s.teacher_sampler, steps=s.teacher_steps,
-                                     guidance_weight=s.teacher_guidance_weight)
-        out = []
-        for start in range(0, len(rows), TEACHER_BATCH):
-            part = slice(start, start + TEACHER_BATCH)
-            out.append(reverse_process(teacher.network, rows[part], n, teacher.schedule,
-                                       sampling, generator, noise=noise[part]))
-            trainer.on_progress(TrainProgress("teacher", step=min(start + TEACHER_BATCH,
-                                                                  len(rows)), steps=len(rows)))
-        shape = (len(trainer.y), s.teacher_draws, n)
-        return noise.reshape(shape), torch.cat(out).reshape(shape)
+        self.teacher = teacher
+        s = self.settings
+        self.sampling = DiffusionSettings(sampler=s.teacher_sampler, steps=s.teacher_steps,
+                                          guidance_weight=s.teacher_guidance_weight)
 
     def loss(self, trainer: Trainer, network: nn.Module, batch: Batch,
              generator: torch.Generator) -> losses.LossTerms:
-        if self.noise is None or self.target is None:
+        from generators.diffusion.sampling import reverse_process
+
+        if self.teacher is None:
             raise RuntimeError("DistillationLoss.loss before setup")
-        draw = torch.randint(self.noise.shape[1], (len(batch.rows),), generator=generator,
-                             device=self.noise.device)
-        noise, target = self.noise[batch.rows, draw], self.target[batch.rows, draw]
+        n = trainer.problem.n
+        noise = torch.randn((len(batch.rows), n), generator=generator, device=batch.y.device)
+        target = reverse_process(self.teacher.network, batch.y, n, self.teacher.schedule,
+                                 self.sampling, generator, noise=noise)
         t = torch.full((len(batch.rows),), self.timestep, dtype=torch.long,
                        device=noise.device)
         per_row = ((network(noise, t, batch.y) - target) ** 2).mean(dim=1)

@@ -23,15 +23,15 @@ from generators.diffusion.model import chunk_seed
 from generators.diffusion.settings import TrainSettings
 
 # the words of seed_of: the network's initial weights, an epoch's draws, validation's noise,
-# the mu_GT table's draws, the validation split, a distilled student's teacher draws
-INIT, EPOCH, VALIDATION, MU_GT_DRAWS, SPLIT, TEACHER_DRAWS = range(6)
+# the mu_GT table's draws, the validation split
+INIT, EPOCH, VALIDATION, MU_GT_DRAWS, SPLIT = range(5)
 
 
 @dataclass
 class TrainProgress:
-    """What the progress bar shows; ``phase`` is "mu_gt", "teacher", "step" or "epoch"."""
+    """What the progress bar shows; ``phase`` is "mu_gt", "step" or "epoch"."""
 
-    phase: Literal["mu_gt", "teacher", "step", "epoch"]
+    phase: Literal["mu_gt", "step", "epoch"]
     epoch: int = 0
     epochs: int = 0
     step: int = 0

@@ -312,8 +312,6 @@ class DistillTrainSettings(TrainSettings):
     teacher_guidance_weight: float = Field(
         0.0, ge=-100.0, le=100.0, description="The teacher's classifier-free guidance w "
         "(0: its conditional model, as the screened pool samples it).")
-    teacher_draws: int = Field(8, ge=1, le=10_000, description="Fixed noise draws per "
-                               "training row, each with its teacher sample.")
     steps: int | None = Field(4000, ge=1, le=100_000_000, description="Optimiser steps.")
     lr: float = Field(3e-4, gt=0.0, le=1.0, description="Adam's peak learning rate (the "
                       "student starts from the teacher's weights).")
