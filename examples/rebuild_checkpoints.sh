@@ -11,6 +11,7 @@
 # Resumable: finished datasets and runs are kept, interrupted ones continue.
 #   bash examples/rebuild_checkpoints.sh                  # both problems, seeds 0 1 2
 #   PROBLEMS=twocar SEEDS=0 bash examples/rebuild_checkpoints.sh
+#   GENERATORS="ddpm distilled" bash examples/rebuild_checkpoints.sh  # with one-step students
 # A variant of the recipe trains beside the defaults, into runs/PROBLEM-GENERATOR-VARIANT-seedS,
 # and ships nothing; the two-car leaderboard's constrained[lambda-0.01] models:
 #   PROBLEMS=twocar GENERATORS=constrained VARIANT=lambda0.01 TRAIN_SET="lambda_vio=0.01" \
@@ -48,6 +49,9 @@ train() {
   local resume=() settings=() began=$SECONDS
   [ -f "$out/last.safetensors" ] && resume=(--resume)
   for pair in $TRAIN_SET; do settings+=(--train-set "$pair"); done
+  # a one-step student learns from the vanilla model of its seed, trained in the first pass
+  [ "$generator" = distilled ] \
+    && settings+=(--train-set "teacher=runs/$problem-ddpm-seed$seed/best.safetensors")
   bench train --problem "$problem" --generator "$generator" --data "data/$problem-seed0" \
     --seed "$seed" --device cpu --out "$out" "${resume[@]}" "${settings[@]}" > "$out.log" 2>&1 \
     || { echo "training $out failed; see $out.log" >&2; return 1; }
@@ -56,13 +60,20 @@ train() {
 export -f train
 mkdir -p runs
 # The constraint-aware runs, the longest (their loss rolls the dynamics out), are queued first,
-# so that the last runs, side by side, are short ones and end close together.
-for generator in $(printf '%s\n' $GENERATORS | grep -x constrained || true) \
-                 $(printf '%s\n' $GENERATORS | grep -vx constrained || true); do
+# so that the last runs, side by side, are short ones and end close together; the one-step
+# students (distilled) after every other run, since each learns from its seed's ddpm model.
+queue() {
   for problem in $PROBLEMS; do for seed in $SEEDS; do
-    echo "$problem $generator $seed"
+    echo "$problem $1 $seed"
   done; done
+}
+for generator in $(printf '%s\n' $GENERATORS | grep -x constrained || true) \
+                 $(printf '%s\n' $GENERATORS | grep -vx 'constrained\|distilled' || true); do
+  queue "$generator"
 done | xargs -P "$JOBS" -L 1 bash -c 'train "$@"' _
+for generator in $(printf '%s\n' $GENERATORS | grep -x distilled || true); do
+  queue "$generator"
+done | xargs -r -P "$JOBS" -L 1 bash -c 'train "$@"' _
 echo "rebuild took $(minutes $((SECONDS - start))) min (datasets $(minutes "$data_seconds") min) on $cores cores, $JOBS trainings at a time"
 
 [ -n "$VARIANT" ] && exit 0  # a variant ships nothing

@@ -84,6 +84,21 @@ def test_rebuild_trains_a_variant_beside_the_defaults_and_ships_only_the_default
     assert (tmp_path / "generators" / "checkpoints" / "twocar-constrained.safetensors").exists()
 
 
+def test_rebuild_trains_each_student_after_its_teacher(tmp_path):
+    """A one-step student (distilled) learns from its seed's vanilla model: it is queued after
+    every other run, even two at a time, and told its teacher."""
+    calls, _ = _rebuild(tmp_path, GENERATORS="distilled ddpm constrained", SEEDS="0 1",
+                        JOBS="2")
+    trains = [c for c in calls if c.startswith("train")]
+    outs = [c.split("--out ")[1].split()[0] for c in trains]
+    assert sorted(outs[-2:]) == ["runs/twocar-distilled-seed0", "runs/twocar-distilled-seed1"]
+    assert sorted(outs[:-2]) == sorted(f"runs/twocar-{g}-seed{s}" for g in ("ddpm", "constrained")
+                                       for s in (0, 1))
+    for seed in (0, 1):
+        student = next(c for c in trains if f"distilled-seed{seed}" in c)
+        assert f"--train-set teacher=runs/twocar-ddpm-seed{seed}/best.safetensors" in student
+
+
 def test_rebuild_queues_the_constrained_runs_first_and_times_each_part(tmp_path):
     calls, out = _rebuild(tmp_path, GENERATORS="ddpm constrained", SEEDS="0", JOBS="1")
     trains = [c.split("--out ")[1].split()[0] for c in calls if c.startswith("train")]
