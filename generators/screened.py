@@ -50,6 +50,11 @@ from generators.composite import WrappedGenerator, WrappedSettings
 # (docs/measurements/optimal-starts.md#fast-pool).
 RECIPE: dict[str, Any] = {"base": "ddpm", "sampler": "dpm", "steps": 5, "polish_steps": 100,
                           "redraw": 2, "violation_backend": "fast"}
+# The same pool from a one-step student of the vanilla model (``distilled``: one network
+# evaluation per candidate, the same polish and redraws); it needs the student's checkpoint
+# (none is shipped). On 100 validation problems it kept the recipe's success and median gap at
+# two thirds of its time to a first solution (docs/measurements/optimal-starts.md#one-step).
+ONE_STEP: dict[str, Any] = {**RECIPE, "base": "distilled", "sampler": "ddim", "steps": 1}
 
 
 class ScreenedSettings(WrappedSettings):

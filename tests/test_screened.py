@@ -176,7 +176,7 @@ def test_the_leaderboard_configs_screen_with_the_recipe_and_each_seeds_model(nam
     import tomllib
     from pathlib import Path
 
-    from generators.screened import RECIPE
+    from generators.screened import ONE_STEP, RECIPE
 
     config = Path(__file__).resolve().parents[1] / "leaderboards" / "configs" / f"{name}.toml"
     settings = tomllib.loads(config.read_text())["generator_settings"]["screened"]
@@ -185,3 +185,8 @@ def test_the_leaderboard_configs_screen_with_the_recipe_and_each_seeds_model(nam
     assert base == RECIPE
     assert settings["fallback_settings"] == {
         "checkpoint": f"runs/{name}-constrained-seed{{seed}}/best.safetensors"}
+    one_step = tomllib.loads(config.read_text())["generator_settings"]["screened[one-step]"]
+    base = dict(one_step["base_settings"])
+    assert base.pop("checkpoint") == f"runs/{name}-distilled-seed{{seed}}/best.safetensors"
+    assert base == ONE_STEP
+    assert one_step["fallback_settings"] == settings["fallback_settings"]
