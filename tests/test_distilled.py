@@ -14,8 +14,8 @@ from bench.registry import create_problem, plugin_class
 from tests.conftest import run_bench
 from tests.test_generators import FAST, RUN, SMALL, TINY_NET, tiny_dataset_dir
 
-TEACHER_RUN = {**RUN, "network": TINY_NET, "epochs": 200, "held_out_problems": 0}
-STUDENT_RUN = {"epochs": 150, "batch_size": 16, "lr": 1e-3, "checkpoint_every": 50,
+TEACHER_RUN = {**RUN, "network": TINY_NET, "epochs": 100, "held_out_problems": 0}
+STUDENT_RUN = {"epochs": 100, "batch_size": 16, "lr": 1e-3, "checkpoint_every": 50,
                "device": "cpu", "held_out_problems": 2, "held_out_samples": 2}
 
 
@@ -80,7 +80,7 @@ def test_a_student_learns_its_teachers_map_from_noise_to_sample(problem, dataset
     noise = torch.randn((len(y), problem.n), generator=rng)
     before = _one_step_error(teacher_model, teacher_model, y_norm, noise)
     after = _one_step_error(model, teacher_model, y_norm, noise)
-    assert after < 0.75 * before, (before, after)
+    assert after < 0.5 * before, (before, after)  # measured: 0.114 -> 0.019
 
     meta = checkpoint.read_meta(path)
     teacher_meta = checkpoint.read_meta(teacher)
