@@ -37,6 +37,7 @@ from generators.diffusion.settings import DiffusionSettings, DistillTrainSetting
 if TYPE_CHECKING:
     from generators.diffusion.training import Trainer
 
+
 def with_teacher_architecture(settings: DistillTrainSettings,
                               given: set[str]) -> DistillTrainSettings:
     """``settings`` with the teacher's network and schedule (predicting x_0); a network or
@@ -62,7 +63,8 @@ class DistillationLoss(TrainingLoss):
         self.teacher_path: Path | None = None
         self.teacher_meta: checkpoint.CheckpointMeta | None = None
         self.teacher: Any = None  # the teacher's DiffusionModel, after setup
-        self.timestep = 0
+        self.sampling: DiffusionSettings | None = None  # how the teacher samples
+        self.timestep = 0  # the student's one timestep: DDIM's with one trailing step
 
     def prepare(self, trainer: Trainer) -> None:
         s = self.settings
@@ -110,7 +112,7 @@ class DistillationLoss(TrainingLoss):
              generator: torch.Generator) -> losses.LossTerms:
         from generators.diffusion.sampling import reverse_process
 
-        if self.teacher is None:
+        if self.teacher is None or self.sampling is None:
             raise RuntimeError("DistillationLoss.loss before setup")
         n = trainer.problem.n
         noise = torch.randn((len(batch.rows), n), generator=generator, device=batch.y.device)
