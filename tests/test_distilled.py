@@ -8,25 +8,18 @@ import numpy as np
 import pytest
 import torch
 
-from bench.dataset import load_dataset
 from bench.errors import BenchError
 from bench.registry import create_problem, plugin_class
 from tests.conftest import run_bench
-from tests.test_generators import FAST, RUN, SMALL, TINY_NET, tiny_dataset_dir
+
+# the tiny tabletop problem and its IPOPT dataset, the fixtures of the generator tests
+from tests.test_generators import FAST, RUN, TINY_NET, dataset, problem, tiny_dataset_dir
+
+__all__ = ["dataset", "problem"]  # fixtures, used by name
 
 TEACHER_RUN = {**RUN, "network": TINY_NET, "epochs": 100, "held_out_problems": 0}
 STUDENT_RUN = {"epochs": 100, "batch_size": 16, "lr": 1e-3, "checkpoint_every": 50,
                "device": "cpu", "held_out_problems": 2, "held_out_samples": 2}
-
-
-@pytest.fixture(scope="module")
-def problem():
-    return create_problem("tabletop", SMALL)
-
-
-@pytest.fixture(scope="module")
-def dataset(problem, tmp_path_factory):
-    return load_dataset(tiny_dataset_dir(tmp_path_factory), problem)
 
 
 @pytest.fixture(scope="module")
