@@ -273,6 +273,40 @@ def test_every_sampler_runs_the_requested_steps_and_stays_in_range(problem, batc
         sampling_scheduler(ScheduleSettings(), settings.model_copy(update={"steps": 501}))
 
 
+@pytest.mark.parametrize("sampler", ["ddpm", "ddim", "dpm"])
+def test_a_reused_scheduler_steps_as_a_new_one_to_the_last_bit(problem, batch, sampler):
+    """The reverse process keeps one scheduler per thread and setting; a draw after another
+    (a different batch size in between, so a stale state would show) equals a draw with a
+    scheduler built for it."""
+    from generators.diffusion import sampling, schedule
+
+    _, y, norm = batch
+    network = _network(problem).eval()
+    settings = DiffusionSettings(sampler=sampler, steps=6, guidance_weight=2.0,
+                                 eta=0.5 if sampler == "ddim" else 0.0)
+    yt = torch.as_tensor(norm.normalise_y(y[:4]), dtype=torch.float32)
+
+    def draw(rows: int) -> torch.Tensor:
+        return reverse_process(network, yt[:rows], problem.n, ScheduleSettings(), settings,
+                               torch.Generator().manual_seed(rows))
+
+    first, _, again = draw(4), draw(2), draw(4)
+    built = []
+    original = sampling.reused_sampling_scheduler
+
+    def fresh(*args, **kwargs):
+        built.append(schedule.sampling_scheduler(*args, **kwargs))
+        return built[-1]
+
+    sampling.reused_sampling_scheduler = fresh
+    try:
+        new = draw(4)
+    finally:
+        sampling.reused_sampling_scheduler = original
+    assert len(built) == 1
+    assert torch.equal(first, new) and torch.equal(again, new)
+
+
 @pytest.mark.parametrize("at_input", [False, True])
 def test_condition_at_input_feeds_y_to_the_first_layer(at_input):
     """With the FiLM layers silenced, the output depends on y exactly when y enters the input."""

@@ -21,7 +21,7 @@ from torch import nn
 
 from bench.errors import ConfigError
 from generators.diffusion.guidance import guided_prediction
-from generators.diffusion.schedule import NoiseSchedule, sampling_scheduler
+from generators.diffusion.schedule import reused_sampling_scheduler, shared_noise_schedule
 from generators.diffusion.settings import DiffusionSettings, ScheduleSettings
 
 # (predicted x_0 in [-1, 1], diffusers timestep t) -> the x_0 to use; None: leave this step
@@ -40,8 +40,8 @@ def reverse_process(network: nn.Module, y: torch.Tensor, n: int, schedule: Sched
     from the standard normal draws ``noise`` (B, n) when given (a deterministic sampler then
     maps them to the same samples every time: what distillation learns), else from draws of
     ``generator``."""
-    scheduler = sampling_scheduler(schedule, sampling, device=y.device)
-    noise_schedule = NoiseSchedule(schedule, device=y.device)
+    scheduler = reused_sampling_scheduler(schedule, sampling, device=y.device)
+    noise_schedule = shared_noise_schedule(schedule, str(y.device))
     if noise is None:
         noise = torch.randn((len(y), n), generator=generator, device=y.device)
     x = noise * scheduler.init_noise_sigma

@@ -22,6 +22,8 @@ parameterisations of the same reverse process, given x_k and alphabar_k:
 
 from __future__ import annotations
 
+import threading
+from functools import lru_cache
 from typing import Any
 
 import torch
@@ -35,6 +37,30 @@ def ddpm_scheduler(settings: ScheduleSettings) -> Any:
 
     return DDPMScheduler(**_common(settings), variance_type=settings.variance_type,
                          clip_sample=settings.clip_sample, clip_sample_range=1.0)
+
+
+_reused = threading.local()
+
+
+def reused_sampling_scheduler(settings: ScheduleSettings, sampling: DiffusionSettings,
+                              device: torch.device | str = "cpu") -> Any:
+    """:func:`sampling_scheduler`, built once per thread and sampler setting and reset for each
+    use by setting its timesteps again (which clears what a DDPM, DDIM or DPM-Solver++ step
+    keeps: the step index and DPM-Solver++'s previous outputs), so it steps exactly as a new
+    one does. A new one costs 2 ms (diffusers' config machinery), as much as a one-step
+    student's whole draw; one per thread, since a scheduler's step changes its state."""
+    cache = getattr(_reused, "schedulers", None)
+    if cache is None:
+        cache = _reused.schedulers = {}
+    key = (settings, sampling.sampler, sampling.steps, sampling.timestep_spacing, str(device))
+    scheduler = cache.get(key)
+    if scheduler is None:
+        if len(cache) >= 16:
+            cache.clear()
+        scheduler = cache[key] = sampling_scheduler(settings, sampling, device)
+    else:
+        scheduler.set_timesteps(sampling.steps or settings.num_train_timesteps, device=device)
+    return scheduler
 
 
 def sampling_scheduler(settings: ScheduleSettings, sampling: DiffusionSettings,
@@ -75,6 +101,13 @@ def _common(settings: ScheduleSettings) -> dict[str, Any]:
     return {"num_train_timesteps": settings.num_train_timesteps,
             "beta_schedule": settings.beta_schedule,
             "prediction_type": settings.prediction_type}
+
+
+@lru_cache(maxsize=16)
+def shared_noise_schedule(settings: ScheduleSettings, device: str = "cpu") -> NoiseSchedule:
+    """One :class:`NoiseSchedule` per schedule and device, for callers that only read it (the
+    reverse process): building one costs 2 ms."""
+    return NoiseSchedule(settings, device)
 
 
 class NoiseSchedule:
