@@ -9,10 +9,10 @@ builds it once into a shared library, cached on disk by the source's hash with a
 the library's sha256 (an entry that does not match it is built again, with a warning); it is
 loaded with ctypes, which releases the GIL while it runs.
 
-The arithmetic is IEEE double, compiled without fast-math or host-specific instructions, so
-the values are CasADi's own up to the last bits of the math library's sin and cos (on the
-2-core development machine they were equal bit for bit), and one cached library runs on any
-machine of its architecture.
+The arithmetic is IEEE double, compiled without fast-math, fused multiply-adds or
+host-specific instructions, so the values are CasADi's own up to the last bits of the math
+library's sin and cos (on the 2-core development machine they were equal bit for bit), and one
+cached library runs on any machine of its architecture.
 
 Its speed against CasADi's loop, torch and torch.compile: ``python
 benchmarks/violation_speed.py`` (docs/measurements/guided.md#backends).
@@ -38,7 +38,7 @@ import numpy as np
 from bench.errors import BenchError, OutputError
 from bench.io import write_atomic
 
-FLAGS = ("-O2", "-fopenmp-simd", "-shared", "-fPIC")
+FLAGS = ("-O2", "-ffp-contract=off", "-fopenmp-simd", "-shared", "-fPIC")
 
 
 class NativeUnavailable(BenchError):
@@ -94,29 +94,8 @@ _UNARY = {
 def emit(function: Any, name: str = "kernel") -> str:
     """C source of ``void name(const double* in_0, ..., double* out_0, ..., long rows)``: the
     SX ``function`` on every row, input i held as (nnz_i, rows), output j as (nnz_j, rows)."""
-    import casadi as ca
-
-    if not function.is_a("SXFunction"):
-        raise NativeUnavailable(f"{function.name()} is not an SX function")
-    op_names = {getattr(ca, a): a[3:] for a in dir(ca) if a.startswith("OP_")}
-    lines = []
-    for k in range(function.n_instructions()):
-        op = op_names.get(function.instruction_id(k), str(function.instruction_id(k)))
-        operands, result = function.instruction_input(k), function.instruction_output(k)
-        if op == "CONST":
-            value = float(function.instruction_constant(k))
-            lines.append(f"w{result[0]} = {_literal(value)};")
-        elif op == "INPUT":
-            lines.append(f"w{result[0]} = in_{operands[0]}[{operands[1]} * rows + r];")
-        elif op == "OUTPUT":
-            lines.append(f"out_{result[0]}[{result[1]} * rows + r] = w{operands[0]};")
-        elif op in _BINARY:
-            lines.append(f"w{result[0]} = "
-                         + _BINARY[op].format(*(f"w{i}" for i in operands[:2])) + ";")
-        elif op in _UNARY:
-            lines.append(f"w{result[0]} = " + _UNARY[op].format(f"w{operands[0]}") + ";")
-        else:
-            raise NativeUnavailable(f"{function.name()}: operation {op} has no C form here")
+    lines = instructions(function, lambda i, j: f"in_{i}[{j} * rows + r]",
+                         lambda i, j: f"out_{i}[{j} * rows + r]")
     work = ", ".join(f"w{i}" for i in range(function.sz_w()))
     arguments = ", ".join([f"const double* restrict in_{i}" for i in range(function.n_in())]
                           + [f"double* restrict out_{j}" for j in range(function.n_out())])
@@ -130,6 +109,36 @@ def emit(function: Any, name: str = "kernel") -> str:
             f"    {body}\n"
             f"  }}\n"
             f"}}\n")
+
+
+def instructions(function: Any, load: Any, store: Any) -> list[str]:
+    """The SX ``function``'s algorithm as C statements on work variables w0, w1, ..., where
+    ``load(i, j)`` is the C expression of input i's nonzero j and ``store(i, j)`` the place of
+    output i's nonzero j."""
+    import casadi as ca
+
+    if not function.is_a("SXFunction"):
+        raise NativeUnavailable(f"{function.name()} is not an SX function")
+    op_names = {getattr(ca, a): a[3:] for a in dir(ca) if a.startswith("OP_")}
+    lines = []
+    for k in range(function.n_instructions()):
+        op = op_names.get(function.instruction_id(k), str(function.instruction_id(k)))
+        operands, result = function.instruction_input(k), function.instruction_output(k)
+        if op == "CONST":
+            value = float(function.instruction_constant(k))
+            lines.append(f"w{result[0]} = {_literal(value)};")
+        elif op == "INPUT":
+            lines.append(f"w{result[0]} = {load(operands[0], operands[1])};")
+        elif op == "OUTPUT":
+            lines.append(f"{store(result[0], result[1])} = w{operands[0]};")
+        elif op in _BINARY:
+            lines.append(f"w{result[0]} = "
+                         + _BINARY[op].format(*(f"w{i}" for i in operands[:2])) + ";")
+        elif op in _UNARY:
+            lines.append(f"w{result[0]} = " + _UNARY[op].format(f"w{operands[0]}") + ";")
+        else:
+            raise NativeUnavailable(f"{function.name()}: operation {op} has no C form here")
+    return lines
 
 
 def _literal(value: float) -> str:

@@ -1,5 +1,5 @@
 """Projection at the end of sampling: a few first-order steps on the constraint violation with x
-kept in its box, batched in torch, for any generator's candidates.
+kept in its box, batched, for any generator's candidates.
 
 Each candidate x (with its problem parameters y) takes ``steps`` steps of projected Adam on
 
@@ -15,21 +15,29 @@ candidate keeps the iterate with the lowest V of all it visited, its start inclu
 polishing never raises V; one that reaches V = 0 stops there (no later iterate could replace
 it), and the batch stops when every candidate has. It is a cheap projection, not a solver:
 it ignores the objective, and its time counts as the generator's sampling time.
+
+With the native kernel at every size (backend ``native``, or ``fast`` where it builds) the
+whole loop runs in C (:mod:`generators.native_polish`): one problem's pool of 20 candidates,
+100 steps, took 9 ms there against 47 ms in the loop below (tabletop; two-car 26 against 59
+ms; the development machine with two trainings beside it), to the same iterates bit for bit.
 """
 
 from __future__ import annotations
 
-from typing import Any
+import math
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from bench.problem import Problem
+from generators.native import NativeUnavailable
+from generators.native_polish import BETA1, BETA2, EPS, PolishKernel, polish_kernel
 from generators.threads import threads_for
 from generators.violation_gradient import (
     Backend,
     choose,
     margin_violation,
+    native_kernel,
     symbolic_value_and_gradient,
     value_and_gradient,
 )
@@ -51,7 +59,8 @@ class PolishSettings(BaseModel):
                           "strictly.")
     backend: Backend = Field(
         "auto", description="Who computes grad V: native (the symbolic graph as one "
-        "vectorised C loop over the rows, fastest at every size; needs a C compiler), torch "
+        "vectorised C loop over the rows, fastest at every size, the whole polish loop in C; "
+        "needs a C compiler), torch "
         "(batched autograd), casadi (the symbolic graph per row), compiled (torch through "
         "torch.compile), auto (casadi up to 512 rows; above, native where it "
         "builds, else torch), or fast (native at every size where it builds, else auto's "
@@ -72,6 +81,9 @@ def polish_and_violation(problem: Problem, x: np.ndarray, y: np.ndarray,
     x = np.asarray(x, dtype=float)
     if settings.steps == 0 or len(x) == 0:
         return x, (problem.violation(x, y) if violation else None)
+    kernel = _loop_kernel(problem, np.shape(y)[1], settings, len(x))
+    if kernel is not None:
+        return _polish_native(problem, kernel, x, np.asarray(y, float), settings, batch_size)
     out = x.copy()
     for start in range(0, len(x), batch_size):
         rows = slice(start, start + batch_size)
@@ -85,23 +97,54 @@ def polish_and_violation(problem: Problem, x: np.ndarray, y: np.ndarray,
     return out, np.where(worse, before, after)
 
 
+def _loop_kernel(problem: Problem, k: int, settings: PolishSettings,
+                 rows: int) -> PolishKernel | None:
+    """The problem's whole polish loop in C (:mod:`generators.native_polish`) where the
+    backend is the native kernel at every size (``native``, or ``fast`` where it builds), else
+    None: the loop below, which steps the chosen backend from Python."""
+    if settings.backend not in ("native", "fast") or choose(settings.backend, rows,
+                                                            problem) != "native":
+        return None
+    built = polish_kernel(problem, k)
+    return None if isinstance(built, NativeUnavailable) else built
+
+
+def _polish_native(problem: Problem, kernel: PolishKernel, x: np.ndarray, y: np.ndarray,
+                   settings: PolishSettings,
+                   batch_size: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`polish_and_violation` by the C loop: V of the start and of each best iterate
+    from the native kernel (the symbolic graph in float64, CasADi's values up to the last bits
+    of sin and cos), so no CasADi call is needed around it."""
+    out, v = x.copy(), np.empty(len(x))
+    lower, upper = (np.asarray(b, dtype=np.float64) for b in problem.bounds())
+    finite = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
+    if not finite.all():
+        v[~finite] = problem.violation(x[~finite], y[~finite])
+    rows = np.flatnonzero(finite)
+    for start in range(0, len(rows), batch_size):
+        chunk = rows[start:start + batch_size]
+        best, best_v, _ = kernel(x[chunk], y[chunk], lower, upper - lower, settings.margin,
+                                 settings.lr, settings.steps)
+        v_start = native_kernel(problem)(x[chunk], y[chunk], np.zeros(1))[0][:, 0]
+        worse = ~(best_v <= v_start)  # the start itself, where it was better (or V is NaN)
+        out[chunk] = np.where(worse[:, None], x[chunk], best)
+        v[chunk] = np.where(worse, v_start, best_v)
+    return out, v
+
+
 def _polish_batch(problem: Problem, x: np.ndarray, y: np.ndarray,
                   settings: PolishSettings) -> np.ndarray:
-    import torch
-
     # The iterate and Adam's state are float64, as CasADi's V and gradient are, so with CasADi
     # or the native kernel each candidate's best iterate is chosen in the precision the tables
     # score; the torch backends evaluate V in float32. The loop runs on numpy arrays (a few
-    # microseconds an operation where torch's small-tensor calls took ten times as long) and
-    # Adam steps a torch view of the same memory, so its iterates are torch.optim.Adam's.
+    # microseconds an operation where torch's small-tensor calls took ten times as long).
     finite = np.isfinite(x).all(axis=1) & np.isfinite(y).all(axis=1)
     lower, upper = (np.asarray(b, dtype=np.float64) for b in problem.bounds())
     span = upper - lower
     y = np.where(finite[:, None], y, 0.0)
     start = np.where(finite[:, None], x, 0.0)
     z = np.clip((start - lower) / span, 0.0, 1.0)
-    z_view = torch.from_numpy(z)
-    adam = _Adam(z_view, settings.lr)
+    adam = _Adam(z, settings.lr)
     best = start.copy()
     best_v = np.full(len(x), np.inf)
     active = np.arange(len(x))
@@ -114,6 +157,8 @@ def _polish_batch(problem: Problem, x: np.ndarray, y: np.ndarray,
             v, grad = symbolic_value_and_gradient(problem, current, y[active], settings.margin,
                                                   chosen)
         else:
+            import torch
+
             v32, grad32 = value_and_gradient(
                 problem, torch.from_numpy(current).float(),
                 torch.from_numpy(y[active]).float(), settings.margin, settings.backend)
@@ -127,33 +172,32 @@ def _polish_batch(problem: Problem, x: np.ndarray, y: np.ndarray,
         full = np.zeros_like(z)
         full[active[still]] = grad[still] * span  # d V_margin / d z
         active = active[still]
-        adam.step(torch.from_numpy(full))
-        z_view.clamp_(0.0, 1.0)
+        adam.step(full)
+        np.clip(z, 0.0, 1.0, out=z)
     best[~finite] = x[~finite]
     return best
 
 
 class _Adam:
-    """torch.optim.Adam's step on one tensor with its defaults (betas 0.9 and 0.999, eps
-    1e-8), the same operations in the same order as its single-tensor path, so the same
-    iterates to the last bit, without the optimiser's per-step bookkeeping (which cost as
-    much as the native kernel's V and gradient at 20 rows)."""
+    """Adam with torch's defaults (betas 0.9 and 0.999, eps 1e-8) on a float64 array, in place:
+    the operations of torch.optim.Adam's single-tensor step in its order, each one IEEE-rounded
+    (numpy fuses no multiply with an add, where torch's vectorised kernels may), so the iterates
+    are the same on every machine and the same as the C loop's
+    (:mod:`generators.native_polish`, tests/test_native_polish.py)."""
 
-    beta1, beta2, eps = 0.9, 0.999, 1e-8
+    beta1, beta2, eps = BETA1, BETA2, EPS
 
-    def __init__(self, param: Any, lr: float) -> None:
-        import torch
-
+    def __init__(self, param: np.ndarray, lr: float) -> None:
         self.param, self.lr, self.steps = param, lr, 0
-        self.exp_avg = torch.zeros_like(param)
-        self.exp_avg_sq = torch.zeros_like(param)
+        self.exp_avg = np.zeros_like(param)
+        self.exp_avg_sq = np.zeros_like(param)
 
-    def step(self, grad: Any) -> None:
+    def step(self, grad: np.ndarray) -> None:
         self.steps += 1
-        step = float(self.steps)
-        self.exp_avg.lerp_(grad, 1 - self.beta1)
-        self.exp_avg_sq.mul_(self.beta2).addcmul_(grad, grad, value=1 - self.beta2)
-        bias_correction1 = 1 - self.beta1 ** step
-        bias_correction2 = 1 - self.beta2 ** step
-        denom = (self.exp_avg_sq.sqrt() / bias_correction2 ** 0.5).add_(self.eps)
-        self.param.addcdiv_(self.exp_avg, denom, value=-(self.lr / bias_correction1))
+        bias1 = 1.0 - self.beta1 ** self.steps
+        bias2 = math.sqrt(1.0 - self.beta2 ** self.steps)
+        self.exp_avg += (1 - self.beta1) * (grad - self.exp_avg)
+        self.exp_avg_sq *= self.beta2
+        self.exp_avg_sq += (1 - self.beta2) * grad * grad
+        denom = np.sqrt(self.exp_avg_sq) / bias2 + self.eps
+        self.param -= (self.lr / bias1) * (self.exp_avg / denom)

@@ -222,27 +222,6 @@ def test_redraw_replaces_only_infeasible_candidates_and_never_raises_their_v(pro
     assert np.all((again >= lower) & (again <= upper))
 
 
-def test_polish_steps_adam_as_torch_does_to_the_last_bit():
-    """Polish's Adam (the optimiser's single-tensor step without its bookkeeping) gives
-    torch.optim.Adam's iterates exactly, on a tensor that shares a numpy array's memory."""
-    from generators.polish import _Adam
-
-    rng = np.random.default_rng(3)
-    start = rng.uniform(size=(7, 11))
-    grads = [rng.normal(size=start.shape) * (rng.uniform(size=start.shape) > 0.3)
-             for _ in range(40)]
-    reference = torch.tensor(start, requires_grad=True)
-    optimiser = torch.optim.Adam([reference], lr=0.05)
-    mine = start.copy()
-    adam = _Adam(torch.from_numpy(mine), 0.05)
-    for grad in grads:
-        optimiser.zero_grad(set_to_none=True)
-        reference.grad = torch.tensor(grad)
-        optimiser.step()
-        adam.step(torch.from_numpy(grad))
-        np.testing.assert_array_equal(mine, reference.detach().numpy())
-
-
 def test_polish_moves_each_candidate_as_if_alone(problem):
     """Candidates that reach V = 0 leave the polished batch early; the others must move exactly
     as they would alone (Adam is elementwise), so a batch equals its rows polished one by one."""
