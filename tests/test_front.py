@@ -101,3 +101,34 @@ def test_pareto_dominance_treats_gaps_of_one_optimum_as_equal():
     # no gap (nothing succeeded: inf) is worse than any gap
     points = [(0.0, float("inf"), 0.1), (0.5, 0.1, 0.1)]
     assert front._dominated(points[0], points) and not front._dominated(points[1], points)
+
+
+def test_a_leaderboard_page_adds_the_front_of_a_sweep_run_of_its_problem(tmp_path):
+    """bench leaderboard with a test run and a run that holds a sweep (here polish steps 2 and
+    5 on uniform starts) of the same problem: one page, the first run's, with the sweep's
+    Table 6 (its title naming the run) and its figure, in the markdown and the HTML page."""
+    from tests.conftest import finished_run, run_bench
+    from tests.test_leaderboard_dirty import record_commit
+
+    tiny = ["--problem", "tabletop", "--set", "horizon=20", "--refiner", "ipopt",
+            "--problems", "2", "--per-problem", "2", "--workers", "1", "--no-plots"]
+    runs = tmp_path / "runs"
+    test = record_commit(finished_run(runs, "tiny", "--generator", "uniform", *tiny))
+    swept = record_commit(finished_run(
+        runs, "tiny-front", "--generator", "uniform", "polished[p2]", "polished[p5]",
+        "--generator-set", "polished[p2].polish_steps=2",
+        "--generator-set", "polished[p5].polish_steps=5", *tiny))
+    out = tmp_path / "boards"
+    result = run_bench("leaderboard", "--run", str(test), "--run", str(swept), "--out", str(out))
+    assert result.returncode == 0, result.stderr
+    assert sorted(p.name for p in out.glob("*.md")) == ["tabletop.md"]
+    page = (out / "tabletop.md").read_text()
+    assert "quality-latency front of polished over polish_steps" in page
+    assert "from run tiny-front" in page and "run `tiny-front`" in page
+    assert "| polished[p2] | 2 |" in page and "| polished[p5] | 5 |" in page
+    assert "img/tabletop-front.png" in page and (out / "img" / "tabletop-front.png").is_file()
+    assert "quality-latency front of polished" in (out / "tabletop.html").read_text()
+    # the test run alone: no front on its page
+    alone = run_bench("leaderboard", "--run", str(test), "--out", str(tmp_path / "b2"))
+    assert alone.returncode == 0, alone.stderr
+    assert "quality-latency front" not in (tmp_path / "b2" / "tabletop.md").read_text()

@@ -71,8 +71,10 @@ def register_reports(sub: Any) -> None:
     p_lead.add_argument("--results", default="results", help="folder of runs")
     p_lead.add_argument("--run", nargs="+", action="extend",
                         help="these runs, one page per problem; a run of the shifted split "
-                        "goes on the page of its problem's test run (default: the newest "
-                        "test run of each problem and the newest shifted run beside it)")
+                        "goes on the page of its problem's test run, and so does the front "
+                        "(Table 6) of a second test run that holds a sweep (default: the "
+                        "newest test run of each problem and the newest shifted run beside "
+                        "it)")
     p_lead.add_argument("--out", default="leaderboards",
                         help="folder of the pages, PROBLEM.md and PROBLEM.html (default "
                         "leaderboards)")

@@ -13,10 +13,16 @@ A page is reproducible only if its run's rows can be made again from a commit, s
 from a tree with uncommitted changes (its manifest's commit ends ``+dirty``), or where git
 gave no commit, is refused; with ``allow_dirty`` its page is written with a warning at the
 top (:func:`bench.reporting.report.unreproducible`).
+
+A page can carry two more runs of its problem: a run of the shifted split, whose comparison
+with the page's run ends the page (Table 7), and a run of the test split that holds a sweep
+of one setting (a front config, :mod:`bench.reporting.front`), whose quality-latency front
+(Table 6 and its figure) joins the page's tables.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
@@ -24,7 +30,7 @@ from pydantic import ValidationError
 
 from bench.errors import BenchError
 from bench.io import make_folder, write_atomic
-from bench.reporting import shift, table_text
+from bench.reporting import front, shift, table_text
 from bench.reporting.plot import plot_run
 from bench.reporting.png import compact_file
 from bench.reporting.report import (
@@ -65,11 +71,14 @@ def newest_runs(results: Path, on_warning: Callable[[str], None] | None = None,
 
 
 def render(run_dir: Path, out_dir: Path, on_warning: Callable[[str], None] | None = None,
-           warning: str | None = None, shifted: Path | None = None) -> tuple[str, str]:
+           warning: str | None = None, shifted: Path | None = None,
+           swept: Path | None = None) -> tuple[str, str]:
     """(problem, markdown) of the leaderboard page for one run; copies its plots and writes
     the run's HTML report beside the page, ``<problem>.html``; ``warning`` (the run cannot be
     reproduced) at the top of both; ``shifted``: a run of the problem's shifted split, whose
-    comparison with this run (:mod:`bench.reporting.shift`) the page ends with."""
+    comparison with this run (:mod:`bench.reporting.shift`) the page ends with; ``swept``: a
+    run of the problem that holds a sweep, whose front (Table 6, ``front.png``) the page
+    adds, each table's title naming that run."""
     report = run_report(run_dir, on_warning or warn_on_stderr)
     if shifted is not None:
         other = run_report(shifted, on_warning or warn_on_stderr)
@@ -77,6 +86,17 @@ def render(run_dir: Path, out_dir: Path, on_warning: Callable[[str], None] | Non
             raise BenchError(f"run {shifted} is not a shifted run of {run_dir}'s problem and "
                              "problem settings")
         shift.with_comparisons([report, other])
+    front_lines: list[str] = []
+    if swept is not None:
+        sweep = run_report(swept, on_warning or warn_on_stderr)
+        run = sweep.manifest
+        tables = [(f"{title}, from run {run.run_id}", header, cells)
+                  for title, header, cells in front.front_tables(sweep.front)]
+        report = dataclasses.replace(report, tables=[*report.tables, *tables],
+                                     front=sweep.front)
+        front_lines = [f"- the front (Table 6): run `{run.run_id}` of the same problem, "
+                       f"{run.config.problems} problems x {run.config.per_problem}, commit "
+                       f"{run.git_commit or 'unknown'}, `{run.command}`"]
     problem = report.problem
     plots = plot_run(run_dir, report)
     sections = [*answer_sections(report), *plugin_sections(report)]
@@ -99,7 +119,7 @@ def render(run_dir: Path, out_dir: Path, on_warning: Callable[[str], None] | Non
               "", f"The same run as one page to click through (sortable tables, the profiles, "
               f"every generator's samples for one instance): [{page.name}]({page.name}), a "
               "self-contained HTML file; open it in a browser.",
-              "", *(f"- {line}" for line in provenance(report)), ""]
+              "", *(f"- {line}" for line in provenance(report)), *front_lines, ""]
     body = "".join(f"{section}\n\n" for section in sections)
     body += table_text.render_markdown(report.tables)
     return problem.name, "\n".join(header) + "\n" + body + "\n" + "\n\n".join(links) + "\n"
@@ -129,9 +149,9 @@ def write_leaderboards(results: Path, out_dir: Path, runs: list[str] | None = No
     # a run that does not read, or cannot be reproduced, is an error before any folder is made
     manifests = {run_dir: read_manifest(run_dir) for run_dir in chosen}
     shifted = _shifted_partners(manifests, bool(runs))
-    chosen = [run_dir for run_dir in chosen if run_dir not in shifted.values()]
-    manifests = {run_dir: manifests[run_dir] for run_dir in chosen} | {
-        run_dir: read_manifest(run_dir) for run_dir in shifted.values()}
+    swept = _front_partners(manifests)
+    partners = [*shifted.values(), *swept.values()]
+    chosen = [run_dir for run_dir in chosen if run_dir not in partners]
     by_problem: dict[str, Path] = {}
     for run_dir in chosen:
         manifest = manifests[run_dir]
@@ -152,9 +172,11 @@ def write_leaderboards(results: Path, out_dir: Path, runs: list[str] | None = No
     make_folder(out_dir)
     written = []
     for run_dir in chosen:
-        partner = shifted.get(manifests[run_dir].config.problem)
-        why = warnings[run_dir] or (warnings[partner] if partner is not None else None)
-        problem, text = render(run_dir, out_dir, on_warning, why, partner)
+        problem_name = manifests[run_dir].config.problem
+        partner, sweep = shifted.get(problem_name), swept.get(problem_name)
+        why = next((warnings[r] for r in (run_dir, partner, sweep)
+                    if r is not None and warnings[r]), None)
+        problem, text = render(run_dir, out_dir, on_warning, why, partner, sweep)
         target = out_dir / f"{problem}.md"
         write_atomic(target, text.encode())
         written.append(target)
@@ -180,4 +202,21 @@ def _shifted_partners(manifests: dict[Path, Manifest], named: bool) -> dict[str,
             raise BenchError(f"runs {out[problem]} and {run_dir} are both shifted runs of "
                              f"{problem}: a page compares one with its test run; pass one")
         out[problem] = run_dir
+    return out
+
+
+def _front_partners(manifests: dict[Path, Manifest]) -> dict[str, Path]:
+    """The run that holds a sweep (:func:`bench.reporting.front.sweeps`) of each problem with
+    two runs of the test split among ``manifests``, exactly one of which holds one: the other
+    run's page adds its front."""
+    tested: dict[str, list[Path]] = {}
+    for run_dir, manifest in manifests.items():
+        if manifest.config.split != "shifted":
+            tested.setdefault(manifest.config.problem, []).append(run_dir)
+    out: dict[str, Path] = {}
+    for problem, runs in tested.items():
+        swept = [run_dir for run_dir in runs if front.sweeps(
+            manifests[run_dir].plugins.get("generator", {}), manifests[run_dir].generators)]
+        if len(runs) == 2 and len(swept) == 1:
+            out[problem] = swept[0]
     return out
