@@ -82,6 +82,33 @@ def test_native_gives_casadis_v_and_gradient(name, settings):
     assert vg.choose("auto", 10, problem) == "casadi"
 
 
+def test_merging_common_subexpressions_leaves_v_and_its_gradient_bit_for_bit():
+    """The margin function merges repeated subexpressions (ca.cse): the graph without it gives
+    the same V and gradient to the last bit, in fewer instructions."""
+    from bench.backend import casadi_positive, hinge_terms
+
+    problem = create_problem("twocar", {"horizon": 8})
+    merged = vg._margin_function(problem)
+    nlp = problem.symbolic()
+    margin = ca.SX.sym("margin")
+    relax = tuple(ca.DM(r) for r in problem.relaxations())
+
+    def relaxed(m):
+        return sum((ca.sum1(t) for t in hinge_terms(nlp.ineq, nlp.eq, relax, m,
+                                                     casadi_positive, ca.fabs) if t.numel()),
+                   ca.SX(0))
+
+    plain = ca.Function("plain", [nlp.w, nlp.y, margin],
+                        [relaxed(0.0), ca.gradient(relaxed(margin), nlp.w)])
+    assert merged.n_instructions() < plain.n_instructions()
+    rng = np.random.default_rng(2)
+    y = seeds.held_out_params(problem, 0, 4)
+    for r in range(4):
+        x = rng.uniform(*problem.bounds())
+        for a, b in zip(merged(x, y[r], 1e-3), plain(x, y[r], 1e-3), strict=True):
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
 @needs_cc
 def test_the_disk_cache_is_used_and_a_damaged_entry_is_rebuilt(tmp_path, monkeypatch):
     monkeypatch.setenv("TRAJBENCH_KERNEL_CACHE", str(tmp_path))
