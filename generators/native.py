@@ -158,7 +158,7 @@ class Kernel:
         self.name = function.name()
         self.n_in = [int(dense.nnz_in(i)) for i in range(dense.n_in())]
         self.n_out = [int(dense.nnz_out(j)) for j in range(dense.n_out())]
-        self._function = _load(emit(dense))
+        self._function = load_library(emit(dense))
 
     def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
         if len(inputs) != len(self.n_in):
@@ -191,7 +191,7 @@ def densified(function: Any) -> Any:
                        [ca.densify(out) for out in function.call(inputs)])
 
 
-def _load(source: str) -> Any:
+def load_library(source: str) -> Any:
     """The kernel of ``source`` from the disk cache, built there first when absent or when
     the entry does not match its record (one process builds, the others wait on its lock).
 

@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from generators.native import NativeUnavailable, _load, densified, instructions
+from generators.native import NativeUnavailable, densified, instructions, load_library
 
 __all__ = ["PolishKernel", "emit_polish"]
 
@@ -109,7 +109,7 @@ class PolishKernel:
 
     def __init__(self, function: Any, n: int, k: int) -> None:
         self.n, self.k = n, k
-        self._function = _load(emit_polish(function, n))
+        self._function = load_library(emit_polish(function, n))
         self._function.restype = ctypes.c_long
         pointer, real, long = ctypes.c_void_p, ctypes.c_double, ctypes.c_long
         self._function.argtypes = [pointer] * 4 + [real, real, long] + [pointer] * 7 + [long]
@@ -135,9 +135,9 @@ class PolishKernel:
 def polish_kernel(problem: Any, k: int) -> PolishKernel | NativeUnavailable:
     """The polish loop of one problem (parameters of k entries), built once per process (the
     library is cached on disk by its source), or why it cannot be built."""
-    from generators.violation_gradient import _margin_function
+    from generators.violation_gradient import margin_function
 
     try:
-        return PolishKernel(_margin_function(problem), problem.n, k)
+        return PolishKernel(margin_function(problem), problem.n, k)
     except NativeUnavailable as error:
         return error

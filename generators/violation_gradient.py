@@ -112,7 +112,7 @@ def _warn_fallback(problem: Problem, why: NativeUnavailable, asked: str,
 @lru_cache(maxsize=32)
 def _native(problem: Problem) -> Kernel | NativeUnavailable:
     try:
-        return Kernel(_margin_function(problem))
+        return Kernel(margin_function(problem))
     except NativeUnavailable as error:
         return error
 
@@ -235,13 +235,13 @@ def _core(problem: Problem, margin: float) -> Any:
 
 def _casadi(problem: Problem, x: np.ndarray, y: np.ndarray,
             margin: float) -> tuple[np.ndarray, np.ndarray]:
-    function = _mapped(_margin_function(problem), len(x))
+    function = _mapped(margin_function(problem), len(x))
     v, grad = function(x.T, y.T, np.full((1, len(x)), float(margin)))
     return np.asarray(v).reshape(-1), np.asarray(grad).T
 
 
 @lru_cache(maxsize=32)
-def _margin_function(problem: Problem) -> Any:
+def margin_function(problem: Problem) -> Any:
     """CasADi function (x, y, margin) -> (V, grad V_margin) of one problem instance (problems
     are cached per settings by the registry, so this cache keys on the object)."""
     import casadi as ca

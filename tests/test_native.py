@@ -88,7 +88,7 @@ def test_merging_common_subexpressions_leaves_v_and_its_gradient_bit_for_bit():
     from bench.backend import casadi_positive, hinge_terms
 
     problem = create_problem("twocar", {"horizon": 8})
-    merged = vg._margin_function(problem)
+    merged = vg.margin_function(problem)
     nlp = problem.symbolic()
     margin = ca.SX.sym("margin")
     relax = tuple(ca.DM(r) for r in problem.relaxations())
