@@ -184,7 +184,8 @@ def test_the_leaderboard_configs_screen_with_the_recipe_and_each_seeds_model(nam
     assert base.pop("checkpoint") == f"runs/{name}-ddpm-seed{{seed}}/best.safetensors"
     assert base == RECIPE
     assert settings["fallback_settings"] == {
-        "checkpoint": f"runs/{name}-constrained-seed{{seed}}/best.safetensors"}
+        "checkpoint": f"runs/{name}-constrained-seed{{seed}}/best.safetensors",
+        "violation_backend": "fast"}  # the C polish loop for the fallback's pool too
     one_step = tomllib.loads(config.read_text())["generator_settings"]["screened[one-step]"]
     base = dict(one_step["base_settings"])
     assert base.pop("checkpoint") == f"runs/{name}-distilled-seed{{seed}}/best.safetensors"
