@@ -17,9 +17,10 @@ it), and the batch stops when every candidate has. It is a cheap projection, not
 it ignores the objective, and its time counts as the generator's sampling time.
 
 With the native kernel at every size (backend ``native``, or ``fast`` where it builds) the
-whole loop runs in C (:mod:`generators.native_polish`): one problem's pool of 20 candidates,
-100 steps, took 9 ms there against 47 ms in the loop below (tabletop; two-car 26 against 59
-ms; the development machine with two trainings beside it), to the same iterates bit for bit.
+whole loop runs in C (:mod:`generators.native_polish`), to the same iterates bit for bit: a
+screened pool of 20 one-step candidates per problem, drawn as ``bench run`` draws it, took 17
+ms instead of 33 on tabletop and 21 instead of 30 on two-car (``python
+benchmarks/pool_speed.py``, docs/measurements/optimal-starts.md#c-loop).
 """
 
 from __future__ import annotations
